@@ -1,0 +1,335 @@
+//! The per-vehicle agent: decoded MAVLink in, a `SET_POSITION_TARGET_LOCAL_NED` velocity
+//! setpoint out. Transport-free and clock-free: every entry point takes `now`, the agent's
+//! own monotonic time in seconds. The daemon (sockets, FC session) and the lockstep
+//! simulator both drive this same type.
+//!
+//! Boundary rules (STYLE.md, "IO at the edges"):
+//! - every value from a link is validated here, into domain types, and rejects are counted;
+//! - peer states are used only while fresh; short gaps are bridged by extrapolation with a
+//!   bound (`extrapolate_max_s`), after which the peer's links are not used;
+//! - no setpoint is ever computed from a stale own state.
+
+use crate::geo::{GeoOrigin, Ne, ne};
+use crate::law::{Kin, LawContext, LawState, StepInput, StepOutput};
+use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use mavlink::dialects::ardupilotmega::{
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavFrame, MavModeFlag, MavState,
+    MavType, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use std::sync::Arc;
+
+/// `SET_POSITION_TARGET_LOCAL_NED.type_mask` for velocity only (0x0DC7: ignore position,
+/// acceleration, yaw and yaw rate).
+pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
+
+/// Timing and identity of one agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentConfig {
+    /// This vehicle's MAVLink system id (shared by its FC and its companion).
+    pub sysid: u8,
+    /// System id of the vehicle in each formation slot, in slot order.
+    pub slots: Vec<u8>,
+    /// A peer state older than this is extrapolated no more and its links are unused, s.
+    pub extrapolate_max_s: f64,
+    /// Own position older than this is stale: no setpoint is computed from it, s.
+    pub own_timeout_s: f64,
+    /// Largest believable distance from the mission origin, metres.
+    pub max_range_m: f64,
+    /// Largest believable horizontal speed, m/s.
+    pub max_speed: f64,
+}
+
+impl AgentConfig {
+    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`.
+    pub fn new(sysid: u8, slots: Vec<u8>) -> Self {
+        Self {
+            sysid,
+            slots,
+            extrapolate_max_s: 0.5,
+            own_timeout_s: 0.3,
+            max_range_m: 50_000.0,
+            max_speed: 100.0,
+        }
+    }
+}
+
+/// A validated state with its time of arrival (agent clock, s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped {
+    /// Position and velocity, shared local NED.
+    pub kin: Kin,
+    /// Down coordinate, metres (negative above the origin).
+    pub down: f64,
+    /// Arrival time, seconds (agent clock).
+    pub t: f64,
+}
+
+/// Why an input was dropped at the boundary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejects {
+    /// NaN, inf or out-of-range values (lat/lon, distance from origin, speed).
+    pub bad_value: u64,
+    /// Peer frames from a system id that is not in the formation.
+    pub unknown_peer: u64,
+    /// Peer frames claiming our own system id.
+    pub spoofed_own_id: u64,
+    /// FC frames from another system, or a component other than the autopilot.
+    pub foreign_fc: u64,
+}
+
+/// What a control tick produced.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TickResult {
+    /// A velocity setpoint for the FC, and the law's decisions behind it.
+    Setpoint(MavMessage, StepOutput),
+    /// No fresh own state: nothing is sent (the FC's own setpoint timeout takes over).
+    NoOwnState,
+}
+
+/// One vehicle's agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    cfg: AgentConfig,
+    ctx: Arc<LawContext>,
+    law: LawState,
+    own_slot: usize,
+    own: Option<Stamped>,
+    peers: Vec<Option<Stamped>>,
+    last_tick: Option<f64>,
+    /// Counters of rejected inputs.
+    pub rejects: Rejects,
+    /// The most recent own GLOBAL_POSITION_INT as received (for re-publishing to peers).
+    last_gpi: Option<GLOBAL_POSITION_INT_DATA>,
+    swarm_buf: Vec<Option<Kin>>,
+}
+
+/// Errors constructing an agent.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Our system id is not in the slot list.
+    #[error("system id {0} is not one of the formation's vehicles")]
+    NotInFormation(u8),
+    /// The slot list does not match the mission's UAV count.
+    #[error("formation has {slots} vehicles but the mission has {uavs} UAVs")]
+    SlotCount {
+        /// Slots listed.
+        slots: usize,
+        /// UAVs in the mission.
+        uavs: usize,
+    },
+}
+
+impl Agent {
+    /// Builds the agent for `cfg.sysid` over a shared law context.
+    pub fn new(ctx: Arc<LawContext>, cfg: AgentConfig) -> Result<Self, AgentError> {
+        if cfg.slots.len() != ctx.formation.len() {
+            return Err(AgentError::SlotCount {
+                slots: cfg.slots.len(),
+                uavs: ctx.formation.len(),
+            });
+        }
+        let own_slot = cfg
+            .slots
+            .iter()
+            .position(|&s| s == cfg.sysid)
+            .ok_or(AgentError::NotInFormation(cfg.sysid))?;
+        let n = cfg.slots.len();
+        Ok(Self {
+            law: LawState::new(&ctx),
+            ctx,
+            own_slot,
+            own: None,
+            peers: vec![None; n],
+            last_tick: None,
+            rejects: Rejects::default(),
+            last_gpi: None,
+            swarm_buf: vec![None; n],
+            cfg,
+        })
+    }
+
+    /// This agent's slot.
+    pub fn own_slot(&self) -> usize {
+        self.own_slot
+    }
+
+    /// The shared law context.
+    pub fn context(&self) -> &Arc<LawContext> {
+        &self.ctx
+    }
+
+    /// The law's state (leader progress, scale, ...).
+    pub fn law_state(&self) -> &LawState {
+        &self.law
+    }
+
+    /// Latest validated own state.
+    pub fn own_state(&self) -> Option<Stamped> {
+        self.own
+    }
+
+    fn origin(&self) -> &GeoOrigin {
+        &self.ctx.mission.origin
+    }
+
+    /// Validates a `GLOBAL_POSITION_INT` into the shared local frame.
+    fn validate_gpi(&self, d: &GLOBAL_POSITION_INT_DATA, now: f64) -> Option<Stamped> {
+        if !(-900_000_000..=900_000_000).contains(&d.lat)
+            || !(-1_800_000_000..=1_800_000_000).contains(&d.lon)
+            || (d.lat == 0 && d.lon == 0)
+        {
+            return None;
+        }
+        let p = self.origin().from_mavlink_int(d.lat, d.lon, d.alt);
+        if !p.iter().all(|x| x.is_finite()) || ne(p[0], p[1]).norm() > self.cfg.max_range_m {
+            return None;
+        }
+        let v = ne(f64::from(d.vx) * 0.01, f64::from(d.vy) * 0.01);
+        if v.norm() > self.cfg.max_speed {
+            return None;
+        }
+        Some(Stamped {
+            kin: Kin {
+                pos: ne(p[0], p[1]),
+                vel: v,
+            },
+            down: p[2],
+            t: now,
+        })
+    }
+
+    /// A message from our own flight controller.
+    pub fn handle_fc(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
+        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT
+        {
+            self.rejects.foreign_fc += 1;
+            return;
+        }
+        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+            match self.validate_gpi(d, now) {
+                Some(s) => {
+                    self.own = Some(s);
+                    self.last_gpi = Some(d.clone());
+                }
+                None => self.rejects.bad_value += 1,
+            }
+        }
+    }
+
+    /// A message from another vehicle's daemon on the peer network.
+    pub fn handle_peer(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
+        let sys = header.system_id;
+        if sys == u32::from(self.cfg.sysid) {
+            self.rejects.spoofed_own_id += 1;
+            return;
+        }
+        let Some(slot) = self.cfg.slots.iter().position(|&s| u32::from(s) == sys) else {
+            self.rejects.unknown_peer += 1;
+            return;
+        };
+        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+            match self.validate_gpi(d, now) {
+                Some(s) => self.peers[slot] = Some(s),
+                None => self.rejects.bad_value += 1,
+            }
+        }
+    }
+
+    /// The peer state of `slot` as the law will see it at `now`: extrapolated over gaps of
+    /// at most `extrapolate_max_s`, otherwise None.
+    pub fn peer_view(&self, slot: usize, now: f64) -> Option<Kin> {
+        let s = self.peers.get(slot).copied().flatten()?;
+        let age = now - s.t;
+        if !(0.0..=self.cfg.extrapolate_max_s).contains(&age) {
+            return None;
+        }
+        Some(Kin {
+            pos: s.kin.pos + s.kin.vel * age,
+            vel: s.kin.vel,
+        })
+    }
+
+    /// One control tick at `now`.
+    pub fn tick(&mut self, now: f64) -> TickResult {
+        let own = match self.own {
+            Some(o) if now - o.t <= self.cfg.own_timeout_s && now >= o.t => o,
+            _ => {
+                self.last_tick = Some(now);
+                return TickResult::NoOwnState;
+            }
+        };
+        let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
+        self.last_tick = Some(now);
+        for k in 0..self.swarm_buf.len() {
+            self.swarm_buf[k] = if k == self.own_slot {
+                Some(own.kin)
+            } else {
+                self.peer_view(k, now)
+            };
+        }
+        let out = self.ctx.step(
+            &mut self.law,
+            &StepInput {
+                dt,
+                own_slot: self.own_slot,
+                swarm: &self.swarm_buf,
+            },
+        );
+        // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
+        let down_target = -self.ctx.mission.altitude_m;
+        let vz = (0.8 * (down_target - own.down)).clamp(-3.0, 3.0);
+        let sp = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: (now * 1000.0) as u32,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            vx: out.vel_cmd.x as f32,
+            vy: out.vel_cmd.y as f32,
+            vz: vz as f32,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_ONLY_MASK),
+            target_system: self.cfg.sysid,
+            target_component: COMP_AUTOPILOT,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        });
+        TickResult::Setpoint(sp, out)
+    }
+
+    /// What the agent publishes to its peers: its own position, as `GLOBAL_POSITION_INT`
+    /// (component 191), while its own state is fresh. `time_boot_ms` is the agent's clock.
+    pub fn peer_position(&self, now: f64) -> Option<MavMessage> {
+        let own = self.own?;
+        if now - own.t > self.cfg.own_timeout_s {
+            return None;
+        }
+        let mut d = self.last_gpi.clone()?;
+        d.time_boot_ms = (now * 1000.0) as u32;
+        Some(MavMessage::GLOBAL_POSITION_INT(d))
+    }
+
+    /// The companion's `HEARTBEAT`: an onboard controller, no autopilot.
+    pub fn heartbeat(&self) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    /// Our own system id.
+    pub fn sysid(&self) -> u8 {
+        self.cfg.sysid
+    }
+
+    /// Direct access to the velocity reference, for tests.
+    pub fn velocity_reference(&self) -> Option<Ne> {
+        self.law.v_ref
+    }
+}

@@ -1,0 +1,541 @@
+//! The CMUFC law, pure: state and neighbours in, velocity command out (Algorithm 1, lines
+//! 5-8, for one UAV). No IO, no clock: `dt` is an input.
+//!
+//! Per step, for UAV i:
+//! 1. the virtual leader advances along the planned route, slowing when the formation lags
+//!    (ALGORITHM.md item 10), or flies down the interference gradient when even the
+//!    smallest formation no longer fits under R_c (item 5);
+//! 2. the formation scale s(t) follows the largest value for which every designed link fits
+//!    under `margin * min(R_c)` now and along the route ahead (item 4), compact near
+//!    obstacles, rate-limited;
+//! 3. Eq. 14 (attraction to the slot), Eq. 17 (SAPF repulsion) and Eq. 18-19 (consensus)
+//!    sum to Eq. 20's command, divided by m_i and saturated (Eq. 3, item 9);
+//! 4. the command integrates onto a velocity reference with anti-windup, saturated by
+//!    v_max, and passes the safety layer.
+//!
+//! Every UAV computes the leader and the scale from the same shared state, so they agree
+//! without a negotiation round.
+
+use crate::channel::{Channel, InterfererMw};
+use crate::consensus::{ConsensusGains, Neighbour, consensus_input};
+use crate::formation::Formation;
+use crate::geo::{Ne, rot90};
+use crate::mission::{Controller, Mission};
+use crate::planner::{PlanRequest, Route, plan};
+use crate::safety::{OtherUav, SafetyParams, filter};
+use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
+use std::sync::Arc;
+
+/// Position and velocity of one UAV in the shared local NED frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kin {
+    /// Position, metres.
+    pub pos: Ne,
+    /// Velocity, m/s.
+    pub vel: Ne,
+}
+
+/// Deceleration of the virtual leader when it approaches the target, m/s^2.
+const LEADER_DECEL: f64 = 0.6;
+/// Largest change of the leader's speed, m/s^2.
+const LEADER_ACCEL: f64 = 1.0;
+/// Interval between refreshes of the look-ahead part of the scale target, seconds.
+const LOOKAHEAD_PERIOD: f64 = 0.25;
+/// Time the smallest formation must fit again before an escape ends, seconds.
+const ESCAPE_HOLD: f64 = 2.0;
+
+/// Everything the law derives once from the mission: shared by reference, never mutated.
+#[derive(Debug, Clone)]
+pub struct LawContext {
+    /// The mission.
+    pub mission: Mission,
+    /// Channel model (Eq. 4-10).
+    pub channel: Channel,
+    /// Interferers with powers in mW.
+    pub interferers: Vec<InterfererMw>,
+    /// Formation geometry and designed links.
+    pub formation: Formation,
+    /// The leader's route from start to target.
+    pub route: Arc<Route>,
+    /// True when the planner found no route and the route is the straight line.
+    pub route_fallback: bool,
+    /// Smallest scale, s_min = min_spacing / spacing.
+    pub s_min: f64,
+    sapf: SapfGains,
+    cons: ConsensusGains,
+    safety: SafetyParams,
+}
+
+/// Errors building a [`LawContext`].
+#[derive(Debug, thiserror::Error)]
+pub enum LawError {
+    /// A mission value is out of range.
+    #[error("invalid mission: {0}")]
+    Mission(#[from] crate::params::ParamError),
+}
+
+impl LawContext {
+    /// Validates the mission, builds the channel and the formation, and plans the route.
+    pub fn new(mission: &Mission) -> Result<Self, LawError> {
+        mission.validate()?;
+        let channel = Channel::new(&mission.channel);
+        let interferers: Vec<InterfererMw> =
+            mission.interferers.iter().map(InterfererMw::from).collect();
+        let formation = Formation::new(
+            mission.shape,
+            mission.topology,
+            mission.uavs,
+            mission.spacing_m,
+        );
+        let s_min = mission.min_spacing_m / mission.spacing_m;
+        let law = &mission.law;
+        let (route, route_fallback) = match mission.controller {
+            Controller::Apf => (Route::new(vec![mission.start, mission.target]), false),
+            Controller::Cmufc => {
+                let longest = formation.longest_link().max(1e-6);
+                let req = PlanRequest {
+                    start: mission.start,
+                    target: mission.target,
+                    obstacles: &mission.obstacles,
+                    interferers: &interferers,
+                    channel: &channel,
+                    altitude: mission.altitude_m,
+                    inflation: formation.radius() * s_min + law.l_min + law.safety_margin_m + 6.0,
+                    rc_min_required: 1.1 * longest * s_min / law.scale_margin,
+                    rc_nominal_required: longest / law.scale_margin,
+                    interference_weight: 1.0,
+                    resolution: 5.0,
+                };
+                match plan(&req) {
+                    Some(r) => (r, false),
+                    None => (Route::new(vec![mission.start, mission.target]), true),
+                }
+            }
+        };
+        Ok(Self {
+            channel,
+            interferers,
+            formation,
+            route: Arc::new(route),
+            route_fallback,
+            s_min,
+            sapf: SapfGains {
+                k_att: law.k_att,
+                k_rep: law.k_rep,
+                k_rep_v: law.k_rep_v,
+                l_o: law.l_o,
+            },
+            cons: ConsensusGains {
+                c1: law.c1,
+                c2: law.c2,
+                c3: law.c3,
+                c4: law.c4,
+            },
+            safety: SafetyParams {
+                stand_off: law.safe_distance(),
+                brake: law.safety_brake,
+                lag_s: law.safety_lag_s,
+                horizon: 80.0,
+            },
+            mission: mission.clone(),
+        })
+    }
+
+    /// R_c (Eq. 10) at `p` at the mission altitude, metres.
+    pub fn comm_range(&self, p: Ne) -> f64 {
+        self.channel
+            .comm_range(p, self.mission.altitude_m, &self.interferers)
+    }
+
+    fn is_cmufc(&self) -> bool {
+        self.mission.controller == Controller::Cmufc
+    }
+}
+
+/// The law's memory between steps. Every UAV's copy evolves the same way from the same
+/// shared inputs.
+#[derive(Debug, Clone)]
+pub struct LawState {
+    /// Route being followed (the planned one, or a re-plan after an escape).
+    pub route: Arc<Route>,
+    /// sigma: the leader's progress along `route`, metres.
+    pub sigma: f64,
+    /// The leader's speed along the route, m/s.
+    pub leader_speed: f64,
+    /// s(t): current formation scale (1 = nominal spacing).
+    pub scale: f64,
+    /// Rate of change of s, 1/s.
+    pub scale_rate: f64,
+    /// Velocity reference the command integrates on (item 9), m/s; None before the first step.
+    pub v_ref: Option<Ne>,
+    /// Cached look-ahead bound on the scale, and the time until it is refreshed, seconds.
+    lookahead_bound: f64,
+    lookahead_due: f64,
+    lookahead_compact: bool,
+    /// Leader position while escaping interference (off the route), metres.
+    pub escape: Option<Ne>,
+    /// How long the smallest formation has fitted again during an escape, seconds.
+    fit_again_s: f64,
+}
+
+impl LawState {
+    /// Initial state at the start of the route, at nominal scale.
+    pub fn new(ctx: &LawContext) -> Self {
+        Self {
+            route: ctx.route.clone(),
+            sigma: 0.0,
+            leader_speed: 0.0,
+            scale: 1.0,
+            scale_rate: 0.0,
+            v_ref: None,
+            lookahead_bound: 1.0,
+            lookahead_due: 0.0,
+            lookahead_compact: false,
+            escape: None,
+            fit_again_s: 0.0,
+        }
+    }
+}
+
+/// One step's inputs: the shared picture of the swarm, indexed by slot.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// Time since the previous step, seconds (> 0).
+    pub dt: f64,
+    /// This UAV's slot.
+    pub own_slot: usize,
+    /// Known, fresh state of the UAV in each slot (own slot included); None = unknown or
+    /// stale, so its links are not used.
+    pub swarm: &'a [Option<Kin>],
+}
+
+/// One step's output and the decisions behind it (for logs and metrics).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    /// Horizontal velocity command, NED, m/s.
+    pub vel_cmd: Ne,
+    /// This UAV's slot position, metres.
+    pub slot_pos: Ne,
+    /// The virtual leader (formation centre), metres.
+    pub leader_pos: Ne,
+    /// Formation heading, radians from north, clockwise.
+    pub heading: f64,
+    /// Formation scale s(t).
+    pub scale: f64,
+    /// Scale the formation is moving toward.
+    pub scale_target: f64,
+    /// This UAV's R_c (Eq. 10) at its position, metres.
+    pub own_rc: f64,
+    /// Formation lag: largest distance of a known UAV from its slot, metres.
+    pub lag: f64,
+    /// True while flying away from interference (item 5).
+    pub escaping: bool,
+    /// True when the leader has reached the end of the route.
+    pub leader_done: bool,
+    /// True when the safety layer changed the command.
+    pub safety_active: bool,
+}
+
+impl LawContext {
+    fn point_ext(route: &Route, s: f64) -> Ne {
+        let l = route.length();
+        if s <= l {
+            route.point_at(s)
+        } else {
+            route.point_at(l) + (s - l) * route.tangent_at(l)
+        }
+    }
+
+    /// Formation heading at progress `s`: toward the route point one look-ahead ahead.
+    fn heading_at(&self, route: &Route, s: f64, scale: f64) -> f64 {
+        let ahead = (1.5 * self.formation.radius() * scale).max(30.0);
+        let d = Self::point_ext(route, s + ahead) - Self::point_ext(route, s);
+        d.y.atan2(d.x)
+    }
+
+    fn slot(&self, leader: Ne, k: usize, scale: f64, heading: f64) -> Ne {
+        leader + self.formation.slot_offset_ne(k, scale, heading)
+    }
+
+    /// Ratio `margin * min(R_c,a, R_c,b) / L_ab` minimised over designed links whose ends
+    /// are both in `pos` (None = unknown), or +inf.
+    fn fit_ratio(&self, pos: &[Option<Ne>]) -> f64 {
+        let mut rc = [f64::NAN; 64];
+        let mut rc_vec = Vec::new();
+        let rcs: &mut [f64] = if pos.len() <= rc.len() {
+            &mut rc[..pos.len()]
+        } else {
+            rc_vec.resize(pos.len(), f64::NAN);
+            &mut rc_vec
+        };
+        let margin = self.mission.law.scale_margin;
+        let mut ratio = f64::INFINITY;
+        for (&(a, b), &len) in self.formation.links().iter().zip(self.formation.link_lengths()) {
+            let (Some(pa), Some(pb)) = (pos.get(a).copied().flatten(), pos.get(b).copied().flatten())
+            else {
+                continue;
+            };
+            if rcs[a].is_nan() {
+                rcs[a] = self.comm_range(pa);
+            }
+            if rcs[b].is_nan() {
+                rcs[b] = self.comm_range(pb);
+            }
+            ratio = ratio.min(margin * rcs[a].min(rcs[b]) / len.max(1e-9));
+        }
+        ratio
+    }
+
+    fn near_obstacle(&self, p: Ne) -> bool {
+        let l_o = self.mission.law.l_o;
+        self.mission
+            .obstacles
+            .iter()
+            .any(|o| o.edge_distance(p) < l_o)
+    }
+
+    /// One step of the law for one UAV. Pure: the same state and input give the same output.
+    pub fn step(&self, st: &mut LawState, inp: &StepInput) -> StepOutput {
+        let dt = inp.dt.clamp(1e-4, 0.5);
+        let law = &self.mission.law;
+        let n = self.formation.len();
+        let own = inp.swarm.get(inp.own_slot).copied().flatten();
+        let cmufc = self.is_cmufc();
+
+        // --- 1. Virtual leader (items 5, 10) ---
+        let route = st.route.clone();
+        let leader_now = st.escape.unwrap_or_else(|| route.point_at(st.sigma));
+        let heading_now = self.heading_at(&route, st.sigma, st.scale);
+        let mut lag: f64 = 0.0;
+        for k in 0..n.min(inp.swarm.len()) {
+            if let Some(s) = inp.swarm[k] {
+                lag = lag.max((s.pos - self.slot(leader_now, k, st.scale, heading_now)).norm());
+            }
+        }
+        let positions: Vec<Option<Ne>> = inp.swarm.iter().map(|s| s.map(|k| k.pos)).collect();
+        let fit_now = if cmufc { self.fit_ratio(&positions) } else { f64::INFINITY };
+        let infeasible = cmufc && fit_now < self.s_min && !self.interferers.is_empty();
+
+        let lag_factor =
+            ((law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m)).clamp(0.0, 1.0);
+        let remaining = route.length() - st.sigma;
+        let mut v_target = law.cruise_speed * lag_factor;
+        v_target = v_target.min((2.0 * LEADER_DECEL * remaining.max(0.0)).sqrt());
+        let dv = (v_target - st.leader_speed).clamp(-LEADER_ACCEL * dt, LEADER_ACCEL * dt);
+        st.leader_speed = (st.leader_speed + dv).max(0.0);
+
+        let (leader_pos, leader_vel);
+        if infeasible || st.escape.is_some() {
+            // Fly down the interference gradient (item 5).
+            let p = leader_now;
+            let g = self
+                .channel
+                .interference_gradient(p, self.mission.altitude_m, &self.interferers);
+            if infeasible {
+                st.fit_again_s = 0.0;
+                let dir = if g.norm() > 0.0 { -g / g.norm() } else { route.tangent_at(st.sigma) };
+                let v = dir * law.cruise_speed * 0.5 * lag_factor.max(0.2);
+                leader_vel = v;
+                leader_pos = p + v * dt;
+                st.escape = Some(leader_pos);
+            } else {
+                st.fit_again_s += dt;
+                leader_vel = Ne::zeros();
+                leader_pos = p;
+                if st.fit_again_s >= ESCAPE_HOLD {
+                    // Re-plan from here to the target.
+                    let longest = self.formation.longest_link().max(1e-6);
+                    let req = PlanRequest {
+                        start: p,
+                        target: self.mission.target,
+                        obstacles: &self.mission.obstacles,
+                        interferers: &self.interferers,
+                        channel: &self.channel,
+                        altitude: self.mission.altitude_m,
+                        inflation: self.formation.radius() * self.s_min + law.l_min + law.safety_margin_m + 6.0,
+                        rc_min_required: 1.25 * longest * self.s_min / law.scale_margin,
+                        rc_nominal_required: longest / law.scale_margin,
+                        interference_weight: 1.0,
+                        resolution: 5.0,
+                    };
+                    st.route = Arc::new(plan(&req).unwrap_or_else(|| Route::new(vec![p, self.mission.target])));
+                    st.sigma = 0.0;
+                    st.escape = None;
+                    st.fit_again_s = 0.0;
+                }
+            }
+        } else {
+            st.sigma = (st.sigma + st.leader_speed * dt).min(route.length());
+            leader_pos = route.point_at(st.sigma);
+            leader_vel = route.tangent_at(st.sigma) * st.leader_speed;
+        }
+        let route = st.route.clone();
+        let heading = self.heading_at(&route, st.sigma, st.scale);
+        let heading_rate = if st.escape.is_some() {
+            0.0
+        } else {
+            let h1 = self.heading_at(&route, st.sigma + 1.0, st.scale);
+            let mut d = h1 - heading;
+            d = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            d * st.leader_speed
+        };
+
+        // --- 2. Adaptive scaling (item 4) ---
+        let mut scale_target = 1.0;
+        if cmufc {
+            st.lookahead_due -= dt;
+            if st.lookahead_due <= 0.0 {
+                st.lookahead_due = LOOKAHEAD_PERIOD;
+                let mut bound = f64::INFINITY;
+                let mut compact = false;
+                let mut pos: Vec<Option<Ne>> = vec![None; n];
+                let steps = (law.lookahead_s / 2.0).ceil() as usize;
+                for j in 0..=steps {
+                    let tau = (j as f64 * 2.0).min(law.lookahead_s);
+                    let s_ahead = st.sigma + law.cruise_speed * tau;
+                    let lp = if st.escape.is_some() { leader_pos } else { route.point_at(s_ahead) };
+                    let h = self.heading_at(&route, s_ahead, st.scale);
+                    for (k, slot) in pos.iter_mut().enumerate() {
+                        let q = self.slot(lp, k, st.scale, h);
+                        compact |= self.near_obstacle(q);
+                        *slot = Some(q);
+                    }
+                    bound = bound.min(self.fit_ratio(&pos));
+                }
+                st.lookahead_bound = bound;
+                st.lookahead_compact = compact;
+            }
+            let compact_now = st.lookahead_compact
+                || inp.swarm.iter().flatten().any(|s| self.near_obstacle(s.pos));
+            scale_target = fit_now.min(st.lookahead_bound).min(1.0);
+            if compact_now {
+                scale_target = self.s_min;
+            }
+            scale_target = scale_target.clamp(self.s_min, 1.0);
+            let longest = self.formation.longest_link().max(1e-6);
+            let down = law.shrink_rate / longest * dt;
+            let up = law.grow_rate / longest * dt;
+            let ds = (scale_target - st.scale).clamp(-down, up);
+            st.scale += ds;
+            st.scale_rate = ds / dt;
+        } else {
+            st.scale = 1.0;
+            st.scale_rate = 0.0;
+        }
+
+        // --- 3. Slot, Eq. 14, 17, 18-20 ---
+        let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading);
+        let off = slot_pos - leader_pos;
+        let slot_vel = leader_vel
+            + if st.scale > 0.0 { off * (st.scale_rate / st.scale) } else { Ne::zeros() }
+            + heading_rate * rot90(off);
+        let own_rc = own.map(|o| self.comm_range(o.pos)).unwrap_or(f64::NAN);
+        let Some(me) = own else {
+            // Without our own state nothing can be computed: hold (the agent owns the
+            // failsafe and never sends this from stale data).
+            return StepOutput {
+                vel_cmd: Ne::zeros(),
+                slot_pos,
+                leader_pos,
+                heading,
+                scale: st.scale,
+                scale_target,
+                own_rc,
+                lag,
+                escaping: st.escape.is_some(),
+                leader_done: false,
+                safety_active: false,
+            };
+        };
+        let mut neigh: [Neighbour; 16] = [Neighbour {
+            pos: Ne::zeros(),
+            vel: Ne::zeros(),
+            desired_offset: Ne::zeros(),
+        }; 16];
+        let mut nn = 0;
+        let mut extra = Vec::new();
+        for &(a, b) in self.formation.links() {
+            let j = if a == inp.own_slot {
+                b
+            } else if b == inp.own_slot {
+                a
+            } else {
+                continue;
+            };
+            let Some(sj) = inp.swarm.get(j).copied().flatten() else { continue };
+            let nb = Neighbour {
+                pos: sj.pos,
+                vel: sj.vel,
+                desired_offset: self.formation.slot_offset_ne(inp.own_slot, st.scale, heading)
+                    - self.formation.slot_offset_ne(j, st.scale, heading),
+            };
+            if nn < neigh.len() {
+                neigh[nn] = nb;
+                nn += 1;
+            } else {
+                extra.push(nb);
+            }
+        }
+        let mut u = consensus_input(&self.cons, me.pos, me.vel, &neigh[..nn], slot_pos, slot_vel);
+        if !extra.is_empty() {
+            u += consensus_input(&self.cons, me.pos, me.vel, &extra, me.pos, me.vel);
+        }
+        let f_att = attractive_force(&self.sapf, me.pos, slot_pos);
+        let f_rep = repulsion_sum(&self.sapf, me.pos, me.vel, &self.mission.obstacles, slot_pos, cmufc);
+        // Eq. 20, divided by m_i; Eq. 3 saturation (item 9).
+        let mut acc = (f_att + f_rep) / law.mass_kg + u;
+        let cap = law.a_formation.min(law.a_max);
+        if acc.norm() > cap {
+            acc *= cap / acc.norm();
+        }
+
+        // --- 4. Velocity reference with anti-windup, v_max, safety layer ---
+        let mut v_ref = st.v_ref.unwrap_or(me.vel) + acc * dt;
+        let gap = v_ref - me.vel;
+        if gap.norm() > law.windup_limit {
+            v_ref = me.vel + gap * (law.windup_limit / gap.norm());
+        }
+        if v_ref.norm() > law.v_max {
+            v_ref *= law.v_max / v_ref.norm();
+        }
+        let mut vel_cmd = v_ref;
+        let mut safety_active = false;
+        if cmufc {
+            let mut others = [OtherUav {
+                pos: Ne::zeros(),
+                vel: Ne::zeros(),
+            }; 24];
+            let mut no = 0;
+            for (k, s) in inp.swarm.iter().enumerate() {
+                if k == inp.own_slot || no == others.len() {
+                    continue;
+                }
+                if let Some(s) = s {
+                    if (s.pos - me.pos).norm() < self.safety.horizon {
+                        others[no] = OtherUav { pos: s.pos, vel: s.vel };
+                        no += 1;
+                    }
+                }
+            }
+            vel_cmd = filter(&self.safety, me.pos, me.vel, v_ref, &others[..no], &self.mission.obstacles);
+            if vel_cmd.norm() > law.v_max {
+                vel_cmd *= law.v_max / vel_cmd.norm();
+            }
+            safety_active = (vel_cmd - v_ref).norm() > 1e-9;
+        }
+        st.v_ref = Some(vel_cmd);
+        StepOutput {
+            vel_cmd,
+            slot_pos,
+            leader_pos,
+            heading,
+            scale: st.scale,
+            scale_target,
+            own_rc,
+            lag,
+            escaping: st.escape.is_some(),
+            leader_done: st.escape.is_none() && st.sigma >= route.length() - 0.5,
+            safety_active,
+        }
+    }
+}

@@ -1,0 +1,32 @@
+//! `cmufc-core`: the CMUFC control law and the per-vehicle agent.
+//!
+//! Module map (pure math first, the MAVLink boundary last):
+//! - [`geo`]: the shared local NED frame and geodesy;
+//! - [`params`]: Table 1 and every open parameter, with units and ranges;
+//! - [`channel`]: radio channel and communication range R_c (Eq. 4-10);
+//! - [`sapf`]: speed-based artificial potential field (Eq. 12-17);
+//! - [`consensus`]: consensus with a virtual leader (Eq. 18-19);
+//! - [`formation`]: shapes and designed topologies (Fig. 3);
+//! - [`graph`]: connectivity and lambda_2;
+//! - [`planner`]: the virtual leader's route;
+//! - [`safety`]: the l_min safety layer;
+//! - [`law`]: the combined law (Eq. 20, Algorithm 1), pure;
+//! - [`mission`]: the mission every daemon shares;
+//! - [`proto`]: MAVLink 2 frames in and out;
+//! - [`agent`]: one vehicle's agent over decoded MAVLink.
+
+pub mod agent;
+pub mod channel;
+pub mod consensus;
+pub mod formation;
+pub mod geo;
+pub mod graph;
+pub mod law;
+pub mod mission;
+pub mod params;
+pub mod planner;
+pub mod proto;
+pub mod safety;
+pub mod sapf;
+
+pub use mavlink;

@@ -1,0 +1,150 @@
+//! The safety layer: a velocity filter that keeps every UAV at least l_min (plus a margin)
+//! from every other UAV and from every obstacle edge, whatever the other terms ask.
+//!
+//! Eq. 15's repulsion with Table 1's gains is too weak to guarantee Eq. 11's l_min on its
+//! own (1.35 m/s^2 at 10 m). This layer is a discrete control-barrier filter: for each
+//! hazard at gap `g` beyond the stand-off distance, the closing speed is limited to
+//! `sqrt(2 a_b g)`, the speed from which the vehicle can still brake to a stop at the
+//! stand-off with deceleration `a_b`; inside the stand-off it must open the gap at
+//! `g / 1 s`. The gap is first reduced by the distance covered during the vehicle's velocity
+//! response lag.
+
+use crate::geo::Ne;
+use crate::sapf::Obstacle;
+
+/// Parameters of the filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetyParams {
+    /// Stand-off distance, metres (l_min + margin).
+    pub stand_off: f64,
+    /// Assumed braking deceleration a_b, m/s^2.
+    pub brake: f64,
+    /// Velocity response lag allowed for, seconds.
+    pub lag_s: f64,
+    /// Hazards farther than this are ignored, metres.
+    pub horizon: f64,
+}
+
+/// Another UAV as the filter sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OtherUav {
+    /// Position, local NED, metres.
+    pub pos: Ne,
+    /// Velocity, m/s.
+    pub vel: Ne,
+}
+
+/// Largest allowed closing speed at gap `g` metres beyond the stand-off, m/s.
+#[inline]
+fn allowed_closing(p: &SafetyParams, g: f64) -> f64 {
+    if g >= 0.0 { (2.0 * p.brake * g).sqrt() } else { g }
+}
+
+/// Filters the commanded velocity `v_cmd` of a UAV at `pos` moving at `vel` (measured).
+/// Returns the closest velocity (after a few projection passes) that satisfies every
+/// constraint. Obstacles are applied last in each pass, so they win a conflict.
+pub fn filter(
+    p: &SafetyParams,
+    pos: Ne,
+    vel: Ne,
+    v_cmd: Ne,
+    others: &[OtherUav],
+    obstacles: &[Obstacle],
+) -> Ne {
+    // Collect active half-planes v . n <= b.
+    let mut planes: [(Ne, f64); 24] = [(Ne::zeros(), 0.0); 24];
+    let mut k = 0;
+    for o in others {
+        let d_vec = o.pos - pos;
+        let d = d_vec.norm();
+        if d > p.horizon || d < 1e-6 || k == planes.len() {
+            continue;
+        }
+        let n = d_vec / d;
+        let closing = (vel - o.vel).dot(&n).max(0.0);
+        let g = d - p.stand_off - p.lag_s * closing;
+        planes[k] = (n, o.vel.dot(&n) + allowed_closing(p, g));
+        k += 1;
+    }
+    for o in obstacles {
+        let d = o.edge_distance(pos);
+        if d > p.horizon || k == planes.len() {
+            continue;
+        }
+        let n = -o.outward(pos);
+        let closing = vel.dot(&n).max(0.0);
+        let g = d - p.stand_off - p.lag_s * closing;
+        planes[k] = (n, allowed_closing(p, g));
+        k += 1;
+    }
+    let mut v = v_cmd;
+    for _ in 0..4 {
+        let mut clean = true;
+        for &(n, b) in &planes[..k] {
+            let excess = v.dot(&n) - b;
+            if excess > 1e-9 {
+                v -= excess * n;
+                clean = false;
+            }
+        }
+        if clean {
+            break;
+        }
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geo::ne;
+    use proptest::prelude::*;
+
+    const P: SafetyParams = SafetyParams {
+        stand_off: 14.0,
+        brake: 8.0,
+        lag_s: 0.0,
+        horizon: 80.0,
+    };
+
+    #[test]
+    fn free_command_passes_unchanged() {
+        let v = filter(&P, ne(0.0, 0.0), ne(5.0, 0.0), ne(5.0, 1.0), &[], &[]);
+        assert_eq!(v, ne(5.0, 1.0));
+    }
+
+    #[test]
+    fn closing_speed_toward_an_obstacle_is_limited_by_hand() {
+        // Edge 30 m ahead: gap beyond stand-off = 16 m, allowed = sqrt(2 * 8 * 16) = 16 m/s.
+        let o = Obstacle {
+            center: ne(70.0, 0.0),
+            radius: 40.0,
+        };
+        let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 3.0), &[], &[o]);
+        assert!((v.x - 16.0).abs() < 1e-9 && (v.y - 3.0).abs() < 1e-9, "{v:?}");
+    }
+
+    #[test]
+    fn inside_the_stand_off_it_backs_away() {
+        let other = OtherUav {
+            pos: ne(10.0, 0.0),
+            vel: ne(0.0, 0.0),
+        };
+        let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(3.0, 0.0), &[other], &[]);
+        assert!(v.x < 0.0, "{v:?}");
+    }
+
+    proptest! {
+        /// Whatever the command, the filtered velocity never closes on a hazard faster than
+        /// the braking law allows (single hazard: exact projection).
+        #[test]
+        fn single_constraint_always_holds(
+            d in 15.0..79.0f64, vx in -30.0..30.0f64, vy in -30.0..30.0f64, ang in 0.0..6.28f64
+        ) {
+            let n = ne(ang.cos(), ang.sin());
+            let other = OtherUav { pos: d * n, vel: ne(0.0, 0.0) };
+            let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(vx, vy), &[other], &[]);
+            prop_assert!(v.dot(&n) <= (2.0 * 8.0 * (d - 14.0)).sqrt() + 1e-9);
+        }
+    }
+}
