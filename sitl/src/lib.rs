@@ -1,1 +1,10 @@
-pub fn x(){}
+//! `cmufc-sitl`: the bundled software-in-the-loop world.
+//!
+//! - [`scenario`]: scenario files (world, formation, mission; fixed or sampled values);
+//! - [`vehicle`]: the vehicle model (velocity tracking under v_max, a_max, response lag)
+//!   and its minimal flight-controller behaviour;
+//! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics.
+
+pub mod scenario;
+pub mod sim;
+pub mod vehicle;

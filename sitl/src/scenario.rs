@@ -1,0 +1,599 @@
+//! Scenario files: the world, the formation and the mission, in TOML.
+//!
+//! Any number in a placement may be fixed (`radius_m = 40`) or a range that `--seed`
+//! samples (`radius_m = [30, 50]`), as the paper's "randomly initialize" does. Sampled
+//! layouts are feasible by construction (see [`Scenario::resolve`]). Schema:
+//! `docs/scenarios.md`. Unknown keys are errors; every error names the file, the key and
+//! the reason.
+
+use cmufc_core::channel::Interferer;
+use cmufc_core::formation::{Formation, Shape, Topology};
+use cmufc_core::geo::{GeoOrigin, Ne, ne};
+use cmufc_core::law::LawContext;
+use cmufc_core::mission::{Controller, Mission};
+use cmufc_core::params::{ChannelParams, LawParams};
+use cmufc_core::sapf::Obstacle;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Deserializer, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A value that is either fixed or sampled uniformly from `[lo, hi]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Sample {
+    /// A fixed value.
+    Fixed(f64),
+    /// A uniform range `[lo, hi]`.
+    Range(f64, f64),
+}
+
+impl Sample {
+    fn draw(&self, rng: &mut ChaCha8Rng) -> f64 {
+        match *self {
+            Sample::Fixed(v) => v,
+            Sample::Range(a, b) if b > a => rng.random_range(a..b),
+            Sample::Range(a, _) => a,
+        }
+    }
+    fn check(&self, key: &str, lo: f64, hi: f64) -> Result<(), String> {
+        let (a, b) = match *self {
+            Sample::Fixed(v) => (v, v),
+            Sample::Range(a, b) => (a, b),
+        };
+        if !(a.is_finite() && b.is_finite()) {
+            return Err(format!("{key}: must be finite"));
+        }
+        if a > b {
+            return Err(format!("{key}: range [{a}, {b}] has lo > hi"));
+        }
+        if a < lo || b > hi {
+            return Err(format!("{key}: {a}..{b} is outside the valid range [{lo}, {hi}]"));
+        }
+        Ok(())
+    }
+}
+
+impl<'de> Deserialize<'de> for Sample {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Sample;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number or a range [lo, hi]")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Sample, E> {
+                Ok(Sample::Fixed(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Sample, E> {
+                Ok(Sample::Fixed(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Sample, E> {
+                Ok(Sample::Fixed(v as f64))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut s: A) -> Result<Sample, A::Error> {
+                let lo: f64 = s
+                    .next_element()?
+                    .ok_or_else(|| serde::de::Error::custom("range needs two numbers [lo, hi]"))?;
+                let hi: f64 = s
+                    .next_element()?
+                    .ok_or_else(|| serde::de::Error::custom("range needs two numbers [lo, hi]"))?;
+                if s.next_element::<f64>()?.is_some() {
+                    return Err(serde::de::Error::custom("range takes exactly two numbers [lo, hi]"));
+                }
+                Ok(Sample::Range(lo, hi))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// `[swarm]`: the formation and the mission.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwarmSpec {
+    /// Number of UAVs M, [1, 255].
+    pub uavs: usize,
+    /// Formation shape: "v", "line" or "wedge".
+    #[serde(default = "default_shape")]
+    pub shape: Shape,
+    /// Designed topology: "string", "ring", "tree" or "star".
+    #[serde(default = "default_topology")]
+    pub topology: Topology,
+    /// Nominal neighbour spacing, metres.
+    pub spacing_m: f64,
+    /// Smallest neighbour spacing adaptive scaling may use, metres (>= l_min).
+    pub min_spacing_m: f64,
+    /// Flight altitude H, metres above the origin.
+    #[serde(default = "default_altitude")]
+    pub altitude_m: f64,
+    /// Start of the formation centre [north, east], metres.
+    pub start: [f64; 2],
+    /// Target of the formation centre [north, east], metres.
+    pub target: [f64; 2],
+    /// Arrival radius around each final slot, metres.
+    #[serde(default = "default_arrival")]
+    pub arrival_radius_m: f64,
+    /// First system id; vehicle k gets `first_sysid + k`.
+    #[serde(default = "default_first_sysid")]
+    pub first_sysid: u8,
+    /// Random offset of each vehicle from its start slot, metres (0 = exactly in slot).
+    #[serde(default)]
+    pub start_jitter_m: f64,
+}
+fn default_shape() -> Shape {
+    Shape::V
+}
+fn default_topology() -> Topology {
+    Topology::Tree
+}
+fn default_altitude() -> f64 {
+    100.0
+}
+fn default_arrival() -> f64 {
+    10.0
+}
+fn default_first_sysid() -> u8 {
+    1
+}
+
+/// `[[obstacles]]`: one or `count` disc obstacles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// How many obstacles this entry places (default 1).
+    #[serde(default = "one")]
+    pub count: usize,
+    /// Centre north, metres (fixed or range).
+    pub north_m: Sample,
+    /// Centre east, metres (fixed or range).
+    pub east_m: Sample,
+    /// Radius r_o, metres (fixed or range).
+    pub radius_m: Sample,
+}
+
+/// `[[interferers]]`: one or `count` ground interferers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InterfererSpec {
+    /// How many interferers this entry places (default 1).
+    #[serde(default = "one")]
+    pub count: usize,
+    /// North, metres (fixed or range).
+    pub north_m: Sample,
+    /// East, metres (fixed or range).
+    pub east_m: Sample,
+    /// Transmit power P_k, dBm (fixed or range).
+    pub power_dbm: Sample,
+}
+fn one() -> usize {
+    1
+}
+
+/// `[vehicle]`: the SITL vehicle model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleSpec {
+    /// First-order velocity response time constant, seconds.
+    pub response_lag_s: f64,
+    /// Largest speed the airframe can fly, m/s (Eq. 3's v_max by default).
+    pub v_max: f64,
+    /// Largest acceleration, m/s^2 (Eq. 3's a_max by default).
+    pub a_max: f64,
+    /// With no setpoint for this long the vehicle brakes to a hover, seconds.
+    pub setpoint_timeout_s: f64,
+}
+impl Default for VehicleSpec {
+    fn default() -> Self {
+        Self {
+            response_lag_s: 0.3,
+            v_max: 30.0,
+            a_max: 30.0,
+            setpoint_timeout_s: 1.0,
+        }
+    }
+}
+
+/// `[sim]`: rates and limits of the lockstep simulation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSpec {
+    /// Physics step, seconds. The FC streams its position every step.
+    pub physics_dt_s: f64,
+    /// Control rate of each daemon, Hz (a whole divisor of the physics rate).
+    pub control_hz: f64,
+    /// Rate at which each daemon publishes its position to its peers, Hz.
+    pub peer_hz: f64,
+    /// Simulated time limit, seconds.
+    pub duration_s: f64,
+    /// Trace logging rate, Hz.
+    pub trace_hz: f64,
+    /// SINR margin over the threshold above which the radio loses nothing, dB. Below it the
+    /// frame loss grows linearly to 50% at the threshold; beyond R_c every frame is lost.
+    pub radio_fade_margin_db: f64,
+}
+impl Default for SimSpec {
+    fn default() -> Self {
+        Self {
+            physics_dt_s: 0.025,
+            control_hz: 20.0,
+            peer_hz: 10.0,
+            duration_s: 600.0,
+            trace_hz: 10.0,
+            radio_fade_margin_db: 3.0,
+        }
+    }
+}
+
+/// A scenario file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in output folder names.
+    pub name: String,
+    /// One line on what the scenario shows.
+    #[serde(default)]
+    pub description: String,
+    /// Default seed for sampled ranges.
+    #[serde(default)]
+    pub seed: u64,
+    /// Geodetic origin of the local frame.
+    #[serde(default)]
+    pub origin: GeoOrigin,
+    /// Formation and mission.
+    pub swarm: SwarmSpec,
+    /// Obstacles.
+    #[serde(default)]
+    pub obstacles: Vec<ObstacleSpec>,
+    /// Interferers.
+    #[serde(default)]
+    pub interferers: Vec<InterfererSpec>,
+    /// Law parameters (defaults: Table 1 and docs/algorithm.md).
+    #[serde(default)]
+    pub law: LawParams,
+    /// Channel parameters.
+    #[serde(default)]
+    pub channel: ChannelParams,
+    /// SITL vehicle model.
+    #[serde(default)]
+    pub vehicle: VehicleSpec,
+    /// Simulation settings.
+    #[serde(default)]
+    pub sim: SimSpec,
+}
+
+/// A scenario error: the file, and what is wrong where.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key, or a value of the wrong type.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The file.
+        file: PathBuf,
+        /// The parser's message: line, column, key and reason.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("{file}: {message}")]
+    Invalid {
+        /// The file.
+        file: PathBuf,
+        /// Key and reason.
+        message: String,
+    },
+    /// No feasible layout could be sampled.
+    #[error("{file}: {message}")]
+    Infeasible {
+        /// The file.
+        file: PathBuf,
+        /// What could not be placed.
+        message: String,
+    },
+}
+
+/// A scenario with every random value drawn.
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    /// The mission (controller set by the caller).
+    pub mission: Mission,
+    /// Start position of each vehicle [north, east], metres, in slot order.
+    pub spawn: Vec<Ne>,
+    /// System id of each vehicle, in slot order.
+    pub sysids: Vec<u8>,
+    /// The seed it was drawn with.
+    pub seed: u64,
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates scenario text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            file: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        s.validate().map_err(|message| ScenarioError::Invalid {
+            file: path.to_path_buf(),
+            message,
+        })?;
+        Ok(s)
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)) {
+            return Err(format!("name: {:?} must be non-empty letters, digits, '-' or '_'", self.name));
+        }
+        let sw = &self.swarm;
+        if !(1..=255).contains(&sw.uavs) {
+            return Err(format!("swarm.uavs: {} is outside [1, 255]", sw.uavs));
+        }
+        if usize::from(sw.first_sysid) + sw.uavs > 256 || sw.first_sysid == 0 {
+            return Err("swarm.first_sysid: system ids must stay in [1, 255]".into());
+        }
+        if !(sw.start_jitter_m.is_finite() && sw.start_jitter_m >= 0.0) {
+            return Err("swarm.start_jitter_m: must be >= 0".into());
+        }
+        for (i, o) in self.obstacles.iter().enumerate() {
+            o.north_m.check(&format!("obstacles[{i}].north_m"), -1e5, 1e5)?;
+            o.east_m.check(&format!("obstacles[{i}].east_m"), -1e5, 1e5)?;
+            o.radius_m.check(&format!("obstacles[{i}].radius_m"), 0.1, 1e4)?;
+            if o.count > 1000 {
+                return Err(format!("obstacles[{i}].count: {} is above 1000", o.count));
+            }
+        }
+        for (i, o) in self.interferers.iter().enumerate() {
+            o.north_m.check(&format!("interferers[{i}].north_m"), -1e5, 1e5)?;
+            o.east_m.check(&format!("interferers[{i}].east_m"), -1e5, 1e5)?;
+            o.power_dbm.check(&format!("interferers[{i}].power_dbm"), -50.0, 90.0)?;
+            if o.count > 1000 {
+                return Err(format!("interferers[{i}].count: {} is above 1000", o.count));
+            }
+        }
+        let v = &self.vehicle;
+        for (k, x, lo, hi) in [
+            ("vehicle.response_lag_s", v.response_lag_s, 0.0, 5.0),
+            ("vehicle.v_max", v.v_max, 0.1, 100.0),
+            ("vehicle.a_max", v.a_max, 0.1, 100.0),
+            ("vehicle.setpoint_timeout_s", v.setpoint_timeout_s, 0.05, 60.0),
+            ("sim.physics_dt_s", self.sim.physics_dt_s, 0.001, 0.1),
+            ("sim.control_hz", self.sim.control_hz, 1.0, 200.0),
+            ("sim.peer_hz", self.sim.peer_hz, 0.5, 100.0),
+            ("sim.duration_s", self.sim.duration_s, 1.0, 1e5),
+            ("sim.trace_hz", self.sim.trace_hz, 0.1, 100.0),
+            ("sim.radio_fade_margin_db", self.sim.radio_fade_margin_db, 0.0, 40.0),
+        ] {
+            if !(x.is_finite() && x >= lo && x <= hi) {
+                return Err(format!("{k}: {x} is outside the valid range [{lo}, {hi}]"));
+            }
+        }
+        let steps = 1.0 / (self.sim.physics_dt_s * self.sim.control_hz);
+        if (steps - steps.round()).abs() > 1e-6 || steps.round() < 1.0 {
+            return Err(format!(
+                "sim.control_hz: {} Hz is not a whole divisor of the physics rate {} Hz",
+                self.sim.control_hz,
+                1.0 / self.sim.physics_dt_s
+            ));
+        }
+        // The mission itself (ranges of the law and channel, spacing, ...).
+        self.mission_skeleton(Vec::new(), Vec::new(), Controller::Cmufc)
+            .validate()
+            .map_err(|e| e.to_string())
+    }
+
+    fn mission_skeleton(
+        &self,
+        obstacles: Vec<Obstacle>,
+        interferers: Vec<Interferer>,
+        controller: Controller,
+    ) -> Mission {
+        let sw = &self.swarm;
+        Mission {
+            origin: self.origin,
+            altitude_m: sw.altitude_m,
+            start: ne(sw.start[0], sw.start[1]),
+            target: ne(sw.target[0], sw.target[1]),
+            uavs: sw.uavs,
+            shape: sw.shape,
+            topology: sw.topology,
+            spacing_m: sw.spacing_m,
+            min_spacing_m: sw.min_spacing_m,
+            obstacles,
+            interferers,
+            arrival_radius_m: sw.arrival_radius_m,
+            controller,
+            law: self.law.clone(),
+            channel: self.channel.clone(),
+        }
+    }
+
+    /// Draws every random value with `seed` and returns a feasible layout:
+    /// - no obstacle comes within the nominal formation's radius plus the stand-off of the
+    ///   start or the target;
+    /// - every gap between two obstacles is either closed (the discs overlap) or wide
+    ///   enough for the smallest formation to pass with its stand-off on both sides;
+    /// - CMUFC's route planner finds a route from start to target.
+    ///
+    /// The same file and seed always give the same layout. The mission's controller is
+    /// `controller`; the layout does not depend on it.
+    pub fn resolve(&self, seed: u64, controller: Controller, path: &Path) -> Result<Resolved, ScenarioError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sw = &self.swarm;
+        let f = Formation::new(sw.shape, sw.topology, sw.uavs, sw.spacing_m);
+        let s_min = sw.min_spacing_m / sw.spacing_m;
+        let stand_off = self.law.l_min + self.law.safety_margin_m;
+        let inflation = f.radius() * s_min + stand_off + 6.0;
+        let pass_width = 2.0 * inflation + 10.0;
+        let end_clear = f.radius() + stand_off + 20.0;
+        let start = ne(sw.start[0], sw.start[1]);
+        let target = ne(sw.target[0], sw.target[1]);
+        let infeasible = |message: String| ScenarioError::Infeasible {
+            file: path.to_path_buf(),
+            message,
+        };
+        for _attempt in 0..100 {
+            let mut obstacles: Vec<Obstacle> = Vec::new();
+            let mut ok = true;
+            'specs: for (i, spec) in self.obstacles.iter().enumerate() {
+                for _ in 0..spec.count {
+                    let mut placed = false;
+                    for _try in 0..2000 {
+                        let o = Obstacle {
+                            center: ne(spec.north_m.draw(&mut rng), spec.east_m.draw(&mut rng)),
+                            radius: spec.radius_m.draw(&mut rng),
+                        };
+                        if o.edge_distance(start) < end_clear || o.edge_distance(target) < end_clear {
+                            if matches!((spec.north_m, spec.east_m), (Sample::Fixed(_), Sample::Fixed(_))) {
+                                return Err(infeasible(format!(
+                                    "obstacles[{i}] covers the start or the target (it must stay {end_clear:.0} m from both)"
+                                )));
+                            }
+                            continue;
+                        }
+                        let gap_ok = obstacles.iter().all(|q| {
+                            let g = (o.center - q.center).norm() - o.radius - q.radius;
+                            g <= 0.0 || g >= pass_width
+                        });
+                        if gap_ok {
+                            obstacles.push(o);
+                            placed = true;
+                            break;
+                        }
+                    }
+                    if !placed {
+                        ok = false;
+                        break 'specs;
+                    }
+                }
+            }
+            if !ok {
+                continue;
+            }
+            let mut interferers = Vec::new();
+            for spec in &self.interferers {
+                for _ in 0..spec.count {
+                    interferers.push(Interferer {
+                        pos: ne(spec.north_m.draw(&mut rng), spec.east_m.draw(&mut rng)),
+                        power_dbm: spec.power_dbm.draw(&mut rng),
+                    });
+                }
+            }
+            // Feasibility: CMUFC's planner must find a route.
+            let probe = self.mission_skeleton(obstacles.clone(), interferers.clone(), Controller::Cmufc);
+            let ctx = LawContext::new(&probe).map_err(|e| ScenarioError::Invalid {
+                file: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+            if ctx.route_fallback {
+                continue;
+            }
+            let heading0 = {
+                let d = target - start;
+                d.y.atan2(d.x)
+            };
+            let spawn = (0..sw.uavs)
+                .map(|k| {
+                    let jitter = if sw.start_jitter_m > 0.0 {
+                        let a = rng.random_range(0.0..std::f64::consts::TAU);
+                        let r = rng.random_range(0.0..sw.start_jitter_m);
+                        ne(r * a.cos(), r * a.sin())
+                    } else {
+                        Ne::zeros()
+                    };
+                    start + f.slot_offset_ne(k, 1.0, heading0) + jitter
+                })
+                .collect();
+            return Ok(Resolved {
+                mission: self.mission_skeleton(obstacles, interferers, controller),
+                spawn,
+                sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
+                seed,
+            });
+        }
+        Err(infeasible(format!(
+            "no feasible layout in 100 attempts with seed {seed}: widen the obstacle ranges or reduce their count"
+        )))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIN: &str = r#"
+name = "t"
+[swarm]
+uavs = 3
+spacing_m = 50
+min_spacing_m = 20
+start = [0, 0]
+target = [0, 500]
+"#;
+
+    #[test]
+    fn minimal_file_parses_with_defaults() {
+        let s = Scenario::parse(MIN, Path::new("t.toml")).unwrap();
+        assert_eq!(s.swarm.shape, Shape::V);
+        assert_eq!(s.law, LawParams::default());
+    }
+
+    #[test]
+    fn unknown_key_names_file_line_and_key() {
+        let text = format!("{MIN}\n[law]\nv_maxx = 3\n");
+        let e = Scenario::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
+        assert!(e.starts_with("bad.toml:"), "{e}");
+        assert!(e.contains("v_maxx") && e.contains("line"), "{e}");
+    }
+
+    #[test]
+    fn bad_range_names_the_key() {
+        let text = format!("{MIN}\n[[obstacles]]\nnorth_m = [5, 1]\neast_m = 0\nradius_m = 10\n");
+        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+        assert!(e.contains("obstacles[0].north_m") && e.contains("lo > hi"), "{e}");
+        let text = format!("{MIN}\n[[obstacles]]\nnorth_m = [1, 2, 3]\neast_m = 0\nradius_m = 10\n");
+        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+        assert!(e.contains("exactly two"), "{e}");
+    }
+
+    #[test]
+    fn law_value_out_of_range_names_the_key() {
+        let text = format!("{MIN}\n[law]\nscale_margin = 2.0\n");
+        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+        assert!(e.contains("law.scale_margin"), "{e}");
+    }
+
+    #[test]
+    fn same_seed_same_layout_and_gaps_are_closed_or_wide() {
+        let text = format!(
+            "{MIN}\n[[obstacles]]\ncount = 6\nnorth_m = [-200, 200]\neast_m = [150, 350]\nradius_m = [20, 40]\n"
+        );
+        let s = Scenario::parse(&text, Path::new("x.toml")).unwrap();
+        let a = s.resolve(3, Controller::Cmufc, Path::new("x")).unwrap();
+        let b = s.resolve(3, Controller::Apf, Path::new("x")).unwrap();
+        assert_eq!(a.mission.obstacles, b.mission.obstacles);
+        let f = Formation::new(Shape::V, Topology::Tree, 3, 50.0);
+        let pass = 2.0 * (f.radius() * 0.4 + 14.0 + 6.0) + 10.0;
+        let o = &a.mission.obstacles;
+        for i in 0..o.len() {
+            for j in 0..i {
+                let g = (o[i].center - o[j].center).norm() - o[i].radius - o[j].radius;
+                assert!(g <= 0.0 || g >= pass - 1e-9, "gap {g}");
+            }
+        }
+    }
+}

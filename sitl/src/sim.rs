@@ -1,0 +1,400 @@
+//! The lockstep simulator: N agents and N vehicles on a virtual clock, exchanging encoded
+//! MAVLink 2 frames (bytes, as on a real link) through the FC links and the simulated radio.
+//!
+//! Per physics step (`physics_dt_s`): every vehicle integrates its dynamics and streams
+//! `GLOBAL_POSITION_INT` to its agent. Every control period: R_c of every vehicle is
+//! evaluated from the true positions, the peer frames due this period cross the radio
+//! (dropped beyond min(R_c,i, R_c,j), lossy as the SINR margin shrinks), every agent ticks
+//! and its setpoint crosses the FC link back, and the metrics are sampled.
+//!
+//! Deterministic: one seed drives the layout and another, derived one, the radio.
+
+use crate::scenario::{Resolved, Scenario};
+use crate::vehicle::Vehicle;
+use cmufc_core::agent::{Agent, AgentConfig, TickResult};
+use cmufc_core::geo::{Ne, ne};
+use cmufc_core::graph::{algebraic_connectivity, is_connected};
+use cmufc_core::law::LawContext;
+use cmufc_core::mission::Controller;
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::sync::Arc;
+
+/// `summary.json`: the required keys first, then extras.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// "cmufc" or "apf".
+    pub controller: String,
+    /// Seed of the layout and radio.
+    pub seed: u64,
+    /// Number of UAVs.
+    pub uavs: usize,
+    /// Simulated time, seconds.
+    pub sim_time_s: f64,
+    /// Wall time of the simulation loop alone, seconds.
+    pub wall_time_s: f64,
+    /// True when every UAV arrived in its final slot at the target.
+    pub reached_target: bool,
+    /// When that happened, seconds.
+    pub time_to_target_s: Option<f64>,
+    /// Smallest UAV-UAV distance over the run, metres.
+    pub min_uav_distance_m: f64,
+    /// Smallest distance of a UAV to an obstacle edge, metres (None without obstacles).
+    pub min_obstacle_clearance_m: Option<f64>,
+    /// Physics-step UAV pairs closer than l_min.
+    pub uav_distance_violations: u64,
+    /// Physics-step UAV-obstacle pairs closer than l_min to the edge.
+    pub obstacle_clearance_violations: u64,
+    /// Fraction of control steps in which the usable-link graph of the UAVs is connected.
+    pub connected_fraction: f64,
+    /// Fraction of control steps in which every designed link is usable.
+    pub designed_links_usable_fraction: f64,
+    /// Smallest lambda_2 of the usable-link graph over the run.
+    pub min_lambda2: f64,
+    /// RMS distance of the UAVs from their assigned slots over the run, metres.
+    pub formation_rms_error_m: f64,
+    /// Formation repairs performed.
+    pub repairs: u64,
+    /// Extra: largest (designed link length / usable range) over the run.
+    pub max_designed_link_ratio: f64,
+    /// Extra: smallest formation scale reached.
+    pub min_scale: f64,
+    /// Extra: length of the planned route, metres.
+    pub route_length_m: f64,
+    /// Extra: peer frames sent, delivered, and lost to the radio.
+    pub radio_frames_sent: u64,
+    /// Frames delivered.
+    pub radio_frames_delivered: u64,
+    /// Extra: frames rejected at any boundary (agents and vehicles).
+    pub rejected_inputs: u64,
+}
+
+/// One row of `trace.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TraceRow {
+    /// Sim time, seconds.
+    pub t: f64,
+    /// System id.
+    pub id: u8,
+    /// Position north, metres.
+    pub north: f64,
+    /// Position east, metres.
+    pub east: f64,
+    /// Velocity north, m/s.
+    pub vn: f64,
+    /// Velocity east, m/s.
+    pub ve: f64,
+    /// R_c at the UAV (Eq. 10), metres.
+    pub rc: f64,
+    /// Formation scale the UAV's agent uses.
+    pub scale: f64,
+    /// Assigned slot.
+    pub slot: usize,
+}
+
+/// Everything a run produced.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    /// The summary.
+    pub summary: Summary,
+    /// Trace rows, in time order, vehicles in slot order.
+    pub trace: Vec<TraceRow>,
+    /// The resolved layout.
+    pub resolved: Resolved,
+    /// The planned route of the leader.
+    pub route: Vec<Ne>,
+    /// Designed links (slot pairs).
+    pub links: Vec<(usize, usize)>,
+}
+
+/// Errors setting up a run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The mission is invalid.
+    #[error(transparent)]
+    Law(#[from] cmufc_core::law::LawError),
+    /// An agent could not be built.
+    #[error(transparent)]
+    Agent(#[from] cmufc_core::agent::AgentError),
+}
+
+/// Runs one scenario with one controller. `resolved` comes from [`Scenario::resolve`].
+pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
+    let wall = std::time::Instant::now();
+    let m = &resolved.mission;
+    let ctx = Arc::new(LawContext::new(m)?);
+    let n = m.uavs;
+    let spec = &sc.sim;
+    let dt = spec.physics_dt_s;
+    let control_every = (1.0 / (dt * spec.control_hz)).round().max(1.0) as u64;
+    let peer_every = (1.0 / (dt * spec.peer_hz)).round().max(1.0) as u64;
+    let trace_every = (1.0 / (dt * spec.trace_hz)).round().max(1.0) as u64;
+    let hb_every = (1.0 / dt).round().max(1.0) as u64;
+    let l_min = m.law.l_min;
+    let alt = m.altitude_m;
+    let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5EED_0F_7AD1);
+
+    let mut vehicles: Vec<Vehicle> = (0..n)
+        .map(|k| {
+            let p = resolved.spawn[k];
+            Vehicle::new(resolved.sysids[k], [p.x, p.y, -alt], sc.vehicle.clone())
+        })
+        .collect();
+    let mut agents = Vec::with_capacity(n);
+    for k in 0..n {
+        agents.push(Agent::new(
+            ctx.clone(),
+            AgentConfig::new(resolved.sysids[k], resolved.sysids.clone()),
+        )?);
+    }
+    let mut seq_fc = vec![0u8; n];
+    let mut seq_peer = vec![0u8; n];
+    let mut seq_sp = vec![0u8; n];
+    let mut buf = Vec::with_capacity(512);
+    let mut rc = vec![f64::INFINITY; n];
+    let links = ctx.formation.links().to_vec();
+    let fade = spec.radio_fade_margin_db;
+    let alpha = m.channel.alpha_uav;
+
+    // Metrics.
+    let mut min_uav = f64::INFINITY;
+    let mut min_obs = f64::INFINITY;
+    let (mut uav_viol, mut obs_viol) = (0u64, 0u64);
+    let (mut ctrl_steps, mut connected_steps, mut designed_steps) = (0u64, 0u64, 0u64);
+    let mut min_l2 = f64::INFINITY;
+    let (mut err_sq, mut err_n) = (0.0f64, 0u64);
+    let mut max_ratio: f64 = 0.0;
+    let mut min_scale: f64 = 1.0;
+    let (mut sent, mut delivered) = (0u64, 0u64);
+    let mut trace = Vec::new();
+    let mut slot_pos = vec![Ne::zeros(); n];
+    let mut scales = vec![1.0; n];
+    let mut done = vec![false; n];
+    let mut reached_at = None;
+    let mut edges: Vec<(usize, usize)> = Vec::with_capacity(n * n / 2);
+    let mut bad_frames = 0u64;
+
+    let max_steps = (spec.duration_s / dt).ceil() as u64;
+    let mut step = 0u64;
+    let mut t = 0.0;
+    while step < max_steps {
+        step += 1;
+        t = step as f64 * dt;
+        // Physics, then the FC's position stream to its agent.
+        for k in 0..n {
+            vehicles[k].step(t, dt);
+            buf.clear();
+            let h = MavHeader {
+                system_id: u32::from(vehicles[k].sysid),
+                component_id: COMP_AUTOPILOT,
+                sequence: seq_fc[k],
+            };
+            seq_fc[k] = seq_fc[k].wrapping_add(1);
+            proto::encode(h, &vehicles[k].global_position(t, &m.origin), &mut buf);
+            match proto::decode(&buf) {
+                Ok((f, _)) => agents[k].handle_fc(t, &f.header, &f.msg),
+                Err(_) => bad_frames += 1,
+            }
+        }
+        // Safety metrics on every physics step.
+        for i in 0..n {
+            let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
+            for j in 0..i {
+                let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
+                min_uav = min_uav.min(d);
+                if d < l_min {
+                    uav_viol += 1;
+                }
+            }
+            for o in &m.obstacles {
+                let c = o.edge_distance(pi);
+                min_obs = min_obs.min(c);
+                if c < l_min {
+                    obs_viol += 1;
+                }
+            }
+        }
+        if step % control_every != 0 {
+            continue;
+        }
+        let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
+        for k in 0..n {
+            rc[k] = ctx.comm_range(pos[k]);
+        }
+        // Peer radio: frames due this period, from every agent to every other.
+        if step % peer_every == 0 {
+            for i in 0..n {
+                let mut frames = Vec::new();
+                if let Some(msg) = agents[i].peer_position(t) {
+                    frames.push(msg);
+                }
+                if step % hb_every == 0 {
+                    frames.push(agents[i].heartbeat());
+                }
+                for msg in frames {
+                    buf.clear();
+                    let h = MavHeader {
+                        system_id: u32::from(agents[i].sysid()),
+                        component_id: COMP_ONBOARD,
+                        sequence: seq_peer[i],
+                    };
+                    seq_peer[i] = seq_peer[i].wrapping_add(1);
+                    proto::encode(h, &msg, &mut buf);
+                    for j in 0..n {
+                        if j == i {
+                            continue;
+                        }
+                        sent += 1;
+                        let d = (pos[i] - pos[j]).norm();
+                        let range = rc[i].min(rc[j]);
+                        if d > range {
+                            continue;
+                        }
+                        // SINR margin over the threshold, dB: 10 alpha log10(range / d).
+                        let margin = 10.0 * alpha * (range / d.max(1e-3)).log10();
+                        if margin < fade {
+                            let p_loss = 0.5 * (1.0 - margin / fade);
+                            if rng.random::<f64>() < p_loss {
+                                continue;
+                            }
+                        }
+                        delivered += 1;
+                        match proto::decode(&buf) {
+                            Ok((f, _)) => agents[j].handle_peer(t, &f.header, &f.msg),
+                            Err(_) => bad_frames += 1,
+                        }
+                    }
+                }
+            }
+        }
+        // Control: every agent ticks; its setpoint crosses the FC link.
+        for k in 0..n {
+            if let TickResult::Setpoint(msg, out) = agents[k].tick(t) {
+                buf.clear();
+                let h = MavHeader {
+                    system_id: u32::from(agents[k].sysid()),
+                    component_id: COMP_ONBOARD,
+                    sequence: seq_sp[k],
+                };
+                seq_sp[k] = seq_sp[k].wrapping_add(1);
+                proto::encode(h, &msg, &mut buf);
+                match proto::decode(&buf) {
+                    Ok((f, _)) => vehicles[k].handle(t, &f.msg),
+                    Err(_) => bad_frames += 1,
+                }
+                slot_pos[k] = out.slot_pos;
+                scales[k] = out.scale;
+                done[k] = out.leader_done;
+                min_scale = min_scale.min(out.scale);
+                let e = (pos[k] - out.slot_pos).norm_squared();
+                err_sq += e;
+                err_n += 1;
+            }
+        }
+        // Connectivity metrics.
+        ctrl_steps += 1;
+        edges.clear();
+        for i in 0..n {
+            for j in 0..i {
+                if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
+                    edges.push((j, i));
+                }
+            }
+        }
+        if is_connected(n, edges.iter().copied()) {
+            connected_steps += 1;
+        }
+        min_l2 = min_l2.min(algebraic_connectivity(n, edges.iter().copied()));
+        let mut all_designed = true;
+        for &(a, b) in &links {
+            let ratio = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
+            max_ratio = max_ratio.max(ratio);
+            if ratio > 1.0 {
+                all_designed = false;
+            }
+        }
+        if all_designed {
+            designed_steps += 1;
+        }
+        if step % trace_every == 0 {
+            for k in 0..n {
+                let v = &vehicles[k];
+                trace.push(TraceRow {
+                    t,
+                    id: v.sysid,
+                    north: v.pos[0],
+                    east: v.pos[1],
+                    vn: v.vel[0],
+                    ve: v.vel[1],
+                    rc: rc[k],
+                    scale: scales[k],
+                    slot: agents[k].own_slot(),
+                });
+            }
+        }
+        // Arrival: every leader copy at the end, every UAV within the radius of its slot.
+        let arrived = (0..n).all(|k| done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m);
+        if arrived {
+            reached_at = Some(t);
+            break;
+        }
+    }
+    let wall_time_s = wall.elapsed().as_secs_f64();
+    let rejected: u64 = agents
+        .iter()
+        .map(|a| {
+            let r = a.rejects;
+            r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc
+        })
+        .sum::<u64>()
+        + vehicles.iter().map(|v| v.rejected_setpoints).sum::<u64>()
+        + bad_frames;
+    let frac = |a: u64| if ctrl_steps == 0 { 0.0 } else { a as f64 / ctrl_steps as f64 };
+    let summary = Summary {
+        scenario: sc.name.clone(),
+        controller: m.controller.name().to_string(),
+        seed: resolved.seed,
+        uavs: n,
+        sim_time_s: t,
+        wall_time_s,
+        reached_target: reached_at.is_some(),
+        time_to_target_s: reached_at,
+        min_uav_distance_m: if n > 1 { min_uav } else { f64::INFINITY },
+        min_obstacle_clearance_m: if m.obstacles.is_empty() { None } else { Some(min_obs) },
+        uav_distance_violations: uav_viol,
+        obstacle_clearance_violations: obs_viol,
+        connected_fraction: frac(connected_steps),
+        designed_links_usable_fraction: frac(designed_steps),
+        min_lambda2: if min_l2.is_finite() { min_l2 } else { 0.0 },
+        formation_rms_error_m: if err_n == 0 { 0.0 } else { (err_sq / err_n as f64).sqrt() },
+        repairs: 0,
+        max_designed_link_ratio: max_ratio,
+        min_scale,
+        route_length_m: ctx.route.length(),
+        radio_frames_sent: sent,
+        radio_frames_delivered: delivered,
+        rejected_inputs: rejected,
+    };
+    Ok(SimResult {
+        summary,
+        trace,
+        route: ctx.route.points.clone(),
+        links,
+        resolved,
+    })
+}
+
+/// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.
+pub fn run_scenario(
+    sc: &Scenario,
+    seed: u64,
+    controller: Controller,
+    path: &std::path::Path,
+) -> Result<SimResult, Box<dyn std::error::Error + Send + Sync>> {
+    let r = sc.resolve(seed, controller, path)?;
+    Ok(run(sc, r)?)
+}

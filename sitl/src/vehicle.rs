@@ -1,0 +1,160 @@
+//! The SITL vehicle model: a multicopter that tracks velocity setpoints under v_max and
+//! a_max with a first-order response lag, and the minimal flight-controller behaviour the
+//! lockstep simulator needs (position stream, setpoint validation, setpoint timeout).
+
+use crate::scenario::VehicleSpec;
+use cmufc_core::geo::GeoOrigin;
+use cmufc_core::proto::MavMessage;
+use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavFrame};
+
+/// `type_mask` bits that must be set (ignored) for a velocity-only setpoint: position,
+/// acceleration (0x1C7). Yaw bits may be either.
+const IGNORE_POS_ACC: u16 = 0x01C7;
+
+/// One simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct Vehicle {
+    /// MAVLink system id.
+    pub sysid: u8,
+    /// Position, local NED, metres.
+    pub pos: [f64; 3],
+    /// Velocity, NED, m/s.
+    pub vel: [f64; 3],
+    /// Last accepted velocity setpoint, NED, m/s, and when it arrived (sim time, s).
+    setpoint: Option<([f64; 3], f64)>,
+    spec: VehicleSpec,
+    /// Setpoints refused (wrong frame, mask, or non-finite values).
+    pub rejected_setpoints: u64,
+}
+
+impl Vehicle {
+    /// A vehicle hovering at `pos`.
+    pub fn new(sysid: u8, pos: [f64; 3], spec: VehicleSpec) -> Self {
+        Self {
+            sysid,
+            pos,
+            vel: [0.0; 3],
+            setpoint: None,
+            spec,
+            rejected_setpoints: 0,
+        }
+    }
+
+    /// Handles a message addressed to this vehicle's autopilot at sim time `now`.
+    pub fn handle(&mut self, now: f64, msg: &MavMessage) {
+        if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = msg {
+            let mask = d.type_mask.bits();
+            let ok = d.target_system == self.sysid
+                && d.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED
+                && mask & IGNORE_POS_ACC == IGNORE_POS_ACC
+                && mask & 0x38 == 0
+                && d.vx.is_finite()
+                && d.vy.is_finite()
+                && d.vz.is_finite();
+            if ok {
+                self.setpoint = Some(([f64::from(d.vx), f64::from(d.vy), f64::from(d.vz)], now));
+            } else {
+                self.rejected_setpoints += 1;
+            }
+        }
+    }
+
+    /// Advances the dynamics by `dt` seconds at sim time `now` (after the step).
+    pub fn step(&mut self, now: f64, dt: f64) {
+        let target = match self.setpoint {
+            Some((v, t)) if now - t <= self.spec.setpoint_timeout_s => v,
+            // Setpoint timeout: brake to a hover, as PX4's and ArduPilot's failsafes do.
+            _ => [0.0; 3],
+        };
+        let tau = self.spec.response_lag_s.max(dt);
+        let mut a = [0.0; 3];
+        for k in 0..3 {
+            a[k] = (target[k] - self.vel[k]) / tau;
+        }
+        let ah = a[0].hypot(a[1]);
+        if ah > self.spec.a_max {
+            a[0] *= self.spec.a_max / ah;
+            a[1] *= self.spec.a_max / ah;
+        }
+        a[2] = a[2].clamp(-self.spec.a_max, self.spec.a_max);
+        for k in 0..3 {
+            self.vel[k] += a[k] * dt;
+        }
+        let vh = self.vel[0].hypot(self.vel[1]);
+        if vh > self.spec.v_max {
+            self.vel[0] *= self.spec.v_max / vh;
+            self.vel[1] *= self.spec.v_max / vh;
+        }
+        for k in 0..3 {
+            self.pos[k] += self.vel[k] * dt;
+        }
+    }
+
+    /// The autopilot's `GLOBAL_POSITION_INT` at sim time `now`.
+    pub fn global_position(&self, now: f64, origin: &GeoOrigin) -> MavMessage {
+        let (lat, lon, alt) = origin.to_mavlink_int(self.pos);
+        let hdg = {
+            let h = self.vel[1].atan2(self.vel[0]).to_degrees().rem_euclid(360.0);
+            if self.vel[0].hypot(self.vel[1]) < 0.1 { u16::MAX } else { (h * 100.0) as u16 }
+        };
+        let cms = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: (now * 1000.0) as u32,
+            lat,
+            lon,
+            alt,
+            relative_alt: (-self.pos[2] * 1000.0).round() as i32,
+            vx: cms(self.vel[0]),
+            vy: cms(self.vel[1]),
+            vz: cms(self.vel[2]),
+            hdg,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cmufc_core::agent::VELOCITY_ONLY_MASK;
+    use mavlink::dialects::ardupilotmega::{PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA};
+
+    fn sp(vx: f32, frame: MavFrame) -> MavMessage {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            vx,
+            type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_ONLY_MASK),
+            target_system: 1,
+            target_component: 1,
+            coordinate_frame: frame,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn tracks_a_setpoint_under_a_max_and_v_max() {
+        let mut v = Vehicle::new(1, [0.0; 3], VehicleSpec::default());
+        v.handle(0.0, &sp(50.0, MavFrame::MAV_FRAME_LOCAL_NED));
+        let mut prev = 0.0;
+        for k in 1..=400 {
+            v.step(k as f64 * 0.0025, 0.0025);
+            assert!(v.vel[0] - prev <= 30.0 * 0.0025 + 1e-9);
+            prev = v.vel[0];
+            assert!(v.vel[0] <= 30.0 + 1e-9);
+        }
+    }
+
+    #[test]
+    fn refuses_a_wrong_frame_and_brakes_after_the_timeout() {
+        let mut v = Vehicle::new(1, [0.0; 3], VehicleSpec::default());
+        v.handle(0.0, &sp(5.0, MavFrame::MAV_FRAME_GLOBAL));
+        assert_eq!(v.rejected_setpoints, 1);
+        v.handle(0.0, &sp(5.0, MavFrame::MAV_FRAME_LOCAL_NED));
+        for k in 1..=40 {
+            v.step(k as f64 * 0.025, 0.025);
+        }
+        assert!(v.vel[0] > 4.0);
+        for k in 41..=200 {
+            v.step(k as f64 * 0.025, 0.025);
+        }
+        assert!(v.vel[0].abs() < 0.1, "{:?}", v.vel);
+    }
+}

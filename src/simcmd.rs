@@ -1,0 +1,217 @@
+//! `cmufc sim`: one lockstep run, its metrics table, and its four outputs.
+
+use crate::plot::{
+    LinksFigure, MapFigure, PlotInterferer, PlotLink, PlotObstacle, PlotTrack, draw_links, draw_map,
+};
+use anyhow::Context;
+use cmufc_core::mission::Controller;
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::{self, SimResult, Summary};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Arguments of `cmufc sim`.
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// Scenario file.
+    #[arg(default_value = "config/scenarios/paper-complex.toml")]
+    pub scenario: PathBuf,
+    /// Control law.
+    #[arg(long, value_enum, default_value_t = ControllerArg::Cmufc)]
+    pub controller: ControllerArg,
+    /// Seed for the scenario's random ranges and the radio (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output folder (default: runs/<scenario>-<controller>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Skip the PNG plots (faster for sweeps).
+    #[arg(long)]
+    pub no_plots: bool,
+}
+
+/// Controller names on the command line.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ControllerArg {
+    /// CMUFC (the paper's algorithm).
+    Cmufc,
+    /// The traditional APF formation baseline.
+    Apf,
+}
+
+impl From<ControllerArg> for Controller {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::Cmufc => Controller::Cmufc,
+            ControllerArg::Apf => Controller::Apf,
+        }
+    }
+}
+
+/// Runs `cmufc sim`.
+pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
+    let sc = Scenario::load(&a.scenario)?;
+    let seed = a.seed.unwrap_or(sc.seed);
+    let controller: Controller = a.controller.into();
+    let resolved = sc.resolve(seed, controller, &a.scenario)?;
+    let res = sim::run(&sc, resolved)?;
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}", sc.name, controller.name())));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    write_summary(&res.summary, &out.join("summary.json"))?;
+    write_trace(&res, &out.join("trace.csv"))?;
+    if !a.no_plots {
+        plots(&sc, &res, &out)?;
+    }
+    print_table(&res.summary);
+    println!();
+    println!("outputs in {}/", out.display());
+    for f in ["summary.json", "trace.csv", "map.png", "links.png"] {
+        if !(a.no_plots && f.ends_with(".png")) {
+            println!("  {}", out.join(f).display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+
+fn write_summary(s: &Summary, path: &Path) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(s)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
+
+fn write_trace(res: &SimResult, path: &Path) -> anyhow::Result<()> {
+    let f = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    writeln!(w, "time_s,id,north_m,east_m,vn_mps,ve_mps,rc_m,scale,slot")?;
+    for r in &res.trace {
+        writeln!(
+            w,
+            "{:.3},{},{:.3},{:.3},{:.3},{:.3},{:.2},{:.4},{}",
+            r.t, r.id, r.north, r.east, r.vn, r.ve, r.rc, r.scale, r.slot
+        )?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
+    let m = &res.resolved.mission;
+    let n = m.uavs;
+    let obstacles: Vec<PlotObstacle> = m
+        .obstacles
+        .iter()
+        .map(|o| PlotObstacle {
+            north_m: o.center.x,
+            east_m: o.center.y,
+            radius_m: o.radius,
+        })
+        .collect();
+    let interferers: Vec<PlotInterferer> = m
+        .interferers
+        .iter()
+        .map(|i| PlotInterferer {
+            north_m: i.pos.x,
+            east_m: i.pos.y,
+            power_dbm: i.power_dbm,
+        })
+        .collect();
+    let mut tracks: Vec<PlotTrack> = res
+        .resolved
+        .sysids
+        .iter()
+        .map(|&id| PlotTrack {
+            id,
+            samples: Vec::new(),
+        })
+        .collect();
+    for (k, r) in res.trace.iter().enumerate() {
+        tracks[k % n].samples.push((r.t, r.north, r.east));
+    }
+    let route: Vec<(f64, f64)> = res.route.iter().map(|p| (p.x, p.y)).collect();
+    let title = format!(
+        "{} - {} (seed {})",
+        sc.name,
+        m.controller.name().to_uppercase(),
+        res.summary.seed
+    );
+    draw_map(
+        &MapFigure {
+            title: &title,
+            obstacles: &obstacles,
+            interferers: &interferers,
+            start_ne: (m.start.x, m.start.y),
+            target_ne: (m.target.x, m.target.y),
+            tracks: &tracks,
+            planned_path: &route,
+        },
+        &out.join("map.png"),
+    )?;
+    let steps = res.trace.len() / n.max(1);
+    let links: Vec<PlotLink> = res
+        .links
+        .iter()
+        .map(|&(a, b)| {
+            let mut l = PlotLink {
+                a: res.resolved.sysids[a],
+                b: res.resolved.sysids[b],
+                t_s: Vec::with_capacity(steps),
+                length_m: Vec::with_capacity(steps),
+                range_m: Vec::with_capacity(steps),
+            };
+            for s in 0..steps {
+                let (ra, rb) = (&res.trace[s * n + a], &res.trace[s * n + b]);
+                l.t_s.push(ra.t);
+                l.length_m.push((ra.north - rb.north).hypot(ra.east - rb.east));
+                l.range_m.push(ra.rc.min(rb.rc));
+            }
+            l
+        })
+        .collect();
+    draw_links(
+        &LinksFigure {
+            title: &format!("{title}: designed link length vs usable range min(Rc_i, Rc_j)"),
+            links: &links,
+        },
+        &out.join("links.png"),
+    )?;
+    Ok(())
+}
+
+fn opt(v: Option<f64>, unit: &str) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.2}{unit}"))
+}
+
+/// Prints the metrics table.
+pub fn print_table(s: &Summary) {
+    let rows: Vec<(&str, String)> = vec![
+        ("scenario", s.scenario.clone()),
+        ("controller", s.controller.clone()),
+        ("seed", s.seed.to_string()),
+        ("uavs", s.uavs.to_string()),
+        ("sim time", format!("{:.1} s", s.sim_time_s)),
+        (
+            "wall time",
+            format!("{:.3} s ({:.0}x real time)", s.wall_time_s, s.sim_time_s / s.wall_time_s.max(1e-9)),
+        ),
+        ("reached target", s.reached_target.to_string()),
+        ("time to target", opt(s.time_to_target_s, " s")),
+        ("min UAV distance", format!("{:.2} m", s.min_uav_distance_m)),
+        ("min obstacle clearance", opt(s.min_obstacle_clearance_m, " m")),
+        ("UAV distance violations", s.uav_distance_violations.to_string()),
+        ("obstacle violations", s.obstacle_clearance_violations.to_string()),
+        ("connected fraction", format!("{:.4}", s.connected_fraction)),
+        ("designed links usable", format!("{:.4}", s.designed_links_usable_fraction)),
+        ("min lambda_2", format!("{:.3}", s.min_lambda2)),
+        ("max link / range", format!("{:.2}", s.max_designed_link_ratio)),
+        ("min formation scale", format!("{:.3}", s.min_scale)),
+        ("formation RMS error", format!("{:.2} m", s.formation_rms_error_m)),
+        ("repairs", s.repairs.to_string()),
+    ];
+    let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+    for (k, v) in rows {
+        println!("  {k:<w$}  {v}");
+    }
+}
