@@ -23,7 +23,9 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a scenario in the fast lockstep simulator and write summary, trace and plots.
-    #[command(after_help = "Examples:\n  cmufc sim\n  cmufc sim config/scenarios/paper-interference.toml --controller apf\n  cmufc sim config/scenarios/paper-complex.toml --seed 42 --out runs/pc42")]
+    #[command(
+        after_help = "Examples:\n  cmufc sim\n  cmufc sim config/scenarios/paper-interference.toml --controller apf\n  cmufc sim config/scenarios/paper-complex.toml --seed 42 --out runs/pc42"
+    )]
     Sim(simcmd::SimArgs),
 }
 

@@ -76,7 +76,6 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-
 fn write_summary(s: &Summary, path: &Path) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(s)?;
     std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
@@ -164,7 +163,8 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
             for s in 0..steps {
                 let (ra, rb) = (&res.trace[s * n + a], &res.trace[s * n + b]);
                 l.t_s.push(ra.t);
-                l.length_m.push((ra.north - rb.north).hypot(ra.east - rb.east));
+                l.length_m
+                    .push((ra.north - rb.north).hypot(ra.east - rb.east));
                 l.range_m.push(ra.rc.min(rb.rc));
             }
             l
@@ -194,20 +194,42 @@ pub fn print_table(s: &Summary) {
         ("sim time", format!("{:.1} s", s.sim_time_s)),
         (
             "wall time",
-            format!("{:.3} s ({:.0}x real time)", s.wall_time_s, s.sim_time_s / s.wall_time_s.max(1e-9)),
+            format!(
+                "{:.3} s ({:.0}x real time)",
+                s.wall_time_s,
+                s.sim_time_s / s.wall_time_s.max(1e-9)
+            ),
         ),
         ("reached target", s.reached_target.to_string()),
         ("time to target", opt(s.time_to_target_s, " s")),
         ("min UAV distance", format!("{:.2} m", s.min_uav_distance_m)),
-        ("min obstacle clearance", opt(s.min_obstacle_clearance_m, " m")),
-        ("UAV distance violations", s.uav_distance_violations.to_string()),
-        ("obstacle violations", s.obstacle_clearance_violations.to_string()),
+        (
+            "min obstacle clearance",
+            opt(s.min_obstacle_clearance_m, " m"),
+        ),
+        (
+            "UAV distance violations",
+            s.uav_distance_violations.to_string(),
+        ),
+        (
+            "obstacle violations",
+            s.obstacle_clearance_violations.to_string(),
+        ),
         ("connected fraction", format!("{:.4}", s.connected_fraction)),
-        ("designed links usable", format!("{:.4}", s.designed_links_usable_fraction)),
+        (
+            "designed links usable",
+            format!("{:.4}", s.designed_links_usable_fraction),
+        ),
         ("min lambda_2", format!("{:.3}", s.min_lambda2)),
-        ("max link / range", format!("{:.2}", s.max_designed_link_ratio)),
+        (
+            "max link / range",
+            format!("{:.2}", s.max_designed_link_ratio),
+        ),
         ("min formation scale", format!("{:.3}", s.min_scale)),
-        ("formation RMS error", format!("{:.2} m", s.formation_rms_error_m)),
+        (
+            "formation RMS error",
+            format!("{:.2} m", s.formation_rms_error_m),
+        ),
         ("repairs", s.repairs.to_string()),
     ];
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);

@@ -51,7 +51,10 @@ fn sim_writes_the_four_outputs_with_the_required_keys() {
     // trace.csv: a header and one row per UAV per logged step.
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     let mut lines = trace.lines();
-    assert_eq!(lines.next().unwrap(), "time_s,id,north_m,east_m,vn_mps,ve_mps,rc_m,scale,slot");
+    assert_eq!(
+        lines.next().unwrap(),
+        "time_s,id,north_m,east_m,vn_mps,ve_mps,rc_m,scale,slot"
+    );
     assert_eq!(lines.count() % 5, 0);
     // The PNGs are real PNGs of the expected size.
     let png = std::fs::read(out.join("map.png")).unwrap();
@@ -82,11 +85,17 @@ fn bad_scenario_gives_a_clear_error_naming_file_and_key() {
     let o = cmufc().arg("sim").arg(&f).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
-    assert!(err.contains("min_spacing_m") && err.contains("l_min"), "{err}");
+    assert!(
+        err.contains("min_spacing_m") && err.contains("l_min"),
+        "{err}"
+    );
 
     let o = cmufc().args(["sim", "no/such/file.toml"]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("no/such/file.toml"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("no/such/file.toml"),
+        "{err}"
+    );
 }
 
 fn tempdir(tag: &str) -> std::path::PathBuf {

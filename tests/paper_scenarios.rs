@@ -14,7 +14,9 @@ fn scenario(name: &str) -> (Scenario, PathBuf) {
 
 fn sim(name: &str, controller: Controller, seed: Option<u64>) -> SimResult {
     let (sc, p) = scenario(name);
-    let r = sc.resolve(seed.unwrap_or(sc.seed), controller, &p).expect("layout");
+    let r = sc
+        .resolve(seed.unwrap_or(sc.seed), controller, &p)
+        .expect("layout");
     run(&sc, r).expect("run")
 }
 
@@ -73,7 +75,9 @@ fn baseline_loses_connectivity_or_clearance_in_paper_complex() {
     let r = sim("paper-complex", Controller::Apf, None);
     let s = &r.summary;
     assert!(
-        s.connected_fraction < 1.0 || s.obstacle_clearance_violations > 0 || s.uav_distance_violations > 0,
+        s.connected_fraction < 1.0
+            || s.obstacle_clearance_violations > 0
+            || s.uav_distance_violations > 0,
         "{s:#?}"
     );
 }
@@ -114,12 +118,20 @@ fn fifty_random_layouts_of_paper_complex() {
                 s.spawn(move || {
                     chunk
                         .into_iter()
-                        .map(|seed| (seed, sim("paper-complex", Controller::Cmufc, Some(seed)).summary))
+                        .map(|seed| {
+                            (
+                                seed,
+                                sim("paper-complex", Controller::Cmufc, Some(seed)).summary,
+                            )
+                        })
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
-        handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
     });
     let mut connected = 0;
     for (seed, s) in &results {
@@ -129,7 +141,10 @@ fn fifty_random_layouts_of_paper_complex() {
         if s.connected_fraction == 1.0 {
             connected += 1;
         } else {
-            eprintln!("seed {seed}: connected_fraction {:.4}", s.connected_fraction);
+            eprintln!(
+                "seed {seed}: connected_fraction {:.4}",
+                s.connected_fraction
+            );
         }
     }
     eprintln!("paper-complex, 50 seeds: {connected}/50 connected throughout");

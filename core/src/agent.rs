@@ -81,7 +81,7 @@ pub struct Rejects {
 #[derive(Debug, Clone, PartialEq)]
 pub enum TickResult {
     /// A velocity setpoint for the FC, and the law's decisions behind it.
-    Setpoint(MavMessage, StepOutput),
+    Setpoint(SET_POSITION_TARGET_LOCAL_NED_DATA, StepOutput),
     /// No fresh own state: nothing is sent (the FC's own setpoint timeout takes over).
     NoOwnState,
 }
@@ -200,8 +200,7 @@ impl Agent {
 
     /// A message from our own flight controller.
     pub fn handle_fc(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
-        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT
-        {
+        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT {
             self.rejects.foreign_fc += 1;
             return;
         }
@@ -278,7 +277,7 @@ impl Agent {
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
         let down_target = -self.ctx.mission.altitude_m;
         let vz = (0.8 * (down_target - own.down)).clamp(-3.0, 3.0);
-        let sp = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        let sp = SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: (now * 1000.0) as u32,
             x: 0.0,
             y: 0.0,
@@ -295,7 +294,7 @@ impl Agent {
             target_system: self.cfg.sysid,
             target_component: COMP_AUTOPILOT,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        });
+        };
         TickResult::Setpoint(sp, out)
     }
 
@@ -331,5 +330,128 @@ impl Agent {
     /// Direct access to the velocity reference, for tests.
     pub fn velocity_reference(&self) -> Option<Ne> {
         self.law.v_ref
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::formation::{Shape, Topology};
+    use crate::mission::{Controller, Mission};
+    use crate::params::{ChannelParams, LawParams};
+    use crate::proto::COMP_ONBOARD;
+
+    fn agent() -> Agent {
+        let m = Mission {
+            origin: GeoOrigin::default(),
+            altitude_m: 100.0,
+            start: ne(0.0, 0.0),
+            target: ne(0.0, 500.0),
+            uavs: 3,
+            shape: Shape::V,
+            topology: Topology::Tree,
+            spacing_m: 40.0,
+            min_spacing_m: 20.0,
+            obstacles: vec![],
+            interferers: vec![],
+            arrival_radius_m: 10.0,
+            controller: Controller::Cmufc,
+            law: LawParams::default(),
+            channel: ChannelParams::default(),
+        };
+        let ctx = Arc::new(LawContext::new(&m).unwrap());
+        Agent::new(ctx, AgentConfig::new(2, vec![1, 2, 3])).unwrap()
+    }
+
+    fn gpi(a: &Agent, n: f64, e: f64, vx: i16) -> MavMessage {
+        let (lat, lon, alt) = a.origin().to_mavlink_int([n, e, -100.0]);
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: 0,
+            lat,
+            lon,
+            alt,
+            relative_alt: 100_000,
+            vx,
+            vy: 0,
+            vz: 0,
+            hdg: 0,
+        })
+    }
+    fn fc() -> MavHeader {
+        MavHeader {
+            system_id: 2,
+            component_id: COMP_AUTOPILOT,
+            sequence: 0,
+        }
+    }
+    fn peer(id: u32) -> MavHeader {
+        MavHeader {
+            system_id: id,
+            component_id: COMP_ONBOARD,
+            sequence: 0,
+        }
+    }
+
+    #[test]
+    fn setpoint_is_velocity_only_in_local_ned_for_our_fc() {
+        let mut a = agent();
+        let m = gpi(&a, -20.0, -20.0, 0);
+        a.handle_fc(0.0, &fc(), &m);
+        let TickResult::Setpoint(MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp), _) = a.tick(0.05)
+        else {
+            panic!("no setpoint");
+        };
+        assert_eq!(sp.type_mask.bits(), 0x0DC7);
+        assert_eq!(sp.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!((sp.target_system, sp.target_component), (2, 1));
+        assert!(sp.vx.is_finite() && sp.vy.is_finite() && sp.vz.abs() < 0.1);
+    }
+
+    #[test]
+    fn no_setpoint_from_a_stale_or_missing_own_state() {
+        let mut a = agent();
+        assert_eq!(a.tick(0.0), TickResult::NoOwnState);
+        let m = gpi(&a, 0.0, 0.0, 0);
+        a.handle_fc(1.0, &fc(), &m);
+        assert!(matches!(a.tick(1.2), TickResult::Setpoint(..)));
+        assert_eq!(a.tick(1.31), TickResult::NoOwnState);
+        assert!(a.peer_position(1.31).is_none());
+    }
+
+    #[test]
+    fn peer_states_are_extrapolated_within_the_bound_only() {
+        let mut a = agent();
+        let m = gpi(&a, 0.0, 100.0, 1000); // 10 m/s north
+        a.handle_peer(5.0, &peer(3), &m);
+        let v = a.peer_view(2, 5.4).unwrap();
+        assert!((v.pos.x - 4.0).abs() < 0.05, "{v:?}");
+        assert!(a.peer_view(2, 5.51).is_none());
+    }
+
+    #[test]
+    fn boundary_rejects_are_counted() {
+        let mut a = agent();
+        let good = gpi(&a, 0.0, 0.0, 0);
+        // A peer that claims our id, one that is not in the formation, a foreign FC.
+        a.handle_peer(0.0, &peer(2), &good);
+        a.handle_peer(0.0, &peer(9), &good);
+        a.handle_fc(0.0, &peer(2), &good);
+        // Absurd values: null island, 10 000 km away, and 300 m/s.
+        let mut bad = gpi(&a, 0.0, 0.0, 0);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut bad {
+            d.lat = 0;
+            d.lon = 0;
+        }
+        a.handle_peer(0.0, &peer(1), &bad);
+        let far = gpi(&a, 1.0e7, 0.0, 0);
+        a.handle_fc(0.0, &fc(), &far);
+        let fast = gpi(&a, 0.0, 0.0, 30000);
+        a.handle_fc(0.0, &fc(), &fast);
+        assert_eq!(a.rejects.spoofed_own_id, 1);
+        assert_eq!(a.rejects.unknown_peer, 1);
+        assert_eq!(a.rejects.foreign_fc, 1);
+        assert_eq!(a.rejects.bad_value, 3);
+        assert!(a.own_state().is_none());
+        assert!(a.peer_view(0, 0.0).is_none());
     }
 }

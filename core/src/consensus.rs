@@ -81,7 +81,14 @@ mod tests {
         let u = pair_term(&G, ne(10.0, 0.0), ne(1.0, 0.0), &n);
         assert!((u - ne(-1.5, 0.0)).norm() < 1e-12);
         // Eq. 19 with slot (8, 0) moving (1, 0): 0.3 * 2 + 0.8 * 0 = 0.6, subtracted.
-        let u = consensus_input(&G, ne(10.0, 0.0), ne(1.0, 0.0), &[n], ne(8.0, 0.0), ne(1.0, 0.0));
+        let u = consensus_input(
+            &G,
+            ne(10.0, 0.0),
+            ne(1.0, 0.0),
+            &[n],
+            ne(8.0, 0.0),
+            ne(1.0, 0.0),
+        );
         assert!((u - ne(-2.1, 0.0)).norm() < 1e-12);
     }
 

@@ -143,12 +143,19 @@ fn raw_offsets(shape: Shape, n: usize, l: f64) -> (Vec<Ne>, Vec<u32>) {
     let mut layers = Vec::with_capacity(n);
     match shape {
         Shape::V => {
-            let (c, s) = (std::f64::consts::FRAC_PI_4.cos(), std::f64::consts::FRAC_PI_4.sin());
+            let (c, s) = (
+                std::f64::consts::FRAC_PI_4.cos(),
+                std::f64::consts::FRAC_PI_4.sin(),
+            );
             for k in 0..n {
                 // 0 apex; then left 1, right 1, left 2, right 2, ...
                 let m = k.div_ceil(2) as f64;
                 let side = if k % 2 == 1 { -1.0 } else { 1.0 };
-                off.push(if k == 0 { Ne::zeros() } else { ne(-m * l * c, side * m * l * s) });
+                off.push(if k == 0 {
+                    Ne::zeros()
+                } else {
+                    ne(-m * l * c, side * m * l * s)
+                });
                 layers.push(k.div_ceil(2) as u32);
             }
         }
@@ -212,7 +219,10 @@ fn design_links(t: Topology, off: &[Ne], layers: &[u32]) -> Vec<(usize, usize)> 
             if n > 1 {
                 let start = (0..n)
                     .min_by(|&a, &b| {
-                        off[a].y.total_cmp(&off[b].y).then(off[a].x.total_cmp(&off[b].x))
+                        off[a]
+                            .y
+                            .total_cmp(&off[b].y)
+                            .then(off[a].x.total_cmp(&off[b].x))
                     })
                     .unwrap_or(0);
                 let mut seen = vec![false; n];

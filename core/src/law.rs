@@ -270,8 +270,14 @@ impl LawContext {
         };
         let margin = self.mission.law.scale_margin;
         let mut ratio = f64::INFINITY;
-        for (&(a, b), &len) in self.formation.links().iter().zip(self.formation.link_lengths()) {
-            let (Some(pa), Some(pb)) = (pos.get(a).copied().flatten(), pos.get(b).copied().flatten())
+        for (&(a, b), &len) in self
+            .formation
+            .links()
+            .iter()
+            .zip(self.formation.link_lengths())
+        {
+            let (Some(pa), Some(pb)) =
+                (pos.get(a).copied().flatten(), pos.get(b).copied().flatten())
             else {
                 continue;
             };
@@ -313,7 +319,11 @@ impl LawContext {
             }
         }
         let positions: Vec<Option<Ne>> = inp.swarm.iter().map(|s| s.map(|k| k.pos)).collect();
-        let fit_now = if cmufc { self.fit_ratio(&positions) } else { f64::INFINITY };
+        let fit_now = if cmufc {
+            self.fit_ratio(&positions)
+        } else {
+            f64::INFINITY
+        };
         let infeasible = cmufc && fit_now < self.s_min && !self.interferers.is_empty();
 
         let lag_factor =
@@ -328,12 +338,16 @@ impl LawContext {
         if infeasible || st.escape.is_some() {
             // Fly down the interference gradient (item 5).
             let p = leader_now;
-            let g = self
-                .channel
-                .interference_gradient(p, self.mission.altitude_m, &self.interferers);
+            let g =
+                self.channel
+                    .interference_gradient(p, self.mission.altitude_m, &self.interferers);
             if infeasible {
                 st.fit_again_s = 0.0;
-                let dir = if g.norm() > 0.0 { -g / g.norm() } else { route.tangent_at(st.sigma) };
+                let dir = if g.norm() > 0.0 {
+                    -g / g.norm()
+                } else {
+                    route.tangent_at(st.sigma)
+                };
                 let v = dir * law.cruise_speed * 0.5 * lag_factor.max(0.2);
                 leader_vel = v;
                 leader_pos = p + v * dt;
@@ -352,13 +366,18 @@ impl LawContext {
                         interferers: &self.interferers,
                         channel: &self.channel,
                         altitude: self.mission.altitude_m,
-                        inflation: self.formation.radius() * self.s_min + law.l_min + law.safety_margin_m + 6.0,
+                        inflation: self.formation.radius() * self.s_min
+                            + law.l_min
+                            + law.safety_margin_m
+                            + 6.0,
                         rc_min_required: 1.25 * longest * self.s_min / law.scale_margin,
                         rc_nominal_required: longest / law.scale_margin,
                         interference_weight: 1.0,
                         resolution: 5.0,
                     };
-                    st.route = Arc::new(plan(&req).unwrap_or_else(|| Route::new(vec![p, self.mission.target])));
+                    st.route = Arc::new(
+                        plan(&req).unwrap_or_else(|| Route::new(vec![p, self.mission.target])),
+                    );
                     st.sigma = 0.0;
                     st.escape = None;
                     st.fit_again_s = 0.0;
@@ -393,7 +412,11 @@ impl LawContext {
                 for j in 0..=steps {
                     let tau = (j as f64 * 2.0).min(law.lookahead_s);
                     let s_ahead = st.sigma + law.cruise_speed * tau;
-                    let lp = if st.escape.is_some() { leader_pos } else { route.point_at(s_ahead) };
+                    let lp = if st.escape.is_some() {
+                        leader_pos
+                    } else {
+                        route.point_at(s_ahead)
+                    };
                     let h = self.heading_at(&route, s_ahead, st.scale);
                     for (k, slot) in pos.iter_mut().enumerate() {
                         let q = self.slot(lp, k, st.scale, h);
@@ -406,7 +429,11 @@ impl LawContext {
                 st.lookahead_compact = compact;
             }
             let compact_now = st.lookahead_compact
-                || inp.swarm.iter().flatten().any(|s| self.near_obstacle(s.pos));
+                || inp
+                    .swarm
+                    .iter()
+                    .flatten()
+                    .any(|s| self.near_obstacle(s.pos));
             scale_target = fit_now.min(st.lookahead_bound).min(1.0);
             if compact_now {
                 scale_target = self.s_min;
@@ -427,7 +454,11 @@ impl LawContext {
         let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading);
         let off = slot_pos - leader_pos;
         let slot_vel = leader_vel
-            + if st.scale > 0.0 { off * (st.scale_rate / st.scale) } else { Ne::zeros() }
+            + if st.scale > 0.0 {
+                off * (st.scale_rate / st.scale)
+            } else {
+                Ne::zeros()
+            }
             + heading_rate * rot90(off);
         let own_rc = own.map(|o| self.comm_range(o.pos)).unwrap_or(f64::NAN);
         let Some(me) = own else {
@@ -462,11 +493,15 @@ impl LawContext {
             } else {
                 continue;
             };
-            let Some(sj) = inp.swarm.get(j).copied().flatten() else { continue };
+            let Some(sj) = inp.swarm.get(j).copied().flatten() else {
+                continue;
+            };
             let nb = Neighbour {
                 pos: sj.pos,
                 vel: sj.vel,
-                desired_offset: self.formation.slot_offset_ne(inp.own_slot, st.scale, heading)
+                desired_offset: self
+                    .formation
+                    .slot_offset_ne(inp.own_slot, st.scale, heading)
                     - self.formation.slot_offset_ne(j, st.scale, heading),
             };
             if nn < neigh.len() {
@@ -481,7 +516,14 @@ impl LawContext {
             u += consensus_input(&self.cons, me.pos, me.vel, &extra, me.pos, me.vel);
         }
         let f_att = attractive_force(&self.sapf, me.pos, slot_pos);
-        let f_rep = repulsion_sum(&self.sapf, me.pos, me.vel, &self.mission.obstacles, slot_pos, cmufc);
+        let f_rep = repulsion_sum(
+            &self.sapf,
+            me.pos,
+            me.vel,
+            &self.mission.obstacles,
+            slot_pos,
+            cmufc,
+        );
         // Eq. 20, divided by m_i; Eq. 3 saturation (item 9).
         let mut acc = (f_att + f_rep) / law.mass_kg + u;
         let cap = law.a_formation.min(law.a_max);
@@ -510,14 +552,24 @@ impl LawContext {
                 if k == inp.own_slot || no == others.len() {
                     continue;
                 }
-                if let Some(s) = s {
-                    if (s.pos - me.pos).norm() < self.safety.horizon {
-                        others[no] = OtherUav { pos: s.pos, vel: s.vel };
-                        no += 1;
-                    }
+                if let Some(s) = s
+                    && (s.pos - me.pos).norm() < self.safety.horizon
+                {
+                    others[no] = OtherUav {
+                        pos: s.pos,
+                        vel: s.vel,
+                    };
+                    no += 1;
                 }
             }
-            vel_cmd = filter(&self.safety, me.pos, me.vel, v_ref, &others[..no], &self.mission.obstacles);
+            vel_cmd = filter(
+                &self.safety,
+                me.pos,
+                me.vel,
+                v_ref,
+                &others[..no],
+                &self.mission.obstacles,
+            );
             if vel_cmd.norm() > law.v_max {
                 vel_cmd *= law.v_max / vel_cmd.norm();
             }
@@ -536,6 +588,198 @@ impl LawContext {
             escaping: st.escape.is_some(),
             leader_done: st.escape.is_none() && st.sigma >= route.length() - 0.5,
             safety_active,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::channel::Interferer;
+    use crate::formation::{Shape, Topology};
+    use crate::geo::{GeoOrigin, ne};
+    use crate::params::{ChannelParams, LawParams};
+    use crate::sapf::Obstacle;
+    use proptest::prelude::*;
+
+    fn mission(controller: Controller) -> Mission {
+        Mission {
+            origin: GeoOrigin::default(),
+            altitude_m: 100.0,
+            start: ne(0.0, 0.0),
+            target: ne(0.0, 1000.0),
+            uavs: 5,
+            shape: Shape::V,
+            topology: Topology::Tree,
+            spacing_m: 60.0,
+            min_spacing_m: 20.0,
+            obstacles: vec![Obstacle {
+                center: ne(150.0, 500.0),
+                radius: 40.0,
+            }],
+            interferers: vec![Interferer {
+                pos: ne(-100.0, 600.0),
+                power_dbm: 36.0,
+            }],
+            arrival_radius_m: 10.0,
+            controller,
+            law: LawParams::default(),
+            channel: ChannelParams::default(),
+        }
+    }
+
+    fn in_slots(ctx: &LawContext, st: &LawState) -> Vec<Option<Kin>> {
+        let h = ctx.heading_at(&st.route, st.sigma, st.scale);
+        let lp = st.route.point_at(st.sigma);
+        (0..ctx.formation.len())
+            .map(|k| {
+                Some(Kin {
+                    pos: ctx.slot(lp, k, st.scale, h),
+                    vel: Ne::zeros(),
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
+        let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+        let mut st = LawState::new(&ctx);
+        let swarm = in_slots(&ctx, &st);
+        let out = ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 0,
+                swarm: &swarm,
+            },
+        );
+        // One step of at most a_formation from rest.
+        assert!(out.vel_cmd.norm() <= 4.0 * 0.05 + 1e-9, "{out:?}");
+        assert!(st.sigma > 0.0 && out.lag < 1e-6);
+        assert_eq!(out.scale, 1.0);
+    }
+
+    #[test]
+    fn without_own_state_the_law_holds() {
+        let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+        let mut st = LawState::new(&ctx);
+        let mut swarm = in_slots(&ctx, &st);
+        swarm[2] = None;
+        let out = ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 2,
+                swarm: &swarm,
+            },
+        );
+        assert_eq!(out.vel_cmd, Ne::zeros());
+    }
+
+    #[test]
+    fn scale_shrinks_near_the_interferer_at_the_rate_limit() {
+        // Given the formation parked next to the 36 dBm source
+        let mut m = mission(Controller::Cmufc);
+        m.obstacles.clear();
+        m.start = ne(-100.0, 550.0);
+        let ctx = LawContext::new(&m).unwrap();
+        let mut st = LawState::new(&ctx);
+        let swarm = in_slots(&ctx, &st);
+        // When the law steps for 1 s
+        let mut last = None;
+        for _ in 0..20 {
+            last = Some(ctx.step(
+                &mut st,
+                &StepInput {
+                    dt: 0.05,
+                    own_slot: 0,
+                    swarm: &swarm,
+                },
+            ));
+        }
+        let out = last.unwrap();
+        // Then it aims below nominal and shrank at most shrink_rate / longest link per second.
+        assert!(out.scale_target < 1.0, "{out:?}");
+        let max_drop = 12.0 / 60.0;
+        assert!(
+            out.scale >= 1.0 - max_drop - 1e-9 && out.scale < 1.0,
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn baseline_keeps_scale_one_and_a_straight_route() {
+        let ctx = LawContext::new(&mission(Controller::Apf)).unwrap();
+        assert_eq!(ctx.route.points.len(), 2);
+        let mut st = LawState::new(&ctx);
+        let swarm = in_slots(&ctx, &st);
+        let out = ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 1,
+                swarm: &swarm,
+            },
+        );
+        assert_eq!(out.scale, 1.0);
+        assert!(!out.safety_active);
+    }
+
+    #[test]
+    fn escapes_down_the_interference_gradient_when_even_the_smallest_formation_does_not_fit() {
+        // Given a 60 dBm source right under the formation: R_c is a few metres.
+        let mut m = mission(Controller::Cmufc);
+        m.obstacles.clear();
+        m.interferers = vec![Interferer {
+            pos: ne(30.0, 0.0),
+            power_dbm: 60.0,
+        }];
+        m.start = ne(0.0, 0.0);
+        let ctx = LawContext::new(&m).unwrap();
+        let mut st = LawState::new(&ctx);
+        let swarm = in_slots(&ctx, &st);
+        let out = ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 0,
+                swarm: &swarm,
+            },
+        );
+        // Then the leader leaves the route, away from the source (which is to the north).
+        assert!(out.escaping);
+        let lp = st.escape.unwrap();
+        assert!(lp.x < 0.0, "{lp:?}");
+    }
+
+    proptest! {
+        /// Whatever the swarm looks like, the command respects v_max, and the change of the
+        /// velocity reference in one step respects a_formation (before the safety layer,
+        /// which only ever slows the approach to a hazard).
+        #[test]
+        fn command_is_always_saturated(
+            ps in prop::collection::vec((-300.0..300.0f64, -100.0..1100.0f64, -40.0..40.0f64, -40.0..40.0f64), 5),
+            own in 0usize..5,
+            dt in 0.01..0.2f64,
+        ) {
+            let ctx = LawContext::new(&mission(Controller::Apf)).unwrap();
+            let mut st = LawState::new(&ctx);
+            let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
+            let v0 = swarm[own].unwrap().vel;
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm });
+            prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
+            prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
+            // Eq. 3 / item 9: from the measured velocity, one step adds at most
+            // a_formation * dt, plus what the v_max projection removes.
+            let bound = 4.0 * dt + (v0.norm() + 4.0 * dt - 30.0).max(0.0);
+            prop_assert!((out.vel_cmd - v0).norm() <= bound + 1e-9);
+
+            let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+            let mut st = LawState::new(&ctx);
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm });
+            prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
+            prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
         }
     }
 }

@@ -76,11 +76,17 @@ impl Mission {
             return Err(bad("origin", "latitude/longitude out of range".into()));
         }
         if !(self.altitude_m.is_finite() && self.altitude_m > 0.0 && self.altitude_m <= 5000.0) {
-            return Err(bad("altitude_m", format!("{} is not in (0, 5000]", self.altitude_m)));
+            return Err(bad(
+                "altitude_m",
+                format!("{} is not in (0, 5000]", self.altitude_m),
+            ));
         }
         for (k, v) in [("start", self.start), ("target", self.target)] {
             if !(v.x.is_finite() && v.y.is_finite() && v.norm() < 1e6) {
-                return Err(bad(k, "must be finite and within 1000 km of the origin".into()));
+                return Err(bad(
+                    k,
+                    "must be finite and within 1000 km of the origin".into(),
+                ));
             }
         }
         if !(1..=255).contains(&self.uavs) {
@@ -103,12 +109,18 @@ impl Mission {
         }
         for (i, o) in self.obstacles.iter().enumerate() {
             if !(o.center.x.is_finite() && o.center.y.is_finite() && o.radius > 0.0) {
-                return Err(bad(&format!("obstacles[{i}]"), "needs a finite centre and radius > 0".into()));
+                return Err(bad(
+                    &format!("obstacles[{i}]"),
+                    "needs a finite centre and radius > 0".into(),
+                ));
             }
         }
         for (i, s) in self.interferers.iter().enumerate() {
             if !(s.pos.x.is_finite() && s.pos.y.is_finite() && s.power_dbm.is_finite()) {
-                return Err(bad(&format!("interferers[{i}]"), "needs a finite position and power".into()));
+                return Err(bad(
+                    &format!("interferers[{i}]"),
+                    "needs a finite position and power".into(),
+                ));
             }
         }
         if !(self.arrival_radius_m.is_finite() && self.arrival_radius_m > 0.0) {

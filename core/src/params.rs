@@ -183,7 +183,13 @@ impl ChannelParams {
         check(&k("rx_gain_dbi"), self.rx_gain_dbi, -20.0, 30.0, true)?;
         check(&k("loss_db"), self.loss_db, 0.0, 60.0, true)?;
         check(&k("noise_dbm"), self.noise_dbm, -140.0, -40.0, true)?;
-        check(&k("sinr_threshold_db"), self.sinr_threshold_db, -10.0, 40.0, true)?;
+        check(
+            &k("sinr_threshold_db"),
+            self.sinr_threshold_db,
+            -10.0,
+            40.0,
+            true,
+        )?;
         check(&k("los_a"), self.los_a, 0.0, 100.0, false)?;
         check(&k("los_b"), self.los_b, 0.0, 10.0, false)?;
         check(&k("nlos_kappa"), self.nlos_kappa, 0.0, 1.0, false)?;
@@ -203,19 +209,42 @@ impl LawParams {
         check(&k("k_rep_v"), self.k_rep_v, 0.0, 1e5, true)?;
         check(&k("l_o"), self.l_o, 0.0, 1e4, false)?;
         check(&k("l_min"), self.l_min, 0.0, 1e3, false)?;
-        for (n, v) in [("c1", self.c1), ("c2", self.c2), ("c3", self.c3), ("c4", self.c4)] {
+        for (n, v) in [
+            ("c1", self.c1),
+            ("c2", self.c2),
+            ("c3", self.c3),
+            ("c4", self.c4),
+        ] {
             check(&k(n), v, 0.0, 100.0, true)?;
         }
         check(&k("mass_kg"), self.mass_kg, 0.0, 1e4, false)?;
-        check(&k("cruise_speed"), self.cruise_speed, 0.0, self.v_max, false)?;
+        check(
+            &k("cruise_speed"),
+            self.cruise_speed,
+            0.0,
+            self.v_max,
+            false,
+        )?;
         check(&k("lag_slow_m"), self.lag_slow_m, 0.0, 1e4, false)?;
-        check(&k("lag_stop_m"), self.lag_stop_m, self.lag_slow_m, 1e4, false)?;
+        check(
+            &k("lag_stop_m"),
+            self.lag_stop_m,
+            self.lag_slow_m,
+            1e4,
+            false,
+        )?;
         check(&k("scale_margin"), self.scale_margin, 0.0, 1.0, false)?;
         check(&k("lookahead_s"), self.lookahead_s, 0.0, 120.0, true)?;
         check(&k("shrink_rate"), self.shrink_rate, 0.0, 1e3, false)?;
         check(&k("grow_rate"), self.grow_rate, 0.0, 1e3, false)?;
         check(&k("safety_margin_m"), self.safety_margin_m, 0.0, 1e3, true)?;
-        check(&k("safety_brake"), self.safety_brake, 0.0, self.a_max, false)?;
+        check(
+            &k("safety_brake"),
+            self.safety_brake,
+            0.0,
+            self.a_max,
+            false,
+        )?;
         check(&k("safety_lag_s"), self.safety_lag_s, 0.0, 10.0, true)?;
         check(&k("windup_limit"), self.windup_limit, 0.0, 100.0, false)?;
         Ok(())
@@ -236,7 +265,10 @@ mod tests {
         let l = LawParams::default();
         l.validate("law.").unwrap();
         ChannelParams::default().validate("channel.").unwrap();
-        assert_eq!((l.v_max, l.a_max, l.k_att, l.k_rep), (30.0, 30.0, 0.1, 1500.0));
+        assert_eq!(
+            (l.v_max, l.a_max, l.k_att, l.k_rep),
+            (30.0, 30.0, 0.1, 1500.0)
+        );
         assert_eq!((l.k_rep_v, l.l_o, l.l_min), (100.0, 100.0, 10.0));
         assert_eq!(ChannelParams::default().uav_power_dbm, 36.0);
     }

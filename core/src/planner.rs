@@ -246,7 +246,16 @@ pub fn plan(req: &PlanRequest) -> Option<Route> {
             continue;
         }
         let (i, j) = ((c % w) as isize, (c / w) as isize);
-        for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+        for (di, dj) in [
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ] {
             let (ni, nj) = (i + di, j + dj);
             if ni < 0 || nj < 0 || ni >= w as isize || nj >= h as isize {
                 continue;
@@ -264,7 +273,11 @@ pub fn plan(req: &PlanRequest) -> Option<Route> {
                     continue;
                 }
             }
-            let step = if di != 0 && dj != 0 { std::f64::consts::SQRT_2 } else { 1.0 } * res;
+            let step = if di != 0 && dj != 0 {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            } * res;
             let ng = gc + step * 0.5 * (k + g.cost(c));
             if ng < best[n] {
                 best[n] = ng;
@@ -300,7 +313,10 @@ pub fn plan(req: &PlanRequest) -> Option<Route> {
 /// `rc_min_required`, metres (0 if nowhere). Bisection on the monotone R_c(distance).
 fn closed_radius(req: &PlanRequest, s: &InterfererMw) -> f64 {
     let one = [*s];
-    let rc = |d: f64| req.channel.comm_range(s.pos + Ne::new(d, 0.0), req.altitude, &one);
+    let rc = |d: f64| {
+        req.channel
+            .comm_range(s.pos + Ne::new(d, 0.0), req.altitude, &one)
+    };
     if rc(0.0) >= req.rc_min_required {
         return 0.0;
     }
@@ -310,7 +326,11 @@ fn closed_radius(req: &PlanRequest, s: &InterfererMw) -> f64 {
     }
     for _ in 0..50 {
         let m = 0.5 * (a + b);
-        if rc(m) < req.rc_min_required { a = m } else { b = m }
+        if rc(m) < req.rc_min_required {
+            a = m
+        } else {
+            b = m
+        }
     }
     b
 }

@@ -8,7 +8,7 @@
 
 pub use mavlink::MavHeader;
 pub use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{MAVLinkV2MessageRaw, Message, MavlinkVersion};
+use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message};
 
 /// MAVLink 2 start-of-frame marker.
 pub const STX_V2: u8 = 0xFD;
@@ -103,7 +103,14 @@ pub fn decode(buf: &[u8]) -> Result<(Frame, usize), FrameError> {
         component_id: raw.component_id(),
         sequence: raw.sequence(),
     };
-    Ok((Frame { header, msg, signed }, need))
+    Ok((
+        Frame {
+            header,
+            msg,
+            signed,
+        },
+        need,
+    ))
 }
 
 /// Counts of what a stream of bytes contained.

@@ -37,7 +37,11 @@ pub struct OtherUav {
 /// Largest allowed closing speed at gap `g` metres beyond the stand-off, m/s.
 #[inline]
 fn allowed_closing(p: &SafetyParams, g: f64) -> f64 {
-    if g >= 0.0 { (2.0 * p.brake * g).sqrt() } else { g }
+    if g >= 0.0 {
+        (2.0 * p.brake * g).sqrt()
+    } else {
+        g
+    }
 }
 
 /// Filters the commanded velocity `v_cmd` of a UAV at `pos` moving at `vel` (measured).
@@ -121,7 +125,10 @@ mod tests {
             radius: 40.0,
         };
         let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 3.0), &[], &[o]);
-        assert!((v.x - 16.0).abs() < 1e-9 && (v.y - 3.0).abs() < 1e-9, "{v:?}");
+        assert!(
+            (v.x - 16.0).abs() < 1e-9 && (v.y - 3.0).abs() < 1e-9,
+            "{v:?}"
+        );
     }
 
     #[test]

@@ -112,7 +112,11 @@ pub fn speed_steering_force(g: &SapfGains, p: Ne, v: Ne, o: &Obstacle, prefer: N
         -side.signum()
     } else {
         let pref = cross(vhat, prefer - p);
-        if pref.abs() > 1e-6 { pref.signum() } else { 1.0 }
+        if pref.abs() > 1e-6 {
+            pref.signum()
+        } else {
+            1.0
+        }
     };
     let mag = g.k_rep_v * (1.0 / l - 1.0 / g.l_o) * speed * cos_phi;
     sign * mag * right
@@ -176,7 +180,10 @@ mod tests {
 
     #[test]
     fn eq15_is_zero_beyond_l_o() {
-        assert_eq!(repulsive_force(&gains(), ne(141.0, 0.0), &obs()), Ne::zeros());
+        assert_eq!(
+            repulsive_force(&gains(), ne(141.0, 0.0), &obs()),
+            Ne::zeros()
+        );
         assert_eq!(repulsive_potential(&gains(), ne(0.0, 141.0), &obs()), 0.0);
     }
 
@@ -206,8 +213,14 @@ mod tests {
     #[test]
     fn eq16_is_zero_when_flying_away_or_alongside() {
         let p = ne(-90.0, 0.0);
-        assert_eq!(speed_steering_force(&gains(), p, ne(-10.0, 0.0), &obs(), p), Ne::zeros());
-        assert_eq!(speed_steering_force(&gains(), p, ne(0.0, 10.0), &obs(), p), Ne::zeros());
+        assert_eq!(
+            speed_steering_force(&gains(), p, ne(-10.0, 0.0), &obs(), p),
+            Ne::zeros()
+        );
+        assert_eq!(
+            speed_steering_force(&gains(), p, ne(0.0, 10.0), &obs(), p),
+            Ne::zeros()
+        );
     }
 
     #[test]

@@ -5,6 +5,9 @@
 //!   and its minimal flight-controller behaviour;
 //! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics.
 
+// Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
+#![allow(clippy::needless_range_loop)]
+
 pub mod scenario;
 pub mod sim;
 pub mod vehicle;

@@ -48,7 +48,9 @@ impl Sample {
             return Err(format!("{key}: range [{a}, {b}] has lo > hi"));
         }
         if a < lo || b > hi {
-            return Err(format!("{key}: {a}..{b} is outside the valid range [{lo}, {hi}]"));
+            return Err(format!(
+                "{key}: {a}..{b} is outside the valid range [{lo}, {hi}]"
+            ));
         }
         Ok(())
     }
@@ -79,7 +81,9 @@ impl<'de> Deserialize<'de> for Sample {
                     .next_element()?
                     .ok_or_else(|| serde::de::Error::custom("range needs two numbers [lo, hi]"))?;
                 if s.next_element::<f64>()?.is_some() {
-                    return Err(serde::de::Error::custom("range takes exactly two numbers [lo, hi]"));
+                    return Err(serde::de::Error::custom(
+                        "range takes exactly two numbers [lo, hi]",
+                    ));
                 }
                 Ok(Sample::Range(lo, hi))
             }
@@ -336,8 +340,16 @@ impl Scenario {
     }
 
     fn validate(&self) -> Result<(), String> {
-        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)) {
-            return Err(format!("name: {:?} must be non-empty letters, digits, '-' or '_'", self.name));
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_".contains(c))
+        {
+            return Err(format!(
+                "name: {:?} must be non-empty letters, digits, '-' or '_'",
+                self.name
+            ));
         }
         let sw = &self.swarm;
         if !(1..=255).contains(&sw.uavs) {
@@ -350,17 +362,23 @@ impl Scenario {
             return Err("swarm.start_jitter_m: must be >= 0".into());
         }
         for (i, o) in self.obstacles.iter().enumerate() {
-            o.north_m.check(&format!("obstacles[{i}].north_m"), -1e5, 1e5)?;
-            o.east_m.check(&format!("obstacles[{i}].east_m"), -1e5, 1e5)?;
-            o.radius_m.check(&format!("obstacles[{i}].radius_m"), 0.1, 1e4)?;
+            o.north_m
+                .check(&format!("obstacles[{i}].north_m"), -1e5, 1e5)?;
+            o.east_m
+                .check(&format!("obstacles[{i}].east_m"), -1e5, 1e5)?;
+            o.radius_m
+                .check(&format!("obstacles[{i}].radius_m"), 0.1, 1e4)?;
             if o.count > 1000 {
                 return Err(format!("obstacles[{i}].count: {} is above 1000", o.count));
             }
         }
         for (i, o) in self.interferers.iter().enumerate() {
-            o.north_m.check(&format!("interferers[{i}].north_m"), -1e5, 1e5)?;
-            o.east_m.check(&format!("interferers[{i}].east_m"), -1e5, 1e5)?;
-            o.power_dbm.check(&format!("interferers[{i}].power_dbm"), -50.0, 90.0)?;
+            o.north_m
+                .check(&format!("interferers[{i}].north_m"), -1e5, 1e5)?;
+            o.east_m
+                .check(&format!("interferers[{i}].east_m"), -1e5, 1e5)?;
+            o.power_dbm
+                .check(&format!("interferers[{i}].power_dbm"), -50.0, 90.0)?;
             if o.count > 1000 {
                 return Err(format!("interferers[{i}].count: {} is above 1000", o.count));
             }
@@ -370,13 +388,23 @@ impl Scenario {
             ("vehicle.response_lag_s", v.response_lag_s, 0.0, 5.0),
             ("vehicle.v_max", v.v_max, 0.1, 100.0),
             ("vehicle.a_max", v.a_max, 0.1, 100.0),
-            ("vehicle.setpoint_timeout_s", v.setpoint_timeout_s, 0.05, 60.0),
+            (
+                "vehicle.setpoint_timeout_s",
+                v.setpoint_timeout_s,
+                0.05,
+                60.0,
+            ),
             ("sim.physics_dt_s", self.sim.physics_dt_s, 0.001, 0.1),
             ("sim.control_hz", self.sim.control_hz, 1.0, 200.0),
             ("sim.peer_hz", self.sim.peer_hz, 0.5, 100.0),
             ("sim.duration_s", self.sim.duration_s, 1.0, 1e5),
             ("sim.trace_hz", self.sim.trace_hz, 0.1, 100.0),
-            ("sim.radio_fade_margin_db", self.sim.radio_fade_margin_db, 0.0, 40.0),
+            (
+                "sim.radio_fade_margin_db",
+                self.sim.radio_fade_margin_db,
+                0.0,
+                40.0,
+            ),
         ] {
             if !(x.is_finite() && x >= lo && x <= hi) {
                 return Err(format!("{k}: {x} is outside the valid range [{lo}, {hi}]"));
@@ -431,7 +459,12 @@ impl Scenario {
     ///
     /// The same file and seed always give the same layout. The mission's controller is
     /// `controller`; the layout does not depend on it.
-    pub fn resolve(&self, seed: u64, controller: Controller, path: &Path) -> Result<Resolved, ScenarioError> {
+    pub fn resolve(
+        &self,
+        seed: u64,
+        controller: Controller,
+        path: &Path,
+    ) -> Result<Resolved, ScenarioError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sw = &self.swarm;
         let f = Formation::new(sw.shape, sw.topology, sw.uavs, sw.spacing_m);
@@ -457,8 +490,12 @@ impl Scenario {
                             center: ne(spec.north_m.draw(&mut rng), spec.east_m.draw(&mut rng)),
                             radius: spec.radius_m.draw(&mut rng),
                         };
-                        if o.edge_distance(start) < end_clear || o.edge_distance(target) < end_clear {
-                            if matches!((spec.north_m, spec.east_m), (Sample::Fixed(_), Sample::Fixed(_))) {
+                        if o.edge_distance(start) < end_clear || o.edge_distance(target) < end_clear
+                        {
+                            if matches!(
+                                (spec.north_m, spec.east_m),
+                                (Sample::Fixed(_), Sample::Fixed(_))
+                            ) {
                                 return Err(infeasible(format!(
                                     "obstacles[{i}] covers the start or the target (it must stay {end_clear:.0} m from both)"
                                 )));
@@ -494,7 +531,8 @@ impl Scenario {
                 }
             }
             // Feasibility: CMUFC's planner must find a route.
-            let probe = self.mission_skeleton(obstacles.clone(), interferers.clone(), Controller::Cmufc);
+            let probe =
+                self.mission_skeleton(obstacles.clone(), interferers.clone(), Controller::Cmufc);
             let ctx = LawContext::new(&probe).map_err(|e| ScenarioError::Invalid {
                 file: path.to_path_buf(),
                 message: e.to_string(),
@@ -555,7 +593,9 @@ target = [0, 500]
     #[test]
     fn unknown_key_names_file_line_and_key() {
         let text = format!("{MIN}\n[law]\nv_maxx = 3\n");
-        let e = Scenario::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
+        let e = Scenario::parse(&text, Path::new("bad.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("bad.toml:"), "{e}");
         assert!(e.contains("v_maxx") && e.contains("line"), "{e}");
     }
@@ -563,17 +603,27 @@ target = [0, 500]
     #[test]
     fn bad_range_names_the_key() {
         let text = format!("{MIN}\n[[obstacles]]\nnorth_m = [5, 1]\neast_m = 0\nradius_m = 10\n");
-        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
-        assert!(e.contains("obstacles[0].north_m") && e.contains("lo > hi"), "{e}");
-        let text = format!("{MIN}\n[[obstacles]]\nnorth_m = [1, 2, 3]\neast_m = 0\nradius_m = 10\n");
-        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+        let e = Scenario::parse(&text, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("obstacles[0].north_m") && e.contains("lo > hi"),
+            "{e}"
+        );
+        let text =
+            format!("{MIN}\n[[obstacles]]\nnorth_m = [1, 2, 3]\neast_m = 0\nradius_m = 10\n");
+        let e = Scenario::parse(&text, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("exactly two"), "{e}");
     }
 
     #[test]
     fn law_value_out_of_range_names_the_key() {
         let text = format!("{MIN}\n[law]\nscale_margin = 2.0\n");
-        let e = Scenario::parse(&text, Path::new("x.toml")).unwrap_err().to_string();
+        let e = Scenario::parse(&text, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("law.scale_margin"), "{e}");
     }
 

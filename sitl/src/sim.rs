@@ -16,7 +16,7 @@ use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -136,7 +136,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
     let hb_every = (1.0 / dt).round().max(1.0) as u64;
     let l_min = m.law.l_min;
     let alt = m.altitude_m;
-    let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5EED_0F_7AD1);
+    let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x005E_ED0F_7AD1);
 
     let mut vehicles: Vec<Vehicle> = (0..n)
         .map(|k| {
@@ -218,7 +218,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                 }
             }
         }
-        if step % control_every != 0 {
+        if !step.is_multiple_of(control_every) {
             continue;
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -226,13 +226,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
             rc[k] = ctx.comm_range(pos[k]);
         }
         // Peer radio: frames due this period, from every agent to every other.
-        if step % peer_every == 0 {
+        if step.is_multiple_of(peer_every) {
             for i in 0..n {
                 let mut frames = Vec::new();
                 if let Some(msg) = agents[i].peer_position(t) {
                     frames.push(msg);
                 }
-                if step % hb_every == 0 {
+                if step.is_multiple_of(hb_every) {
                     frames.push(agents[i].heartbeat());
                 }
                 for msg in frames {
@@ -273,7 +273,8 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         }
         // Control: every agent ticks; its setpoint crosses the FC link.
         for k in 0..n {
-            if let TickResult::Setpoint(msg, out) = agents[k].tick(t) {
+            if let TickResult::Setpoint(sp, out) = agents[k].tick(t) {
+                let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp);
                 buf.clear();
                 let h = MavHeader {
                     system_id: u32::from(agents[k].sysid()),
@@ -320,7 +321,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         if all_designed {
             designed_steps += 1;
         }
-        if step % trace_every == 0 {
+        if step.is_multiple_of(trace_every) {
             for k in 0..n {
                 let v = &vehicles[k];
                 trace.push(TraceRow {
@@ -337,7 +338,8 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
             }
         }
         // Arrival: every leader copy at the end, every UAV within the radius of its slot.
-        let arrived = (0..n).all(|k| done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m);
+        let arrived =
+            (0..n).all(|k| done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m);
         if arrived {
             reached_at = Some(t);
             break;
@@ -353,7 +355,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         .sum::<u64>()
         + vehicles.iter().map(|v| v.rejected_setpoints).sum::<u64>()
         + bad_frames;
-    let frac = |a: u64| if ctrl_steps == 0 { 0.0 } else { a as f64 / ctrl_steps as f64 };
+    let frac = |a: u64| {
+        if ctrl_steps == 0 {
+            0.0
+        } else {
+            a as f64 / ctrl_steps as f64
+        }
+    };
     let summary = Summary {
         scenario: sc.name.clone(),
         controller: m.controller.name().to_string(),
@@ -364,13 +372,21 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         reached_target: reached_at.is_some(),
         time_to_target_s: reached_at,
         min_uav_distance_m: if n > 1 { min_uav } else { f64::INFINITY },
-        min_obstacle_clearance_m: if m.obstacles.is_empty() { None } else { Some(min_obs) },
+        min_obstacle_clearance_m: if m.obstacles.is_empty() {
+            None
+        } else {
+            Some(min_obs)
+        },
         uav_distance_violations: uav_viol,
         obstacle_clearance_violations: obs_viol,
         connected_fraction: frac(connected_steps),
         designed_links_usable_fraction: frac(designed_steps),
         min_lambda2: if min_l2.is_finite() { min_l2 } else { 0.0 },
-        formation_rms_error_m: if err_n == 0 { 0.0 } else { (err_sq / err_n as f64).sqrt() },
+        formation_rms_error_m: if err_n == 0 {
+            0.0
+        } else {
+            (err_sq / err_n as f64).sqrt()
+        },
         repairs: 0,
         max_designed_link_ratio: max_ratio,
         min_scale,

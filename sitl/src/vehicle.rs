@@ -94,8 +94,15 @@ impl Vehicle {
     pub fn global_position(&self, now: f64, origin: &GeoOrigin) -> MavMessage {
         let (lat, lon, alt) = origin.to_mavlink_int(self.pos);
         let hdg = {
-            let h = self.vel[1].atan2(self.vel[0]).to_degrees().rem_euclid(360.0);
-            if self.vel[0].hypot(self.vel[1]) < 0.1 { u16::MAX } else { (h * 100.0) as u16 }
+            let h = self.vel[1]
+                .atan2(self.vel[0])
+                .to_degrees()
+                .rem_euclid(360.0);
+            if self.vel[0].hypot(self.vel[1]) < 0.1 {
+                u16::MAX
+            } else {
+                (h * 100.0) as u16
+            }
         };
         let cms = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
         MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
@@ -116,7 +123,9 @@ impl Vehicle {
 mod tests {
     use super::*;
     use cmufc_core::agent::VELOCITY_ONLY_MASK;
-    use mavlink::dialects::ardupilotmega::{PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA};
+    use mavlink::dialects::ardupilotmega::{
+        PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    };
 
     fn sp(vx: f32, frame: MavFrame) -> MavMessage {
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
