@@ -397,8 +397,7 @@ mod tests {
         let mut a = agent();
         let m = gpi(&a, -20.0, -20.0, 0);
         a.handle_fc(0.0, &fc(), &m);
-        let TickResult::Setpoint(MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp), _) = a.tick(0.05)
-        else {
+        let TickResult::Setpoint(sp, _) = a.tick(0.05) else {
             panic!("no setpoint");
         };
         assert_eq!(sp.type_mask.bits(), 0x0DC7);

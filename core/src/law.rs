@@ -43,6 +43,12 @@ const LEADER_ACCEL: f64 = 1.0;
 const LOOKAHEAD_PERIOD: f64 = 0.25;
 /// Time the smallest formation must fit again before an escape ends, seconds.
 const ESCAPE_HOLD: f64 = 2.0;
+/// Clearance the route keeps beyond the formation's radius and the stand-off, metres: room
+/// for tracking error and grid discretisation.
+pub const ROUTE_EXTRA_CLEARANCE: f64 = 6.0;
+/// The route avoids places where R_c is below this factor times what the smallest
+/// formation's longest link needs (10% headroom over the fit itself).
+pub const ROUTE_RC_FACTOR: f64 = 1.1;
 
 /// Everything the law derives once from the mission: shared by reference, never mutated.
 #[derive(Debug, Clone)]
@@ -89,35 +95,12 @@ impl LawContext {
         );
         let s_min = mission.min_spacing_m / mission.spacing_m;
         let law = &mission.law;
-        let (route, route_fallback) = match mission.controller {
-            Controller::Apf => (Route::new(vec![mission.start, mission.target]), false),
-            Controller::Cmufc => {
-                let longest = formation.longest_link().max(1e-6);
-                let req = PlanRequest {
-                    start: mission.start,
-                    target: mission.target,
-                    obstacles: &mission.obstacles,
-                    interferers: &interferers,
-                    channel: &channel,
-                    altitude: mission.altitude_m,
-                    inflation: formation.radius() * s_min + law.l_min + law.safety_margin_m + 6.0,
-                    rc_min_required: 1.1 * longest * s_min / law.scale_margin,
-                    rc_nominal_required: longest / law.scale_margin,
-                    interference_weight: 1.0,
-                    resolution: 5.0,
-                };
-                match plan(&req) {
-                    Some(r) => (r, false),
-                    None => (Route::new(vec![mission.start, mission.target]), true),
-                }
-            }
-        };
-        Ok(Self {
+        let mut ctx = Self {
             channel,
             interferers,
             formation,
-            route: Arc::new(route),
-            route_fallback,
+            route: Arc::new(Route::new(vec![mission.start, mission.target])),
+            route_fallback: false,
             s_min,
             sapf: SapfGains {
                 k_att: law.k_att,
@@ -138,9 +121,39 @@ impl LawContext {
                 horizon: 80.0,
             },
             mission: mission.clone(),
-        })
+        };
+        if mission.controller == Controller::Cmufc {
+            match plan(&ctx.plan_request(mission.start)) {
+                Some(r) => ctx.route = Arc::new(r),
+                None => ctx.route_fallback = true,
+            }
+        }
+        Ok(ctx)
     }
 
+    /// The planner's request from `start` to the mission target: obstacles inflated by the
+    /// formation's radius at the smallest scale plus the safety stand-off and
+    /// [`ROUTE_EXTRA_CLEARANCE`]; cells closed where R_c is below [`ROUTE_RC_FACTOR`] times
+    /// what the smallest formation's longest link needs.
+    pub fn plan_request(&self, start: Ne) -> PlanRequest<'_> {
+        let law = &self.mission.law;
+        let longest = self.formation.longest_link().max(1e-6);
+        PlanRequest {
+            start,
+            target: self.mission.target,
+            obstacles: &self.mission.obstacles,
+            interferers: &self.interferers,
+            channel: &self.channel,
+            altitude: self.mission.altitude_m,
+            inflation: self.formation.radius() * self.s_min
+                + law.safe_distance()
+                + ROUTE_EXTRA_CLEARANCE,
+            rc_min_required: ROUTE_RC_FACTOR * longest * self.s_min / law.scale_margin,
+            rc_nominal_required: longest / law.scale_margin,
+            interference_weight: 1.0,
+            resolution: 5.0,
+        }
+    }
     /// R_c (Eq. 10) at `p` at the mission altitude, metres.
     pub fn comm_range(&self, p: Ne) -> f64 {
         self.channel
@@ -358,25 +371,9 @@ impl LawContext {
                 leader_pos = p;
                 if st.fit_again_s >= ESCAPE_HOLD {
                     // Re-plan from here to the target.
-                    let longest = self.formation.longest_link().max(1e-6);
-                    let req = PlanRequest {
-                        start: p,
-                        target: self.mission.target,
-                        obstacles: &self.mission.obstacles,
-                        interferers: &self.interferers,
-                        channel: &self.channel,
-                        altitude: self.mission.altitude_m,
-                        inflation: self.formation.radius() * self.s_min
-                            + law.l_min
-                            + law.safety_margin_m
-                            + 6.0,
-                        rc_min_required: 1.25 * longest * self.s_min / law.scale_margin,
-                        rc_nominal_required: longest / law.scale_margin,
-                        interference_weight: 1.0,
-                        resolution: 5.0,
-                    };
                     st.route = Arc::new(
-                        plan(&req).unwrap_or_else(|| Route::new(vec![p, self.mission.target])),
+                        plan(&self.plan_request(p))
+                            .unwrap_or_else(|| Route::new(vec![p, self.mission.target])),
                     );
                     st.sigma = 0.0;
                     st.escape = None;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ChannelParams {
-    /// Carrier frequency, Hz. Default 2.4e9 (so lambda = 0.125 m). Range (1e8, 1e11).
+    /// Carrier frequency, Hz. Default 2.4e9 (so lambda = 0.125 m). Range (1e8, 1e11].
     pub carrier_hz: f64,
     /// UAV transmit power P_uav, dBm (Table 1: 36). Range [-30, 60].
     pub uav_power_dbm: f64,
@@ -34,7 +34,7 @@ pub struct ChannelParams {
     pub los_a: f64,
     /// LoS-probability parameter b (Eq. 6), per degree of elevation. Default 0.16.
     pub los_b: f64,
-    /// NLoS additional attenuation factor kappa < 1 (Eq. 5), linear. Default 0.2.
+    /// NLoS additional attenuation factor kappa (Eq. 5), linear, in (0, 1]. Default 0.2.
     pub nlos_kappa: f64,
 }
 
@@ -71,7 +71,7 @@ pub struct LawParams {
     pub a_formation: f64,
     /// k_att, attraction gain of Eq. 14, 1/s^2. Table 1: 0.1.
     pub k_att: f64,
-    /// k_rep, repulsion gain of Eq. 15, m^3/s^2. Table 1: 1500.
+    /// k_rep, repulsion gain of Eq. 15, m^4/s^2. Table 1: 1500.
     pub k_rep: f64,
     /// k_rep^v, speed-steering gain of Eq. 16, m/s. Table 1: 100.
     pub k_rep_v: f64,

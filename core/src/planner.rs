@@ -28,7 +28,7 @@ pub struct PlanRequest<'a> {
     /// Flight altitude H, metres.
     pub altitude: f64,
     /// Clearance kept between the route and every obstacle edge, metres (formation radius
-    /// at the smallest scale + l_min + margin).
+    /// at the smallest scale + l_min + safety margin + `law::ROUTE_EXTRA_CLEARANCE`).
     pub inflation: f64,
     /// R_c below which the smallest formation does not fit, metres: such cells are closed.
     pub rc_min_required: f64,

@@ -146,7 +146,7 @@ mod tests {
         /// the braking law allows (single hazard: exact projection).
         #[test]
         fn single_constraint_always_holds(
-            d in 15.0..79.0f64, vx in -30.0..30.0f64, vy in -30.0..30.0f64, ang in 0.0..6.28f64
+            d in 15.0..79.0f64, vx in -30.0..30.0f64, vy in -30.0..30.0f64, ang in 0.0..std::f64::consts::TAU
         ) {
             let n = ne(ang.cos(), ang.sin());
             let other = OtherUav { pos: d * n, vel: ne(0.0, 0.0) };

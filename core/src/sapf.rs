@@ -38,7 +38,7 @@ impl Obstacle {
 pub struct SapfGains {
     /// k_att (Eq. 12, 14), 1/s^2.
     pub k_att: f64,
-    /// k_rep (Eq. 13, 15), m^3/s^2.
+    /// k_rep (Eq. 13, 15), m^4/s^2.
     pub k_rep: f64,
     /// k_rep^v (Eq. 16), m/s.
     pub k_rep_v: f64,

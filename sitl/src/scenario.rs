@@ -180,9 +180,10 @@ fn one() -> usize {
 pub struct VehicleSpec {
     /// First-order velocity response time constant, seconds.
     pub response_lag_s: f64,
-    /// Largest speed the airframe can fly, m/s (Eq. 3's v_max by default).
+    /// Largest speed the airframe can fly, m/s. Default 30 (Table 1's v_max); independent
+    /// of `[law] v_max`, so a law can be tested against a slower airframe.
     pub v_max: f64,
-    /// Largest acceleration, m/s^2 (Eq. 3's a_max by default).
+    /// Largest acceleration, m/s^2. Default 30 (Table 1's a_max); independent of `[law]`.
     pub a_max: f64,
     /// With no setpoint for this long the vehicle brakes to a hover, seconds.
     pub setpoint_timeout_s: f64,
@@ -270,7 +271,7 @@ pub struct Scenario {
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         /// The file.
         file: PathBuf,
@@ -418,6 +419,18 @@ impl Scenario {
                 1.0 / self.sim.physics_dt_s
             ));
         }
+        for (key, hz) in [
+            ("sim.peer_hz", self.sim.peer_hz),
+            ("sim.trace_hz", self.sim.trace_hz),
+        ] {
+            let r = self.sim.control_hz / hz;
+            if (r - r.round()).abs() > 1e-6 || r.round() < 1.0 {
+                return Err(format!(
+                    "{key}: {hz} Hz must divide the control rate {} Hz (frames and rows go out on control steps)",
+                    self.sim.control_hz
+                ));
+            }
+        }
         // The mission itself (ranges of the law and channel, spacing, ...).
         self.mission_skeleton(Vec::new(), Vec::new(), Controller::Cmufc)
             .validate()
@@ -470,7 +483,7 @@ impl Scenario {
         let f = Formation::new(sw.shape, sw.topology, sw.uavs, sw.spacing_m);
         let s_min = sw.min_spacing_m / sw.spacing_m;
         let stand_off = self.law.l_min + self.law.safety_margin_m;
-        let inflation = f.radius() * s_min + stand_off + 6.0;
+        let inflation = f.radius() * s_min + stand_off + cmufc_core::law::ROUTE_EXTRA_CLEARANCE;
         let pass_width = 2.0 * inflation + 10.0;
         let end_clear = f.radius() + stand_off + 20.0;
         let start = ne(sw.start[0], sw.start[1]);
