@@ -30,7 +30,8 @@ pub struct PlanRequest<'a> {
     /// Clearance kept between the route and every obstacle edge, metres (formation radius
     /// at the smallest scale + l_min + safety margin + `law::ROUTE_EXTRA_CLEARANCE`).
     pub inflation: f64,
-    /// R_c below which the smallest formation does not fit, metres: such cells are closed.
+    /// R_c below which the smallest formation does not fit, metres: such cells cost
+    /// [`UNFIT_COST`] (a route only crosses them to get out).
     pub rc_min_required: f64,
     /// R_c at which the nominal formation fits, metres: cells below it cost more.
     pub rc_nominal_required: f64,
@@ -107,6 +108,9 @@ impl Route {
     }
 }
 
+/// Cost multiplier of a cell where even the smallest formation does not fit under R_c.
+pub const UNFIT_COST: f64 = 100.0;
+
 #[derive(Copy, Clone, PartialEq)]
 struct Open {
     f: f64,
@@ -156,7 +160,9 @@ impl<'a> Grid<'a> {
         }
         let rc = r.channel.comm_range(p, r.altitude, r.interferers);
         if rc < r.rc_min_required {
-            return f64::INFINITY;
+            // Not closed outright: a formation that finds itself inside such a zone must
+            // still get a route out. The cost makes any detour around it far cheaper.
+            return UNFIT_COST;
         }
         let deficit = ((r.rc_nominal_required - rc) / r.rc_nominal_required).clamp(0.0, 1.0);
         1.0 + r.interference_weight * deficit

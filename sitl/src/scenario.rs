@@ -492,6 +492,7 @@ impl Scenario {
             file: path.to_path_buf(),
             message,
         };
+        let mut why = "the obstacles could not be placed with closed-or-passable gaps";
         for _attempt in 0..100 {
             let mut obstacles: Vec<Obstacle> = Vec::new();
             let mut ok = true;
@@ -551,6 +552,7 @@ impl Scenario {
                 message: e.to_string(),
             })?;
             if ctx.route_fallback {
+                why = "no route from start to target around the obstacles";
                 continue;
             }
             let heading0 = {
@@ -577,7 +579,7 @@ impl Scenario {
             });
         }
         Err(infeasible(format!(
-            "no feasible layout in 100 attempts with seed {seed}: widen the obstacle ranges or reduce their count"
+            "no feasible layout in 100 attempts with seed {seed}: {why}; widen the obstacle ranges or reduce their count"
         )))
     }
 }
