@@ -187,14 +187,14 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         // Physics, then the FC's position stream to its agent.
         for k in 0..n {
             vehicles[k].step(t, dt);
-            buf.clear();
-            let h = MavHeader {
-                system_id: u32::from(vehicles[k].sysid),
-                component_id: COMP_AUTOPILOT,
-                sequence: seq_fc[k],
-            };
-            seq_fc[k] = seq_fc[k].wrapping_add(1);
-            proto::encode(h, &vehicles[k].global_position(t, &m.origin), &mut buf);
+            let gpi = vehicles[k].global_position(t, &m.origin);
+            encode_into(
+                &mut buf,
+                vehicles[k].sysid,
+                COMP_AUTOPILOT,
+                &mut seq_fc[k],
+                &gpi,
+            );
             match proto::decode(&buf) {
                 Ok((f, _)) => agents[k].handle_fc(t, &f.header, &f.msg),
                 Err(_) => bad_frames += 1,
@@ -236,14 +236,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                     frames.push(agents[i].heartbeat());
                 }
                 for msg in frames {
-                    buf.clear();
-                    let h = MavHeader {
-                        system_id: u32::from(agents[i].sysid()),
-                        component_id: COMP_ONBOARD,
-                        sequence: seq_peer[i],
-                    };
-                    seq_peer[i] = seq_peer[i].wrapping_add(1);
-                    proto::encode(h, &msg, &mut buf);
+                    encode_into(
+                        &mut buf,
+                        agents[i].sysid(),
+                        COMP_ONBOARD,
+                        &mut seq_peer[i],
+                        &msg,
+                    );
                     for j in 0..n {
                         if j == i {
                             continue;
@@ -275,14 +274,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         for k in 0..n {
             if let TickResult::Setpoint(sp, out) = agents[k].tick(t) {
                 let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp);
-                buf.clear();
-                let h = MavHeader {
-                    system_id: u32::from(agents[k].sysid()),
-                    component_id: COMP_ONBOARD,
-                    sequence: seq_sp[k],
-                };
-                seq_sp[k] = seq_sp[k].wrapping_add(1);
-                proto::encode(h, &msg, &mut buf);
+                encode_into(
+                    &mut buf,
+                    agents[k].sysid(),
+                    COMP_ONBOARD,
+                    &mut seq_sp[k],
+                    &msg,
+                );
                 match proto::decode(&buf) {
                     Ok((f, _)) => vehicles[k].handle(t, &f.msg),
                     Err(_) => bad_frames += 1,
@@ -402,6 +400,19 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         links,
         resolved,
     })
+}
+
+/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `comp`), and advances
+/// that sender's sequence number.
+fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, msg: &MavMessage) {
+    buf.clear();
+    let h = MavHeader {
+        system_id: u32::from(sysid),
+        component_id: comp,
+        sequence: *seq,
+    };
+    *seq = seq.wrapping_add(1);
+    proto::encode(h, msg, buf);
 }
 
 /// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.
