@@ -13,11 +13,13 @@
 //! - [`law`]: the combined law (Eq. 20, Algorithm 1), pure;
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
-//! - [`agent`]: one vehicle's agent over decoded MAVLink.
+//! - [`agent`]: one vehicle's agent over decoded MAVLink;
+//! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
 
 pub mod agent;
 pub mod channel;
 pub mod consensus;
+pub mod fc_session;
 pub mod formation;
 pub mod geo;
 pub mod graph;
