@@ -37,6 +37,10 @@ pub struct AgentConfig {
     pub max_range_m: f64,
     /// Largest believable horizontal speed, m/s.
     pub max_speed: f64,
+    /// The virtual leader starts once this vehicle and every peer report ready (HEARTBEAT
+    /// `system_status` ACTIVE); if a peer never does, it starts this long after we are
+    /// ready, without it, s.
+    pub start_gate_timeout_s: f64,
 }
 
 impl AgentConfig {
@@ -49,6 +53,7 @@ impl AgentConfig {
             own_timeout_s: 0.3,
             max_range_m: 50_000.0,
             max_speed: 100.0,
+            start_gate_timeout_s: 120.0,
         }
     }
 }
@@ -101,6 +106,13 @@ pub struct Agent {
     /// The most recent own GLOBAL_POSITION_INT as received (for re-publishing to peers).
     last_gpi: Option<GLOBAL_POSITION_INT_DATA>,
     swarm_buf: Vec<Option<Kin>>,
+    /// This vehicle is ready to fly the formation (in the air at H, commanding).
+    ready_since: Option<f64>,
+    /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
+    /// 0-31), with the time each peer's mask was last heard (agent clock, s), by slot.
+    peer_ready: Vec<Option<(u32, f64)>>,
+    /// The start gate has opened: the leader moves.
+    started: bool,
 }
 
 /// Errors constructing an agent.
@@ -144,6 +156,9 @@ impl Agent {
             rejects: Rejects::default(),
             last_gpi: None,
             swarm_buf: vec![None; n],
+            ready_since: None,
+            peer_ready: vec![None; n],
+            started: false,
             cfg,
         })
     }
@@ -226,11 +241,19 @@ impl Agent {
             self.rejects.unknown_peer += 1;
             return;
         };
-        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
-            match self.validate_gpi(d, now) {
+        match msg {
+            MavMessage::GLOBAL_POSITION_INT(d) => match self.validate_gpi(d, now) {
                 Some(s) => self.peers[slot] = Some(s),
                 None => self.rejects.bad_value += 1,
+            },
+            MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
+                let mut mask = h.custom_mode;
+                if h.system_status == MavState::MAV_STATE_ACTIVE && slot < 32 {
+                    mask |= 1 << slot;
+                }
+                self.peer_ready[slot] = Some((mask, now));
             }
+            _ => {}
         }
     }
 
@@ -266,12 +289,14 @@ impl Agent {
                 self.peer_view(k, now)
             };
         }
+        let hold_leader = !self.update_start_gate(now);
         let out = self.ctx.step(
             &mut self.law,
             &StepInput {
                 dt,
                 own_slot: self.own_slot,
                 swarm: &self.swarm_buf,
+                hold_leader,
             },
         );
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
@@ -310,14 +335,67 @@ impl Agent {
         Some(MavMessage::GLOBAL_POSITION_INT(d))
     }
 
-    /// The companion's `HEARTBEAT`: an onboard controller, no autopilot.
-    pub fn heartbeat(&self) -> MavMessage {
+    /// Marks this vehicle ready (or not) to fly the formation at `now`.
+    pub fn set_ready(&mut self, now: f64, ready: bool) {
+        match (ready, self.ready_since) {
+            (true, None) => self.ready_since = Some(now),
+            (false, _) => self.ready_since = None,
+            _ => {}
+        }
+    }
+
+    /// True once the virtual leader has started.
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
+    /// Slots known ready: ours, and what every peer heard in the last 3 s relayed (so
+    /// readiness crosses the formation hop by hop, also to peers out of direct range).
+    pub fn ready_mask(&self, now: f64) -> u32 {
+        let mut mask = 0u32;
+        if self.ready_since.is_some() && self.own_slot < 32 {
+            mask |= 1 << self.own_slot;
+        }
+        for (m, t) in self.peer_ready.iter().flatten() {
+            if now - t <= 3.0 {
+                mask |= m;
+            }
+        }
+        mask
+    }
+
+    /// Opens the start gate when every slot is known ready (formations of up to 32), or
+    /// when we have waited `start_gate_timeout_s` since we became ready. Latched.
+    fn update_start_gate(&mut self, now: f64) -> bool {
+        if self.started {
+            return true;
+        }
+        let Some(since) = self.ready_since else {
+            return false;
+        };
+        let n = self.peer_ready.len();
+        let full = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
+        let all = n <= 32 && self.ready_mask(now) & full == full;
+        if all || now - since >= self.cfg.start_gate_timeout_s {
+            self.started = true;
+        }
+        self.started
+    }
+
+    /// The companion's `HEARTBEAT`: an onboard controller, no autopilot; `system_status`
+    /// ACTIVE once ready to fly the formation, STANDBY before.
+    /// `custom_mode` carries the slots known ready (see [`Agent::ready_mask`]).
+    pub fn heartbeat(&self, now: f64) -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
+            custom_mode: self.ready_mask(now),
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
             base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
+            system_status: if self.ready_since.is_some() {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
             mavlink_version: 3,
         })
     }
@@ -452,5 +530,59 @@ mod tests {
         assert_eq!(a.rejects.bad_value, 3);
         assert!(a.own_state().is_none());
         assert!(a.peer_view(0, 0.0).is_none());
+    }
+
+    #[test]
+    fn leader_waits_for_every_slot_and_readiness_relays_across_hops() {
+        // Given agent 2 of {1, 2, 3}, ready, hearing only vehicle 1.
+        let mut a = agent();
+        let m = gpi(&a, 0.0, 0.0, 0);
+        a.handle_fc(0.0, &fc(), &m);
+        a.set_ready(0.0, true);
+        assert!(matches!(a.tick(0.05), TickResult::Setpoint(..)));
+        assert!(!a.started());
+        // When 1 says it is ready, 3 is still unknown: the leader waits.
+        let hb = |mask: u32, active: bool| {
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: mask,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: if active {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                },
+                mavlink_version: 3,
+            })
+        };
+        a.handle_peer(0.06, &peer(1), &hb(0b001, true));
+        a.handle_fc(0.09, &fc(), &m);
+        a.tick(0.1);
+        assert!(!a.started());
+        // Then 1 relays that 3 (slot 2) is ready too: the gate opens.
+        a.handle_peer(0.11, &peer(1), &hb(0b101, true));
+        a.handle_fc(0.14, &fc(), &m);
+        a.tick(0.15);
+        assert!(a.started());
+        // Our own heartbeat relays all three.
+        let MavMessage::HEARTBEAT(h) = a.heartbeat(0.15) else {
+            panic!()
+        };
+        assert_eq!(h.custom_mode, 0b111);
+        assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
+    }
+
+    #[test]
+    fn leader_starts_without_a_silent_peer_after_the_gate_timeout() {
+        let mut a = agent();
+        a.set_ready(0.0, true);
+        let m = gpi(&a, 0.0, 0.0, 0);
+        a.handle_fc(119.9, &fc(), &m);
+        a.tick(119.95);
+        assert!(!a.started());
+        a.handle_fc(120.0, &fc(), &m);
+        a.tick(120.05);
+        assert!(a.started());
     }
 }

@@ -220,6 +220,8 @@ pub struct StepInput<'a> {
     /// Known, fresh state of the UAV in each slot (own slot included); None = unknown or
     /// stale, so its links are not used.
     pub swarm: &'a [Option<Kin>],
+    /// Keep the virtual leader at rest (the formation is not ready to start yet).
+    pub hold_leader: bool,
 }
 
 /// One step's output and the decisions behind it (for logs and metrics).
@@ -342,7 +344,11 @@ impl LawContext {
         let lag_factor =
             ((law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m)).clamp(0.0, 1.0);
         let remaining = route.length() - st.sigma;
-        let mut v_target = law.cruise_speed * lag_factor;
+        let mut v_target = if inp.hold_leader {
+            0.0
+        } else {
+            law.cruise_speed * lag_factor
+        };
         v_target = v_target.min((2.0 * LEADER_DECEL * remaining.max(0.0)).sqrt());
         let dv = (v_target - st.leader_speed).clamp(-LEADER_ACCEL * dt, LEADER_ACCEL * dt);
         st.leader_speed = (st.leader_speed + dv).max(0.0);
@@ -649,6 +655,7 @@ mod tests {
                 dt: 0.05,
                 own_slot: 0,
                 swarm: &swarm,
+                hold_leader: false,
             },
         );
         // One step of at most a_formation from rest.
@@ -669,6 +676,7 @@ mod tests {
                 dt: 0.05,
                 own_slot: 2,
                 swarm: &swarm,
+                hold_leader: false,
             },
         );
         assert_eq!(out.vel_cmd, Ne::zeros());
@@ -692,6 +700,7 @@ mod tests {
                     dt: 0.05,
                     own_slot: 0,
                     swarm: &swarm,
+                    hold_leader: false,
                 },
             ));
         }
@@ -717,6 +726,7 @@ mod tests {
                 dt: 0.05,
                 own_slot: 1,
                 swarm: &swarm,
+                hold_leader: false,
             },
         );
         assert_eq!(out.scale, 1.0);
@@ -742,6 +752,7 @@ mod tests {
                 dt: 0.05,
                 own_slot: 0,
                 swarm: &swarm,
+                hold_leader: false,
             },
         );
         // Then the leader leaves the route, away from the source (which is to the north).
@@ -764,7 +775,7 @@ mod tests {
             let mut st = LawState::new(&ctx);
             let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
             let v0 = swarm[own].unwrap().vel;
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
             // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -774,7 +785,7 @@ mod tests {
 
             let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
             let mut st = LawState::new(&ctx);
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
         }

@@ -133,7 +133,6 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
     let control_every = (1.0 / (dt * spec.control_hz)).round().max(1.0) as u64;
     let peer_every = (1.0 / (dt * spec.peer_hz)).round().max(1.0) as u64;
     let trace_every = (1.0 / (dt * spec.trace_hz)).round().max(1.0) as u64;
-    let hb_every = (1.0 / dt).round().max(1.0) as u64;
     let l_min = m.law.l_min;
     let alt = m.altitude_m;
     let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x005E_ED0F_7AD1);
@@ -146,10 +145,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         .collect();
     let mut agents = Vec::with_capacity(n);
     for k in 0..n {
-        agents.push(Agent::new(
+        let mut a = Agent::new(
             ctx.clone(),
             AgentConfig::new(resolved.sysids[k], resolved.sysids.clone()),
-        )?);
+        )?;
+        // The simulated vehicles start in the air at H: ready at once.
+        a.set_ready(0.0, true);
+        agents.push(a);
     }
     let mut seq_fc = vec![0u8; n];
     let mut seq_peer = vec![0u8; n];
@@ -232,9 +234,8 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                 if let Some(msg) = agents[i].peer_position(t) {
                     frames.push(msg);
                 }
-                if step.is_multiple_of(hb_every) {
-                    frames.push(agents[i].heartbeat());
-                }
+                // Heartbeats go to the peers at the peer rate: they carry readiness.
+                frames.push(agents[i].heartbeat(t));
                 for msg in frames {
                     encode_into(
                         &mut buf,
