@@ -8,6 +8,7 @@
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod personality;
 pub mod scenario;
 pub mod sim;
 pub mod vehicle;

@@ -59,13 +59,20 @@ impl Vehicle {
         }
     }
 
-    /// Advances the dynamics by `dt` seconds at sim time `now` (after the step).
+    /// Advances the dynamics by `dt` seconds at sim time `now` (after the step), tracking
+    /// the last accepted setpoint.
     pub fn step(&mut self, now: f64, dt: f64) {
         let target = match self.setpoint {
             Some((v, t)) if now - t <= self.spec.setpoint_timeout_s => v,
             // Setpoint timeout: brake to a hover, as PX4's and ArduPilot's failsafes do.
             _ => [0.0; 3],
         };
+        self.track(target, dt);
+    }
+
+    /// Advances the dynamics by `dt` seconds toward the velocity `target` (NED, m/s), as
+    /// the flight controller's personality demands it. The ground (down = 0) stops descent.
+    pub fn track(&mut self, target: [f64; 3], dt: f64) {
         let tau = self.spec.response_lag_s.max(dt);
         let mut a = [0.0; 3];
         for k in 0..3 {
@@ -87,6 +94,10 @@ impl Vehicle {
         }
         for k in 0..3 {
             self.pos[k] += self.vel[k] * dt;
+        }
+        if self.pos[2] > 0.0 {
+            self.pos[2] = 0.0;
+            self.vel[2] = self.vel[2].min(0.0);
         }
     }
 
