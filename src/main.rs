@@ -2,8 +2,13 @@
 //!
 //! The binary is thin: it parses the command line and hands over to a subcommand module.
 
+mod config;
+mod daemon;
+mod launch;
+mod link;
 mod plot;
 mod simcmd;
+mod sitlcmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,12 +32,70 @@ enum Cmd {
         after_help = "Examples:\n  cmufc sim\n  cmufc sim config/scenarios/paper-interference.toml --controller apf\n  cmufc sim config/scenarios/paper-complex.toml --seed 42 --out runs/pc42"
     )]
     Sim(simcmd::SimArgs),
+    /// Run the onboard daemon for one vehicle (PX4 offboard or ArduPilot GUIDED).
+    #[command(
+        after_help = "Examples:\n  cmufc run --config config/vehicle-1.toml\n  RUST_LOG=debug cmufc run --config /etc/cmufc/vehicle.toml"
+    )]
+    Run(RunArgs),
+    /// Serve the scenario's SITL vehicles on UDP/TCP (PX4-like or ArduPilot-like), a GCS port and the radio hub.
+    #[command(after_help = "Examples:\n  cmufc sitl config/scenarios/paper-interference.toml\n  cmufc sitl config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5")]
+    Sitl(sitlcmd::SitlArgs),
+    /// Fly the whole formation: the SITL plus one daemon process per vehicle.
+    #[command(after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm")]
+    Launch(launch::LaunchArgs),
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Per-vehicle configuration file (TOML, see docs/config.md).
+    #[arg(long)]
+    config: std::path::PathBuf,
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+fn run_daemon(a: RunArgs) -> anyhow::Result<ExitCode> {
+    init_tracing();
+    let cfg = config::DaemonConfig::load(&a.config)?;
+    let fc = link::FcLink::open(&cfg.fc.connection, std::time::Duration::from_secs(60))?;
+    let peers = link::PeerLink::open(
+        cfg.peers.bind,
+        cfg.peers.send_to.clone(),
+        cfg.peers.broadcast,
+    )?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending::<()>().await } } => {}
+            }
+            tracing::info!("stop requested");
+            let _ = tx.send(true);
+        });
+        daemon::run(cfg, fc, peers, rx).await
+    })?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Sim(a) => simcmd::run_cmd(a),
+        Cmd::Run(a) => run_daemon(a),
+        Cmd::Sitl(a) => sitlcmd::run_cmd(a),
+        Cmd::Launch(a) => launch::run_cmd(a),
     };
     match res {
         Ok(code) => code,

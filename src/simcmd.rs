@@ -59,12 +59,7 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}", sc.name, controller.name())));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    write_summary(&res.summary, &out.join("summary.json"))?;
-    write_trace(&res, &out.join("trace.csv"))?;
-    if !a.no_plots {
-        plots(&sc, &res, &out)?;
-    }
+    write_outputs(&sc, &res, &out, !a.no_plots)?;
     print_table(&res.summary);
     println!();
     println!("outputs in {}/", out.display());
@@ -74,6 +69,17 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes summary.json, trace.csv and (with `plots`) map.png and links.png into `out`.
+pub fn write_outputs(sc: &Scenario, res: &SimResult, out: &Path, plots_too: bool) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_summary(&res.summary, &out.join("summary.json"))?;
+    write_trace(res, &out.join("trace.csv"))?;
+    if plots_too {
+        plots(sc, res, out)?;
+    }
+    Ok(())
 }
 
 fn write_summary(s: &Summary, path: &Path) -> anyhow::Result<()> {

@@ -1,0 +1,339 @@
+//! `cmufc run`: one daemon for one vehicle. It wires the FC link, the peer link, the FC
+//! session (modes, arming) and the agent (the law) together on a clock paced by the FC.
+//!
+//! Time: the daemon's `now` follows the FC's own `time_boot_ms` (continuous, monotonic,
+//! offset to start at the daemon's start), extrapolated between messages at the FC clock's
+//! measured rate. Beside a sped-up SITL, control and peer rates therefore stay in the
+//! vehicle's simulated time; beside a real FC the rate is 1.
+
+use crate::config::DaemonConfig;
+use crate::link::{FcLink, PeerLink};
+use cmufc_core::agent::{Agent, AgentConfig, TickResult, VELOCITY_ONLY_MASK};
+use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
+use cmufc_core::law::LawContext;
+use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
+use mavlink::dialects::ardupilotmega::{
+    DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    STATUSTEXT_DATA,
+};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+/// The daemon's clock, paced by the FC's `time_boot_ms`.
+#[derive(Debug, Clone)]
+pub struct FcClock {
+    start: Instant,
+    /// (FC time s, wall instant) of the latest FC timestamp.
+    anchor: Option<(f64, Instant)>,
+    /// (FC time s, wall instant) at which the rate estimate started.
+    first: Option<(f64, Instant)>,
+    /// Daemon time minus FC time, s.
+    offset: f64,
+    /// FC seconds per wall second.
+    rate: f64,
+    last_now: f64,
+}
+
+impl FcClock {
+    /// A clock that runs at wall rate until the FC's first timestamp.
+    pub fn new(start: Instant) -> Self {
+        Self {
+            start,
+            anchor: None,
+            first: None,
+            offset: 0.0,
+            rate: 1.0,
+            last_now: 0.0,
+        }
+    }
+
+    /// Daemon time at wall instant `at`, seconds. Never goes backwards.
+    pub fn now(&mut self, at: Instant) -> f64 {
+        let t = match self.anchor {
+            None => at.saturating_duration_since(self.start).as_secs_f64(),
+            Some((fc, w)) => {
+                self.offset + fc + at.saturating_duration_since(w).as_secs_f64() * self.rate
+            }
+        };
+        self.last_now = self.last_now.max(t);
+        self.last_now
+    }
+
+    /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`.
+    pub fn on_fc_time(&mut self, fc_s: f64, at: Instant) {
+        if !fc_s.is_finite() {
+            return;
+        }
+        let now = self.now(at);
+        let reboot = self.anchor.is_some_and(|(prev, _)| fc_s < prev - 1.0);
+        if self.anchor.is_none() || reboot {
+            self.offset = now - fc_s;
+            self.first = Some((fc_s, at));
+            self.rate = 1.0;
+        } else if let Some((f0, w0)) = self.first {
+            let wall = at.saturating_duration_since(w0).as_secs_f64();
+            if wall >= 1.0 {
+                self.rate = ((fc_s - f0) / wall).clamp(0.05, 100.0);
+            }
+        }
+        self.anchor = Some((fc_s, at));
+    }
+
+    /// FC seconds per wall second, as measured.
+    pub fn rate(&self) -> f64 {
+        self.rate
+    }
+}
+
+/// Counters reported when the daemon stops.
+#[derive(Debug, Default, Clone)]
+pub struct Report {
+    /// Formation setpoints sent.
+    pub setpoints: u64,
+    /// Hold or climb setpoints sent.
+    pub other_setpoints: u64,
+    /// Control ticks without a fresh own state (nothing sent).
+    pub stale_ticks: u64,
+    /// The final session phase.
+    pub phase: String,
+}
+
+fn end_action(a: crate::config::Action) -> EndAction {
+    match a {
+        crate::config::Action::Hold => EndAction::Hold,
+        crate::config::Action::Land => EndAction::Land,
+    }
+}
+
+fn text(severity: MavSeverity, s: &str) -> MavMessage {
+    let mut t = [0u8; 50];
+    let msg = format!("cmufc: {s}");
+    let b = msg.as_bytes();
+    let n = b.len().min(50);
+    t[..n].copy_from_slice(&b[..n]);
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: t.into(),
+        ..Default::default()
+    })
+}
+
+fn slot_vect(now: f64, o: &cmufc_core::law::StepOutput) -> MavMessage {
+    let mut name = [0u8; 10];
+    name[..4].copy_from_slice(b"SLOT");
+    MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
+        time_usec: (now * 1e6) as u64,
+        x: o.slot_pos.x as f32,
+        y: o.slot_pos.y as f32,
+        z: o.scale as f32,
+        name: name.into(),
+    })
+}
+
+fn velocity(sysid: u8, now: f64, v: [f64; 3]) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: (now * 1000.0) as u32,
+        vx: v[0] as f32,
+        vy: v[1] as f32,
+        vz: v[2] as f32,
+        type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_ONLY_MASK),
+        target_system: sysid,
+        target_component: COMP_AUTOPILOT,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    })
+}
+
+/// Runs the daemon until `shutdown` turns true. The links are opened by the caller.
+pub async fn run(
+    cfg: DaemonConfig,
+    mut fc: FcLink,
+    mut peers: PeerLink,
+    mut shutdown: watch::Receiver<bool>,
+) -> anyhow::Result<Report> {
+    let sysid = cfg.sysid;
+    let ctx = Arc::new(LawContext::new(&cfg.mission())?);
+    if ctx.route_fallback {
+        tracing::warn!("no route around the known obstacles: flying the straight line");
+    }
+    let mut acfg = AgentConfig::new(sysid, cfg.mission.vehicles.clone());
+    acfg.own_timeout_s = cfg.timeouts.own_position_s;
+    acfg.extrapolate_max_s = cfg.timeouts.peer_extrapolate_s;
+    let mut agent = Agent::new(ctx.clone(), acfg)?;
+    let mut scfg = SessionConfig::new(sysid, cfg.mission.altitude_m);
+    scfg.auto_arm = cfg.fc.auto_arm;
+    scfg.command_timeout_s = cfg.timeouts.command_s;
+    scfg.command_retries = cfg.timeouts.command_retries;
+    scfg.arm_retry_window_s = cfg.timeouts.arm_retry_window_s;
+    scfg.fc_heartbeat_timeout_s = cfg.timeouts.fc_heartbeat_s;
+    scfg.position_timeout_s = cfg.timeouts.own_position_s;
+    scfg.end_action = end_action(cfg.failsafe.mission_end);
+    let mut session = FcSession::new(scfg);
+    let mut clock = FcClock::new(Instant::now());
+    let mut report = Report::default();
+    let control_dt = 1.0 / cfg.rates.control_hz;
+    let peer_dt = 1.0 / cfg.rates.peer_hz;
+    let hb_dt = 1.0 / cfg.rates.heartbeat_hz;
+    let (mut next_control, mut next_peer, mut next_hb) = (0.0, 0.0, 0.0);
+    let mut arrived_since: Option<f64> = None;
+    let mut last_peer_heard: Option<f64> = None;
+    let mut all_lost_reported = false;
+    let mut last_phase = session.phase().clone();
+    let mut last_out: Option<cmufc_core::law::StepOutput> = None;
+    let mut arrival_announced = false;
+    let mut watchdog = tokio::time::interval(Duration::from_millis(10));
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
+
+    loop {
+        let mut control_due = false;
+        tokio::select! {
+            _ = shutdown.changed() => break,
+            Some((f, at)) = fc.rx.recv() => {
+                if let MavMessage::GLOBAL_POSITION_INT(d) = &f.msg
+                    && f.header.system_id == u32::from(sysid)
+                    && f.header.component_id == COMP_AUTOPILOT
+                {
+                    clock.on_fc_time(f64::from(d.time_boot_ms) / 1000.0, at);
+                    control_due = true;
+                }
+                let now = clock.now(at);
+                session.handle(now, &f.header, &f.msg);
+                agent.handle_fc(now, &f.header, &f.msg);
+            }
+            Some((f, at)) = peers.rx.recv() => {
+                let now = clock.now(at);
+                if f.header.system_id != u32::from(sysid) {
+                    last_peer_heard = Some(now);
+                }
+                agent.handle_peer(now, &f.header, &f.msg);
+            }
+            _ = watchdog.tick() => { control_due = true; }
+        }
+        if !control_due {
+            continue;
+        }
+        let now = clock.now(Instant::now());
+        let (cmds, events) = session.poll(now);
+        for m in &cmds {
+            fc.send(sysid, COMP_ONBOARD, m);
+        }
+        for e in events {
+            let (sev, s) = match &e {
+                Event::Info(s) => (MavSeverity::MAV_SEVERITY_INFO, s),
+                Event::Warn(s) => (MavSeverity::MAV_SEVERITY_WARNING, s),
+            };
+            match e {
+                Event::Info(_) => tracing::info!("{s}"),
+                Event::Warn(_) => tracing::warn!("{s}"),
+            }
+            let t = text(sev, s);
+            fc.send(sysid, COMP_ONBOARD, &t);
+            peers.send(sysid, COMP_ONBOARD, &t);
+        }
+        if *session.phase() != last_phase {
+            tracing::info!(from = ?last_phase, to = ?session.phase(), "session phase");
+            last_phase = session.phase().clone();
+        }
+        let flying = matches!(session.phase(), Phase::Flying);
+        agent.set_ready(now, flying);
+
+        if now >= next_control {
+            next_control = (next_control + control_dt).max(now);
+            match session.setpoints(now) {
+                Setpoints::None => {}
+                Setpoints::Hold => {
+                    fc.send(sysid, COMP_ONBOARD, &velocity(sysid, now, [0.0; 3]));
+                    session.note_setpoint_sent(now);
+                    report.other_setpoints += 1;
+                }
+                Setpoints::Climb => {
+                    let climb = session.relative_alt_m().map_or(1.5, |h| {
+                        (0.8 * (cfg.mission.altitude_m - h)).clamp(0.5, 2.5)
+                    });
+                    fc.send(
+                        sysid,
+                        COMP_ONBOARD,
+                        &velocity(sysid, now, [0.0, 0.0, -climb]),
+                    );
+                    session.note_setpoint_sent(now);
+                    report.other_setpoints += 1;
+                }
+                Setpoints::Formation => {
+                    if session.may_command(now) {
+                        match agent.tick(now) {
+                            TickResult::Setpoint(sp, out) => {
+                                fc.send(
+                                    sysid,
+                                    COMP_ONBOARD,
+                                    &MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp),
+                                );
+                                session.note_setpoint_sent(now);
+                                report.setpoints += 1;
+                                last_out = Some(out);
+                                let own = agent.own_state().map(|s| s.kin.pos);
+                                let arrived = out.leader_done
+                                    && own.is_some_and(|p| {
+                                        (p - out.slot_pos).norm() <= cfg.mission.arrival_radius_m
+                                    });
+                                match (arrived, arrived_since) {
+                                    (true, None) => arrived_since = Some(now),
+                                    (true, Some(t)) if now - t >= 3.0 && !arrival_announced => {
+                                        arrival_announced = true;
+                                        tracing::info!("target reached: ending the mission");
+                                        let t = text(MavSeverity::MAV_SEVERITY_INFO, "target reached");
+                                        fc.send(sysid, COMP_ONBOARD, &t);
+                                        peers.send(sysid, COMP_ONBOARD, &t);
+                                        session.mission_complete(now);
+                                    }
+                                    (false, _) => arrived_since = None,
+                                    _ => {}
+                                }
+                                // All peers lost while flying the formation.
+                                let lost = last_peer_heard
+                                    .is_none_or(|t| now - t > cfg.timeouts.peer_lost_s);
+                                if agent.started() && lost && cfg.mission.vehicles.len() > 1 {
+                                    if !all_lost_reported {
+                                        all_lost_reported = true;
+                                        let s = format!(
+                                            "all peers lost: {:?}",
+                                            cfg.failsafe.all_peers_lost
+                                        );
+                                        tracing::warn!("{s}");
+                                        fc.send(
+                                            sysid,
+                                            COMP_ONBOARD,
+                                            &text(MavSeverity::MAV_SEVERITY_WARNING, &s),
+                                        );
+                                        session
+                                            .end_with(now, end_action(cfg.failsafe.all_peers_lost));
+                                    }
+                                }
+                            }
+                            TickResult::NoOwnState => report.stale_ticks += 1,
+                        }
+                    }
+                }
+            }
+        }
+        if now >= next_peer {
+            next_peer = (next_peer + peer_dt).max(now);
+            if let Some(m) = agent.peer_position(now) {
+                peers.send(sysid, COMP_ONBOARD, &m);
+            }
+            peers.send(sysid, COMP_ONBOARD, &agent.heartbeat(now));
+            if let Some(o) = last_out {
+                // Our slot and scale, for GCS plots and the SITL's formation-error metric.
+                peers.send(sysid, COMP_ONBOARD, &slot_vect(now, &o));
+            }
+        }
+        if now >= next_hb {
+            next_hb = (next_hb + hb_dt).max(now);
+            fc.send(sysid, COMP_ONBOARD, &agent.heartbeat(now));
+        }
+    }
+    report.phase = format!("{:?}", session.phase());
+    tracing::info!(?report, "daemon stopped");
+    Ok(report)
+}

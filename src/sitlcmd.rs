@@ -1,0 +1,559 @@
+//! `cmufc sitl`: the scenario's vehicles as MAVLink endpoints on UDP/TCP, in real time or
+//! faster, with a PX4-like or ArduPilot-like personality; a GCS port; and the peer radio
+//! hub that applies the channel model to daemon-to-daemon traffic.
+//!
+//! Ports (all on 127.0.0.1 by default), vehicle index k = 0..N-1:
+//! - PX4: the vehicle binds 14580+k and sends to 14540+k (PX4 SITL's offboard API ports):
+//!   the daemon connects with `udpin:127.0.0.1:<14540+k>`;
+//! - ArduPilot: the vehicle serves TCP 5760+10k (ArduPilot SITL's): `tcpout:127.0.0.1:<5760+10k>`;
+//! - GCS: every vehicle also binds 18570+k and streams to the GCS address (14550), which
+//!   QGroundControl and MAVProxy listen on by default;
+//! - radio hub: 14600; daemons send their peer frames there.
+
+use crate::simcmd;
+use anyhow::Context;
+use cmufc_core::geo::{Ne, ne};
+use cmufc_core::graph::{algebraic_connectivity, is_connected};
+use cmufc_core::law::LawContext;
+use cmufc_core::mission::Controller;
+use cmufc_core::proto::{self, DecodeStats, MavHeader, MavMessage, COMP_AUTOPILOT};
+use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::{SimResult, Summary, TraceRow};
+use cmufc_sitl::vehicle::Vehicle;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, UdpSocket};
+use tokio::sync::mpsc;
+
+/// Autopilot personality on the command line.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AutopilotArg {
+    /// PX4: OFFBOARD, 1 s offboard-loss failsafe, ports 14540+i.
+    Px4,
+    /// ArduPilot: GUIDED, 3 s velocity timeout, TCP 5760+10i.
+    Ardupilot,
+}
+
+/// Arguments of `cmufc sitl`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct SitlArgs {
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Autopilot personality.
+    #[arg(long, value_enum, default_value_t = AutopilotArg::Px4)]
+    pub autopilot: AutopilotArg,
+    /// Simulated seconds per wall second.
+    #[arg(long, default_value_t = 1.0)]
+    pub speedup: f64,
+    /// Seed (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Where to write summary.json, trace.csv and plots when the mission ends.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// GCS address the vehicles stream to.
+    #[arg(long, default_value = "127.0.0.1:14550")]
+    pub gcs: SocketAddr,
+    /// UDP port of the peer radio hub.
+    #[arg(long, default_value_t = 14600)]
+    pub radio_port: u16,
+    /// Address to bind everything on.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub bind: std::net::IpAddr,
+    /// Offset added to every port (to run several SITLs side by side).
+    #[arg(long, default_value_t = 0)]
+    pub port_offset: u16,
+    /// ArduPilot's EKF delay before arming is allowed, simulated seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub ekf_delay_s: f64,
+    /// Stop after this many simulated seconds (default: the scenario's duration).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+/// The daemon's FC connection string for vehicle `k`.
+pub fn fc_connection(a: AutopilotArg, bind: std::net::IpAddr, k: usize, offset: u16) -> String {
+    match a {
+        AutopilotArg::Px4 => format!("udpin:{bind}:{}", 14540 + offset + k as u16),
+        AutopilotArg::Ardupilot => format!("tcpout:{bind}:{}", 5760 + offset + 10 * k as u16),
+    }
+}
+
+enum Inbound {
+    /// A frame for vehicle k from its daemon (or the GCS).
+    Vehicle(usize, Vec<u8>, Option<SocketAddr>),
+    /// A peer frame to the radio hub, from `SocketAddr`.
+    Radio(Vec<u8>, SocketAddr),
+}
+
+enum Outbound {
+    /// Bytes to vehicle k's daemon link.
+    Daemon(usize, Vec<u8>),
+}
+
+/// Runs `cmufc sitl`.
+pub fn run_cmd(a: SitlArgs) -> anyhow::Result<ExitCode> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(serve(a))
+}
+
+async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(
+        a.speedup.is_finite() && a.speedup > 0.0 && a.speedup <= 200.0,
+        "--speedup must be in (0, 200]"
+    );
+    let sc = Scenario::load(&a.scenario)?;
+    let seed = a.seed.unwrap_or(sc.seed);
+    let resolved = sc.resolve(seed, Controller::Cmufc, &a.scenario)?;
+    let m = resolved.mission.clone();
+    let ctx = LawContext::new(&m)?;
+    let n = m.uavs;
+    let dt = 0.01;
+    let duration = a.duration_s.unwrap_or(sc.sim.duration_s);
+    let (tx_in, mut rx_in) = mpsc::channel::<Inbound>(8192);
+
+    // Vehicle sockets.
+    let mut daemon_udp: Vec<Option<Arc<UdpSocket>>> = Vec::new();
+    let mut daemon_remote: Vec<Option<SocketAddr>> = vec![None; n];
+    let mut tcp_tx: Vec<Option<mpsc::Sender<Vec<u8>>>> = vec![None; n];
+    let mut gcs_socks = Vec::new();
+    for k in 0..n {
+        match a.autopilot {
+            AutopilotArg::Px4 => {
+                let s = Arc::new(
+                    UdpSocket::bind((a.bind, 14580 + a.port_offset + k as u16))
+                        .await
+                        .context("binding a PX4 vehicle port")?,
+                );
+                daemon_remote[k] = Some(SocketAddr::new(a.bind, 14540 + a.port_offset + k as u16));
+                spawn_udp_reader(s.clone(), tx_in.clone(), move |b, from| Inbound::Vehicle(k, b, Some(from)));
+                daemon_udp.push(Some(s));
+            }
+            AutopilotArg::Ardupilot => {
+                let l = TcpListener::bind((a.bind, 5760 + a.port_offset + 10 * k as u16))
+                    .await
+                    .context("binding an ArduPilot vehicle port")?;
+                let (otx, orx) = mpsc::channel::<Vec<u8>>(4096);
+                tcp_tx[k] = Some(otx);
+                spawn_tcp_server(l, k, tx_in.clone(), orx);
+                daemon_udp.push(None);
+            }
+        }
+        let g = Arc::new(UdpSocket::bind((a.bind, 18570 + a.port_offset + k as u16)).await?);
+        spawn_udp_reader(g.clone(), tx_in.clone(), move |b, from| Inbound::Vehicle(k, b, Some(from)));
+        gcs_socks.push(g);
+    }
+    let radio = Arc::new(UdpSocket::bind((a.bind, a.radio_port)).await.context("binding the radio hub")?);
+    spawn_udp_reader(radio.clone(), tx_in.clone(), Inbound::Radio);
+    drop(tx_in);
+
+    let ap = match a.autopilot {
+        AutopilotArg::Px4 => Autopilot::Px4,
+        AutopilotArg::Ardupilot => Autopilot::ArduPilot,
+    };
+    let mut vehicles: Vec<Vehicle> = Vec::new();
+    let mut fcs: Vec<FlightController> = Vec::new();
+    for k in 0..n {
+        let p = resolved.spawn[k];
+        vehicles.push(Vehicle::new(resolved.sysids[k], [p.x, p.y, 0.0], sc.vehicle.clone()));
+        let mut fc = match ap {
+            Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
+            Autopilot::ArduPilot => {
+                let mut c = FcConfig::ardupilot(resolved.sysids[k]);
+                c.ekf_ready_after_s = a.ekf_delay_s;
+                c
+            }
+        };
+        fc.home = [p.x, p.y, 0.0];
+        fcs.push(FlightController::new(fc));
+    }
+    println!("cmufc sitl: {} ({}), {n} vehicles, {:?}, speedup {}x", sc.name, m.controller.name(), a.autopilot, a.speedup);
+    for k in 0..n {
+        println!(
+            "  vehicle {} (sysid {}): daemon {}   GCS {} -> {}",
+            k,
+            resolved.sysids[k],
+            fc_connection(a.autopilot, a.bind, k, a.port_offset),
+            SocketAddr::new(a.bind, 18570 + a.port_offset + k as u16),
+            a.gcs
+        );
+    }
+    println!("  radio hub: udp {}:{}", a.bind, a.radio_port);
+    println!("ready");
+    let _ = std::io::stdout().flush();
+
+    // World loop.
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0052_4144_494F);
+    let wall0 = Instant::now();
+    let mut step: u64 = 0;
+    let mut t = 0.0;
+    let mut peer_addr: BTreeMap<u8, SocketAddr> = BTreeMap::new();
+    let mut slots: Vec<Option<Ne>> = vec![None; n];
+    let mut scales: Vec<f64> = vec![f64::NAN; n];
+    let mut min_scale: f64 = 1.0;
+    let mut arrived: Vec<Option<f64>> = vec![None; n];
+    let mut stats = DecodeStats::default();
+    let mut seqs = vec![0u8; n];
+    let mut metrics = Metrics::new(n);
+    let mut trace = Vec::new();
+    let links = ctx.formation.links().to_vec();
+    let index_of = |sys: u8| resolved.sysids.iter().position(|&s| s == sys);
+    let mut interval = tokio::time::interval(Duration::from_secs_f64(dt / a.speedup));
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut rc = vec![f64::INFINITY; n];
+    let mut buf = Vec::with_capacity(512);
+    loop {
+        tokio::select! {
+            _ = interval.tick() => {}
+            _ = tokio::signal::ctrl_c() => break,
+        }
+        // Everything that arrived since the last step.
+        while let Ok(inb) = rx_in.try_recv() {
+            match inb {
+                Inbound::Vehicle(k, bytes, _from) => {
+                    let mut frames = Vec::new();
+                    proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
+                    for f in frames {
+                        let replies = fcs[k].handle(t, &f.header, &f.msg);
+                        for r in replies {
+                            send_vehicle(k, &r, &vehicles, &mut seqs, &daemon_udp, &daemon_remote, &tcp_tx, &gcs_socks, a.gcs, &mut buf).await;
+                        }
+                    }
+                }
+                Inbound::Radio(bytes, from) => {
+                    let mut frames = Vec::new();
+                    proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
+                    let Some(first) = frames.first() else { continue };
+                    let Ok(sys) = u8::try_from(first.header.system_id) else { continue };
+                    let Some(i) = index_of(sys) else { continue };
+                    peer_addr.insert(sys, from);
+                    for f in &frames {
+                        match &f.msg {
+                            MavMessage::DEBUG_VECT(d) if d.name.to_str().is_ok_and(|s| s == "SLOT") => {
+                                slots[i] = Some(ne(f64::from(d.x), f64::from(d.y)));
+                                scales[i] = f64::from(d.z);
+                                min_scale = min_scale.min(f64::from(d.z));
+                            }
+                            MavMessage::STATUSTEXT(s) if s.text.to_str().is_ok_and(|s| s.contains("target reached")) => {
+                                if arrived[i].is_none() {
+                                    arrived[i] = Some(t);
+                                }
+                            }
+                            _ => {}
+                        }
+                    }
+                    // Deliver through the channel model.
+                    let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
+                    for (&sj, &addr) in &peer_addr {
+                        if sj == sys {
+                            continue;
+                        }
+                        let Some(j) = index_of(sj) else { continue };
+                        metrics.sent += 1;
+                        let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
+                        let range = rc[i].min(rc[j]);
+                        if d > range {
+                            continue;
+                        }
+                        let margin = 10.0 * m.channel.alpha_uav * (range / d.max(1e-3)).log10();
+                        let fade = sc.sim.radio_fade_margin_db;
+                        if margin < fade && rng.random::<f64>() < 0.5 * (1.0 - margin / fade) {
+                            continue;
+                        }
+                        metrics.delivered += 1;
+                        let _ = radio.send_to(&bytes, addr).await;
+                    }
+                }
+            }
+        }
+        // Physics and the personalities' streams.
+        step += 1;
+        t = step as f64 * dt;
+        for k in 0..n {
+            let demand = fcs[k].velocity_demand(t).unwrap_or([0.0; 3]);
+            vehicles[k].track(demand, dt);
+            let out = fcs[k].poll(t, vehicles[k].pos, vehicles[k].vel, &m.origin);
+            for r in out {
+                send_vehicle(k, &r, &vehicles, &mut seqs, &daemon_udp, &daemon_remote, &tcp_tx, &gcs_socks, a.gcs, &mut buf).await;
+            }
+        }
+        let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
+        metrics.safety(&pos, &m);
+        if step.is_multiple_of(5) {
+            for k in 0..n {
+                rc[k] = ctx.comm_range(pos[k]);
+            }
+            // Metrics count from the moment every vehicle is at altitude.
+            let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);
+            if airborne || metrics.started {
+                metrics.started = true;
+                metrics.connectivity(&pos, &rc, &links, &slots);
+            }
+            if step.is_multiple_of(10) {
+                for k in 0..n {
+                    let v = &vehicles[k];
+                    trace.push(TraceRow {
+                        t,
+                        id: v.sysid,
+                        north: v.pos[0],
+                        east: v.pos[1],
+                        vn: v.vel[0],
+                        ve: v.vel[1],
+                        rc: rc[k],
+                        scale: scales[k],
+                        slot: k,
+                    });
+                }
+            }
+        }
+        let all_arrived = arrived.iter().all(|a| a.is_some());
+        if all_arrived || t >= duration {
+            break;
+        }
+    }
+    let reached_at = if arrived.iter().all(|x| x.is_some()) {
+        arrived.iter().flatten().copied().fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))))
+    } else {
+        None
+    };
+    let mut summary = metrics.summary(&sc, seed, t, wall0.elapsed().as_secs_f64(), reached_at, &m, ctx.route.length());
+    summary.min_scale = min_scale;
+    simcmd::print_table(&summary);
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out)?;
+        let res = SimResult {
+            summary: summary.clone(),
+            trace,
+            resolved,
+            route: ctx.route.points.clone(),
+            links,
+        };
+        simcmd::write_outputs(&sc, &res, out, true)?;
+        println!("outputs in {}/", out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn send_vehicle(
+    k: usize,
+    msg: &MavMessage,
+    vehicles: &[Vehicle],
+    seqs: &mut [u8],
+    daemon_udp: &[Option<Arc<UdpSocket>>],
+    daemon_remote: &[Option<SocketAddr>],
+    tcp_tx: &[Option<mpsc::Sender<Vec<u8>>>],
+    gcs: &[Arc<UdpSocket>],
+    gcs_addr: SocketAddr,
+    buf: &mut Vec<u8>,
+) {
+    buf.clear();
+    let h = MavHeader {
+        system_id: u32::from(vehicles[k].sysid),
+        component_id: COMP_AUTOPILOT,
+        sequence: seqs[k],
+    };
+    seqs[k] = seqs[k].wrapping_add(1);
+    proto::encode(h, msg, buf);
+    if let (Some(s), Some(r)) = (&daemon_udp[k], daemon_remote[k]) {
+        let _ = s.send_to(buf, r).await;
+    }
+    if let Some(tx) = &tcp_tx[k] {
+        let _ = tx.try_send(buf.clone());
+    }
+    let _ = gcs[k].send_to(buf, gcs_addr).await;
+}
+
+fn spawn_udp_reader(
+    s: Arc<UdpSocket>,
+    tx: mpsc::Sender<Inbound>,
+    wrap: impl Fn(Vec<u8>, SocketAddr) -> Inbound + Send + 'static,
+) {
+    tokio::spawn(async move {
+        let mut b = vec![0u8; 4096];
+        loop {
+            match s.recv_from(&mut b).await {
+                Ok((len, from)) => {
+                    if tx.send(wrap(b[..len].to_vec(), from)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(_) => tokio::time::sleep(Duration::from_millis(1)).await,
+            }
+        }
+    });
+}
+
+fn spawn_tcp_server(l: TcpListener, k: usize, tx: mpsc::Sender<Inbound>, mut out: mpsc::Receiver<Vec<u8>>) {
+    tokio::spawn(async move {
+        loop {
+            let Ok((stream, _)) = l.accept().await else { continue };
+            let _ = stream.set_nodelay(true);
+            let (mut r, mut w) = stream.into_split();
+            let tx2 = tx.clone();
+            let reader = tokio::spawn(async move {
+                let mut b = vec![0u8; 4096];
+                loop {
+                    match r.read(&mut b).await {
+                        Ok(0) | Err(_) => return,
+                        Ok(n) => {
+                            if tx2.send(Inbound::Vehicle(k, b[..n].to_vec(), None)).await.is_err() {
+                                return;
+                            }
+                        }
+                    }
+                }
+            });
+            // Writes until the client goes away.
+            loop {
+                tokio::select! {
+                    m = out.recv() => match m {
+                        Some(bytes) => if w.write_all(&bytes).await.is_err() { break },
+                        None => return,
+                    },
+                    _ = async { while !reader.is_finished() { tokio::time::sleep(Duration::from_millis(50)).await } } => break,
+                }
+            }
+        }
+    });
+}
+
+/// The same metrics as the lockstep simulator, from what the SITL observes.
+struct Metrics {
+    n: usize,
+    started: bool,
+    min_uav: f64,
+    min_obs: f64,
+    uav_viol: u64,
+    obs_viol: u64,
+    steps: u64,
+    connected: u64,
+    designed: u64,
+    min_l2: f64,
+    max_ratio: f64,
+    err_sq: f64,
+    err_n: u64,
+    sent: u64,
+    delivered: u64,
+}
+
+impl Metrics {
+    fn new(n: usize) -> Self {
+        Self {
+            n,
+            started: false,
+            min_uav: f64::INFINITY,
+            min_obs: f64::INFINITY,
+            uav_viol: 0,
+            obs_viol: 0,
+            steps: 0,
+            connected: 0,
+            designed: 0,
+            min_l2: f64::INFINITY,
+            max_ratio: 0.0,
+            err_sq: 0.0,
+            err_n: 0,
+            sent: 0,
+            delivered: 0,
+        }
+    }
+
+    fn safety(&mut self, pos: &[Ne], m: &cmufc_core::mission::Mission) {
+        for i in 0..self.n {
+            for j in 0..i {
+                let d = (pos[i] - pos[j]).norm();
+                self.min_uav = self.min_uav.min(d);
+                if d < m.law.l_min {
+                    self.uav_viol += 1;
+                }
+            }
+            for o in &m.obstacles {
+                let c = o.edge_distance(pos[i]);
+                self.min_obs = self.min_obs.min(c);
+                if c < m.law.l_min {
+                    self.obs_viol += 1;
+                }
+            }
+        }
+    }
+
+    fn connectivity(&mut self, pos: &[Ne], rc: &[f64], links: &[(usize, usize)], slots: &[Option<Ne>]) {
+        let n = self.n;
+        let mut edges = Vec::new();
+        for i in 0..n {
+            for j in 0..i {
+                if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
+                    edges.push((j, i));
+                }
+            }
+        }
+        self.steps += 1;
+        if is_connected(n, edges.iter().copied()) {
+            self.connected += 1;
+        }
+        self.min_l2 = self.min_l2.min(algebraic_connectivity(n, edges.iter().copied()));
+        let mut all = true;
+        for &(a, b) in links {
+            let r = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
+            self.max_ratio = self.max_ratio.max(r);
+            all &= r <= 1.0;
+        }
+        if all {
+            self.designed += 1;
+        }
+        for k in 0..n {
+            if let Some(s) = slots[k] {
+                self.err_sq += (pos[k] - s).norm_squared();
+                self.err_n += 1;
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn summary(
+        &self,
+        sc: &Scenario,
+        seed: u64,
+        t: f64,
+        wall: f64,
+        reached_at: Option<f64>,
+        m: &cmufc_core::mission::Mission,
+        route_len: f64,
+    ) -> Summary {
+        let frac = |x: u64| if self.steps == 0 { 0.0 } else { x as f64 / self.steps as f64 };
+        Summary {
+            scenario: sc.name.clone(),
+            controller: m.controller.name().into(),
+            seed,
+            uavs: self.n,
+            sim_time_s: t,
+            wall_time_s: wall,
+            reached_target: reached_at.is_some(),
+            time_to_target_s: reached_at,
+            min_uav_distance_m: self.min_uav,
+            min_obstacle_clearance_m: if m.obstacles.is_empty() { None } else { Some(self.min_obs) },
+            uav_distance_violations: self.uav_viol,
+            obstacle_clearance_violations: self.obs_viol,
+            connected_fraction: frac(self.connected),
+            designed_links_usable_fraction: frac(self.designed),
+            min_lambda2: if self.min_l2.is_finite() { self.min_l2 } else { 0.0 },
+            formation_rms_error_m: if self.err_n == 0 { 0.0 } else { (self.err_sq / self.err_n as f64).sqrt() },
+            repairs: 0,
+            max_designed_link_ratio: self.max_ratio,
+            min_scale: f64::NAN,
+            route_length_m: route_len,
+            radio_frames_sent: self.sent,
+            radio_frames_delivered: self.delivered,
+            rejected_inputs: 0,
+        }
+    }
+}
