@@ -13,8 +13,8 @@ use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, 
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
 use mavlink::dialects::ardupilotmega::{
-    DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
-    STATUSTEXT_DATA,
+    DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
 };
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -97,6 +97,12 @@ pub struct Report {
     pub stale_ticks: u64,
     /// The final session phase.
     pub phase: String,
+    /// What the FC link's decoder saw.
+    pub fc_decode: cmufc_core::proto::DecodeStats,
+    /// What the peer link's decoder saw.
+    pub peer_decode: cmufc_core::proto::DecodeStats,
+    /// Inputs the agent rejected at its boundary.
+    pub rejects: cmufc_core::agent::Rejects,
 }
 
 fn end_action(a: crate::config::Action) -> EndAction {
@@ -115,7 +121,6 @@ fn text(severity: MavSeverity, s: &str) -> MavMessage {
     MavMessage::STATUSTEXT(STATUSTEXT_DATA {
         severity,
         text: t.into(),
-        ..Default::default()
     })
 }
 
@@ -233,7 +238,7 @@ pub async fn run(
             peers.send(sysid, COMP_ONBOARD, &t);
         }
         if *session.phase() != last_phase {
-            tracing::info!(from = ?last_phase, to = ?session.phase(), "session phase");
+            tracing::debug!(from = ?last_phase, to = ?session.phase(), clock_rate = clock.rate(), "session phase");
             last_phase = session.phase().clone();
         }
         let flying = matches!(session.phase(), Phase::Flying);
@@ -282,7 +287,8 @@ pub async fn run(
                                     (true, Some(t)) if now - t >= 3.0 && !arrival_announced => {
                                         arrival_announced = true;
                                         tracing::info!("target reached: ending the mission");
-                                        let t = text(MavSeverity::MAV_SEVERITY_INFO, "target reached");
+                                        let t =
+                                            text(MavSeverity::MAV_SEVERITY_INFO, "target reached");
                                         fc.send(sysid, COMP_ONBOARD, &t);
                                         peers.send(sysid, COMP_ONBOARD, &t);
                                         session.mission_complete(now);
@@ -293,8 +299,12 @@ pub async fn run(
                                 // All peers lost while flying the formation.
                                 let lost = last_peer_heard
                                     .is_none_or(|t| now - t > cfg.timeouts.peer_lost_s);
-                                if agent.started() && lost && cfg.mission.vehicles.len() > 1 {
-                                    if !all_lost_reported {
+                                if agent.started()
+                                    && lost
+                                    && cfg.mission.vehicles.len() > 1
+                                    && !all_lost_reported
+                                {
+                                    {
                                         all_lost_reported = true;
                                         let s = format!(
                                             "all peers lost: {:?}",
@@ -334,6 +344,13 @@ pub async fn run(
         }
     }
     report.phase = format!("{:?}", session.phase());
+    if let Ok(s) = fc.stats.lock() {
+        report.fc_decode = *s;
+    }
+    if let Ok(s) = peers.stats.lock() {
+        report.peer_decode = *s;
+    }
+    report.rejects = agent.rejects;
     tracing::info!(?report, "daemon stopped");
     Ok(report)
 }

@@ -118,7 +118,10 @@ impl Drop for Children {
 
 fn terminate(c: &mut Child) {
     // SIGTERM for a clean stop, then wait up to 3 s.
-    let _ = Command::new("kill").arg("-TERM").arg(c.id().to_string()).status();
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(c.id().to_string())
+        .status();
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(3) {
         if let Ok(Some(_)) = c.try_wait() {
@@ -150,8 +153,20 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
     let mut sitl = Command::new(&exe)
         .arg("sitl")
         .arg(&a.scenario)
-        .args(["--autopilot", apname, "--speedup", &a.speedup.to_string(), "--seed", &seed.to_string()])
-        .args(["--port-offset", &a.port_offset.to_string(), "--radio-port", &(14600 + a.port_offset).to_string()])
+        .args([
+            "--autopilot",
+            apname,
+            "--speedup",
+            &a.speedup.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ])
+        .args([
+            "--port-offset",
+            &a.port_offset.to_string(),
+            "--radio-port",
+            &(14600 + a.port_offset).to_string(),
+        ])
         .arg("--out")
         .arg(&out)
         .stdout(Stdio::piped())
@@ -172,7 +187,11 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
     for l in &banner {
         println!("{l}");
     }
-    anyhow::ensure!(banner.last().is_some_and(|l| l == "ready"), "cmufc sitl did not start; see {}", out.join("sitl.log").display());
+    anyhow::ensure!(
+        banner.last().is_some_and(|l| l == "ready"),
+        "cmufc sitl did not start; see {}",
+        out.join("sitl.log").display()
+    );
     children.0.push(("sitl".into(), sitl));
 
     for c in &cfgs {
@@ -183,7 +202,10 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
             .arg("run")
             .arg("--config")
             .arg(&cpath)
-            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+            )
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()
@@ -204,7 +226,11 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
         terminate(c);
     }
     children.0.clear();
-    anyhow::ensure!(status.success(), "cmufc sitl failed ({status}); see {}", out.join("sitl.log").display());
+    anyhow::ensure!(
+        status.success(),
+        "cmufc sitl failed ({status}); see {}",
+        out.join("sitl.log").display()
+    );
     println!("logs in {}/ (sitl.log, vehicle-<id>.log)", out.display());
     Ok(ExitCode::SUCCESS)
 }

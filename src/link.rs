@@ -196,11 +196,6 @@ impl PeerLink {
         })
     }
 
-    /// The local address actually bound.
-    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.sock.local_addr()
-    }
-
     /// Sends `msg` from (`sysid`, `comp`) to every destination.
     pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) {
         self.buf.clear();

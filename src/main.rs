@@ -38,10 +38,14 @@ enum Cmd {
     )]
     Run(RunArgs),
     /// Serve the scenario's SITL vehicles on UDP/TCP (PX4-like or ArduPilot-like), a GCS port and the radio hub.
-    #[command(after_help = "Examples:\n  cmufc sitl config/scenarios/paper-interference.toml\n  cmufc sitl config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5")]
+    #[command(
+        after_help = "Examples:\n  cmufc sitl config/scenarios/paper-interference.toml\n  cmufc sitl config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5"
+    )]
     Sitl(sitlcmd::SitlArgs),
     /// Fly the whole formation: the SITL plus one daemon process per vehicle.
-    #[command(after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm")]
+    #[command(
+        after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm"
+    )]
     Launch(launch::LaunchArgs),
 }
 
@@ -58,6 +62,7 @@ fn init_tracing() {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }
 

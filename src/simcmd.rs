@@ -72,7 +72,12 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// Writes summary.json, trace.csv and (with `plots`) map.png and links.png into `out`.
-pub fn write_outputs(sc: &Scenario, res: &SimResult, out: &Path, plots_too: bool) -> anyhow::Result<()> {
+pub fn write_outputs(
+    sc: &Scenario,
+    res: &SimResult,
+    out: &Path,
+    plots_too: bool,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     write_summary(&res.summary, &out.join("summary.json"))?;
     write_trace(res, &out.join("trace.csv"))?;

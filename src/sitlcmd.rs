@@ -16,7 +16,7 @@ use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, DecodeStats, MavHeader, MavMessage, COMP_AUTOPILOT};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, DecodeStats, MavHeader, MavMessage};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
 use cmufc_sitl::scenario::Scenario;
 use cmufc_sitl::sim::{SimResult, Summary, TraceRow};
@@ -95,14 +95,11 @@ enum Inbound {
     Radio(Vec<u8>, SocketAddr),
 }
 
-enum Outbound {
-    /// Bytes to vehicle k's daemon link.
-    Daemon(usize, Vec<u8>),
-}
-
 /// Runs `cmufc sitl`.
 pub fn run_cmd(a: SitlArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     rt.block_on(serve(a))
 }
 
@@ -135,7 +132,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         .context("binding a PX4 vehicle port")?,
                 );
                 daemon_remote[k] = Some(SocketAddr::new(a.bind, 14540 + a.port_offset + k as u16));
-                spawn_udp_reader(s.clone(), tx_in.clone(), move |b, from| Inbound::Vehicle(k, b, Some(from)));
+                spawn_udp_reader(s.clone(), tx_in.clone(), move |b, from| {
+                    Inbound::Vehicle(k, b, Some(from))
+                });
                 daemon_udp.push(Some(s));
             }
             AutopilotArg::Ardupilot => {
@@ -149,10 +148,16 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         }
         let g = Arc::new(UdpSocket::bind((a.bind, 18570 + a.port_offset + k as u16)).await?);
-        spawn_udp_reader(g.clone(), tx_in.clone(), move |b, from| Inbound::Vehicle(k, b, Some(from)));
+        spawn_udp_reader(g.clone(), tx_in.clone(), move |b, from| {
+            Inbound::Vehicle(k, b, Some(from))
+        });
         gcs_socks.push(g);
     }
-    let radio = Arc::new(UdpSocket::bind((a.bind, a.radio_port)).await.context("binding the radio hub")?);
+    let radio = Arc::new(
+        UdpSocket::bind((a.bind, a.radio_port))
+            .await
+            .context("binding the radio hub")?,
+    );
     spawn_udp_reader(radio.clone(), tx_in.clone(), Inbound::Radio);
     drop(tx_in);
 
@@ -164,7 +169,11 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut fcs: Vec<FlightController> = Vec::new();
     for k in 0..n {
         let p = resolved.spawn[k];
-        vehicles.push(Vehicle::new(resolved.sysids[k], [p.x, p.y, 0.0], sc.vehicle.clone()));
+        vehicles.push(Vehicle::new(
+            resolved.sysids[k],
+            [p.x, p.y, 0.0],
+            sc.vehicle.clone(),
+        ));
         let mut fc = match ap {
             Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
             Autopilot::ArduPilot => {
@@ -176,7 +185,13 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         fc.home = [p.x, p.y, 0.0];
         fcs.push(FlightController::new(fc));
     }
-    println!("cmufc sitl: {} ({}), {n} vehicles, {:?}, speedup {}x", sc.name, m.controller.name(), a.autopilot, a.speedup);
+    println!(
+        "cmufc sitl: {} ({}), {n} vehicles, {:?}, speedup {}x",
+        sc.name,
+        m.controller.name(),
+        a.autopilot,
+        a.speedup
+    );
     for k in 0..n {
         println!(
             "  vehicle {} (sysid {}): daemon {}   GCS {} -> {}",
@@ -225,28 +240,49 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     for f in frames {
                         let replies = fcs[k].handle(t, &f.header, &f.msg);
                         for r in replies {
-                            send_vehicle(k, &r, &vehicles, &mut seqs, &daemon_udp, &daemon_remote, &tcp_tx, &gcs_socks, a.gcs, &mut buf).await;
+                            send_vehicle(
+                                k,
+                                &r,
+                                &vehicles,
+                                &mut seqs,
+                                &daemon_udp,
+                                &daemon_remote,
+                                &tcp_tx,
+                                &gcs_socks,
+                                a.gcs,
+                                &mut buf,
+                            )
+                            .await;
                         }
                     }
                 }
                 Inbound::Radio(bytes, from) => {
                     let mut frames = Vec::new();
                     proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
-                    let Some(first) = frames.first() else { continue };
-                    let Ok(sys) = u8::try_from(first.header.system_id) else { continue };
+                    let Some(first) = frames.first() else {
+                        continue;
+                    };
+                    let Ok(sys) = u8::try_from(first.header.system_id) else {
+                        continue;
+                    };
                     let Some(i) = index_of(sys) else { continue };
                     peer_addr.insert(sys, from);
                     for f in &frames {
                         match &f.msg {
-                            MavMessage::DEBUG_VECT(d) if d.name.to_str().is_ok_and(|s| s == "SLOT") => {
+                            MavMessage::DEBUG_VECT(d)
+                                if d.name.to_str().is_ok_and(|s| s == "SLOT") =>
+                            {
                                 slots[i] = Some(ne(f64::from(d.x), f64::from(d.y)));
                                 scales[i] = f64::from(d.z);
                                 min_scale = min_scale.min(f64::from(d.z));
                             }
-                            MavMessage::STATUSTEXT(s) if s.text.to_str().is_ok_and(|s| s.contains("target reached")) => {
-                                if arrived[i].is_none() {
-                                    arrived[i] = Some(t);
-                                }
+                            MavMessage::STATUSTEXT(s)
+                                if arrived[i].is_none()
+                                    && s.text
+                                        .to_str()
+                                        .is_ok_and(|s| s.contains("target reached")) =>
+                            {
+                                arrived[i] = Some(t);
                             }
                             _ => {}
                         }
@@ -283,7 +319,19 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             vehicles[k].track(demand, dt);
             let out = fcs[k].poll(t, vehicles[k].pos, vehicles[k].vel, &m.origin);
             for r in out {
-                send_vehicle(k, &r, &vehicles, &mut seqs, &daemon_udp, &daemon_remote, &tcp_tx, &gcs_socks, a.gcs, &mut buf).await;
+                send_vehicle(
+                    k,
+                    &r,
+                    &vehicles,
+                    &mut seqs,
+                    &daemon_udp,
+                    &daemon_remote,
+                    &tcp_tx,
+                    &gcs_socks,
+                    a.gcs,
+                    &mut buf,
+                )
+                .await;
             }
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -321,11 +369,23 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let reached_at = if arrived.iter().all(|x| x.is_some()) {
-        arrived.iter().flatten().copied().fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))))
+        arrived
+            .iter()
+            .flatten()
+            .copied()
+            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))))
     } else {
         None
     };
-    let mut summary = metrics.summary(&sc, seed, t, wall0.elapsed().as_secs_f64(), reached_at, &m, ctx.route.length());
+    let mut summary = metrics.summary(
+        &sc,
+        seed,
+        t,
+        wall0.elapsed().as_secs_f64(),
+        reached_at,
+        &m,
+        ctx.route.length(),
+    );
     summary.min_scale = min_scale;
     simcmd::print_table(&summary);
     if let Some(out) = &a.out {
@@ -393,10 +453,17 @@ fn spawn_udp_reader(
     });
 }
 
-fn spawn_tcp_server(l: TcpListener, k: usize, tx: mpsc::Sender<Inbound>, mut out: mpsc::Receiver<Vec<u8>>) {
+fn spawn_tcp_server(
+    l: TcpListener,
+    k: usize,
+    tx: mpsc::Sender<Inbound>,
+    mut out: mpsc::Receiver<Vec<u8>>,
+) {
     tokio::spawn(async move {
         loop {
-            let Ok((stream, _)) = l.accept().await else { continue };
+            let Ok((stream, _)) = l.accept().await else {
+                continue;
+            };
             let _ = stream.set_nodelay(true);
             let (mut r, mut w) = stream.into_split();
             let tx2 = tx.clone();
@@ -406,7 +473,11 @@ fn spawn_tcp_server(l: TcpListener, k: usize, tx: mpsc::Sender<Inbound>, mut out
                     match r.read(&mut b).await {
                         Ok(0) | Err(_) => return,
                         Ok(n) => {
-                            if tx2.send(Inbound::Vehicle(k, b[..n].to_vec(), None)).await.is_err() {
+                            if tx2
+                                .send(Inbound::Vehicle(k, b[..n].to_vec(), None))
+                                .await
+                                .is_err()
+                            {
                                 return;
                             }
                         }
@@ -486,7 +557,13 @@ impl Metrics {
         }
     }
 
-    fn connectivity(&mut self, pos: &[Ne], rc: &[f64], links: &[(usize, usize)], slots: &[Option<Ne>]) {
+    fn connectivity(
+        &mut self,
+        pos: &[Ne],
+        rc: &[f64],
+        links: &[(usize, usize)],
+        slots: &[Option<Ne>],
+    ) {
         let n = self.n;
         let mut edges = Vec::new();
         for i in 0..n {
@@ -500,7 +577,9 @@ impl Metrics {
         if is_connected(n, edges.iter().copied()) {
             self.connected += 1;
         }
-        self.min_l2 = self.min_l2.min(algebraic_connectivity(n, edges.iter().copied()));
+        self.min_l2 = self
+            .min_l2
+            .min(algebraic_connectivity(n, edges.iter().copied()));
         let mut all = true;
         for &(a, b) in links {
             let r = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
@@ -529,7 +608,13 @@ impl Metrics {
         m: &cmufc_core::mission::Mission,
         route_len: f64,
     ) -> Summary {
-        let frac = |x: u64| if self.steps == 0 { 0.0 } else { x as f64 / self.steps as f64 };
+        let frac = |x: u64| {
+            if self.steps == 0 {
+                0.0
+            } else {
+                x as f64 / self.steps as f64
+            }
+        };
         Summary {
             scenario: sc.name.clone(),
             controller: m.controller.name().into(),
@@ -540,13 +625,25 @@ impl Metrics {
             reached_target: reached_at.is_some(),
             time_to_target_s: reached_at,
             min_uav_distance_m: self.min_uav,
-            min_obstacle_clearance_m: if m.obstacles.is_empty() { None } else { Some(self.min_obs) },
+            min_obstacle_clearance_m: if m.obstacles.is_empty() {
+                None
+            } else {
+                Some(self.min_obs)
+            },
             uav_distance_violations: self.uav_viol,
             obstacle_clearance_violations: self.obs_viol,
             connected_fraction: frac(self.connected),
             designed_links_usable_fraction: frac(self.designed),
-            min_lambda2: if self.min_l2.is_finite() { self.min_l2 } else { 0.0 },
-            formation_rms_error_m: if self.err_n == 0 { 0.0 } else { (self.err_sq / self.err_n as f64).sqrt() },
+            min_lambda2: if self.min_l2.is_finite() {
+                self.min_l2
+            } else {
+                0.0
+            },
+            formation_rms_error_m: if self.err_n == 0 {
+                0.0
+            } else {
+                (self.err_sq / self.err_n as f64).sqrt()
+            },
             repairs: 0,
             max_designed_link_ratio: self.max_ratio,
             min_scale: f64::NAN,

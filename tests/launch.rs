@@ -1,0 +1,76 @@
+//! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
+//! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
+//! process per vehicle; the daemons arm, take off and fly paper-interference at 5x.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("launch-{autopilot}"));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "launch",
+            "config/scenarios/paper-interference.toml",
+            "--autopilot",
+            autopilot,
+        ])
+        .args([
+            "--speedup",
+            "5",
+            "--port-offset",
+            &port_offset.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "launch failed\n{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let s = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    (serde_json::from_str(&s).unwrap(), out)
+}
+
+fn assert_flew(s: &serde_json::Value, out: &Path) {
+    let logs = || {
+        (1..=5)
+            .map(|k| {
+                std::fs::read_to_string(out.join(format!("vehicle-{k}.log"))).unwrap_or_default()
+            })
+            .collect::<Vec<_>>()
+            .join("\n---\n")
+    };
+    assert_eq!(s["reached_target"], true, "{s:#}\n{}", logs());
+    assert_eq!(s["connected_fraction"], 1.0, "{s:#}");
+    assert_eq!(s["uav_distance_violations"], 0, "{s:#}");
+    assert_eq!(s["obstacle_clearance_violations"], 0, "{s:#}");
+    assert!(s["min_uav_distance_m"].as_f64().unwrap() >= 10.0);
+    // The formation really adapted: it shrank past the interferers.
+    assert!(s["min_scale"].as_f64().unwrap() < 0.9, "{s:#}");
+    // The daemons' logs show the autopilot-specific start-up.
+    let log1 = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
+    assert!(log1.contains("target reached"), "{log1}");
+}
+
+#[test]
+fn launch_px4_flies_paper_interference() {
+    let (s, out) = launch("px4", 0);
+    assert_flew(&s, &out);
+    let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
+    assert!(log.contains("OFFBOARD"), "{log}");
+}
+
+#[test]
+fn launch_ardupilot_flies_paper_interference() {
+    let (s, out) = launch("ardupilot", 1000);
+    assert_flew(&s, &out);
+    let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
+    // ArduPilot refuses to arm until its EKF has a position; the daemon retried.
+    assert!(log.contains("Need Position Estimate"), "{log}");
+    assert!(log.contains("GUIDED"), "{log}");
+}
