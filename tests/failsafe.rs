@@ -1,0 +1,375 @@
+//! Failsafes of the real daemon binary over real UDP sockets on loopback: a fake PX4 FC
+//! (the SITL personality and vehicle model) and, where needed, a fake peer drive
+//! `cmufc run`; the test breaks one link at a time and watches what the daemon sends.
+
+use cmufc_core::geo::GeoOrigin;
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
+use cmufc_sitl::personality::{FcConfig, FlightController, Mode, Px4Mode};
+use cmufc_sitl::scenario::VehicleSpec;
+use cmufc_sitl::vehicle::Vehicle;
+use mavlink::dialects::ardupilotmega::{
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavModeFlag, MavState, MavType,
+};
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Daemon(Child, PathBuf);
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+impl Daemon {
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.1).unwrap_or_default()
+    }
+}
+
+/// Starts `cmufc run` for vehicle 1 of `vehicles`, FC on udpin `fc_port`, peers on
+/// `peer_port` sending to `peer_to`.
+fn daemon(tag: &str, fc_port: u16, peer_port: u16, peer_to: u16, vehicles: &str) -> Daemon {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("failsafe-{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = format!(
+        r#"sysid = 1
+[fc]
+connection = "udpin:127.0.0.1:{fc_port}"
+auto_arm = true
+[peers]
+bind = "127.0.0.1:{peer_port}"
+send_to = ["127.0.0.1:{peer_to}"]
+[mission]
+vehicles = {vehicles}
+origin = {{ lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }}
+spacing_m = 30
+min_spacing_m = 20
+altitude_m = 4
+start = [0, 0]
+target = [0, 2000]
+[timeouts]
+peer_lost_s = 2.0
+"#
+    );
+    let path = dir.join("vehicle.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let log = dir.join("daemon.log");
+    let child = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    Daemon(child, log)
+}
+
+/// What the fake FC does in a phase of the test.
+#[derive(Clone, Copy, Default)]
+struct Faults {
+    /// Send nothing at all (FC link dead).
+    silent: bool,
+    /// Keep heartbeats, drop every position message.
+    no_position: bool,
+    /// Replace positions by absurd ones (null island).
+    bad_position: bool,
+}
+
+/// What the daemon sent the FC during a phase.
+#[derive(Default, Debug)]
+struct Seen {
+    setpoints: u32,
+    set_mode: Vec<(f32, f32)>,
+}
+
+struct FakeFc {
+    sock: UdpSocket,
+    daemon: std::net::SocketAddr,
+    fc: FlightController,
+    veh: Vehicle,
+    t0: Instant,
+    seq: u8,
+    origin: GeoOrigin,
+}
+
+impl FakeFc {
+    fn new(port: u16) -> Self {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.set_nonblocking(true).unwrap();
+        Self {
+            sock,
+            daemon: format!("127.0.0.1:{port}").parse().unwrap(),
+            fc: FlightController::new(FcConfig::px4(1)),
+            veh: Vehicle::new(1, [0.0; 3], VehicleSpec::default()),
+            t0: Instant::now(),
+            seq: 0,
+            origin: GeoOrigin::default(),
+        }
+    }
+
+    fn now(&self) -> f64 {
+        self.t0.elapsed().as_secs_f64()
+    }
+
+    fn send(&mut self, msg: &MavMessage) {
+        let mut b = Vec::new();
+        let h = MavHeader {
+            system_id: 1,
+            component_id: COMP_AUTOPILOT,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        proto::encode(h, msg, &mut b);
+        let _ = self.sock.send_to(&b, self.daemon);
+    }
+
+    /// Runs the FC for `secs` of wall time with `faults`; stops early when `until` holds.
+    fn run(
+        &mut self,
+        secs: f64,
+        faults: Faults,
+        until: impl Fn(&FlightController, &Vehicle) -> bool,
+    ) -> Seen {
+        let mut seen = Seen::default();
+        let end = self.now() + secs;
+        let mut buf = [0u8; 2048];
+        let mut stats = DecodeStats::default();
+        let dt = 0.01;
+        let mut next = self.now();
+        while self.now() < end {
+            while let Ok((n, _)) = self.sock.recv_from(&mut buf) {
+                let mut frames = Vec::new();
+                proto::decode_all(&buf[..n], &mut stats, |f| frames.push(f));
+                for f in frames {
+                    match &f.msg {
+                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => seen.setpoints += 1,
+                        MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                            seen.set_mode.push((c.param2, c.param3))
+                        }
+                        _ => {}
+                    }
+                    let now = self.now();
+                    let replies = self.fc.handle(now, &f.header, &f.msg);
+                    if !faults.silent {
+                        for r in replies {
+                            self.send(&r);
+                        }
+                    }
+                }
+            }
+            let now = self.now();
+            if now >= next {
+                next += dt;
+                let d = self.fc.velocity_demand(now).unwrap_or([0.0; 3]);
+                self.veh.track(d, dt);
+                for m in self.fc.poll(now, self.veh.pos, self.veh.vel, &self.origin) {
+                    let is_pos = matches!(
+                        m,
+                        MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::LOCAL_POSITION_NED(_)
+                    );
+                    if faults.silent || (is_pos && faults.no_position) {
+                        continue;
+                    }
+                    if let (true, MavMessage::GLOBAL_POSITION_INT(d)) = (faults.bad_position, &m) {
+                        let mut d = d.clone();
+                        d.lat = 0;
+                        d.lon = 0;
+                        self.send(&MavMessage::GLOBAL_POSITION_INT(d));
+                        continue;
+                    }
+                    self.send(&m);
+                }
+            }
+            if until(&self.fc, &self.veh) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        seen
+    }
+
+    /// Brings the daemon to formation flight: OFFBOARD, armed, at 4 m, streaming.
+    fn to_flying(&mut self) {
+        self.run(40.0, Faults::default(), |fc, v| {
+            fc.armed() && fc.in_offboard_or_guided() && -v.pos[2] > 3.5
+        });
+        assert!(
+            self.fc.armed() && self.fc.in_offboard_or_guided(),
+            "never flew: mode {}",
+            self.fc.mode_name()
+        );
+        // A few seconds of formation flight.
+        let s = self.run(2.0, Faults::default(), |_, _| false);
+        assert!(s.setpoints >= 30, "setpoints while flying: {s:?}");
+    }
+}
+
+#[test]
+fn fc_link_lost_stops_commanding_and_never_takes_over_again() {
+    let d = daemon("fc-lost", 24540, 25000, 25009, "[1]");
+    let mut fc = FakeFc::new(24540);
+    fc.to_flying();
+    // When the FC goes silent for longer than timeouts.fc_heartbeat_s (3 s)
+    fc.run(
+        4.0,
+        Faults {
+            silent: true,
+            ..Default::default()
+        },
+        |_, _| false,
+    );
+    // Then, once it is back, the daemon commands nothing and does not re-enter OFFBOARD.
+    let after = fc.run(3.0, Faults::default(), |_, _| false);
+    assert_eq!(after.setpoints, 0, "{after:?}\n{}", d.log());
+    assert!(after.set_mode.is_empty(), "{after:?}");
+    assert!(
+        d.log().contains("no FC HEARTBEAT") && d.log().contains("FcLost"),
+        "{}",
+        d.log()
+    );
+}
+
+#[test]
+fn stale_or_absurd_own_position_gives_no_setpoint() {
+    let d = daemon("stale", 24541, 25001, 25009, "[1]");
+    let mut fc = FakeFc::new(24541);
+    fc.to_flying();
+    // Heartbeats continue, positions stop: after own_position_s (0.3 s) nothing is sent.
+    fc.run(
+        0.6,
+        Faults {
+            no_position: true,
+            ..Default::default()
+        },
+        |_, _| false,
+    );
+    let s = fc.run(
+        2.0,
+        Faults {
+            no_position: true,
+            ..Default::default()
+        },
+        |_, _| false,
+    );
+    assert_eq!(s.setpoints, 0, "{s:?}\n{}", d.log());
+    // Positions at (0, 0) lat/lon are rejected at the boundary: still nothing.
+    fc.run(
+        0.6,
+        Faults {
+            bad_position: true,
+            ..Default::default()
+        },
+        |_, _| false,
+    );
+    let s = fc.run(
+        2.0,
+        Faults {
+            bad_position: true,
+            ..Default::default()
+        },
+        |_, _| false,
+    );
+    assert_eq!(s.setpoints, 0, "{s:?}");
+    // Good positions again: formation setpoints resume (the FC may have failed safe by now:
+    // PX4 leaves OFFBOARD after 1 s without setpoints, and the daemon must not fight that).
+    let s = fc.run(2.0, Faults::default(), |_, _| false);
+    assert!(
+        s.set_mode.iter().all(|&(m, _)| m != 6.0),
+        "re-entered OFFBOARD on its own: {s:?}"
+    );
+    assert!(
+        d.log().contains("formation setpoints paused"),
+        "{}",
+        d.log()
+    );
+}
+
+#[test]
+fn pilot_switching_out_of_offboard_ends_commanding_for_good() {
+    let d = daemon("pilot", 24542, 25002, 25009, "[1]");
+    let mut fc = FakeFc::new(24542);
+    fc.to_flying();
+    // When the pilot takes over in POSCTL
+    let now = fc.now();
+    assert!(fc.fc.pilot_set_mode(now, Mode::Px4(Px4Mode::Posctl)));
+    fc.run(1.0, Faults::default(), |_, _| false);
+    // Then the daemon stops commanding and never asks for OFFBOARD again.
+    let s = fc.run(3.0, Faults::default(), |_, _| false);
+    assert_eq!(s.setpoints, 0, "{s:?}\n{}", d.log());
+    assert!(s.set_mode.is_empty(), "{s:?}");
+    assert_eq!(fc.fc.mode_name(), "POSCTL");
+    assert!(
+        d.log().contains("left OFFBOARD for POSCTL")
+            && d.log().contains("will not take control back"),
+        "{}",
+        d.log()
+    );
+}
+
+#[test]
+fn all_peers_lost_runs_the_configured_failsafe() {
+    // Vehicle 1 of [1, 2]; a fake vehicle 2 talks on the peer network, then goes silent.
+    let d = daemon("peers", 24543, 25003, 25013, "[1, 2]");
+    let peer = UdpSocket::bind("127.0.0.1:25013").unwrap();
+    let mut fc = FakeFc::new(24543);
+    let origin = GeoOrigin::default();
+    let send_peer = move |seq: u8, t: f64| {
+        let (lat, lon, alt) = origin.to_mavlink_int([-21.0, -21.0, -4.0]);
+        for (i, m) in [
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: (t * 1000.0) as u32,
+                lat,
+                lon,
+                alt,
+                relative_alt: 4000,
+                ..Default::default()
+            }),
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0b10,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let mut b = Vec::new();
+            let h = MavHeader {
+                system_id: 2,
+                component_id: COMP_ONBOARD,
+                sequence: seq.wrapping_add(i as u8),
+            };
+            proto::encode(h, m, &mut b);
+            let _ = peer.send_to(&b, "127.0.0.1:25003");
+        }
+    };
+    // Fly with the peer alive (it talks at 10 Hz from a helper thread).
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let t0 = Instant::now();
+    let talker = std::thread::spawn(move || {
+        let mut seq = 0u8;
+        while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
+            send_peer(seq, t0.elapsed().as_secs_f64());
+            seq = seq.wrapping_add(2);
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    });
+    fc.to_flying();
+    let s = fc.run(2.0, Faults::default(), |_, _| false);
+    assert!(s.setpoints > 20);
+    // When the only peer goes silent for longer than peer_lost_s (2 s)
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    talker.join().unwrap();
+    let s = fc.run(5.0, Faults::default(), |_, _| false);
+    // Then the daemon runs failsafe.all_peers_lost (hold: PX4 AUTO.LOITER = main 4, sub 3).
+    assert!(s.set_mode.contains(&(4.0, 3.0)), "{s:?}\n{}", d.log());
+    assert!(d.log().contains("all peers lost"), "{}", d.log());
+}
