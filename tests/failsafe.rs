@@ -193,7 +193,7 @@ impl FakeFc {
     }
 
     /// Brings the daemon to formation flight: OFFBOARD, armed, at 4 m, streaming.
-    fn to_flying(&mut self) {
+    fn fly_formation(&mut self) {
         self.run(40.0, Faults::default(), |fc, v| {
             fc.armed() && fc.in_offboard_or_guided() && -v.pos[2] > 3.5
         });
@@ -212,7 +212,7 @@ impl FakeFc {
 fn fc_link_lost_stops_commanding_and_never_takes_over_again() {
     let d = daemon("fc-lost", 24540, 25000, 25009, "[1]");
     let mut fc = FakeFc::new(24540);
-    fc.to_flying();
+    fc.fly_formation();
     // When the FC goes silent for longer than timeouts.fc_heartbeat_s (3 s)
     fc.run(
         4.0,
@@ -237,7 +237,7 @@ fn fc_link_lost_stops_commanding_and_never_takes_over_again() {
 fn stale_or_absurd_own_position_gives_no_setpoint() {
     let d = daemon("stale", 24541, 25001, 25009, "[1]");
     let mut fc = FakeFc::new(24541);
-    fc.to_flying();
+    fc.fly_formation();
     // Heartbeats continue, positions stop: after own_position_s (0.3 s) nothing is sent.
     fc.run(
         0.6,
@@ -292,7 +292,7 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
 fn pilot_switching_out_of_offboard_ends_commanding_for_good() {
     let d = daemon("pilot", 24542, 25002, 25009, "[1]");
     let mut fc = FakeFc::new(24542);
-    fc.to_flying();
+    fc.fly_formation();
     // When the pilot takes over in POSCTL
     let now = fc.now();
     assert!(fc.fc.pilot_set_mode(now, Mode::Px4(Px4Mode::Posctl)));
@@ -362,7 +362,7 @@ fn all_peers_lost_runs_the_configured_failsafe() {
             std::thread::sleep(Duration::from_millis(100));
         }
     });
-    fc.to_flying();
+    fc.fly_formation();
     let s = fc.run(2.0, Faults::default(), |_, _| false);
     assert!(s.setpoints > 20);
     // When the only peer goes silent for longer than peer_lost_s (2 s)
