@@ -16,7 +16,7 @@ use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, DecodeStats, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
 use cmufc_sitl::scenario::Scenario;
 use cmufc_sitl::sim::{SimResult, Summary, TraceRow};
@@ -238,6 +238,16 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     let mut frames = Vec::new();
                     proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
                     for f in frames {
+                        // Like PX4 and ArduPilot with forwarding on, the vehicle relays its
+                        // companion's own messages (HEARTBEAT of an onboard controller,
+                        // STATUSTEXT) to the GCS, so the daemon shows up there.
+                        if f.header.component_id == COMP_ONBOARD
+                            && matches!(f.msg, MavMessage::HEARTBEAT(_) | MavMessage::STATUSTEXT(_))
+                        {
+                            let mut b = Vec::with_capacity(64);
+                            proto::encode(f.header, &f.msg, &mut b);
+                            let _ = gcs_socks[k].send_to(&b, a.gcs).await;
+                        }
                         let replies = fcs[k].handle(t, &f.header, &f.msg);
                         for r in replies {
                             send_vehicle(
