@@ -7,7 +7,9 @@ mod daemon;
 mod launch;
 mod link;
 mod plot;
+mod replay;
 mod simcmd;
+mod simlog;
 mod sitlcmd;
 
 use clap::{Parser, Subcommand};
@@ -47,6 +49,11 @@ enum Cmd {
         after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm"
     )]
     Launch(launch::LaunchArgs),
+    /// Feed one vehicle's logged inputs back through the law and compare the setpoints.
+    #[command(
+        after_help = "Examples:\n  cmufc sim --out runs/pc && cmufc replay runs/pc/vehicle-1.tlog"
+    )]
+    Replay(replay::ReplayArgs),
 }
 
 #[derive(clap::Args)]
@@ -101,6 +108,7 @@ fn main() -> ExitCode {
         Cmd::Run(a) => run_daemon(a),
         Cmd::Sitl(a) => sitlcmd::run_cmd(a),
         Cmd::Launch(a) => launch::run_cmd(a),
+        Cmd::Replay(a) => replay::run_cmd(a),
     };
     match res {
         Ok(code) => code,

@@ -55,14 +55,20 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     let seed = a.seed.unwrap_or(sc.seed);
     let controller: Controller = a.controller.into();
     let resolved = sc.resolve(seed, controller, &a.scenario)?;
-    let res = sim::run(&sc, resolved)?;
+    let mut logs = crate::simlog::MemLogs::new(resolved.mission.uavs);
+    let res = sim::run_logged(&sc, resolved, &mut logs)?;
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}", sc.name, controller.name())));
     write_outputs(&sc, &res, &out, !a.no_plots)?;
+    logs.write(&out, &res.resolved.sysids, &res.resolved.mission)?;
     print_table(&res.summary);
     println!();
     println!("outputs in {}/", out.display());
+    println!(
+        "  {}/vehicle-<id>.tlog (MAVLink logs: every frame in and out, and the decisions)",
+        out.display()
+    );
     for f in ["summary.json", "trace.csv", "map.png", "links.png"] {
         if !(a.no_plots && f.ends_with(".png")) {
             println!("  {}", out.join(f).display());

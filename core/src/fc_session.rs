@@ -620,13 +620,19 @@ impl FcSession {
     /// Begins Ending (hold or land per `end_action`) from Takeoff, Climb or Flying.
     /// Before take-off it goes straight to Done; in final phases it does nothing.
     pub fn mission_complete(&mut self, now: f64) {
+        self.end_with(now, self.cfg.end_action);
+    }
+
+    /// Like [`FcSession::mission_complete`], with `action` instead of the configured one
+    /// (a failsafe, such as every peer lost, has its own).
+    pub fn end_with(&mut self, now: f64, action: EndAction) {
         if !now.is_finite() {
             self.stats.bad_time += 1;
             return;
         }
         match self.phase {
             Phase::Takeoff | Phase::Climb | Phase::Flying => {
-                let end = match (self.autopilot, self.cfg.end_action) {
+                let end = match (self.autopilot, action) {
                     (Some(Autopilot::ArduPilot), EndAction::Hold) => APM_LOITER,
                     (Some(Autopilot::ArduPilot), EndAction::Land) => APM_LAND,
                     (_, EndAction::Hold) => PX4_LOITER,

@@ -14,6 +14,7 @@
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
+//! - [`tlog`]: MAVLink telemetry log records;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
 
 pub mod agent;
@@ -30,5 +31,6 @@ pub mod planner;
 pub mod proto;
 pub mod safety;
 pub mod sapf;
+pub mod tlog;
 
 pub use mavlink;

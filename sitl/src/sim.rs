@@ -111,6 +111,39 @@ pub struct SimResult {
     pub links: Vec<(usize, usize)>,
 }
 
+/// Which link a logged frame crossed, seen from the vehicle whose log it goes into.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogLink {
+    /// From the vehicle's FC to its agent.
+    FcIn,
+    /// From the agent to its FC.
+    FcOut,
+    /// Delivered to the agent by the radio.
+    PeerIn,
+    /// Sent by the agent to its peers.
+    PeerOut,
+    /// The agent's decisions (`NAMED_VALUE_FLOAT`, logged only).
+    Decision,
+}
+
+/// Where a run's frames go, per vehicle (slot index), with their time in microseconds of
+/// simulated time.
+pub trait FrameLog {
+    /// False to skip the work of building decision records.
+    fn enabled(&self) -> bool;
+    /// One frame.
+    fn record(&mut self, vehicle: usize, t_us: u64, link: LogLink, frame: &[u8]);
+}
+
+/// Logs nothing.
+pub struct NoLog;
+impl FrameLog for NoLog {
+    fn enabled(&self) -> bool {
+        false
+    }
+    fn record(&mut self, _: usize, _: u64, _: LogLink, _: &[u8]) {}
+}
+
 /// Errors setting up a run.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -124,12 +157,24 @@ pub enum SimError {
 
 /// Runs one scenario with one controller. `resolved` comes from [`Scenario::resolve`].
 pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
+    run_logged(sc, resolved, &mut NoLog)
+}
+
+/// [`run`], sending every frame in and out of every agent to `log`. The agents' clock is
+/// `t_us / 1e6` exactly, so a replay from the log reproduces it bit for bit.
+pub fn run_logged(
+    sc: &Scenario,
+    resolved: Resolved,
+    log: &mut dyn FrameLog,
+) -> Result<SimResult, SimError> {
     let wall = std::time::Instant::now();
     let m = &resolved.mission;
     let ctx = Arc::new(LawContext::new(m)?);
     let n = m.uavs;
     let spec = &sc.sim;
-    let dt = spec.physics_dt_s;
+    let dt_us = (spec.physics_dt_s * 1e6).round() as u64;
+    let dt = dt_us as f64 / 1e6;
+    let logging = log.enabled();
     let control_every = (1.0 / (dt * spec.control_hz)).round().max(1.0) as u64;
     let peer_every = (1.0 / (dt * spec.peer_hz)).round().max(1.0) as u64;
     let trace_every = (1.0 / (dt * spec.trace_hz)).round().max(1.0) as u64;
@@ -151,6 +196,13 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
         )?;
         // The simulated vehicles start in the air at H: ready at once.
         a.set_ready(0.0, true);
+        if logging {
+            let mut b = Vec::new();
+            let mut seq = 0u8;
+            let ready = cmufc_core::tlog::named(0, "READY", 1.0);
+            encode_into(&mut b, resolved.sysids[k], COMP_ONBOARD, &mut seq, &ready);
+            log.record(k, 0, LogLink::Decision, &b);
+        }
         agents.push(a);
     }
     let mut seq_fc = vec![0u8; n];
@@ -185,7 +237,8 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
     let mut t = 0.0;
     while step < max_steps {
         step += 1;
-        t = step as f64 * dt;
+        let t_us = step * dt_us;
+        t = t_us as f64 / 1e6;
         // Physics, then the FC's position stream to its agent.
         for k in 0..n {
             vehicles[k].step(t, dt);
@@ -197,6 +250,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                 &mut seq_fc[k],
                 &gpi,
             );
+            log.record(k, t_us, LogLink::FcIn, &buf);
             match proto::decode(&buf) {
                 Ok((f, _)) => agents[k].handle_fc(t, &f.header, &f.msg),
                 Err(_) => bad_frames += 1,
@@ -244,6 +298,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                         &mut seq_peer[i],
                         &msg,
                     );
+                    log.record(i, t_us, LogLink::PeerOut, &buf);
                     for j in 0..n {
                         if j == i {
                             continue;
@@ -263,6 +318,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                             }
                         }
                         delivered += 1;
+                        log.record(j, t_us, LogLink::PeerIn, &buf);
                         match proto::decode(&buf) {
                             Ok((f, _)) => agents[j].handle_peer(t, &f.header, &f.msg),
                             Err(_) => bad_frames += 1,
@@ -282,6 +338,7 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                     &mut seq_sp[k],
                     &msg,
                 );
+                log.record(k, t_us, LogLink::FcOut, &buf);
                 match proto::decode(&buf) {
                     Ok((f, _)) => vehicles[k].handle(t, &f.msg),
                     Err(_) => bad_frames += 1,
@@ -293,6 +350,29 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
                 let e = (pos[k] - out.slot_pos).norm_squared();
                 err_sq += e;
                 err_n += 1;
+                if logging {
+                    for d in cmufc_core::tlog::decisions((t * 1000.0) as u32, Some(&out)) {
+                        encode_into(
+                            &mut buf,
+                            agents[k].sysid(),
+                            COMP_ONBOARD,
+                            &mut seq_sp[k],
+                            &d,
+                        );
+                        log.record(k, t_us, LogLink::Decision, &buf);
+                    }
+                }
+            } else if logging {
+                for d in cmufc_core::tlog::decisions((t * 1000.0) as u32, None) {
+                    encode_into(
+                        &mut buf,
+                        agents[k].sysid(),
+                        COMP_ONBOARD,
+                        &mut seq_sp[k],
+                        &d,
+                    );
+                    log.record(k, t_us, LogLink::Decision, &buf);
+                }
             }
         }
         // Connectivity metrics.

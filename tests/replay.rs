@@ -1,0 +1,73 @@
+//! Field logs of the simulator: every vehicle's `.tlog` replays through the law to the
+//! same setpoints, bit for bit; a damaged log does not.
+
+use std::path::Path;
+use std::process::Command;
+
+fn cmufc(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn sim_logs_replay_to_zero_difference_and_a_damaged_log_does_not() {
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("replay-sim");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = cmufc(&[
+        "sim",
+        "config/scenarios/paper-complex.toml",
+        "--no-plots",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for id in 1..=5 {
+        let log = out.join(format!("vehicle-{id}.tlog"));
+        let o = cmufc(&["replay", log.to_str().unwrap()]);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "vehicle {id}: {text}{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(text.contains("max |setpoint diff|    0e0 m/s"), "{text}");
+        let ticks: u64 = text
+            .lines()
+            .find(|l| l.contains("setpoints compared"))
+            .and_then(|l| l.split_whitespace().last())
+            .and_then(|v| v.parse().ok())
+            .unwrap();
+        assert!(ticks > 3000, "{text}");
+    }
+    // Damage: drop every frame from peer 2 in vehicle 1's log (flip their CRC bytes).
+    let log = out.join("vehicle-1.tlog");
+    let mut b = std::fs::read(&log).unwrap();
+    let mut i = 0;
+    let mut flipped = 0;
+    while i + 8 + 12 < b.len() {
+        if b[i + 8] == 0xFD {
+            let len = b[i + 9] as usize;
+            let total = 12 + len;
+            if b[i + 8 + 5] == 2 && i + 8 + total <= b.len() {
+                b[i + 8 + total - 1] ^= 0xFF;
+                flipped += 1;
+            }
+            i += 8 + total;
+        } else {
+            i += 1;
+        }
+    }
+    assert!(flipped > 100);
+    let bad = out.join("damaged.tlog");
+    std::fs::write(&bad, &b).unwrap();
+    std::fs::copy(out.join("vehicle-1.json"), out.join("damaged.json")).unwrap();
+    let o = cmufc(&["replay", bad.to_str().unwrap()]);
+    assert!(
+        !o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+}
