@@ -151,9 +151,10 @@ pub struct Rates {
     pub control_hz: f64,
     /// Peer position rate, Hz. Default 10. Range [1, 50].
     pub peer_hz: f64,
-    /// Heartbeat rate to the FC and the peers, Hz. Default 1. Range [0.2, 10].
+    /// Heartbeat rate to the FC, Hz (peers get theirs at `peer_hz`). Default 1. Range [0.2, 10].
     pub heartbeat_hz: f64,
-    /// Position stream requested from the FC, Hz. Default 50. Range [10, 100].
+    /// Rate of GLOBAL_POSITION_INT and LOCAL_POSITION_NED requested from the FC, Hz.
+    /// Default 50. Range [10, 100].
     pub fc_position_hz: f64,
 }
 impl Default for Rates {
@@ -177,7 +178,8 @@ pub struct Timeouts {
     pub own_position_s: f64,
     /// A peer state is extrapolated at most this long, then its links are unused. Default 0.5.
     pub peer_extrapolate_s: f64,
-    /// A peer not heard for this long is lost. Default 3.
+    /// Nothing heard from any formation member for this long: every peer is lost and
+    /// `failsafe.all_peers_lost` runs. Default 3.
     pub peer_lost_s: f64,
     /// COMMAND_ACK wait before a retry. Default 1.
     pub command_s: f64,
@@ -243,6 +245,29 @@ pub enum ConfigError {
     Invalid(PathBuf, String),
 }
 
+/// Checks an FC connection string: a form the `mavlink` crate accepts, with an IP
+/// `address:port` for UDP and TCP and a `device:baud` for serial. `file:` is refused (it
+/// cannot command a vehicle).
+fn check_connection(c: &str) -> Result<(), String> {
+    mavlink::ConnectionAddress::parse_address(c).map_err(|e| format!("{c:?}: {e}"))?;
+    let (proto, rest) = c.split_once(':').unwrap_or((c, ""));
+    match proto {
+        "udpin" | "udpout" | "udpbcast" | "tcpin" | "tcpout" => rest
+            .parse::<SocketAddr>()
+            .map(|_| ())
+            .map_err(|_| format!("{c:?}: expected {proto}:<ip address>:<port>")),
+        "serial" => match rest.rsplit_once(':') {
+            Some((dev, baud)) if !dev.is_empty() && baud.parse::<u32>().is_ok_and(|b| b > 0) => {
+                Ok(())
+            }
+            _ => Err(format!("{c:?}: expected serial:<device>:<baud>")),
+        },
+        _ => Err(format!(
+            "{c:?}: {proto}: is not a link to a flight controller"
+        )),
+    }
+}
+
 impl DaemonConfig {
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -264,8 +289,7 @@ impl DaemonConfig {
         if self.sysid == 0 || self.sysid == 255 {
             return Err(format!("sysid: {} is reserved; use 1-254", self.sysid));
         }
-        mavlink::ConnectionAddress::parse_address(&self.fc.connection)
-            .map_err(|e| format!("fc.connection: {:?}: {e}", self.fc.connection))?;
+        check_connection(&self.fc.connection).map_err(|e| format!("fc.connection: {e}"))?;
         if self.peers.send_to.is_empty() {
             return Err("peers.send_to: needs at least one address".into());
         }
@@ -291,13 +315,13 @@ impl DaemonConfig {
             (
                 "timeouts.fc_heartbeat_s",
                 self.timeouts.fc_heartbeat_s,
-                0.5,
-                60.0,
+                1.5,
+                30.0,
             ),
             (
                 "timeouts.own_position_s",
                 self.timeouts.own_position_s,
-                0.02,
+                0.05,
                 5.0,
             ),
             (
@@ -307,7 +331,14 @@ impl DaemonConfig {
                 5.0,
             ),
             ("timeouts.peer_lost_s", self.timeouts.peer_lost_s, 0.1, 60.0),
-            ("timeouts.command_s", self.timeouts.command_s, 0.05, 30.0),
+            ("timeouts.command_s", self.timeouts.command_s, 0.05, 10.0),
+            (
+                "timeouts.command_retries",
+                f64::from(self.timeouts.command_retries),
+                0.0,
+                50.0,
+            ),
+            ("mission.altitude_m", self.mission.altitude_m, 2.0, 1000.0),
             (
                 "timeouts.arm_retry_window_s",
                 self.timeouts.arm_retry_window_s,
@@ -319,6 +350,9 @@ impl DaemonConfig {
                 return Err(format!("{k}: {v} is outside the valid range [{lo}, {hi}]"));
             }
         }
+        self.session_config()
+            .validate()
+            .map_err(|e| format!("FC session: {}: {}", e.key, e.reason))?;
         self.mission().validate().map_err(|e| {
             let key = match e.key.as_str() {
                 k if k.starts_with("law.") || k.starts_with("channel.") => k.to_string(),
@@ -326,6 +360,24 @@ impl DaemonConfig {
             };
             format!("{key}: {}", e.reason)
         })
+    }
+
+    /// The FC session's configuration.
+    pub fn session_config(&self) -> cmufc_core::fc_session::SessionConfig {
+        use cmufc_core::fc_session::{EndAction, SessionConfig};
+        let mut s = SessionConfig::new(self.sysid, self.mission.altitude_m);
+        s.auto_arm = self.fc.auto_arm;
+        s.command_timeout_s = self.timeouts.command_s;
+        s.command_retries = self.timeouts.command_retries;
+        s.arm_retry_window_s = self.timeouts.arm_retry_window_s;
+        s.fc_heartbeat_timeout_s = self.timeouts.fc_heartbeat_s;
+        s.position_timeout_s = self.timeouts.own_position_s;
+        s.position_hz = self.rates.fc_position_hz;
+        s.end_action = match self.failsafe.mission_end {
+            Action::Hold => EndAction::Hold,
+            Action::Land => EndAction::Land,
+        };
+        s
     }
 
     /// The law's mission.
@@ -362,5 +414,376 @@ impl DaemonConfig {
             law: self.law.clone(),
             channel: self.channel.clone(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Drift tests: `docs/config.md` lists every key these types accept, the example
+    //! configs under `config/` load, and errors name the file, the line and the key.
+
+    use super::*;
+    use std::collections::{BTreeMap, BTreeSet};
+
+    /// The reference page, checked against the types.
+    const DOC: &str = include_str!("../docs/config.md");
+    /// A key no table has, to make serde list the keys a table accepts.
+    const PROBE: &str = "zz_not_a_key";
+
+    fn repo() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
+
+    /// The words between backticks in `s`, in order.
+    fn backticked(s: &str) -> Vec<String> {
+        s.split('`')
+            .skip(1)
+            .step_by(2)
+            .map(str::to_string)
+            .collect()
+    }
+
+    /// A config with every part present, all defaults filled in: the example file, plus
+    /// one obstacle and one interferer if it has none (an empty array of tables would hide
+    /// their keys).
+    fn full_config() -> DaemonConfig {
+        let mut c = DaemonConfig::load(&repo().join("config/vehicle.example.toml"))
+            .unwrap_or_else(|e| panic!("{e}"));
+        if c.mission.obstacles.is_empty() {
+            c.mission.obstacles.push(ObstacleConfig {
+                north_m: 300.0,
+                east_m: 900.0,
+                radius_m: 40.0,
+            });
+        }
+        if c.mission.interferers.is_empty() {
+            c.mission.interferers.push(InterfererConfig {
+                north_m: 0.0,
+                east_m: 500.0,
+                power_dbm: 20.0,
+            });
+        }
+        c
+    }
+
+    /// The keys of one table: plain values, and sub-tables (tables and arrays of tables).
+    #[derive(Debug, Default)]
+    struct Keys {
+        leaves: BTreeSet<String>,
+        tables: BTreeSet<String>,
+    }
+
+    impl Keys {
+        fn all(&self) -> BTreeSet<String> {
+            self.leaves.union(&self.tables).cloned().collect()
+        }
+    }
+
+    /// Walks a serialized config: every table by dotted path ("" is the top level, an
+    /// array of tables is its first element).
+    fn walk(path: &str, t: &toml::Table, out: &mut BTreeMap<String, Keys>) {
+        out.entry(path.to_string()).or_default();
+        for (k, v) in t {
+            let sub = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            if let toml::Value::Array(a) = v {
+                assert!(!a.is_empty(), "{sub}: empty array hides its element's keys");
+            }
+            let table = match v {
+                toml::Value::Table(t) => Some(t),
+                toml::Value::Array(a) => a.first().and_then(toml::Value::as_table),
+                _ => None,
+            };
+            match table {
+                Some(t) => {
+                    out.get_mut(path).unwrap().tables.insert(k.clone());
+                    walk(&sub, t, out);
+                }
+                None => {
+                    out.get_mut(path).unwrap().leaves.insert(k.clone());
+                }
+            }
+        }
+    }
+
+    /// Every table of `DaemonConfig` and its keys, derived from the types.
+    fn type_keys() -> (toml::Value, BTreeMap<String, Keys>) {
+        let v = toml::Value::try_from(full_config()).unwrap();
+        let mut out = BTreeMap::new();
+        walk("", v.as_table().unwrap(), &mut out);
+        (v, out)
+    }
+
+    /// The keys serde accepts in the table at `path`, read from the error an unknown key
+    /// gives ("unknown field `x`, expected one of `a`, `b`"). This also sees fields that
+    /// serialization leaves out (a `None`, a skipped field).
+    fn accepted(root: &toml::Value, path: &str) -> BTreeSet<String> {
+        let mut v = root.clone();
+        let mut t: &mut toml::Value = &mut v;
+        for part in path.split('.').filter(|p| !p.is_empty()) {
+            t = match t.get_mut(part).unwrap() {
+                toml::Value::Array(a) => &mut a[0],
+                other => other,
+            };
+        }
+        t.as_table_mut()
+            .unwrap()
+            .insert(PROBE.into(), toml::Value::Integer(1));
+        let text = toml::to_string(&v).unwrap();
+        let err = DaemonConfig::parse(&text, Path::new("probe.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(PROBE), "{path}: {err}");
+        let (_, expected) = err
+            .split_once(", expected")
+            .unwrap_or_else(|| panic!("{path}: {err}"));
+        backticked(expected).into_iter().collect()
+    }
+
+    /// The table a heading documents: "Top level" is "", a heading whose first backticked
+    /// word is `[t]` or `[[t]]` is "t", any other heading none.
+    fn heading_table(line: &str) -> Option<String> {
+        let text = line.trim_start_matches('#').trim();
+        if text == "Top level" {
+            return Some(String::new());
+        }
+        let tok = backticked(text).into_iter().next()?;
+        let inner = tok
+            .strip_prefix("[[")
+            .and_then(|s| s.strip_suffix("]]"))
+            .or_else(|| tok.strip_prefix('[').and_then(|s| s.strip_suffix(']')))?;
+        Some(inner.to_string())
+    }
+
+    /// Keys documented as `` `key` `` in the first cell of a table row, by the table of the
+    /// heading the row is under. Fenced code blocks are skipped.
+    fn documented() -> BTreeMap<String, BTreeSet<String>> {
+        let mut out: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        let mut table: Option<String> = None;
+        let mut fenced = false;
+        for line in DOC.lines() {
+            if line.trim_start().starts_with("```") {
+                fenced = !fenced;
+                continue;
+            }
+            if fenced {
+                continue;
+            }
+            if line.starts_with('#') {
+                table = heading_table(line);
+                if let Some(t) = &table {
+                    assert!(
+                        !out.contains_key(t),
+                        "docs/config.md: two headings for [{t}]"
+                    );
+                    out.insert(t.clone(), BTreeSet::new());
+                }
+            } else if let (Some(t), Some(row)) = (&table, line.strip_prefix('|')) {
+                let first = row.split('|').next().unwrap_or("");
+                if let Some(k) = backticked(first).into_iter().next() {
+                    out.get_mut(t).unwrap().insert(k);
+                }
+            }
+        }
+        out
+    }
+
+    fn name(t: &str) -> String {
+        if t.is_empty() {
+            "top level".into()
+        } else {
+            format!("[{t}]")
+        }
+    }
+
+    #[test]
+    fn config_doc_lists_every_key() {
+        let (root, types) = type_keys();
+        let doc = documented();
+        let mut missing = Vec::new();
+        for (t, keys) in &types {
+            // The derived keys are all the keys serde accepts.
+            assert_eq!(
+                accepted(&root, t),
+                keys.all(),
+                "{}: keys serde accepts (left) vs keys serialized (right)",
+                name(t)
+            );
+            let Some(rows) = doc.get(t) else {
+                missing.push(format!("{}: no heading", name(t)));
+                continue;
+            };
+            for k in &keys.leaves {
+                if !rows.contains(k) {
+                    missing.push(format!("{}: `{k}`", name(t)));
+                }
+            }
+        }
+        assert!(
+            missing.is_empty(),
+            "docs/config.md lacks a table row (or a heading) for: {missing:?}"
+        );
+        // And the page documents no key that does not exist.
+        for (t, rows) in &doc {
+            let keys = types.get(t).unwrap_or_else(|| {
+                panic!("docs/config.md documents {}, which is no table", name(t))
+            });
+            let all = keys.all();
+            let stale: Vec<_> = rows.difference(&all).collect();
+            assert!(
+                stale.is_empty(),
+                "docs/config.md, {}: no such key {stale:?}",
+                name(t)
+            );
+        }
+        // Sanity: the walk saw the nested tables.
+        for t in [
+            "",
+            "fc",
+            "mission.origin",
+            "mission.obstacles",
+            "mission.interferers",
+            "law",
+        ] {
+            assert!(types.contains_key(t), "{}", name(t));
+        }
+    }
+
+    /// Every `.toml` under `config/` except the scenario files.
+    fn example_configs() -> Vec<PathBuf> {
+        fn visit(dir: &Path, out: &mut Vec<PathBuf>) {
+            let mut entries: Vec<_> = std::fs::read_dir(dir)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect();
+            entries.sort();
+            for p in entries {
+                if p.is_dir() {
+                    if p.file_name().is_some_and(|n| n != "scenarios") {
+                        visit(&p, out);
+                    }
+                } else if p.extension().is_some_and(|e| e == "toml") {
+                    out.push(p);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        visit(&repo().join("config"), &mut out);
+        out
+    }
+
+    #[test]
+    fn config_examples_load() {
+        let files = example_configs();
+        assert!(
+            files.len() >= 6,
+            "expected vehicle.example.toml and 5 SITL files: {files:?}"
+        );
+        for f in &files {
+            if let Err(e) = DaemonConfig::load(f) {
+                panic!("{e}");
+            }
+        }
+    }
+
+    #[test]
+    fn config_sitl_examples_are_what_launch_generates() {
+        let sc_path = repo().join("config/scenarios/paper-interference.toml");
+        let sc = cmufc_sitl::scenario::Scenario::load(&sc_path).unwrap();
+        let cfgs = crate::launch::sitl_configs(
+            &sc,
+            &sc_path,
+            sc.seed,
+            crate::sitlcmd::AutopilotArg::Px4,
+            0,
+        )
+        .unwrap();
+        assert_eq!(cfgs.len(), 5);
+        let dir = repo().join("config/sitl/paper-interference");
+        for c in &cfgs {
+            let f = dir.join(format!("vehicle-{}.toml", c.sysid));
+            let got = DaemonConfig::load(&f).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(
+                &got,
+                c,
+                "{} differs from what launch generates",
+                f.display()
+            );
+        }
+        // The field example flies the same mission as SITL vehicle 1.
+        let ex = DaemonConfig::load(&repo().join("config/vehicle.example.toml")).unwrap();
+        let v1 = &cfgs[0];
+        assert_eq!(ex.sysid, v1.sysid);
+        assert_eq!(ex.mission, v1.mission);
+        assert_eq!((&ex.law, &ex.channel), (&v1.law, &v1.channel));
+        assert_eq!(ex.fc.connection, "serial:/dev/ttyAMA0:921600");
+        assert!(ex.peers.broadcast);
+    }
+
+    /// The example file with `from` (a whole line) replaced by `to`, written to a temporary
+    /// file; returns the path and the 1-based line number changed.
+    fn broken_example(tag: &str, from: &str, to: &str) -> (PathBuf, usize) {
+        let text = std::fs::read_to_string(repo().join("config/vehicle.example.toml")).unwrap();
+        let mut line_no = 0;
+        let out: Vec<String> = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| {
+                if l.split('#').next().unwrap().trim() == from {
+                    assert_eq!(line_no, 0, "{from:?} occurs twice");
+                    line_no = i + 1;
+                    to.to_string()
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect();
+        assert_ne!(line_no, 0, "{from:?} not in the example");
+        let path = std::env::temp_dir().join(format!(
+            "cmufc-config-test-{}-{tag}.toml",
+            std::process::id()
+        ));
+        std::fs::write(&path, out.join("\n")).unwrap();
+        (path, line_no)
+    }
+
+    #[test]
+    fn config_unknown_key_names_file_line_and_key() {
+        let (path, line) = broken_example("unknown", "control_hz = 20.0", "control_hzz = 20.0");
+        let e = DaemonConfig::load(&path).unwrap_err();
+        let _ = std::fs::remove_file(&path);
+        assert!(matches!(e, ConfigError::Parse(..)), "{e:?}");
+        let msg = e.to_string();
+        assert!(msg.starts_with(&format!("{}: ", path.display())), "{msg}");
+        assert!(msg.contains(&format!("line {line},")), "{msg}");
+        assert!(msg.contains("unknown field `control_hzz`"), "{msg}");
+        // The accepted keys are listed.
+        assert!(msg.contains("`control_hz`"), "{msg}");
+    }
+
+    #[test]
+    fn config_bad_value_names_key_and_range() {
+        let (path, _) = broken_example("range", "control_hz = 20.0", "control_hz = 1000");
+        let e = DaemonConfig::load(&path).unwrap_err();
+        let _ = std::fs::remove_file(&path);
+        assert!(matches!(e, ConfigError::Invalid(..)), "{e:?}");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: rates.control_hz: 1000 is outside the valid range [5, 100]",
+                path.display()
+            )
+        );
+        // A law value: the dotted key and the range, with its open end.
+        let text = std::fs::read_to_string(repo().join("config/vehicle.example.toml")).unwrap();
+        let text = text.replace("scale_margin = 0.8 ", "scale_margin = 1.5 ");
+        let e = DaemonConfig::parse(&text, Path::new("v.toml")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "v.toml: law.scale_margin: 1.5 is outside the valid range (0, 1]"
+        );
     }
 }

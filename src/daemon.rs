@@ -9,7 +9,7 @@
 use crate::config::DaemonConfig;
 use crate::link::{FcLink, PeerLink};
 use cmufc_core::agent::{Agent, AgentConfig, TickResult, VELOCITY_ONLY_MASK};
-use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
+use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, Setpoints};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
 use mavlink::dialects::ardupilotmega::{
@@ -166,14 +166,7 @@ pub async fn run(
     acfg.own_timeout_s = cfg.timeouts.own_position_s;
     acfg.extrapolate_max_s = cfg.timeouts.peer_extrapolate_s;
     let mut agent = Agent::new(ctx.clone(), acfg)?;
-    let mut scfg = SessionConfig::new(sysid, cfg.mission.altitude_m);
-    scfg.auto_arm = cfg.fc.auto_arm;
-    scfg.command_timeout_s = cfg.timeouts.command_s;
-    scfg.command_retries = cfg.timeouts.command_retries;
-    scfg.arm_retry_window_s = cfg.timeouts.arm_retry_window_s;
-    scfg.fc_heartbeat_timeout_s = cfg.timeouts.fc_heartbeat_s;
-    scfg.position_timeout_s = cfg.timeouts.own_position_s;
-    scfg.end_action = end_action(cfg.failsafe.mission_end);
+    let scfg = cfg.session_config();
     let mut session = FcSession::new(scfg);
     let mut clock = FcClock::new(Instant::now());
     let mut report = Report::default();
@@ -209,7 +202,10 @@ pub async fn run(
             }
             Some((f, at)) = peers.rx.recv() => {
                 let now = clock.now(at);
-                if f.header.system_id != u32::from(sysid) {
+                // Only the formation's own vehicles count as peers heard (not a GCS).
+                if f.header.system_id != u32::from(sysid)
+                    && cfg.mission.vehicles.iter().any(|&v| u32::from(v) == f.header.system_id)
+                {
                     last_peer_heard = Some(now);
                 }
                 agent.handle_peer(now, &f.header, &f.msg);

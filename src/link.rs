@@ -126,6 +126,7 @@ pub struct PeerLink {
     pub stats: Arc<Mutex<DecodeStats>>,
     seq: u8,
     buf: Vec<u8>,
+    send_errors: u64,
 }
 
 impl PeerLink {
@@ -193,6 +194,7 @@ impl PeerLink {
             stats,
             seq: 0,
             buf: Vec::with_capacity(300),
+            send_errors: 0,
         })
     }
 
@@ -208,7 +210,12 @@ impl PeerLink {
         proto::encode(h, msg, &mut self.buf);
         for a in &self.send_to {
             if let Err(e) = self.sock.send_to(&self.buf, a) {
-                tracing::debug!("peer send to {a}: {e}");
+                // Say it once per destination: a wrong broadcast setting would otherwise
+                // silence this vehicle without a word.
+                if self.send_errors == 0 {
+                    tracing::warn!("peer send to {a} failed: {e} (is peers.broadcast needed?)");
+                }
+                self.send_errors += 1;
             }
         }
     }

@@ -41,12 +41,8 @@ use mavlink::dialects::ardupilotmega::{MavDataStream, REQUEST_DATA_STREAM_DATA};
 
 /// DO_SET_MODE param1: MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
 const CUSTOM_MODE_ENABLED: f32 = 1.0;
-/// Requested interval of the position messages, µs (20 ms = 50 Hz).
-const STREAM_INTERVAL_US: f32 = 20_000.0;
 /// Messages requested with SET_MESSAGE_INTERVAL, in order.
 const STREAMS: [u32; 2] = [GLOBAL_POSITION_INT_DATA::ID, LOCAL_POSITION_NED_DATA::ID];
-/// REQUEST_DATA_STREAM (ArduPilot fallback) rate of the POSITION group, Hz.
-const FALLBACK_RATE_HZ: u16 = 20;
 /// A longer gap between caller setpoints restarts the PX4 proof-of-life run, s
 /// (PX4 wants more than 2 Hz; COM_OF_LOSS_T defaults to 1 s).
 pub const MAX_SETPOINT_GAP_S: f64 = 0.5;
@@ -106,6 +102,10 @@ pub struct SessionConfig {
     /// ArduPilot: no position for this long triggers the REQUEST_DATA_STREAM fallback,
     /// and repeats it, s (default 3.0, range 0.5-60).
     pub stream_fallback_s: f64,
+    /// Rate of GLOBAL_POSITION_INT and LOCAL_POSITION_NED requested with
+    /// SET_MESSAGE_INTERVAL, Hz (default 50, range 10-100); the ArduPilot REQUEST_DATA_STREAM
+    /// fallback asks for the same rate.
+    pub position_hz: f64,
 }
 
 impl SessionConfig {
@@ -123,6 +123,7 @@ impl SessionConfig {
             end_action: EndAction::Hold,
             prestream_s: 1.0,
             stream_fallback_s: 3.0,
+            position_hz: 50.0,
         }
     }
 
@@ -856,7 +857,8 @@ impl FcSession {
             return;
         }
         if let Some(&id) = STREAMS.get(self.stream_idx) {
-            let p = [id as f32, STREAM_INTERVAL_US, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let interval_us = (1e6 / self.cfg.position_hz.clamp(10.0, 100.0)) as f32;
+            let p = [id as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0];
             self.send(now, out, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p);
             return;
         }
@@ -1202,7 +1204,7 @@ impl FcSession {
     #[allow(deprecated)]
     fn request_data_stream(&mut self, now: f64, out: &mut Vec<MavMessage>) {
         out.push(MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
-            req_message_rate: FALLBACK_RATE_HZ,
+            req_message_rate: self.cfg.position_hz.clamp(10.0, 100.0) as u16,
             target_system: self.cfg.sysid,
             target_component: COMP_AUTOPILOT,
             req_stream_id: MavDataStream::MAV_DATA_STREAM_POSITION,
