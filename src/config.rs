@@ -35,6 +35,9 @@ pub struct DaemonConfig {
     /// Failsafe actions.
     #[serde(default)]
     pub failsafe: Failsafe,
+    /// Field log.
+    #[serde(default)]
+    pub log: LogConfig,
     /// Law parameters (defaults: Table 1 and docs/algorithm.md).
     #[serde(default)]
     pub law: LawParams,
@@ -231,6 +234,27 @@ impl Default for Failsafe {
     }
 }
 
+/// `[log]`: the field log (`.tlog` + JSON sidecar per vehicle, see docs/review.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogConfig {
+    /// Write the log. Default true.
+    pub enabled: bool,
+    /// Folder of the log files (created if missing). Default "logs".
+    pub dir: PathBuf,
+    /// Start a new file after this many MiB. Default 64. Range [1, 4096].
+    pub max_file_mb: f64,
+}
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            dir: PathBuf::from("logs"),
+            max_file_mb: 64.0,
+        }
+    }
+}
+
 /// A configuration error: the file, and what is wrong where.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -339,6 +363,7 @@ impl DaemonConfig {
                 50.0,
             ),
             ("mission.altitude_m", self.mission.altitude_m, 2.0, 1000.0),
+            ("log.max_file_mb", self.log.max_file_mb, 1.0, 4096.0),
             (
                 "timeouts.arm_retry_window_s",
                 self.timeouts.arm_retry_window_s,
@@ -699,6 +724,7 @@ mod tests {
             sc.seed,
             crate::sitlcmd::AutopilotArg::Px4,
             0,
+            std::path::Path::new("logs"),
         )
         .unwrap();
         assert_eq!(cfgs.len(), 5);

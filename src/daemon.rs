@@ -8,10 +8,12 @@
 
 use crate::config::DaemonConfig;
 use crate::link::{FcLink, PeerLink};
+use crate::logfile::TlogFile;
+use crate::simlog::Sidecar;
 use cmufc_core::agent::{Agent, AgentConfig, TickResult, VELOCITY_ONLY_MASK};
 use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, Setpoints};
 use cmufc_core::law::LawContext;
-use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{
     DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
     SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
@@ -57,7 +59,9 @@ impl FcClock {
             }
         };
         self.last_now = self.last_now.max(t);
-        self.last_now
+        // Whole microseconds: the field log stores times in µs, and a replay must see the
+        // same clock the law saw.
+        (self.last_now * 1e6).round() / 1e6
     }
 
     /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`.
@@ -103,6 +107,10 @@ pub struct Report {
     pub peer_decode: cmufc_core::proto::DecodeStats,
     /// Inputs the agent rejected at its boundary.
     pub rejects: cmufc_core::agent::Rejects,
+    /// Records written to the field log.
+    pub log_records: u64,
+    /// Bytes of log lost to write errors.
+    pub log_dropped_bytes: u64,
 }
 
 fn end_action(a: crate::config::Action) -> EndAction {
@@ -150,6 +158,56 @@ fn velocity(sysid: u8, now: f64, v: [f64; 3]) -> MavMessage {
     })
 }
 
+/// The daemon's links and its field log: every frame out goes through here, and every
+/// frame in and every decision is logged here.
+struct Io {
+    sysid: u8,
+    fc: FcLink,
+    peers: PeerLink,
+    tlog: Option<TlogFile>,
+    base_us: u64,
+    buf: Vec<u8>,
+}
+
+impl Io {
+    fn t_us(&self, now: f64) -> u64 {
+        self.base_us + (now * 1e6).round() as u64
+    }
+    fn log(&mut self, now: f64, header: MavHeader, msg: &MavMessage) {
+        let t = self.t_us(now);
+        if let Some(l) = self.tlog.as_mut() {
+            self.buf.clear();
+            proto::encode(header, msg, &mut self.buf);
+            l.record(t, &self.buf);
+        }
+    }
+    fn send_fc(&mut self, now: f64, msg: &MavMessage) {
+        let h = self.fc.send(self.sysid, COMP_ONBOARD, msg);
+        self.log(now, h, msg);
+    }
+    fn send_peers(&mut self, now: f64, msg: &MavMessage) {
+        let t = self.t_us(now);
+        let bytes = self.peers.send(self.sysid, COMP_ONBOARD, msg);
+        if let Some(l) = self.tlog.as_mut() {
+            l.record(t, bytes);
+        }
+    }
+    /// A decision: logged only, never sent.
+    fn decision(&mut self, now: f64, msg: &MavMessage) {
+        let h = MavHeader {
+            system_id: u32::from(self.sysid),
+            component_id: COMP_ONBOARD,
+            sequence: 0,
+        };
+        self.log(now, h, msg);
+    }
+    fn event(&mut self, now: f64, severity: MavSeverity, s: &str) {
+        let t = text(severity, s);
+        self.send_fc(now, &t);
+        self.send_peers(now, &t);
+    }
+}
+
 /// Runs the daemon until `shutdown` turns true. The links are opened by the caller.
 pub async fn run(
     cfg: DaemonConfig,
@@ -168,6 +226,48 @@ pub async fn run(
     let mut agent = Agent::new(ctx.clone(), acfg)?;
     let scfg = cfg.session_config();
     let mut session = FcSession::new(scfg);
+    let base_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64);
+    let tlog = if cfg.log.enabled {
+        let side = Sidecar {
+            sysid,
+            slots: cfg.mission.vehicles.clone(),
+            base_us,
+            extrapolate_max_s: cfg.timeouts.peer_extrapolate_s,
+            own_timeout_s: cfg.timeouts.own_position_s,
+            mission: cfg.mission(),
+        };
+        let stem = format!("vehicle-{sysid}-{}", base_us / 1_000_000);
+        match TlogFile::open(
+            &cfg.log.dir,
+            &stem,
+            (cfg.log.max_file_mb * 1024.0 * 1024.0) as u64,
+            serde_json::to_string_pretty(&side)? + "\n",
+        ) {
+            Ok(t) => {
+                tracing::info!("field log: {}", t.path().display());
+                Some(t)
+            }
+            Err(e) => {
+                tracing::warn!("field log disabled: {e:#}");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let mut fc_rx = fc.take_rx();
+    let mut peer_rx = peers.take_rx();
+    let mut io = Io {
+        sysid,
+        fc,
+        peers,
+        tlog,
+        base_us,
+        buf: Vec::with_capacity(300),
+    };
+    let mut was_ready = false;
     let mut clock = FcClock::new(Instant::now());
     let mut report = Report::default();
     let control_dt = 1.0 / cfg.rates.control_hz;
@@ -188,7 +288,7 @@ pub async fn run(
         let mut control_due = false;
         tokio::select! {
             _ = shutdown.changed() => break,
-            Some((f, at)) = fc.rx.recv() => {
+            Some((f, at)) = fc_rx.recv() => {
                 if let MavMessage::GLOBAL_POSITION_INT(d) = &f.msg
                     && f.header.system_id == u32::from(sysid)
                     && f.header.component_id == COMP_AUTOPILOT
@@ -197,11 +297,13 @@ pub async fn run(
                     control_due = true;
                 }
                 let now = clock.now(at);
+                io.log(now, f.header, &f.msg);
                 session.handle(now, &f.header, &f.msg);
                 agent.handle_fc(now, &f.header, &f.msg);
             }
-            Some((f, at)) = peers.rx.recv() => {
+            Some((f, at)) = peer_rx.recv() => {
                 let now = clock.now(at);
+                io.log(now, f.header, &f.msg);
                 // Only the formation's own vehicles count as peers heard (not a GCS).
                 if f.header.system_id != u32::from(sysid)
                     && cfg.mission.vehicles.iter().any(|&v| u32::from(v) == f.header.system_id)
@@ -218,7 +320,7 @@ pub async fn run(
         let now = clock.now(Instant::now());
         let (cmds, events) = session.poll(now);
         for m in &cmds {
-            fc.send(sysid, COMP_ONBOARD, m);
+            io.send_fc(now, m);
         }
         for e in events {
             let (sev, s) = match &e {
@@ -229,9 +331,7 @@ pub async fn run(
                 Event::Info(_) => tracing::info!("{s}"),
                 Event::Warn(_) => tracing::warn!("{s}"),
             }
-            let t = text(sev, s);
-            fc.send(sysid, COMP_ONBOARD, &t);
-            peers.send(sysid, COMP_ONBOARD, &t);
+            io.event(now, sev, s);
         }
         if *session.phase() != last_phase {
             tracing::debug!(from = ?last_phase, to = ?session.phase(), clock_rate = clock.rate(), "session phase");
@@ -239,13 +339,24 @@ pub async fn run(
         }
         let flying = matches!(session.phase(), Phase::Flying);
         agent.set_ready(now, flying);
+        if flying != was_ready {
+            was_ready = flying;
+            io.decision(
+                now,
+                &cmufc_core::tlog::named(
+                    (now * 1000.0) as u32,
+                    "READY",
+                    if flying { 1.0 } else { 0.0 },
+                ),
+            );
+        }
 
         if now >= next_control {
             next_control = (next_control + control_dt).max(now);
             match session.setpoints(now) {
                 Setpoints::None => {}
                 Setpoints::Hold => {
-                    fc.send(sysid, COMP_ONBOARD, &velocity(sysid, now, [0.0; 3]));
+                    io.send_fc(now, &velocity(sysid, now, [0.0; 3]));
                     session.note_setpoint_sent(now);
                     report.other_setpoints += 1;
                 }
@@ -253,23 +364,25 @@ pub async fn run(
                     let climb = session.relative_alt_m().map_or(1.5, |h| {
                         (0.8 * (cfg.mission.altitude_m - h)).clamp(0.5, 2.5)
                     });
-                    fc.send(
-                        sysid,
-                        COMP_ONBOARD,
-                        &velocity(sysid, now, [0.0, 0.0, -climb]),
-                    );
+                    io.send_fc(now, &velocity(sysid, now, [0.0, 0.0, -climb]));
                     session.note_setpoint_sent(now);
                     report.other_setpoints += 1;
                 }
                 Setpoints::Formation => {
                     if session.may_command(now) {
-                        match agent.tick(now) {
-                            TickResult::Setpoint(sp, out) => {
-                                fc.send(
-                                    sysid,
-                                    COMP_ONBOARD,
-                                    &MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp),
-                                );
+                        let tick = agent.tick(now);
+                        let out = match &tick {
+                            TickResult::Setpoint(_, o) => Some(*o),
+                            TickResult::NoOwnState => None,
+                        };
+                        if let TickResult::Setpoint(sp, _) = tick {
+                            io.send_fc(now, &MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp));
+                        }
+                        for d in cmufc_core::tlog::decisions((now * 1000.0) as u32, out.as_ref()) {
+                            io.decision(now, &d);
+                        }
+                        match out {
+                            Some(out) => {
                                 session.note_setpoint_sent(now);
                                 report.setpoints += 1;
                                 last_out = Some(out);
@@ -283,10 +396,11 @@ pub async fn run(
                                     (true, Some(t)) if now - t >= 3.0 && !arrival_announced => {
                                         arrival_announced = true;
                                         tracing::info!("target reached: ending the mission");
-                                        let t =
-                                            text(MavSeverity::MAV_SEVERITY_INFO, "target reached");
-                                        fc.send(sysid, COMP_ONBOARD, &t);
-                                        peers.send(sysid, COMP_ONBOARD, &t);
+                                        io.event(
+                                            now,
+                                            MavSeverity::MAV_SEVERITY_INFO,
+                                            "target reached",
+                                        );
                                         session.mission_complete(now);
                                     }
                                     (false, _) => arrived_since = None,
@@ -307,17 +421,13 @@ pub async fn run(
                                             cfg.failsafe.all_peers_lost
                                         );
                                         tracing::warn!("{s}");
-                                        fc.send(
-                                            sysid,
-                                            COMP_ONBOARD,
-                                            &text(MavSeverity::MAV_SEVERITY_WARNING, &s),
-                                        );
+                                        io.event(now, MavSeverity::MAV_SEVERITY_WARNING, &s);
                                         session
                                             .end_with(now, end_action(cfg.failsafe.all_peers_lost));
                                     }
                                 }
                             }
-                            TickResult::NoOwnState => report.stale_ticks += 1,
+                            None => report.stale_ticks += 1,
                         }
                     }
                 }
@@ -326,25 +436,33 @@ pub async fn run(
         if now >= next_peer {
             next_peer = (next_peer + peer_dt).max(now);
             if let Some(m) = agent.peer_position(now) {
-                peers.send(sysid, COMP_ONBOARD, &m);
+                io.send_peers(now, &m);
             }
-            peers.send(sysid, COMP_ONBOARD, &agent.heartbeat(now));
+            io.send_peers(now, &agent.heartbeat(now));
             if let Some(o) = last_out {
                 // Our slot and scale, for GCS plots and the SITL's formation-error metric.
-                peers.send(sysid, COMP_ONBOARD, &slot_vect(now, &o));
+                io.send_peers(now, &slot_vect(now, &o));
+            }
+            if let Some(l) = io.tlog.as_mut() {
+                l.tick();
             }
         }
         if now >= next_hb {
             next_hb = (next_hb + hb_dt).max(now);
-            fc.send(sysid, COMP_ONBOARD, &agent.heartbeat(now));
+            io.send_fc(now, &agent.heartbeat(now));
         }
     }
     report.phase = format!("{:?}", session.phase());
-    if let Ok(s) = fc.stats.lock() {
+    if let Ok(s) = io.fc.stats.lock() {
         report.fc_decode = *s;
     }
-    if let Ok(s) = peers.stats.lock() {
+    if let Ok(s) = io.peers.stats.lock() {
         report.peer_decode = *s;
+    }
+    if let Some(l) = io.tlog.as_mut() {
+        l.flush();
+        report.log_records = l.records;
+        report.log_dropped_bytes = l.dropped_bytes;
     }
     report.rejects = agent.rejects;
     tracing::info!(?report, "daemon stopped");

@@ -46,6 +46,7 @@ pub fn sitl_configs(
     seed: u64,
     ap: AutopilotArg,
     port_offset: u16,
+    log_dir: &Path,
 ) -> anyhow::Result<Vec<DaemonConfig>> {
     let r = sc.resolve(seed, Controller::Cmufc, path)?;
     let m = &r.mission;
@@ -100,6 +101,11 @@ pub fn sitl_configs(
                 all_peers_lost: Action::Hold,
                 mission_end: Action::Hold,
             },
+            log: crate::config::LogConfig {
+                enabled: true,
+                dir: log_dir.to_path_buf(),
+                max_file_mb: 64.0,
+            },
             law: m.law.clone(),
             channel: m.channel.clone(),
         })
@@ -146,7 +152,7 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-launch-{apname}", sc.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let cfgs = sitl_configs(&sc, &a.scenario, seed, a.autopilot, a.port_offset)?;
+    let cfgs = sitl_configs(&sc, &a.scenario, seed, a.autopilot, a.port_offset, &out)?;
     let exe = std::env::current_exe()?;
     let mut children = Children(Vec::new());
 

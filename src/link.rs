@@ -101,9 +101,14 @@ impl FcLink {
         })
     }
 
-    /// Sends `msg` from (`sysid`, `comp`). Errors are logged, not fatal: a dead link shows
-    /// up as missing heartbeats.
-    pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) {
+    /// Takes the receiver (for a `select!` loop that owns it separately).
+    pub fn take_rx(&mut self) -> mpsc::Receiver<Received> {
+        std::mem::replace(&mut self.rx, mpsc::channel(1).1)
+    }
+
+    /// Sends `msg` from (`sysid`, `comp`) and returns the header used. Errors are logged,
+    /// not fatal: a dead link shows up as missing heartbeats.
+    pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) -> MavHeader {
         let h = MavHeader {
             system_id: u32::from(sysid),
             component_id: comp,
@@ -113,6 +118,7 @@ impl FcLink {
         if let Err(e) = self.conn.send(&h, msg) {
             tracing::debug!("FC link send: {e}");
         }
+        h
     }
 }
 
@@ -198,8 +204,13 @@ impl PeerLink {
         })
     }
 
-    /// Sends `msg` from (`sysid`, `comp`) to every destination.
-    pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) {
+    /// Takes the receiver (for a `select!` loop that owns it separately).
+    pub fn take_rx(&mut self) -> mpsc::Receiver<Received> {
+        std::mem::replace(&mut self.rx, mpsc::channel(1).1)
+    }
+
+    /// Sends `msg` from (`sysid`, `comp`) to every destination; returns the encoded frame.
+    pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) -> &[u8] {
         self.buf.clear();
         let h = MavHeader {
             system_id: u32::from(sysid),
@@ -218,5 +229,6 @@ impl PeerLink {
                 self.send_errors += 1;
             }
         }
+        &self.buf
     }
 }

@@ -16,6 +16,13 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 struct Daemon(Child, PathBuf);
+
+fn unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as u64
+}
 impl Drop for Daemon {
     fn drop(&mut self) {
         let _ = self.0.kill();
@@ -52,7 +59,10 @@ start = [0, 0]
 target = [0, 2000]
 [timeouts]
 peer_lost_s = 2.0
-"#
+[log]
+dir = "{logs}"
+"#,
+        logs = dir.join("logs").display()
     );
     let path = dir.join("vehicle.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -372,4 +382,44 @@ fn all_peers_lost_runs_the_configured_failsafe() {
     // Then the daemon runs failsafe.all_peers_lost (hold: PX4 AUTO.LOITER = main 4, sub 3).
     assert!(s.set_mode.contains(&(4.0, 3.0)), "{s:?}\n{}", d.log());
     assert!(d.log().contains("all peers lost"), "{}", d.log());
+}
+
+#[test]
+fn kill_9_loses_at_most_a_second_of_field_log() {
+    let d = daemon("kill9", 24544, 25004, 25009, "[1]");
+    let mut fc = FakeFc::new(24544);
+    fc.fly_formation();
+    // When the daemon dies without a chance to flush
+    let killed_at = unix_us();
+    let _ = Command::new("kill")
+        .args(["-9", &d.0.id().to_string()])
+        .status();
+    std::thread::sleep(Duration::from_millis(200));
+    // Then its log parses up to its last flush, no more than 1 s before the kill.
+    let logs = d.1.parent().unwrap().join("logs");
+    let tlog = std::fs::read_dir(&logs)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|x| x == "tlog"))
+        .expect("a .tlog");
+    let bytes = std::fs::read(&tlog).unwrap();
+    let mut stats = DecodeStats::default();
+    let recs = cmufc_core::tlog::read(&bytes, &mut stats);
+    assert!(recs.len() > 1000, "{} records", recs.len());
+    let last = recs.last().unwrap().t_us;
+    assert!(
+        last + 1_000_000 >= killed_at,
+        "last record {} us before the kill",
+        killed_at - last
+    );
+    // Setpoints and decisions are in it, from the daemon (component 191).
+    assert!(
+        recs.iter()
+            .any(|r| matches!(r.frame.msg, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+    );
+    assert!(
+        recs.iter()
+            .any(|r| matches!(r.frame.msg, MavMessage::NAMED_VALUE_FLOAT(_)))
+    );
+    assert!(tlog.with_extension("json").is_file());
 }
