@@ -138,3 +138,68 @@ impl Drop for TlogFile {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("cmufc-logfile-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn rotates_by_size_and_every_file_has_its_sidecar() {
+        let d = tmp("rotate");
+        let mut t = TlogFile::open(&d, "v1", 64 * 1024, "{}\n".into()).unwrap();
+        let frame = [0xFDu8; 100];
+        for k in 0..3000u64 {
+            t.record(k, &frame);
+            if k % 500 == 0 {
+                t.flush();
+            }
+        }
+        t.flush();
+        drop(t);
+        let mut names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert!(
+            names.contains(&"v1.tlog".to_string()) && names.contains(&"v1-001.tlog".to_string()),
+            "{names:?}"
+        );
+        for n in names.iter().filter(|n| n.ends_with(".tlog")) {
+            let side = d.join(n.replace(".tlog", ".json"));
+            assert!(side.is_file(), "{side:?}");
+            assert!(std::fs::metadata(d.join(n)).unwrap().len() <= 64 * 1024 + 500 * 108);
+        }
+        let total: u64 = names
+            .iter()
+            .filter(|n| n.ends_with(".tlog"))
+            .map(|n| std::fs::metadata(d.join(n)).unwrap().len())
+            .sum();
+        assert_eq!(total, 3000 * 108);
+    }
+
+    #[test]
+    fn a_full_disk_is_reported_and_counted_without_a_panic() {
+        let d = tmp("full");
+        let mut t = TlogFile::open(&d, "v1", 1 << 20, "{}\n".into()).unwrap();
+        // /dev/full accepts the open and fails every write with ENOSPC.
+        t.file = Some(
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        );
+        t.record(1, &[0xFD; 50]);
+        t.flush();
+        t.record(2, &[0xFD; 50]);
+        t.flush();
+        assert_eq!(t.dropped_bytes, 2 * 58);
+        assert_eq!(t.records, 2);
+    }
+}
