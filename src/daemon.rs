@@ -361,12 +361,20 @@ pub async fn run(
                     report.other_setpoints += 1;
                 }
                 Setpoints::Climb => {
-                    let climb = session.relative_alt_m().map_or(1.5, |h| {
-                        (0.8 * (cfg.mission.altitude_m - h)).clamp(0.5, 2.5)
-                    });
-                    io.send_fc(now, &velocity(sysid, now, [0.0, 0.0, -climb]));
-                    session.note_setpoint_sent(now);
-                    report.other_setpoints += 1;
+                    // The climb rate comes from our altitude: never from a stale one. Without
+                    // a fresh position nothing is sent, and the FC's own offboard/GUIDED
+                    // timeout stops the climb.
+                    let fresh = agent
+                        .own_state()
+                        .is_some_and(|s| now - s.t <= cfg.timeouts.own_position_s);
+                    if let (true, Some(h)) = (fresh, session.relative_alt_m()) {
+                        let climb = (0.8 * (cfg.mission.altitude_m - h)).clamp(0.5, 2.5);
+                        io.send_fc(now, &velocity(sysid, now, [0.0, 0.0, -climb]));
+                        session.note_setpoint_sent(now);
+                        report.other_setpoints += 1;
+                    } else {
+                        report.stale_ticks += 1;
+                    }
                 }
                 Setpoints::Formation => {
                     if session.may_command(now) {
