@@ -22,6 +22,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
+/// After the own position goes stale, zero-velocity setpoints are sent this long before
+/// the daemon stops commanding, seconds.
+pub const STALE_HOLD_S: f64 = 1.0;
+
 /// The daemon's clock, paced by the FC's `time_boot_ms`.
 #[derive(Debug, Clone)]
 pub struct FcClock {
@@ -280,6 +284,7 @@ pub async fn run(
     let mut last_phase = session.phase().clone();
     let mut last_out: Option<cmufc_core::law::StepOutput> = None;
     let mut arrival_announced = false;
+    let mut last_fresh_tick: Option<f64> = None;
     let mut watchdog = tokio::time::interval(Duration::from_millis(10));
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
@@ -394,6 +399,7 @@ pub async fn run(
                                 session.note_setpoint_sent(now);
                                 report.setpoints += 1;
                                 last_out = Some(out);
+                                last_fresh_tick = Some(now);
                                 let own = agent.own_state().map(|s| s.kin.pos);
                                 let arrived = out.leader_done
                                     && own.is_some_and(|p| {
@@ -439,6 +445,17 @@ pub async fn run(
                         }
                     }
                 }
+            }
+            // Own position stale (the session pauses commanding, or the agent finds
+            // no fresh state): brake with zero velocity, which is built from no data,
+            // for STALE_HOLD_S; then stop, and the FC's own setpoint timeout takes over.
+            let fresh_now = last_fresh_tick == Some(now);
+            if !fresh_now
+                && matches!(session.phase(), Phase::Flying)
+                && last_fresh_tick.is_some_and(|t| now - t <= STALE_HOLD_S)
+            {
+                io.send_fc(now, &velocity(sysid, now, [0.0; 3]));
+                report.other_setpoints += 1;
             }
         }
         if now >= next_peer {

@@ -93,6 +93,8 @@ struct Faults {
 #[derive(Default, Debug)]
 struct Seen {
     setpoints: u32,
+    /// Setpoints with a non-zero velocity.
+    moving_setpoints: u32,
     set_mode: Vec<(f32, f32)>,
 }
 
@@ -156,7 +158,12 @@ impl FakeFc {
                 proto::decode_all(&buf[..n], &mut stats, |f| frames.push(f));
                 for f in frames {
                     match &f.msg {
-                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => seen.setpoints += 1,
+                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
+                            seen.setpoints += 1;
+                            if sp.vx != 0.0 || sp.vy != 0.0 || sp.vz != 0.0 {
+                                seen.moving_setpoints += 1;
+                            }
+                        }
                         MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
                             seen.set_mode.push((c.param2, c.param3))
                         }
@@ -248,14 +255,24 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
     let d = daemon("stale", 24541, 25001, 25009, "[1]");
     let mut fc = FakeFc::new(24541);
     fc.fly_formation();
-    // Heartbeats continue, positions stop: after own_position_s (0.3 s) nothing is sent.
-    fc.run(
-        0.6,
+    // Heartbeats continue, positions stop: after own_position_s (0.3 s) only zero-velocity
+    // holds go out, for STALE_HOLD_S (1 s); then nothing.
+    let s = fc.run(
+        1.5,
         Faults {
             no_position: true,
             ..Default::default()
         },
         |_, _| false,
+    );
+    assert!(
+        s.moving_setpoints <= 8,
+        "moving setpoints from stale data: {s:?}\n{}",
+        d.log()
+    );
+    assert!(
+        s.setpoints > s.moving_setpoints,
+        "no zero-velocity hold: {s:?}"
     );
     let s = fc.run(
         2.0,
@@ -267,14 +284,6 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
     );
     assert_eq!(s.setpoints, 0, "{s:?}\n{}", d.log());
     // Positions at (0, 0) lat/lon are rejected at the boundary: still nothing.
-    fc.run(
-        0.6,
-        Faults {
-            bad_position: true,
-            ..Default::default()
-        },
-        |_, _| false,
-    );
     let s = fc.run(
         2.0,
         Faults {
@@ -284,8 +293,8 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
         |_, _| false,
     );
     assert_eq!(s.setpoints, 0, "{s:?}");
-    // Good positions again: formation setpoints resume (the FC may have failed safe by now:
-    // PX4 leaves OFFBOARD after 1 s without setpoints, and the daemon must not fight that).
+    // Good positions again: the daemon must not re-enter OFFBOARD on its own (PX4 left it
+    // after 1 s without setpoints; that is the pilot's or the FC's decision now).
     let s = fc.run(2.0, Faults::default(), |_, _| false);
     assert!(
         s.set_mode.iter().all(|&(m, _)| m != 6.0),
