@@ -124,16 +124,46 @@ fn end_action(a: crate::config::Action) -> EndAction {
     }
 }
 
-fn text(severity: MavSeverity, s: &str) -> MavMessage {
-    let mut t = [0u8; 50];
-    let msg = format!("cmufc: {s}");
-    let b = msg.as_bytes();
-    let n = b.len().min(50);
-    t[..n].copy_from_slice(&b[..n]);
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: t.into(),
-    })
+/// `STATUSTEXT`s carrying `s`: one per 50 bytes, split at spaces (the sender is known by
+/// its component id, 191, so there is no prefix). Continuations start with "..".
+fn texts(severity: MavSeverity, s: &str) -> Vec<MavMessage> {
+    let mut out = Vec::new();
+    let mut line = String::new();
+    let flush = |line: &mut String, out: &mut Vec<MavMessage>| {
+        let mut t = [0u8; 50];
+        let b = line.as_bytes();
+        let n = b.len().min(50);
+        t[..n].copy_from_slice(&b[..n]);
+        out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: t.into(),
+        }));
+        line.clear();
+        line.push_str("..");
+    };
+    for word in s.split(' ') {
+        // A single word longer than a chunk is cut.
+        let word = if word.len() > 46 {
+            &word[..(0..=46)
+                .rev()
+                .find(|&i| word.is_char_boundary(i))
+                .unwrap_or(0)]
+        } else {
+            word
+        };
+        let sep = usize::from(!(line.is_empty() || line == ".."));
+        if line.len() + sep + word.len() > 50 {
+            flush(&mut line, &mut out);
+        }
+        if !(line.is_empty() || line == "..") {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    if !(line.is_empty() || line == "..") {
+        flush(&mut line, &mut out);
+    }
+    out
 }
 
 fn slot_vect(now: f64, o: &cmufc_core::law::StepOutput) -> MavMessage {
@@ -206,9 +236,10 @@ impl Io {
         self.log(now, h, msg);
     }
     fn event(&mut self, now: f64, severity: MavSeverity, s: &str) {
-        let t = text(severity, s);
-        self.send_fc(now, &t);
-        self.send_peers(now, &t);
+        for t in texts(severity, s) {
+            self.send_fc(now, &t);
+            self.send_peers(now, &t);
+        }
     }
 }
 
@@ -492,4 +523,38 @@ pub async fn run(
     report.rejects = agent.rejects;
     tracing::info!(?report, "daemon stopped");
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn strs(v: &[MavMessage]) -> Vec<String> {
+        v.iter()
+            .map(|m| match m {
+                MavMessage::STATUSTEXT(t) => t
+                    .text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string(),
+                _ => String::new(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn long_status_texts_are_split_at_spaces_into_50_byte_chunks() {
+        let s = "MAV_CMD_DO_SET_MODE (176) refused: MAV_RESULT_TEMPORARILY_REJECTED (1); retrying in 1 s";
+        let t = strs(&texts(MavSeverity::MAV_SEVERITY_WARNING, s));
+        assert!(t.len() >= 2, "{t:?}");
+        assert!(t.iter().all(|c| c.len() <= 50), "{t:?}");
+        assert!(t[1].starts_with(".."));
+        let joined = t.join(" ").replace(" ..", " ");
+        assert_eq!(joined, s);
+        assert_eq!(
+            strs(&texts(MavSeverity::MAV_SEVERITY_INFO, "target reached")),
+            ["target reached"]
+        );
+    }
 }

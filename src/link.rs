@@ -29,7 +29,7 @@ impl FcLink {
     /// listens, for up to `connect_timeout`.
     pub fn open(address: &str, connect_timeout: Duration) -> anyhow::Result<Self> {
         let start = Instant::now();
-        let conn = loop {
+        let mut conn = loop {
             match mavlink::connect::<MavMessage>(address) {
                 Ok(c) => break c,
                 Err(e) if start.elapsed() < connect_timeout => {
@@ -39,6 +39,9 @@ impl FcLink {
                 Err(e) => anyhow::bail!("cannot open FC link {address}: {e}"),
             }
         };
+        // Receive MAVLink 1 too, only to say why it is refused (the crate would drop it
+        // silently): an FC speaking MAVLink 1 must be switched to MAVLink 2.
+        conn.set_allow_recv_any_version(true);
         let conn = Arc::new(conn);
         let (tx, rx) = mpsc::channel(1024);
         let stats = Arc::new(Mutex::new(DecodeStats::default()));
@@ -54,6 +57,11 @@ impl FcLink {
                                 mavlink::MAVLinkMessageRaw::V2(r) => r.raw_bytes().to_vec(),
                                 mavlink::MAVLinkMessageRaw::V1(_) => {
                                     if let Ok(mut s) = s2.lock() {
+                                        if s.unknown == 0 {
+                                            tracing::warn!(
+                                                "FC link {addr}: MAVLink 1 frames refused; set the FC port to MAVLink 2 (PX4 MAV_PROTO_VER=2, ArduPilot SERIALn_PROTOCOL=2)"
+                                            );
+                                        }
                                         s.unknown += 1;
                                     }
                                     continue;

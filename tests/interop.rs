@@ -615,7 +615,7 @@ fn assert_common_flight(r: &Value) {
     assert!(
         texts
             .iter()
-            .any(|t| t["text"] == "cmufc: Px4 autopilot on system 1"),
+            .any(|t| t["text"] == "Px4 autopilot on system 1"),
         "{r:#}"
     );
     assert!(r["daemon_heartbeats"].as_u64().unwrap() >= 3, "{r:#}");
