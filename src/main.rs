@@ -9,6 +9,7 @@ mod link;
 mod logfile;
 mod plot;
 mod replay;
+mod review;
 mod simcmd;
 mod simlog;
 mod sitlcmd;
@@ -55,6 +56,11 @@ enum Cmd {
         after_help = "Examples:\n  cmufc sim --out runs/pc && cmufc replay runs/pc/vehicle-1.tlog"
     )]
     Replay(replay::ReplayArgs),
+    /// Review a run from its vehicle logs: metrics, plots (PNG and SVG) and report.html.
+    #[command(
+        after_help = "Examples:\n  cmufc sim --out runs/pc && cmufc review runs/pc\n  cmufc review runs/pc/vehicle-1.tlog runs/pc/vehicle-2.tlog --out runs/pc-review"
+    )]
+    Review(review::ReviewArgs),
 }
 
 #[derive(clap::Args)]
@@ -110,6 +116,7 @@ fn main() -> ExitCode {
         Cmd::Sitl(a) => sitlcmd::run_cmd(a),
         Cmd::Launch(a) => launch::run_cmd(a),
         Cmd::Replay(a) => replay::run_cmd(a),
+        Cmd::Review(a) => review::run_cmd(a),
     };
     match res {
         Ok(code) => code,

@@ -399,3 +399,18 @@ pub fn draw_links(fig: &LinksFigure, path: &Path) -> Result<()> {
     }
     save(&root, path)
 }
+
+/// Registers the embedded font for other figure modules (see [`ensure_font`]).
+pub(crate) fn register_embedded_font() -> Result<()> {
+    ensure_font()
+}
+
+/// The colour of series `k` in every figure (UAV k in slot order).
+pub(crate) fn series_colour(k: usize) -> RGBColor {
+    colour(k)
+}
+
+/// The figures' tick label format (see [`tick`]).
+pub(crate) fn tick_label(v: &f64) -> String {
+    tick(v)
+}
