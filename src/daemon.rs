@@ -499,6 +499,13 @@ pub async fn run(
                 // Our slot and scale, for GCS plots and the SITL's formation-error metric.
                 io.send_peers(now, &slot_vect(now, &o));
             }
+            for d in cmufc_core::tlog::network(
+                (now * 1000.0) as u32,
+                &agent.network_view(now),
+                &cfg.mission.vehicles,
+            ) {
+                io.decision(now, &d);
+            }
             if let Some(l) = io.tlog.as_mut() {
                 l.tick();
             }

@@ -739,3 +739,89 @@ fn daemon_retries_an_offboard_request_the_strict_px4_refused() {
     );
     assert_common_flight(&r);
 }
+
+/// pymavlink's log reader (not ours) reads every `.tlog` we write: the simulator's and the
+/// daemon's have the same format. Message counts, timestamps and position field values must
+/// match what our own reader finds.
+#[test]
+fn pymavlink_reads_our_tlogs_with_the_same_counts_and_values() {
+    let Some(py) = python_or_skip("pymavlink_reads_our_tlogs") else {
+        return;
+    };
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interop-tlog");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "sim",
+            "config/scenarios/paper-interference.toml",
+            "--no-plots",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for id in 1..=5 {
+        let log = out.join(format!("vehicle-{id}.tlog"));
+        let o = Command::new(&py)
+            .arg(script("tlog_read.py"))
+            .arg(&log)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        // Ours.
+        let bytes = std::fs::read(&log).unwrap();
+        let mut st = cmufc_core::proto::DecodeStats::default();
+        let recs = cmufc_core::tlog::read(&bytes, &mut st);
+        assert_eq!(st.skipped_bytes, 0);
+        let mut counts: std::collections::BTreeMap<String, u64> = Default::default();
+        let mut gpi: std::collections::BTreeMap<String, [i64; 4]> = Default::default();
+        for rec in &recs {
+            use mavlink::Message;
+            *counts
+                .entry(rec.frame.msg.message_name().to_string())
+                .or_default() += 1;
+            if let cmufc_core::proto::MavMessage::GLOBAL_POSITION_INT(d) = &rec.frame.msg {
+                let k = format!(
+                    "{}/{}",
+                    rec.frame.header.system_id, rec.frame.header.component_id
+                );
+                let g = gpi.entry(k).or_default();
+                g[0] += 1;
+                g[1] += i64::from(d.lat);
+                g[2] += i64::from(d.lon);
+                g[3] += i64::from(d.relative_alt);
+            }
+        }
+        assert_eq!(r["bad"], 0, "vehicle {id}: {r:#}");
+        assert_eq!(
+            r["records"].as_u64().unwrap(),
+            recs.len() as u64,
+            "vehicle {id}"
+        );
+        for (name, n) in &counts {
+            assert_eq!(r["counts"][name].as_u64(), Some(*n), "vehicle {id}: {name}");
+        }
+        for (k, g) in &gpi {
+            let p = &r["gpi"][k];
+            for (i, v) in g.iter().enumerate() {
+                assert_eq!(
+                    p[i].as_i64(),
+                    Some(*v),
+                    "vehicle {id}: GLOBAL_POSITION_INT {k} field {i}"
+                );
+            }
+        }
+        let first = recs.first().unwrap().t_us as f64 / 1e6;
+        let last = recs.last().unwrap().t_us as f64 / 1e6;
+        assert!(
+            (r["first_s"].as_f64().unwrap() - first).abs() < 1e-5,
+            "{r:#}"
+        );
+        assert!((r["last_s"].as_f64().unwrap() - last).abs() < 1e-5, "{r:#}");
+        // Decisions are there for MAVExplorer to graph.
+        assert!(counts.get("NAMED_VALUE_FLOAT").copied().unwrap_or(0) > 10_000);
+    }
+}

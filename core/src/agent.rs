@@ -82,6 +82,19 @@ pub struct Rejects {
     pub foreign_fc: u64,
 }
 
+/// One vehicle's picture of the network (see [`Agent::network_view`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkView {
+    /// R_c of each slot it knows, metres.
+    pub rc: Vec<Option<f64>>,
+    /// Usable links among the known slots.
+    pub usable_links: usize,
+    /// Slots known (own included).
+    pub known: usize,
+    /// lambda_2 of the usable-link graph of the known slots.
+    pub lambda2: f64,
+}
+
 /// What a control tick produced.
 #[derive(Debug, Clone, PartialEq)]
 pub enum TickResult {
@@ -254,6 +267,46 @@ impl Agent {
                 self.peer_ready[slot] = Some((mask, now));
             }
             _ => {}
+        }
+    }
+
+    /// This vehicle's picture of the network at `now`, from its own state and the fresh
+    /// peer states: R_c (Eq. 10) of every slot it knows (None = unknown), the usable links
+    /// (d <= min(R_c,i, R_c,j)), and lambda_2 of that graph over the known slots.
+    pub fn network_view(&self, now: f64) -> NetworkView {
+        let n = self.peers.len();
+        let states: Vec<Option<Kin>> = (0..n)
+            .map(|k| {
+                if k == self.own_slot {
+                    self.own.map(|o| o.kin)
+                } else {
+                    self.peer_view(k, now)
+                }
+            })
+            .collect();
+        let rc: Vec<Option<f64>> = states
+            .iter()
+            .map(|s| s.map(|s| self.ctx.comm_range(s.pos)))
+            .collect();
+        let known: Vec<usize> = (0..n).filter(|&k| states[k].is_some()).collect();
+        let mut links = Vec::new();
+        for (ai, &a) in known.iter().enumerate() {
+            for (bi, &b) in known.iter().enumerate().skip(ai + 1) {
+                let (Some(sa), Some(sb), Some(ra), Some(rb)) = (states[a], states[b], rc[a], rc[b])
+                else {
+                    continue;
+                };
+                if (sa.pos - sb.pos).norm() <= ra.min(rb) {
+                    links.push((ai, bi));
+                }
+            }
+        }
+        let lambda2 = crate::graph::algebraic_connectivity(known.len(), links.iter().copied());
+        NetworkView {
+            rc,
+            usable_links: links.len(),
+            known: known.len(),
+            lambda2,
         }
     }
 

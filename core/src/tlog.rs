@@ -19,6 +19,26 @@ pub fn named(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
     })
 }
 
+/// A vehicle's picture of the network, logged at the peer rate: `RC_<id>` (R_c it computes
+/// for each known vehicle, m), `LINKS` (usable links it sees), `KNOWN` (vehicles it knows,
+/// itself included) and `LAMBDA2`.
+pub fn network(
+    time_boot_ms: u32,
+    view: &crate::agent::NetworkView,
+    sysids: &[u8],
+) -> Vec<MavMessage> {
+    let mut v: Vec<MavMessage> = view
+        .rc
+        .iter()
+        .zip(sysids)
+        .filter_map(|(rc, id)| rc.map(|r| named(time_boot_ms, &format!("RC_{id}"), r)))
+        .collect();
+    v.push(named(time_boot_ms, "LINKS", view.usable_links as f64));
+    v.push(named(time_boot_ms, "KNOWN", view.known as f64));
+    v.push(named(time_boot_ms, "LAMBDA2", view.lambda2));
+    v
+}
+
 /// The decisions of one agent tick, as `NAMED_VALUE_FLOAT`s: `TICK` (1 = a setpoint was
 /// computed, 0 = no fresh own state), and with a setpoint `SCALE` (s), `SCALE_T` (target
 /// s), `RC` (own R_c, m), `LAG` (m), `SLOT_N`/`SLOT_E` (m), `HEADING` (rad), `ESCAPE`,

@@ -283,6 +283,22 @@ pub fn run_logged(
         }
         // Peer radio: frames due this period, from every agent to every other.
         if step.is_multiple_of(peer_every) {
+            if logging {
+                for i in 0..n {
+                    let view = agents[i].network_view(t);
+                    for d in cmufc_core::tlog::network((t * 1000.0) as u32, &view, &resolved.sysids)
+                    {
+                        encode_into(
+                            &mut buf,
+                            agents[i].sysid(),
+                            COMP_ONBOARD,
+                            &mut seq_sp[i],
+                            &d,
+                        );
+                        log.record(i, t_us, LogLink::Decision, &buf);
+                    }
+                }
+            }
             for i in 0..n {
                 let mut frames = Vec::new();
                 if let Some(msg) = agents[i].peer_position(t) {
