@@ -63,6 +63,26 @@ fn launch_px4_flies_paper_interference() {
     assert_flew(&s, &out);
     let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
     assert!(log.contains("OFFBOARD"), "{log}");
+    // Every daemon's field log replays through the law to the same setpoints, bit for bit.
+    let tlogs: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "tlog"))
+        .collect();
+    assert_eq!(tlogs.len(), 5, "{tlogs:?}");
+    for t in tlogs {
+        let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+            .arg("replay")
+            .arg(&t)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success() && text.contains("max |setpoint diff|    0e0 m/s"),
+            "{}: {text}",
+            t.display()
+        );
+    }
 }
 
 #[test]
