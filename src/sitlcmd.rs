@@ -217,7 +217,6 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut min_scale: f64 = 1.0;
     let mut arrived: Vec<Option<f64>> = vec![None; n];
     let mut stats = DecodeStats::default();
-    let mut seqs = vec![0u8; n];
     let mut metrics = Metrics::new(n);
     let mut trace = Vec::new();
     let links = ctx.formation.links().to_vec();
@@ -225,7 +224,16 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut interval = tokio::time::interval(Duration::from_secs_f64(dt / a.speedup));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut rc = vec![f64::INFINITY; n];
-    let mut buf = Vec::with_capacity(512);
+    let mut out_links = VehicleLinks {
+        sysids: resolved.sysids.clone(),
+        seqs: vec![0u8; n],
+        daemon_udp,
+        daemon_remote,
+        tcp_tx,
+        gcs: gcs_socks,
+        gcs_addr: a.gcs,
+        buf: Vec::with_capacity(512),
+    };
     loop {
         tokio::select! {
             _ = interval.tick() => {}
@@ -246,23 +254,11 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         {
                             let mut b = Vec::with_capacity(64);
                             proto::encode(f.header, &f.msg, &mut b);
-                            let _ = gcs_socks[k].send_to(&b, a.gcs).await;
+                            let _ = out_links.gcs[k].send_to(&b, a.gcs).await;
                         }
                         let replies = fcs[k].handle(t, &f.header, &f.msg);
                         for r in replies {
-                            send_vehicle(
-                                k,
-                                &r,
-                                &vehicles,
-                                &mut seqs,
-                                &daemon_udp,
-                                &daemon_remote,
-                                &tcp_tx,
-                                &gcs_socks,
-                                a.gcs,
-                                &mut buf,
-                            )
-                            .await;
+                            out_links.send(k, &r).await;
                         }
                     }
                 }
@@ -329,19 +325,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             vehicles[k].track(demand, dt);
             let out = fcs[k].poll(t, vehicles[k].pos, vehicles[k].vel, &m.origin);
             for r in out {
-                send_vehicle(
-                    k,
-                    &r,
-                    &vehicles,
-                    &mut seqs,
-                    &daemon_udp,
-                    &daemon_remote,
-                    &tcp_tx,
-                    &gcs_socks,
-                    a.gcs,
-                    &mut buf,
-                )
-                .await;
+                out_links.send(k, &r).await;
             }
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -414,33 +398,38 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
 }
 
 #[allow(clippy::too_many_arguments)]
-async fn send_vehicle(
-    k: usize,
-    msg: &MavMessage,
-    vehicles: &[Vehicle],
-    seqs: &mut [u8],
-    daemon_udp: &[Option<Arc<UdpSocket>>],
-    daemon_remote: &[Option<SocketAddr>],
-    tcp_tx: &[Option<mpsc::Sender<Vec<u8>>>],
-    gcs: &[Arc<UdpSocket>],
+/// The vehicles' outbound links: to each vehicle's daemon (UDP for PX4, TCP for
+/// ArduPilot) and to the GCS.
+struct VehicleLinks {
+    sysids: Vec<u8>,
+    seqs: Vec<u8>,
+    daemon_udp: Vec<Option<Arc<UdpSocket>>>,
+    daemon_remote: Vec<Option<SocketAddr>>,
+    tcp_tx: Vec<Option<mpsc::Sender<Vec<u8>>>>,
+    gcs: Vec<Arc<UdpSocket>>,
     gcs_addr: SocketAddr,
-    buf: &mut Vec<u8>,
-) {
-    buf.clear();
-    let h = MavHeader {
-        system_id: u32::from(vehicles[k].sysid),
-        component_id: COMP_AUTOPILOT,
-        sequence: seqs[k],
-    };
-    seqs[k] = seqs[k].wrapping_add(1);
-    proto::encode(h, msg, buf);
-    if let (Some(s), Some(r)) = (&daemon_udp[k], daemon_remote[k]) {
-        let _ = s.send_to(buf, r).await;
+    buf: Vec<u8>,
+}
+
+impl VehicleLinks {
+    /// Sends `msg` from vehicle `k`'s autopilot to its daemon and to the GCS.
+    async fn send(&mut self, k: usize, msg: &MavMessage) {
+        self.buf.clear();
+        let h = MavHeader {
+            system_id: u32::from(self.sysids[k]),
+            component_id: COMP_AUTOPILOT,
+            sequence: self.seqs[k],
+        };
+        self.seqs[k] = self.seqs[k].wrapping_add(1);
+        proto::encode(h, msg, &mut self.buf);
+        if let (Some(s), Some(r)) = (&self.daemon_udp[k], self.daemon_remote[k]) {
+            let _ = s.send_to(&self.buf, r).await;
+        }
+        if let Some(tx) = &self.tcp_tx[k] {
+            let _ = tx.try_send(self.buf.clone());
+        }
+        let _ = self.gcs[k].send_to(&self.buf, self.gcs_addr).await;
     }
-    if let Some(tx) = &tcp_tx[k] {
-        let _ = tx.try_send(buf.clone());
-    }
-    let _ = gcs[k].send_to(buf, gcs_addr).await;
 }
 
 fn spawn_udp_reader(
