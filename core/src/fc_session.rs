@@ -1668,12 +1668,12 @@ mod tests {
             ),
             2
         );
-        // And the POSITION group is requested at 20 Hz
+        // And the POSITION group is requested at the configured position rate (50 Hz)
         let d = &b.fc.data_streams[0];
         assert_eq!(d.req_stream_id, MavDataStream::MAV_DATA_STREAM_POSITION);
         assert_eq!(
             (d.req_message_rate, d.start_stop, d.target_system),
-            (20, 1, SYS)
+            (50, 1, SYS)
         );
     }
 
