@@ -2,6 +2,7 @@
 //!
 //! The binary is thin: it parses the command line and hands over to a subcommand module.
 
+mod check;
 mod config;
 mod daemon;
 mod launch;
@@ -17,10 +18,18 @@ mod sitlcmd;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// `cmufc --version`: the crate version and the git revision it was built from (build.rs).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (git ",
+    env!("CMUFC_GIT_REV"),
+    ")"
+);
+
 #[derive(Parser)]
 #[command(
     name = "cmufc",
-    version,
+    version = VERSION,
     about = "Connectivity-maintenance UAV formation control (CMUFC): daemon, SITL and review tools",
     long_about = None
 )]
@@ -38,7 +47,7 @@ enum Cmd {
     Sim(simcmd::SimArgs),
     /// Run the onboard daemon for one vehicle (PX4 offboard or ArduPilot GUIDED).
     #[command(
-        after_help = "Examples:\n  cmufc run --config config/vehicle-1.toml\n  RUST_LOG=debug cmufc run --config /etc/cmufc/vehicle.toml"
+        after_help = "Examples:\n  cmufc run --config config/field/vehicle-1.toml\n  RUST_LOG=debug cmufc run --config /etc/cmufc/vehicle.toml"
     )]
     Run(RunArgs),
     /// Serve the scenario's SITL vehicles on UDP/TCP (PX4-like or ArduPilot-like), a GCS port and the radio hub.
@@ -61,6 +70,28 @@ enum Cmd {
         after_help = "Examples:\n  cmufc sim --out runs/pc && cmufc review runs/pc\n  cmufc review runs/pc/vehicle-1.tlog runs/pc/vehicle-2.tlog --out runs/pc-review"
     )]
     Review(review::ReviewArgs),
+    /// Preflight check of one vehicle: config, FC link, position, streams, peers, clock, log folder.
+    #[command(
+        after_help = "Exit status: 0 ready, 1 not ready (every failing item is listed with its reason).\n\nExamples:\n  cmufc check --config /etc/cmufc/vehicle-1.toml\n  cmufc check --config config/sitl/paper-interference/vehicle-1.toml --allow-missing-peers --timeout 5"
+    )]
+    Check(check::CheckArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout.
+    #[command(
+        after_help = "Examples:\n  cmufc completions bash > /etc/bash_completion.d/cmufc\n  cmufc completions zsh > ~/.zfunc/_cmufc\n  cmufc completions fish > ~/.config/fish/completions/cmufc.fish"
+    )]
+    Completions(CompletionsArgs),
+}
+
+#[derive(clap::Args)]
+struct CompletionsArgs {
+    /// The shell to write the completion script for.
+    shell: clap_complete::Shell,
+}
+
+fn completions(a: CompletionsArgs) -> anyhow::Result<ExitCode> {
+    let mut cmd = <Cli as clap::CommandFactory>::command();
+    clap_complete::generate(a.shell, &mut cmd, "cmufc", &mut std::io::stdout());
+    Ok(ExitCode::SUCCESS)
 }
 
 #[derive(clap::Args)]
@@ -117,6 +148,8 @@ fn main() -> ExitCode {
         Cmd::Launch(a) => launch::run_cmd(a),
         Cmd::Replay(a) => replay::run_cmd(a),
         Cmd::Review(a) => review::run_cmd(a),
+        Cmd::Check(a) => check::run_cmd(a),
+        Cmd::Completions(a) => completions(a),
     };
     match res {
         Ok(code) => code,
