@@ -292,6 +292,15 @@ fn check_connection(c: &str) -> Result<(), String> {
     }
 }
 
+/// Prefixes a `key: reason` message with the key's line in `text`, when it can be found.
+fn with_line(text: &str, m: String) -> String {
+    let key = m.split(": ").next().unwrap_or("");
+    match cmufc_core::params::locate_key(text, key) {
+        Some(line) if !key.contains(' ') => format!("line {line}: {m}"),
+        _ => m,
+    }
+}
+
 impl DaemonConfig {
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -305,7 +314,7 @@ impl DaemonConfig {
         let c: DaemonConfig = toml::from_str(text)
             .map_err(|e| ConfigError::Parse(path.to_path_buf(), e.to_string().trim_end().into()))?;
         c.validate()
-            .map_err(|m| ConfigError::Invalid(path.to_path_buf(), m))?;
+            .map_err(|m| ConfigError::Invalid(path.to_path_buf(), with_line(text, m)))?;
         Ok(c)
     }
 
@@ -792,14 +801,14 @@ mod tests {
 
     #[test]
     fn config_bad_value_names_key_and_range() {
-        let (path, _) = broken_example("range", "control_hz = 20.0", "control_hz = 1000");
+        let (path, line) = broken_example("range", "control_hz = 20.0", "control_hz = 1000");
         let e = DaemonConfig::load(&path).unwrap_err();
         let _ = std::fs::remove_file(&path);
         assert!(matches!(e, ConfigError::Invalid(..)), "{e:?}");
         assert_eq!(
             e.to_string(),
             format!(
-                "{}: rates.control_hz: 1000 is outside the valid range [5, 100]",
+                "{}: line {line}: rates.control_hz: 1000 is outside the valid range [5, 100]",
                 path.display()
             )
         );
@@ -807,9 +816,14 @@ mod tests {
         let text = std::fs::read_to_string(repo().join("config/vehicle.example.toml")).unwrap();
         let text = text.replace("scale_margin = 0.8 ", "scale_margin = 1.5 ");
         let e = DaemonConfig::parse(&text, Path::new("v.toml")).unwrap_err();
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("scale_margin = 1.5"))
+            .unwrap()
+            + 1;
         assert_eq!(
             e.to_string(),
-            "v.toml: law.scale_margin: 1.5 is outside the valid range (0, 1]"
+            format!("v.toml: line {line}: law.scale_margin: 1.5 is outside the valid range (0, 1]")
         );
     }
 }

@@ -289,3 +289,62 @@ mod tests {
         assert_eq!(nan.validate("").unwrap_err().key, "v_max");
     }
 }
+
+/// The 1-based line of `key` (dotted, e.g. `rates.control_hz` or `obstacles[2].radius_m`) in
+/// the TOML `text`: the line that sets it, or its table header when the key is not written
+/// out (a default). None when the table is not in the text either. For error messages.
+pub fn locate_key(text: &str, key: &str) -> Option<usize> {
+    let parts: Vec<(&str, Option<usize>)> = key
+        .split('.')
+        .map(|p| match p.split_once('[') {
+            Some((n, rest)) => (n, rest.trim_end_matches(']').parse().ok()),
+            None => (p, None),
+        })
+        .collect();
+    let ((leaf, _), tables) = parts.split_last()?;
+    let header = tables.iter().map(|t| t.0).collect::<Vec<_>>().join(".");
+    let index = tables.last().and_then(|t| t.1);
+    let mut in_section = tables.is_empty();
+    let mut header_line = None;
+    let mut seen = 0;
+    for (i, line) in text.lines().enumerate() {
+        let l = line.split('#').next().unwrap_or("").trim();
+        if l.starts_with('[') {
+            let name = l.trim_start_matches('[').trim_end_matches(']').trim();
+            in_section = false;
+            if name == header {
+                let this = seen;
+                seen += 1;
+                if index.is_none_or(|k| k == this) {
+                    in_section = true;
+                    header_line = Some(i + 1);
+                }
+            }
+            continue;
+        }
+        if in_section
+            && let Some((k, _)) = l.split_once('=')
+            && k.trim() == *leaf
+        {
+            return Some(i + 1);
+        }
+    }
+    header_line
+}
+
+#[cfg(test)]
+mod locate_tests {
+    use super::locate_key;
+
+    #[test]
+    fn finds_keys_in_tables_arrays_and_at_top_level() {
+        let t = "sysid = 3\n[rates]\n# c\ncontrol_hz = 1000 # too fast\n[[obstacles]]\nnorth_m = 1\n[[obstacles]]\nnorth_m = 2\nradius_m = -1\n[law]\n";
+        assert_eq!(locate_key(t, "sysid"), Some(1));
+        assert_eq!(locate_key(t, "rates.control_hz"), Some(4));
+        assert_eq!(locate_key(t, "obstacles[1].radius_m"), Some(9));
+        assert_eq!(locate_key(t, "obstacles[0].north_m"), Some(6));
+        // A key left at its default points at its table.
+        assert_eq!(locate_key(t, "law.v_max"), Some(10));
+        assert_eq!(locate_key(t, "channel.noise_dbm"), None);
+    }
+}

@@ -333,9 +333,16 @@ impl Scenario {
             file: path.to_path_buf(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        s.validate().map_err(|message| ScenarioError::Invalid {
-            file: path.to_path_buf(),
-            message,
+        s.validate().map_err(|message| {
+            let key = message.split(": ").next().unwrap_or("");
+            let message = match cmufc_core::params::locate_key(text, key) {
+                Some(line) if !key.contains(' ') => format!("line {line}: {message}"),
+                _ => message,
+            };
+            ScenarioError::Invalid {
+                file: path.to_path_buf(),
+                message,
+            }
         })?;
         Ok(s)
     }
