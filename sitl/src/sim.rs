@@ -35,7 +35,8 @@ pub struct Summary {
     pub uavs: usize,
     /// Simulated time, seconds.
     pub sim_time_s: f64,
-    /// Wall time of the simulation loop alone, seconds.
+    /// Wall time of the simulation (planning and loop, with the in-memory field logs when
+    /// they are recorded), without writing outputs or plots, seconds.
     pub wall_time_s: f64,
     /// True when every UAV arrived in its final slot at the target.
     pub reached_target: bool,
