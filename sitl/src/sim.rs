@@ -287,17 +287,15 @@ pub fn run_logged(
             if logging {
                 for i in 0..n {
                     let view = agents[i].network_view(t);
-                    for d in cmufc_core::tlog::network((t * 1000.0) as u32, &view, &resolved.sysids)
-                    {
-                        encode_into(
-                            &mut buf,
-                            agents[i].sysid(),
-                            COMP_ONBOARD,
-                            &mut seq_sp[i],
-                            &d,
-                        );
-                        log.record(i, t_us, LogLink::Decision, &buf);
-                    }
+                    log_decisions(
+                        log,
+                        &mut buf,
+                        agents[i].sysid(),
+                        &mut seq_sp[i],
+                        i,
+                        t_us,
+                        cmufc_core::tlog::network((t * 1000.0) as u32, &view, &resolved.sysids),
+                    );
                 }
             }
             for i in 0..n {
@@ -368,28 +366,26 @@ pub fn run_logged(
                 err_sq += e;
                 err_n += 1;
                 if logging {
-                    for d in cmufc_core::tlog::decisions((t * 1000.0) as u32, Some(&out)) {
-                        encode_into(
-                            &mut buf,
-                            agents[k].sysid(),
-                            COMP_ONBOARD,
-                            &mut seq_sp[k],
-                            &d,
-                        );
-                        log.record(k, t_us, LogLink::Decision, &buf);
-                    }
-                }
-            } else if logging {
-                for d in cmufc_core::tlog::decisions((t * 1000.0) as u32, None) {
-                    encode_into(
+                    log_decisions(
+                        log,
                         &mut buf,
                         agents[k].sysid(),
-                        COMP_ONBOARD,
                         &mut seq_sp[k],
-                        &d,
+                        k,
+                        t_us,
+                        cmufc_core::tlog::decisions((t * 1000.0) as u32, Some(&out)),
                     );
-                    log.record(k, t_us, LogLink::Decision, &buf);
                 }
+            } else if logging {
+                log_decisions(
+                    log,
+                    &mut buf,
+                    agents[k].sysid(),
+                    &mut seq_sp[k],
+                    k,
+                    t_us,
+                    cmufc_core::tlog::decisions((t * 1000.0) as u32, None),
+                );
             }
         }
         // Connectivity metrics.
@@ -498,6 +494,22 @@ pub fn run_logged(
         links,
         resolved,
     })
+}
+
+/// Logs decision frames (`NAMED_VALUE_FLOAT`s, never sent) of vehicle `k` at `t_us`.
+fn log_decisions(
+    log: &mut dyn FrameLog,
+    buf: &mut Vec<u8>,
+    sysid: u8,
+    seq: &mut u8,
+    k: usize,
+    t_us: u64,
+    msgs: Vec<MavMessage>,
+) {
+    for d in msgs {
+        encode_into(buf, sysid, COMP_ONBOARD, seq, &d);
+        log.record(k, t_us, LogLink::Decision, buf);
+    }
 }
 
 /// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `comp`), and advances
