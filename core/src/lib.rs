@@ -11,6 +11,7 @@
 //! - [`planner`]: the virtual leader's route;
 //! - [`safety`]: the l_min safety layer;
 //! - [`law`]: the combined law (Eq. 20, Algorithm 1), pure;
+//! - [`repair`]: layered recursive self-repair (Sec. 3.3), pure;
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
@@ -29,6 +30,7 @@ pub mod mission;
 pub mod params;
 pub mod planner;
 pub mod proto;
+pub mod repair;
 pub mod safety;
 pub mod sapf;
 pub mod tlog;
