@@ -138,8 +138,8 @@ impl Layering {
                 .max_by(|&a, &b| weight[a].total_cmp(&weight[b]));
         }
         let mut children = vec![Vec::new(); n];
-        for s in 0..n {
-            if let Some(p) = parent[s] {
+        for (s, p) in parent.iter().enumerate() {
+            if let Some(p) = *p {
                 children[p].push(s);
             }
         }
