@@ -8,7 +8,7 @@
 use cmufc_core::agent::{Agent, AgentConfig};
 use cmufc_core::channel::Interferer;
 use cmufc_core::formation::{Shape, Topology};
-use cmufc_core::geo::{GeoOrigin, ne};
+use cmufc_core::geo::{GeoOrigin, Ne, ne};
 use cmufc_core::law::{Kin, LawContext, LawState, StepInput};
 use cmufc_core::mission::{Controller, Mission};
 use cmufc_core::params::{ChannelParams, LawParams};
@@ -95,6 +95,8 @@ fn step_bench(label: &str, m: &Mission) {
                     own_slot: i % n,
                     swarm: &swarm,
                     hold_leader: false,
+                    slot_bias: Ne::zeros(),
+                    straggler: false,
                 },
             );
             std::hint::black_box(out);

@@ -16,7 +16,7 @@ use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{
     DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -124,48 +124,6 @@ fn end_action(a: crate::config::Action) -> EndAction {
     }
 }
 
-/// `STATUSTEXT`s carrying `s`: one per 50 bytes, split at spaces (the sender is known by
-/// its component id, 191, so there is no prefix). Continuations start with "..".
-fn texts(severity: MavSeverity, s: &str) -> Vec<MavMessage> {
-    let mut out = Vec::new();
-    let mut line = String::new();
-    let flush = |line: &mut String, out: &mut Vec<MavMessage>| {
-        let mut t = [0u8; 50];
-        let b = line.as_bytes();
-        let n = b.len().min(50);
-        t[..n].copy_from_slice(&b[..n]);
-        out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: t.into(),
-        }));
-        line.clear();
-        line.push_str("..");
-    };
-    for word in s.split(' ') {
-        // A single word longer than a chunk is cut.
-        let word = if word.len() > 46 {
-            &word[..(0..=46)
-                .rev()
-                .find(|&i| word.is_char_boundary(i))
-                .unwrap_or(0)]
-        } else {
-            word
-        };
-        let sep = usize::from(!(line.is_empty() || line == ".."));
-        if line.len() + sep + word.len() > 50 {
-            flush(&mut line, &mut out);
-        }
-        if !(line.is_empty() || line == "..") {
-            line.push(' ');
-        }
-        line.push_str(word);
-    }
-    if !(line.is_empty() || line == "..") {
-        flush(&mut line, &mut out);
-    }
-    out
-}
-
 fn slot_vect(now: f64, o: &cmufc_core::law::StepOutput) -> MavMessage {
     let mut name = [0u8; 10];
     name[..4].copy_from_slice(b"SLOT");
@@ -236,7 +194,7 @@ impl Io {
         self.log(now, h, msg);
     }
     fn event(&mut self, now: f64, severity: MavSeverity, s: &str) {
-        for t in texts(severity, s) {
+        for t in cmufc_core::tlog::texts(severity, s) {
             self.send_fc(now, &t);
             self.send_peers(now, &t);
         }
@@ -415,6 +373,13 @@ pub async fn run(
                 Setpoints::Formation => {
                     if session.may_command(now) {
                         let tick = agent.tick(now);
+                        for e in agent.take_events() {
+                            tracing::info!("{e}");
+                            io.event(now, MavSeverity::MAV_SEVERITY_NOTICE, &e.to_string());
+                            for d in cmufc_core::tlog::repair((now * 1000.0) as u32, &e) {
+                                io.decision(now, &d);
+                            }
+                        }
                         let out = match &tick {
                             TickResult::Setpoint(_, o) => Some(*o),
                             TickResult::NoOwnState => None,
@@ -495,6 +460,9 @@ pub async fn run(
                 io.send_peers(now, &m);
             }
             io.send_peers(now, &agent.heartbeat(now));
+            if let Some(m) = agent.swarm_status(now) {
+                io.send_peers(now, &m);
+            }
             if let Some(o) = last_out {
                 // Our slot and scale, for GCS plots and the SITL's formation-error metric.
                 io.send_peers(now, &slot_vect(now, &o));
@@ -553,14 +521,20 @@ mod tests {
     #[test]
     fn long_status_texts_are_split_at_spaces_into_50_byte_chunks() {
         let s = "MAV_CMD_DO_SET_MODE (176) refused: MAV_RESULT_TEMPORARILY_REJECTED (1); retrying in 1 s";
-        let t = strs(&texts(MavSeverity::MAV_SEVERITY_WARNING, s));
+        let t = strs(&cmufc_core::tlog::texts(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            s,
+        ));
         assert!(t.len() >= 2, "{t:?}");
         assert!(t.iter().all(|c| c.len() <= 50), "{t:?}");
         assert!(t[1].starts_with(".."));
         let joined = t.join(" ").replace(" ..", " ");
         assert_eq!(joined, s);
         assert_eq!(
-            strs(&texts(MavSeverity::MAV_SEVERITY_INFO, "target reached")),
+            strs(&cmufc_core::tlog::texts(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "target reached"
+            )),
             ["target reached"]
         );
     }

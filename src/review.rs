@@ -738,6 +738,8 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
     let mut min_obs = f64::INFINITY;
     let (mut uav_viol, mut obs_viol) = (0u64, 0u64);
     let (mut connected, mut designed) = (0u64, 0u64);
+    let mut broken_since: Option<f64> = None;
+    let mut max_reconnect: f64 = 0.0;
     let mut max_ratio: f64 = 0.0;
     let mut lambda2 = Vec::with_capacity(steps);
     let mut max_speed = Vec::with_capacity(steps);
@@ -773,6 +775,11 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         }
         if is_connected(n, edges.iter().copied()) {
             connected += 1;
+            if let Some(since) = broken_since.take() {
+                max_reconnect = max_reconnect.max(grid.t[s] - since);
+            }
+        } else if broken_since.is_none() {
+            broken_since = Some(grid.t[s]);
         }
         lambda2.push(algebraic_connectivity(n, edges.iter().copied()));
         let mut all = true;
@@ -851,6 +858,9 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         .map(|v| v.repairs().count() as u64)
         .max()
         .unwrap_or(0);
+    if let Some(since) = broken_since {
+        max_reconnect = max_reconnect.max(grid.t[steps - 1] - since);
+    }
     let frac = |a: u64| a as f64 / steps as f64;
     let summary = Summary {
         scenario: name.clone(),
@@ -874,6 +884,17 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
             (err_sq / err_n as f64).sqrt()
         },
         repairs,
+        max_reconnect_s: max_reconnect,
+        lost_vehicles: 0,
+        repair_disagreements: vehicles
+            .iter()
+            .map(|v| {
+                v.texts
+                    .iter()
+                    .filter(|s| !s.from_fc && s.text.contains("disagreement"))
+                    .count() as u64
+            })
+            .sum(),
         max_designed_link_ratio: max_ratio,
         min_scale,
         route_length_m: ctx.route.length(),

@@ -338,7 +338,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);
             if airborne || metrics.started {
                 metrics.started = true;
-                metrics.connectivity(&pos, &rc, &links, &slots);
+                metrics.connectivity(t, &pos, &rc, &links, &slots);
             }
             if step.is_multiple_of(10) {
                 for k in 0..n {
@@ -514,6 +514,8 @@ struct Metrics {
     err_n: u64,
     sent: u64,
     delivered: u64,
+    broken_since: Option<f64>,
+    max_reconnect: f64,
 }
 
 impl Metrics {
@@ -534,6 +536,8 @@ impl Metrics {
             err_n: 0,
             sent: 0,
             delivered: 0,
+            broken_since: None,
+            max_reconnect: 0.0,
         }
     }
 
@@ -558,6 +562,7 @@ impl Metrics {
 
     fn connectivity(
         &mut self,
+        t: f64,
         pos: &[Ne],
         rc: &[f64],
         links: &[(usize, usize)],
@@ -575,6 +580,11 @@ impl Metrics {
         self.steps += 1;
         if is_connected(n, edges.iter().copied()) {
             self.connected += 1;
+            if let Some(since) = self.broken_since.take() {
+                self.max_reconnect = self.max_reconnect.max(t - since);
+            }
+        } else if self.broken_since.is_none() {
+            self.broken_since = Some(t);
         }
         self.min_l2 = self
             .min_l2
@@ -644,6 +654,11 @@ impl Metrics {
                 (self.err_sq / self.err_n as f64).sqrt()
             },
             repairs: 0,
+            max_reconnect_s: self
+                .broken_since
+                .map_or(self.max_reconnect, |s| self.max_reconnect.max(t - s)),
+            lost_vehicles: 0,
+            repair_disagreements: 0,
             max_designed_link_ratio: self.max_ratio,
             min_scale: f64::NAN,
             route_length_m: route_len,

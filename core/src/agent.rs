@@ -10,8 +10,10 @@
 //! - no setpoint is ever computed from a stale own state.
 
 use crate::geo::{GeoOrigin, Ne, ne};
+use crate::gossip::{MAX_VEHICLES, NO_NEWS, SwarmStatus, VACANT};
 use crate::law::{Kin, LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use crate::repair::{Assignment, Reach, assign};
 use mavlink::dialects::ardupilotmega::{
     GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavFrame, MavModeFlag, MavState,
     MavType, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
@@ -21,6 +23,15 @@ use std::sync::Arc;
 /// `SET_POSITION_TARGET_LOCAL_NED.type_mask` for velocity only (0x0DC7: ignore position,
 /// acceleration, yaw and yaw rate).
 pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
+
+/// Default [`AgentConfig::lost_timeout_s`], s: fifteen peer periods at 10 Hz, three
+/// times the extrapolation bound, so a few lost frames never start a repair.
+pub const LOST_TIMEOUT_S: f64 = 1.5;
+/// Gain with which a copy of the virtual leader follows the one nearer the root, per status
+/// received (10 Hz: a time constant of about 1 s).
+const FOLLOW_GAIN: f64 = 0.1;
+/// A peer's status counts for joining a started formation while younger than this, s.
+const STATUS_FRESH_S: f64 = 1.0;
 
 /// Timing and identity of one agent.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,6 +52,12 @@ pub struct AgentConfig {
     /// `system_status` ACTIVE); if a peer never does, it starts this long after we are
     /// ready, without it, s.
     pub start_gate_timeout_s: f64,
+    /// A vehicle with no news (direct or relayed) for longer than this is a problem
+    /// vehicle, and the formation repairs around it (Sec. 3.3), s.
+    pub lost_timeout_s: f64,
+    /// For this long after its last news, the repair UAV and its child reach toward a
+    /// problem vehicle as a relay, s.
+    pub relay_window_s: f64,
 }
 
 impl AgentConfig {
@@ -54,6 +71,8 @@ impl AgentConfig {
             max_range_m: 50_000.0,
             max_speed: 100.0,
             start_gate_timeout_s: 120.0,
+            lost_timeout_s: LOST_TIMEOUT_S,
+            relay_window_s: 20.0,
         }
     }
 }
@@ -78,6 +97,8 @@ pub struct Rejects {
     pub unknown_peer: u64,
     /// Peer frames claiming our own system id.
     pub spoofed_own_id: u64,
+    /// Swarm status payloads that do not decode for this formation.
+    pub bad_status: u64,
     /// FC frames from another system, or a component other than the autopilot.
     pub foreign_fc: u64,
 }
@@ -93,6 +114,76 @@ pub struct NetworkView {
     pub known: usize,
     /// lambda_2 of the usable-link graph of the known slots.
     pub lambda2: f64,
+}
+
+/// A self-repair decision or a disagreement, for the logs (see [`Agent::take_events`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum RepairEvent {
+    /// The set of problem vehicles changed and the assignment was recomputed.
+    Reassigned {
+        /// New epoch.
+        epoch: u16,
+        /// System ids of the problem vehicles.
+        problems: Vec<u8>,
+        /// Refills: (system id, from slot, to slot).
+        moves: Vec<(u8, usize, usize)>,
+        /// Our slot now.
+        own_slot: usize,
+        /// Digest of the assignment.
+        digest: u16,
+    },
+    /// A peer with the same problem vehicles published a different assignment.
+    Disagreement {
+        /// The peer's system id.
+        peer: u8,
+        /// Our epoch and digest.
+        epoch: u16,
+        /// Our digest.
+        digest: u16,
+        /// The peer's epoch.
+        peer_epoch: u16,
+    },
+}
+
+impl std::fmt::Display for RepairEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Reassigned {
+                epoch,
+                problems,
+                moves,
+                own_slot,
+                digest,
+            } => {
+                write!(f, "repair epoch {epoch}: lost {problems:?}")?;
+                for (v, from, to) in moves {
+                    write!(f, ", {v} slot {from}->{to}")?;
+                }
+                write!(f, "; own slot {own_slot}, digest {digest:04x}")
+            }
+            Self::Disagreement {
+                peer,
+                epoch,
+                digest,
+                peer_epoch,
+            } => write!(
+                f,
+                "repair disagreement with {peer}: ours epoch {epoch} digest {digest:04x}, theirs epoch {peer_epoch}"
+            ),
+        }
+    }
+}
+
+/// The self-repair's memory (Sec. 3.3).
+#[derive(Debug, Clone)]
+struct RepairState {
+    /// Alive set the assignment was computed from.
+    alive: Vec<bool>,
+    assignment: Assignment,
+    epoch: u16,
+    repairs: u64,
+    disagreements: u64,
+    events: Vec<RepairEvent>,
 }
 
 /// What a control tick produced.
@@ -126,6 +217,12 @@ pub struct Agent {
     peer_ready: Vec<Option<(u32, f64)>>,
     /// The start gate has opened: the leader moves.
     started: bool,
+    /// Latest news of each vehicle (agent clock, s): direct frames, or the ages relayed in
+    /// the peers' swarm status. Indexed by vehicle (its designed slot).
+    news: Vec<Option<f64>>,
+    /// Latest swarm status of each peer, with its arrival time.
+    peer_status: Vec<Option<(SwarmStatus, f64)>>,
+    repair: RepairState,
 }
 
 /// Errors constructing an agent.
@@ -172,6 +269,16 @@ impl Agent {
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
+            news: vec![None; n],
+            peer_status: vec![None; n],
+            repair: RepairState {
+                alive: vec![true; n],
+                assignment: Assignment::identity(n),
+                epoch: 0,
+                repairs: 0,
+                disagreements: 0,
+                events: Vec::new(),
+            },
             cfg,
         })
     }
@@ -256,7 +363,10 @@ impl Agent {
         };
         match msg {
             MavMessage::GLOBAL_POSITION_INT(d) => match self.validate_gpi(d, now) {
-                Some(s) => self.peers[slot] = Some(s),
+                Some(s) => {
+                    self.peers[slot] = Some(s);
+                    self.hear(slot, now);
+                }
                 None => self.rejects.bad_value += 1,
             },
             MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
@@ -265,9 +375,270 @@ impl Agent {
                     mask |= 1 << slot;
                 }
                 self.peer_ready[slot] = Some((mask, now));
+                self.hear(slot, now);
+            }
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
+                match SwarmStatus::from_extension(d, self.peers.len()) {
+                    Ok(st) => self.handle_status(now, slot, st),
+                    Err(_) => self.rejects.bad_status += 1,
+                }
             }
             _ => {}
         }
+    }
+
+    fn hear(&mut self, vehicle: usize, t: f64) {
+        if let Some(n) = self.news.get_mut(vehicle) {
+            *n = Some(n.map_or(t, |old| old.max(t)));
+        }
+    }
+
+    /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
+    /// peer's assignment agrees with ours.
+    fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
+        self.hear(from, now);
+        for (v, &age) in st.ages_ds.iter().enumerate() {
+            if age != NO_NEWS && v != self.own_slot {
+                self.hear(v, now - f64::from(age) * 0.1);
+            }
+        }
+        if self.started && st.started {
+            // Follow the copy of the virtual leader of the vehicle nearest the root that we
+            // hear: each follows one closer to the root, so every copy converges on the
+            // root's, hop by hop, also where the root is out of direct range.
+            let weight = |v: usize| {
+                self.repair.assignment.slot_of[v]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s])
+            };
+            let ours = weight(self.own_slot);
+            let best_other = (0..self.peer_status.len())
+                .filter(|&v| v != from && v != self.own_slot)
+                .filter(|&v| {
+                    self.peer_status[v]
+                        .as_ref()
+                        .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
+                })
+                .map(weight)
+                .fold(f64::NEG_INFINITY, f64::max);
+            let w = weight(from);
+            if w > ours && w >= best_other {
+                self.law.follow(
+                    f64::from(st.sigma),
+                    f64::from(st.speed),
+                    f64::from(st.scale),
+                    FOLLOW_GAIN,
+                    &self.ctx,
+                );
+            }
+            // Same problem vehicles, different assignment: a disagreement.
+            let ours = &self.repair.assignment.occupant;
+            let same_problems = (0..ours.len()).all(|v| {
+                let in_ours = ours.contains(&Some(v));
+                let in_theirs = st.occupant.contains(&(v as u8));
+                in_ours == in_theirs
+            });
+            let same = ours
+                .iter()
+                .zip(&st.occupant)
+                .all(|(o, &t)| o.map_or(VACANT, |v| v as u8) == t);
+            if same_problems && !same {
+                self.repair.disagreements += 1;
+                self.repair.events.push(RepairEvent::Disagreement {
+                    peer: self.cfg.slots[from],
+                    epoch: self.repair.epoch,
+                    digest: self.repair.assignment.digest(),
+                    peer_epoch: st.epoch,
+                });
+            }
+        }
+        self.peer_status[from] = Some((st, now));
+    }
+
+    /// This vehicle's swarm status for its peers (None for formations larger than
+    /// [`MAX_VEHICLES`], which fly without the self-repair).
+    pub fn swarm_status(&self, now: f64) -> Option<MavMessage> {
+        let n = self.peers.len();
+        if n > MAX_VEHICLES {
+            return None;
+        }
+        let ages_ds = (0..n)
+            .map(|v| {
+                if v == self.own_slot {
+                    return 0;
+                }
+                self.news[v].map_or(NO_NEWS, |t| {
+                    ((now - t).max(0.0) * 10.0)
+                        .round()
+                        .min(f64::from(NO_NEWS - 1)) as u8
+                })
+            })
+            .collect();
+        let occupant = self
+            .repair
+            .assignment
+            .occupant
+            .iter()
+            .map(|o| o.map_or(VACANT, |v| v as u8))
+            .collect();
+        Some(
+            SwarmStatus {
+                started: self.started,
+                epoch: self.repair.epoch,
+                sigma: self.law.sigma as f32,
+                speed: self.law.leader_speed as f32,
+                scale: self.law.scale as f32,
+                ages_ds,
+                occupant,
+            }
+            .to_message(),
+        )
+    }
+
+    /// Recomputes the assignment when the set of problem vehicles changed (after the
+    /// start only: before it, a vehicle not heard yet is still booting).
+    fn update_assignment(&mut self, now: f64) {
+        let n = self.peers.len();
+        if !self.started || n > MAX_VEHICLES {
+            return;
+        }
+        let timeout = self.cfg.lost_timeout_s;
+        let alive: Vec<bool> = (0..n)
+            .map(|v| v == self.own_slot || self.news[v].is_some_and(|t| now - t <= timeout))
+            .collect();
+        if alive == self.repair.alive {
+            return;
+        }
+        let own = self.own.map(|o| o.kin);
+        let states: Vec<Option<Kin>> = (0..n)
+            .map(|v| {
+                if v == self.own_slot {
+                    own
+                } else {
+                    self.peer_view(v, now).or(self.peers[v].map(|s| s.kin))
+                }
+            })
+            .collect();
+        let law = &self.ctx.mission.law;
+        let reach = Reach {
+            v_max: law.v_max,
+            a_max: law.a_formation.min(law.a_max),
+        };
+        let a = assign(
+            &self.ctx.layering,
+            &alive,
+            &states,
+            |s| self.ctx.desired_slot(&self.law, s),
+            reach,
+        );
+        self.repair.alive = alive;
+        if a == self.repair.assignment {
+            return;
+        }
+        self.repair.epoch = self.repair.epoch.wrapping_add(1);
+        if !a.moves.is_empty() {
+            self.repair.repairs += 1;
+        }
+        let problems = (0..n)
+            .filter(|&v| !self.repair.alive[v])
+            .map(|v| self.cfg.slots[v])
+            .collect();
+        let moves = a
+            .moves
+            .iter()
+            .map(|m| (self.cfg.slots[m.vehicle], m.from, m.to))
+            .collect();
+        self.repair.events.push(RepairEvent::Reassigned {
+            epoch: self.repair.epoch,
+            problems,
+            moves,
+            own_slot: a.slot_of[self.own_slot].unwrap_or(self.own_slot),
+            digest: a.digest(),
+        });
+        self.repair.assignment = a;
+    }
+
+    /// Relay (Sec. 3.3): the repair UAV that took a problem vehicle's slot, and the one
+    /// that took its slot in turn, reach toward where the problem vehicle was last heard
+    /// going, within `relay_window_s` of its last news, by at most one designed link and
+    /// no further than their own R_c leaves spare over their longest link.
+    fn relay_bias(&self, now: f64, slot: usize) -> Ne {
+        let moves = &self.repair.assignment.moves;
+        let Some(mut i) = moves.iter().position(|m| m.vehicle == self.own_slot) else {
+            return Ne::zeros();
+        };
+        let mut depth = 0;
+        while let Some(j) = moves.iter().position(|m| m.from == moves[i].to) {
+            i = j;
+            depth += 1;
+            if depth > 1 {
+                return Ne::zeros();
+            }
+        }
+        // The head of the chain filled the designed slot of problem vehicle p.
+        let p = moves[i].to;
+        let (Some(last), Some(heard)) = (self.peers[p], self.news[p]) else {
+            return Ne::zeros();
+        };
+        let age = now - heard;
+        if self.repair.alive[p] || !(0.0..=self.cfg.relay_window_s).contains(&age) {
+            return Ne::zeros();
+        }
+        let toward = last.kin.pos + last.kin.vel * (now - last.t).clamp(0.0, 3.0);
+        let here = self.ctx.desired_slot(&self.law, slot);
+        let d = toward - here;
+        let dist = d.norm();
+        if dist < 1e-6 {
+            return Ne::zeros();
+        }
+        let scale = self.law.scale;
+        let f = &self.ctx.formation;
+        let longest = f
+            .links()
+            .iter()
+            .zip(f.link_lengths())
+            .filter(|((a, b), _)| *a == slot || *b == slot)
+            .map(|(_, &l)| l * scale)
+            .fold(0.0, f64::max);
+        let spare = self.ctx.mission.law.scale_margin * self.ctx.comm_range(here) - longest;
+        let reach = dist.min(f.longest_link() * scale).min(spare.max(0.0));
+        d * (reach / dist)
+    }
+
+    /// True when this vehicle's group (itself and the vehicles it has news of) is no
+    /// majority of the formation: it is the one cut off.
+    fn is_straggler(&self) -> bool {
+        let n = self.repair.alive.len();
+        n > 1 && 2 * self.repair.alive.iter().filter(|&&a| a).count() <= n
+    }
+
+    /// Repair decisions and disagreements since the last call, oldest first.
+    pub fn take_events(&mut self) -> Vec<RepairEvent> {
+        std::mem::take(&mut self.repair.events)
+    }
+
+    /// The slot this vehicle flies now (its designed slot unless a repair moved it).
+    pub fn assigned_slot(&self) -> usize {
+        self.repair.assignment.slot_of[self.own_slot].unwrap_or(self.own_slot)
+    }
+
+    /// The current assignment.
+    pub fn assignment(&self) -> &Assignment {
+        &self.repair.assignment
+    }
+
+    /// Assignment epoch.
+    pub fn epoch(&self) -> u16 {
+        self.repair.epoch
+    }
+
+    /// Reassignments that moved at least one vehicle.
+    pub fn repairs(&self) -> u64 {
+        self.repair.repairs
+    }
+
+    /// Peer assignments seen that disagreed with ours.
+    pub fn disagreements(&self) -> u64 {
+        self.repair.disagreements
     }
 
     /// This vehicle's picture of the network at `now`, from its own state and the fresh
@@ -335,21 +706,27 @@ impl Agent {
         };
         let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
         self.last_tick = Some(now);
-        for k in 0..self.swarm_buf.len() {
-            self.swarm_buf[k] = if k == self.own_slot {
-                Some(own.kin)
-            } else {
-                self.peer_view(k, now)
+        let hold_leader = !self.update_start_gate(now);
+        self.update_assignment(now);
+        for s in 0..self.swarm_buf.len() {
+            self.swarm_buf[s] = match self.repair.assignment.occupant[s] {
+                Some(v) if v == self.own_slot => Some(own.kin),
+                Some(v) => self.peer_view(v, now),
+                None => None,
             };
         }
-        let hold_leader = !self.update_start_gate(now);
+        let slot = self.assigned_slot();
+        let slot_bias = self.relay_bias(now, slot);
+        let straggler = self.started && self.is_straggler();
         let out = self.ctx.step(
             &mut self.law,
             &StepInput {
                 dt,
-                own_slot: self.own_slot,
+                own_slot: slot,
                 swarm: &self.swarm_buf,
                 hold_leader,
+                slot_bias,
+                straggler,
             },
         );
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
@@ -426,6 +803,26 @@ impl Agent {
         let Some(since) = self.ready_since else {
             return false;
         };
+        // Joining a formation that has already started (a restarted daemon): take the
+        // freshest started peer's leader copy as ours, then open the gate.
+        let joined = self
+            .peer_status
+            .iter()
+            .flatten()
+            .filter(|(st, t)| st.started && now - t <= STATUS_FRESH_S)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(st, _)| st.clone());
+        if let Some(st) = joined {
+            self.law.follow(
+                f64::from(st.sigma),
+                f64::from(st.speed),
+                f64::from(st.scale),
+                1.0,
+                &self.ctx,
+            );
+            self.started = true;
+            return true;
+        }
         let n = self.peer_ready.len();
         let full = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
         let all = n <= 32 && self.ready_mask(now) & full == full;

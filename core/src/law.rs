@@ -22,6 +22,7 @@ use crate::formation::Formation;
 use crate::geo::{Ne, rot90};
 use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
+use crate::repair::Layering;
 use crate::safety::{OtherUav, SafetyParams, filter};
 use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
@@ -61,6 +62,8 @@ pub struct LawContext {
     pub interferers: Vec<InterfererMw>,
     /// Formation geometry and designed links.
     pub formation: Formation,
+    /// Layers, tree and weights of the formation for the self-repair (Sec. 3.3).
+    pub layering: Layering,
     /// The leader's route from start to target.
     pub route: Arc<Route>,
     /// True when the planner found no route and the route is the straight line.
@@ -95,9 +98,11 @@ impl LawContext {
         );
         let s_min = mission.min_spacing_m / mission.spacing_m;
         let law = &mission.law;
+        let layering = Layering::new(&formation);
         let mut ctx = Self {
             channel,
             interferers,
+            layering,
             formation,
             route: Arc::new(Route::new(vec![mission.start, mission.target])),
             route_fallback: false,
@@ -154,6 +159,18 @@ impl LawContext {
             resolution: 5.0,
         }
     }
+    /// Desired position of `slot` for the leader copy in `st` (no relay shift), metres.
+    pub fn desired_slot(&self, st: &LawState, slot: usize) -> Ne {
+        let leader = st.escape.unwrap_or_else(|| st.route.point_at(st.sigma));
+        let heading = self.heading_at(&st.route, st.sigma, st.scale);
+        self.slot(
+            leader,
+            slot.min(self.formation.len().saturating_sub(1)),
+            st.scale,
+            heading,
+        )
+    }
+
     /// R_c (Eq. 10) at `p` at the mission altitude, metres.
     pub fn comm_range(&self, p: Ne) -> f64 {
         self.channel
@@ -210,6 +227,23 @@ impl LawState {
     }
 }
 
+impl LawState {
+    /// Moves this copy of the virtual leader a fraction `gain` (0-1] of the way toward a
+    /// reference copy (progress `sigma` m, speed m/s, scale), so that copies which drifted
+    /// apart (a vehicle cut off for a while, a restarted daemon) converge. Leaves an escape
+    /// alone: its leader is off the route.
+    pub fn follow(&mut self, sigma: f64, speed: f64, scale: f64, gain: f64, ctx: &LawContext) {
+        if self.escape.is_some() || !(sigma.is_finite() && speed.is_finite() && scale.is_finite()) {
+            return;
+        }
+        let g = gain.clamp(0.0, 1.0);
+        let len = self.route.length();
+        self.sigma = (self.sigma + g * (sigma.clamp(0.0, len) - self.sigma)).clamp(0.0, len);
+        self.leader_speed += g * (speed.max(0.0) - self.leader_speed);
+        self.scale += g * (scale.clamp(ctx.s_min, 1.0) - self.scale);
+    }
+}
+
 /// One step's inputs: the shared picture of the swarm, indexed by slot.
 #[derive(Debug, Clone, Copy)]
 pub struct StepInput<'a> {
@@ -222,6 +256,13 @@ pub struct StepInput<'a> {
     pub swarm: &'a [Option<Kin>],
     /// Keep the virtual leader at rest (the formation is not ready to start yet).
     pub hold_leader: bool,
+    /// Shift of this UAV's slot, NED metres: zero, except for a repair UAV that reaches
+    /// toward a cut-off UAV as a relay (Sec. 3.3).
+    pub slot_bias: Ne,
+    /// This UAV is cut off from the majority of the formation: its copy of the leader
+    /// keeps going (the others' copies do not wait for it), so that it catches up with
+    /// them instead of holding its own copy back.
+    pub straggler: bool,
 }
 
 /// One step's output and the decisions behind it (for logs and metrics).
@@ -341,8 +382,11 @@ impl LawContext {
         };
         let infeasible = cmufc && fit_now < self.s_min && !self.interferers.is_empty();
 
-        let lag_factor =
-            ((law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m)).clamp(0.0, 1.0);
+        let lag_factor = if inp.straggler {
+            1.0
+        } else {
+            ((law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m)).clamp(0.0, 1.0)
+        };
         let remaining = route.length() - st.sigma;
         let mut v_target = if inp.hold_leader {
             0.0
@@ -454,8 +498,8 @@ impl LawContext {
         }
 
         // --- 3. Slot, Eq. 14, 17, 18-20 ---
-        let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading);
-        let off = slot_pos - leader_pos;
+        let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading) + inp.slot_bias;
+        let off = slot_pos - leader_pos - inp.slot_bias;
         let slot_vel = leader_vel
             + if st.scale > 0.0 {
                 off * (st.scale_rate / st.scale)
@@ -656,6 +700,8 @@ mod tests {
                 own_slot: 0,
                 swarm: &swarm,
                 hold_leader: false,
+                slot_bias: Ne::zeros(),
+                straggler: false,
             },
         );
         // One step of at most a_formation from rest.
@@ -677,6 +723,8 @@ mod tests {
                 own_slot: 2,
                 swarm: &swarm,
                 hold_leader: false,
+                slot_bias: Ne::zeros(),
+                straggler: false,
             },
         );
         assert_eq!(out.vel_cmd, Ne::zeros());
@@ -701,6 +749,8 @@ mod tests {
                     own_slot: 0,
                     swarm: &swarm,
                     hold_leader: false,
+                    slot_bias: Ne::zeros(),
+                    straggler: false,
                 },
             ));
         }
@@ -727,6 +777,8 @@ mod tests {
                 own_slot: 1,
                 swarm: &swarm,
                 hold_leader: false,
+                slot_bias: Ne::zeros(),
+                straggler: false,
             },
         );
         assert_eq!(out.scale, 1.0);
@@ -753,6 +805,8 @@ mod tests {
                 own_slot: 0,
                 swarm: &swarm,
                 hold_leader: false,
+                slot_bias: Ne::zeros(),
+                straggler: false,
             },
         );
         // Then the leader leaves the route, away from the source (which is to the north).
@@ -775,7 +829,7 @@ mod tests {
             let mut st = LawState::new(&ctx);
             let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
             let v0 = swarm[own].unwrap().vel;
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
             // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -785,7 +839,7 @@ mod tests {
 
             let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
             let mut st = LawState::new(&ctx);
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
         }

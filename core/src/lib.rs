@@ -14,6 +14,7 @@
 //! - [`repair`]: layered recursive self-repair (Sec. 3.3), pure;
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
+//! - [`gossip`]: the swarm status the companions exchange for the repair;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
@@ -24,6 +25,7 @@ pub mod consensus;
 pub mod fc_session;
 pub mod formation;
 pub mod geo;
+pub mod gossip;
 pub mod graph;
 pub mod law;
 pub mod mission;

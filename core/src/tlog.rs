@@ -4,7 +4,7 @@
 
 use crate::law::StepOutput;
 use crate::proto::{self, DecodeStats, Frame, MavMessage};
-use mavlink::dialects::ardupilotmega::NAMED_VALUE_FLOAT_DATA;
+use mavlink::dialects::ardupilotmega::{MavSeverity, NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA};
 
 /// A `NAMED_VALUE_FLOAT` (names up to 10 characters), MAVExplorer can graph it.
 pub fn named(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
@@ -63,6 +63,65 @@ pub fn decisions(time_boot_ms: u32, out: Option<&StepOutput>) -> Vec<MavMessage>
             if o.safety_active { 1.0 } else { 0.0 },
         ),
     ]
+}
+
+/// `STATUSTEXT`s carrying `s`: one per 50 bytes, split at spaces (the sender is known by
+/// its component id, 191, so there is no prefix). Continuations start with "..".
+pub fn texts(severity: MavSeverity, s: &str) -> Vec<MavMessage> {
+    let mut out = Vec::new();
+    let mut line = String::new();
+    let flush = |line: &mut String, out: &mut Vec<MavMessage>| {
+        let mut t = [0u8; 50];
+        let b = line.as_bytes();
+        let n = b.len().min(50);
+        t[..n].copy_from_slice(&b[..n]);
+        out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: t.into(),
+        }));
+        line.clear();
+        line.push_str("..");
+    };
+    for word in s.split(' ') {
+        // A single word longer than a chunk is cut.
+        let word = if word.len() > 46 {
+            &word[..(0..=46)
+                .rev()
+                .find(|&i| word.is_char_boundary(i))
+                .unwrap_or(0)]
+        } else {
+            word
+        };
+        let sep = usize::from(!(line.is_empty() || line == ".."));
+        if line.len() + sep + word.len() > 50 {
+            flush(&mut line, &mut out);
+        }
+        if !(line.is_empty() || line == "..") {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    if !(line.is_empty() || line == "..") {
+        flush(&mut line, &mut out);
+    }
+    out
+}
+
+/// A repair decision as `NAMED_VALUE_FLOAT`s: `EPOCH` and `ASSIGNED` (own slot now) for
+/// a reassignment, `DISAGREE` (the peer's system id) for a disagreement.
+pub fn repair(time_boot_ms: u32, e: &crate::agent::RepairEvent) -> Vec<MavMessage> {
+    use crate::agent::RepairEvent;
+    match e {
+        RepairEvent::Reassigned {
+            epoch, own_slot, ..
+        } => vec![
+            named(time_boot_ms, "EPOCH", f64::from(*epoch)),
+            named(time_boot_ms, "ASSIGNED", *own_slot as f64),
+        ],
+        RepairEvent::Disagreement { peer, .. } => {
+            vec![named(time_boot_ms, "DISAGREE", f64::from(*peer))]
+        }
+    }
 }
 
 /// Appends one record (`t_us`, frame bytes) to `out`.

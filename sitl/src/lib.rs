@@ -3,11 +3,13 @@
 //! - [`scenario`]: scenario files (world, formation, mission; fixed or sampled values);
 //! - [`vehicle`]: the vehicle model (velocity tracking under v_max, a_max, response lag)
 //!   and its minimal flight-controller behaviour;
+//! - [`faults`]: fault injection (`[[faults]]`: lost vehicles, pushes, cut links, ...);
 //! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics.
 
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod faults;
 pub mod personality;
 pub mod scenario;
 pub mod sim;

@@ -265,6 +265,9 @@ pub struct Scenario {
     /// Simulation settings.
     #[serde(default)]
     pub sim: SimSpec,
+    /// Injected faults (see [`crate::faults`]).
+    #[serde(default)]
+    pub faults: Vec<crate::faults::FaultSpec>,
 }
 
 /// A scenario error: the file, and what is wrong where.
@@ -437,6 +440,10 @@ impl Scenario {
                     self.sim.control_hz
                 ));
             }
+        }
+        let sysids: Vec<u8> = (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect();
+        for (i, f) in self.faults.iter().enumerate() {
+            f.validate(&format!("faults[{i}]"), &sysids)?;
         }
         // The mission itself (ranges of the law and channel, spacing, ...).
         self.mission_skeleton(Vec::new(), Vec::new(), Controller::Cmufc)

@@ -9,6 +9,7 @@
 //!
 //! Deterministic: one seed drives the layout and another, derived one, the radio.
 
+use crate::faults::Faults;
 use crate::scenario::{Resolved, Scenario};
 use crate::vehicle::Vehicle;
 use cmufc_core::agent::{Agent, AgentConfig, TickResult};
@@ -58,8 +59,17 @@ pub struct Summary {
     pub min_lambda2: f64,
     /// RMS distance of the UAVs from their assigned slots over the run, metres.
     pub formation_rms_error_m: f64,
-    /// Formation repairs performed.
+    /// Formation repairs performed: reassignments that moved at least one vehicle, as the
+    /// vehicle that saw the most of them counted.
     pub repairs: u64,
+    /// The longest time from losing connectivity (of the vehicles not lost) to regaining
+    /// it, seconds; 0 if it never broke. A break still open at the end counts to the end.
+    pub max_reconnect_s: f64,
+    /// Extra: vehicles lost to faults.
+    pub lost_vehicles: usize,
+    /// Extra: peer assignments that disagreed with a vehicle's own (same problem vehicles,
+    /// different slots), summed over vehicles.
+    pub repair_disagreements: u64,
     /// Extra: largest (designed link length / usable range) over the run.
     pub max_designed_link_ratio: f64,
     /// Extra: smallest formation scale reached.
@@ -182,6 +192,18 @@ pub fn run_logged(
     let l_min = m.law.l_min;
     let alt = m.altitude_m;
     let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x005E_ED0F_7AD1);
+    // Fault noise has its own stream, so a run without faults draws the same radio.
+    let mut fault_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x0FA0_17ED);
+    let faults = Faults(sc.faults.clone());
+    let new_agent = |k: usize, t: f64| -> Result<Agent, SimError> {
+        let mut a = Agent::new(
+            ctx.clone(),
+            AgentConfig::new(resolved.sysids[k], resolved.sysids.clone()),
+        )?;
+        // The simulated vehicles start in the air at H: ready at once.
+        a.set_ready(t, true);
+        Ok(a)
+    };
 
     let mut vehicles: Vec<Vehicle> = (0..n)
         .map(|k| {
@@ -191,12 +213,7 @@ pub fn run_logged(
         .collect();
     let mut agents = Vec::with_capacity(n);
     for k in 0..n {
-        let mut a = Agent::new(
-            ctx.clone(),
-            AgentConfig::new(resolved.sysids[k], resolved.sysids.clone()),
-        )?;
-        // The simulated vehicles start in the air at H: ready at once.
-        a.set_ready(0.0, true);
+        let a = new_agent(k, 0.0)?;
         if logging {
             let mut b = Vec::new();
             let mut seq = 0u8;
@@ -232,6 +249,15 @@ pub fn run_logged(
     let mut reached_at = None;
     let mut edges: Vec<(usize, usize)> = Vec::with_capacity(n * n / 2);
     let mut bad_frames = 0u64;
+    // Faults: vehicles lost for good, daemons down, and the repair counters of agents that
+    // a restart replaced.
+    let mut dead = vec![false; n];
+    let mut down = vec![false; n];
+    let mut repairs_seen = 0u64;
+    let mut disagreements_before = 0u64;
+    let mut rejects_before = 0u64;
+    let mut disconnected_since: Option<f64> = None;
+    let mut max_reconnect: f64 = 0.0;
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -240,10 +266,40 @@ pub fn run_logged(
         step += 1;
         let t_us = step * dt_us;
         t = t_us as f64 / 1e6;
+        // Faults that change who flies and who talks.
+        for k in 0..n {
+            let id = resolved.sysids[k];
+            if !dead[k] && faults.lost(id, t) {
+                dead[k] = true;
+            }
+            vehicles[k].push = faults.push(id, t);
+            let is_down = faults.daemon_down(id, t);
+            if down[k] && !is_down {
+                // The daemon starts afresh.
+                let old = std::mem::replace(&mut agents[k], new_agent(k, t)?);
+                repairs_seen = repairs_seen.max(old.repairs());
+                disagreements_before += old.disagreements();
+                rejects_before += rejects_of(&old);
+            }
+            down[k] = is_down;
+        }
         // Physics, then the FC's position stream to its agent.
         for k in 0..n {
+            if dead[k] {
+                continue;
+            }
             vehicles[k].step(t, dt);
-            let gpi = vehicles[k].global_position(t, &m.origin);
+            let id = resolved.sysids[k];
+            if down[k] || faults.fc_down(id, t) {
+                continue;
+            }
+            let sigma = faults.gps_sigma(id, t);
+            let error = if sigma > 0.0 {
+                [gauss(&mut fault_rng) * sigma, gauss(&mut fault_rng) * sigma]
+            } else {
+                [0.0, 0.0]
+            };
+            let gpi = vehicles[k].global_position_offset(t, &m.origin, error);
             encode_into(
                 &mut buf,
                 vehicles[k].sysid,
@@ -257,10 +313,16 @@ pub fn run_logged(
                 Err(_) => bad_frames += 1,
             }
         }
-        // Safety metrics on every physics step.
+        // Safety metrics on every physics step, over the vehicles not lost.
         for i in 0..n {
+            if dead[i] {
+                continue;
+            }
             let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
             for j in 0..i {
+                if dead[j] {
+                    continue;
+                }
                 let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
                 min_uav = min_uav.min(d);
                 if d < l_min {
@@ -286,6 +348,9 @@ pub fn run_logged(
         if step.is_multiple_of(peer_every) {
             if logging {
                 for i in 0..n {
+                    if dead[i] || down[i] {
+                        continue;
+                    }
                     let view = agents[i].network_view(t);
                     log_decisions(
                         log,
@@ -298,13 +363,21 @@ pub fn run_logged(
                     );
                 }
             }
+            let loss = faults.packet_loss(t);
             for i in 0..n {
+                if dead[i] || down[i] {
+                    continue;
+                }
                 let mut frames = Vec::new();
                 if let Some(msg) = agents[i].peer_position(t) {
                     frames.push(msg);
                 }
                 // Heartbeats go to the peers at the peer rate: they carry readiness.
                 frames.push(agents[i].heartbeat(t));
+                // The swarm status carries news of everyone, the assignment and the leader.
+                if let Some(msg) = agents[i].swarm_status(t) {
+                    frames.push(msg);
+                }
                 for msg in frames {
                     encode_into(
                         &mut buf,
@@ -319,6 +392,13 @@ pub fn run_logged(
                             continue;
                         }
                         sent += 1;
+                        if dead[j]
+                            || down[j]
+                            || faults.cut(resolved.sysids[i], resolved.sysids[j], t)
+                            || (loss > 0.0 && fault_rng.random::<f64>() < loss)
+                        {
+                            continue;
+                        }
                         let d = (pos[i] - pos[j]).norm();
                         let range = rc[i].min(rc[j]);
                         if d > range {
@@ -344,7 +424,26 @@ pub fn run_logged(
         }
         // Control: every agent ticks; its setpoint crosses the FC link.
         for k in 0..n {
-            if let TickResult::Setpoint(sp, out) = agents[k].tick(t) {
+            if dead[k] || down[k] {
+                continue;
+            }
+            let tick = agents[k].tick(t);
+            let events = agents[k].take_events();
+            if logging {
+                for e in &events {
+                    log_decisions(
+                        log,
+                        &mut buf,
+                        agents[k].sysid(),
+                        &mut seq_sp[k],
+                        k,
+                        t_us,
+                        repair_records((t * 1000.0) as u32, e),
+                    );
+                }
+            }
+            let fc_up = !faults.fc_down(resolved.sysids[k], t);
+            if let TickResult::Setpoint(sp, out) = tick {
                 let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp);
                 encode_into(
                     &mut buf,
@@ -353,10 +452,12 @@ pub fn run_logged(
                     &mut seq_sp[k],
                     &msg,
                 );
-                log.record(k, t_us, LogLink::FcOut, &buf);
-                match proto::decode(&buf) {
-                    Ok((f, _)) => vehicles[k].handle(t, &f.msg),
-                    Err(_) => bad_frames += 1,
+                if fc_up {
+                    log.record(k, t_us, LogLink::FcOut, &buf);
+                    match proto::decode(&buf) {
+                        Ok((f, _)) => vehicles[k].handle(t, &f.msg),
+                        Err(_) => bad_frames += 1,
+                    }
                 }
                 slot_pos[k] = out.slot_pos;
                 scales[k] = out.scale;
@@ -388,22 +489,38 @@ pub fn run_logged(
                 );
             }
         }
-        // Connectivity metrics.
+        // Connectivity metrics, over the vehicles not lost (re-indexed densely).
         ctrl_steps += 1;
         edges.clear();
-        for i in 0..n {
-            for j in 0..i {
+        let live: Vec<usize> = (0..n).filter(|&k| !dead[k]).collect();
+        for (ii, &i) in live.iter().enumerate() {
+            for (jj, &j) in live.iter().enumerate().take(ii) {
                 if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
-                    edges.push((j, i));
+                    edges.push((jj, ii));
                 }
             }
         }
-        if is_connected(n, edges.iter().copied()) {
+        if is_connected(live.len(), edges.iter().copied()) {
             connected_steps += 1;
+            if let Some(since) = disconnected_since.take() {
+                max_reconnect = max_reconnect.max(t - since);
+            }
+        } else if disconnected_since.is_none() {
+            disconnected_since = Some(t);
         }
-        min_l2 = min_l2.min(algebraic_connectivity(n, edges.iter().copied()));
+        min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
         let mut all_designed = true;
         for &(a, b) in &links {
+            // Designed links between the slots' current occupants count; a vacant slot's
+            // links do not.
+            let occ = &agents[live.first().copied().unwrap_or(0)];
+            let (Some(a), Some(b)) = (occ.assignment().occupant[a], occ.assignment().occupant[b])
+            else {
+                continue;
+            };
+            if dead[a] || dead[b] {
+                continue;
+            }
             let ratio = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
             max_ratio = max_ratio.max(ratio);
             if ratio > 1.0 {
@@ -415,6 +532,9 @@ pub fn run_logged(
         }
         if step.is_multiple_of(trace_every) {
             for k in 0..n {
+                if dead[k] {
+                    continue;
+                }
                 let v = &vehicles[k];
                 trace.push(TraceRow {
                     t,
@@ -425,26 +545,30 @@ pub fn run_logged(
                     ve: v.vel[1],
                     rc: rc[k],
                     scale: scales[k],
-                    slot: agents[k].own_slot(),
+                    slot: agents[k].assigned_slot(),
                 });
             }
         }
         // Arrival: every leader copy at the end, every UAV within the radius of its slot.
-        let arrived =
-            (0..n).all(|k| done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m);
+        let arrived = (0..n)
+            .all(|k| dead[k] || (done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m));
         if arrived {
             reached_at = Some(t);
             break;
         }
     }
     let wall_time_s = wall.elapsed().as_secs_f64();
-    let rejected: u64 = agents
+    if let Some(since) = disconnected_since {
+        max_reconnect = max_reconnect.max(t - since);
+    }
+    let repairs = agents
         .iter()
-        .map(|a| {
-            let r = a.rejects;
-            r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc
-        })
-        .sum::<u64>()
+        .map(|a| a.repairs())
+        .fold(repairs_seen, u64::max);
+    let disagreements =
+        disagreements_before + agents.iter().map(|a| a.disagreements()).sum::<u64>();
+    let rejected: u64 = rejects_before
+        + agents.iter().map(rejects_of).sum::<u64>()
         + vehicles.iter().map(|v| v.rejected_setpoints).sum::<u64>()
         + bad_frames;
     let frac = |a: u64| {
@@ -479,7 +603,10 @@ pub fn run_logged(
         } else {
             (err_sq / err_n as f64).sqrt()
         },
-        repairs: 0,
+        repairs,
+        max_reconnect_s: max_reconnect,
+        lost_vehicles: dead.iter().filter(|&&d| d).count(),
+        repair_disagreements: disagreements,
         max_designed_link_ratio: max_ratio,
         min_scale,
         route_length_m: ctx.route.length(),
@@ -494,6 +621,29 @@ pub fn run_logged(
         links,
         resolved,
     })
+}
+
+fn rejects_of(a: &Agent) -> u64 {
+    let r = a.rejects;
+    r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc + r.bad_status
+}
+
+/// A standard normal draw (Box-Muller).
+fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random::<f64>().max(1e-300);
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A repair event as log records: the values of [`cmufc_core::tlog::repair`] and the
+/// event as `STATUSTEXT`, as the daemon logs and announces it.
+fn repair_records(time_boot_ms: u32, e: &cmufc_core::agent::RepairEvent) -> Vec<MavMessage> {
+    let mut v = cmufc_core::tlog::repair(time_boot_ms, e);
+    v.extend(cmufc_core::tlog::texts(
+        mavlink::dialects::ardupilotmega::MavSeverity::MAV_SEVERITY_NOTICE,
+        &e.to_string(),
+    ));
+    v
 }
 
 /// Logs decision frames (`NAMED_VALUE_FLOAT`s, never sent) of vehicle `k` at `t_us`.

@@ -25,6 +25,9 @@ pub struct Vehicle {
     spec: VehicleSpec,
     /// Setpoints refused (wrong frame, mask, or non-finite values).
     pub rejected_setpoints: u64,
+    /// An outside push (fault injection): while set, the vehicle flies this NE velocity,
+    /// m/s, whatever its setpoints say.
+    pub push: Option<[f64; 2]>,
 }
 
 impl Vehicle {
@@ -37,6 +40,7 @@ impl Vehicle {
             setpoint: None,
             spec,
             rejected_setpoints: 0,
+            push: None,
         }
     }
 
@@ -62,6 +66,10 @@ impl Vehicle {
     /// Advances the dynamics by `dt` seconds at sim time `now` (after the step), tracking
     /// the last accepted setpoint.
     pub fn step(&mut self, now: f64, dt: f64) {
+        if let Some([n, e]) = self.push {
+            self.track([n, e, 0.0], dt);
+            return;
+        }
         let target = match self.setpoint {
             Some((v, t)) if now - t <= self.spec.setpoint_timeout_s => v,
             // Setpoint timeout: brake to a hover, as PX4's and ArduPilot's failsafes do.
@@ -103,7 +111,19 @@ impl Vehicle {
 
     /// The autopilot's `GLOBAL_POSITION_INT` at sim time `now`.
     pub fn global_position(&self, now: f64, origin: &GeoOrigin) -> MavMessage {
-        let (lat, lon, alt) = origin.to_mavlink_int(self.pos);
+        self.global_position_offset(now, origin, [0.0, 0.0])
+    }
+
+    /// [`Vehicle::global_position`] with the reported position moved by `error` [north,
+    /// east], metres (GPS error).
+    pub fn global_position_offset(
+        &self,
+        now: f64,
+        origin: &GeoOrigin,
+        error: [f64; 2],
+    ) -> MavMessage {
+        let p = [self.pos[0] + error[0], self.pos[1] + error[1], self.pos[2]];
+        let (lat, lon, alt) = origin.to_mavlink_int(p);
         let hdg = {
             let h = self.vel[1]
                 .atan2(self.vel[0])

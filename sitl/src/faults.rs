@@ -1,0 +1,416 @@
+//! Fault injection: a scenario's `[[faults]]` entries, and the questions the simulators ask
+//! of them at a given time. Pure: no clock, no randomness (the caller draws the noise).
+//!
+//! ```toml
+//! [[faults]]
+//! kind = "lost"            # the vehicle stops flying and stops talking
+//! vehicle = 3              # system id
+//! at_s = 60.0
+//!
+//! [[faults]]
+//! kind = "forced_away"     # pushed off course: flies this velocity, ignoring setpoints
+//! vehicle = 3
+//! at_s = 60.0
+//! duration_s = 10.0
+//! velocity_mps = [0.0, 15.0]   # north, east
+//!
+//! [[faults]]
+//! kind = "link_cut"        # no frame crosses between the two vehicles
+//! between = [2, 4]
+//! at_s = 30.0
+//! duration_s = 20.0
+//!
+//! [[faults]]
+//! kind = "packet_loss"     # every peer frame is lost with probability p
+//! p = 0.2
+//!
+//! [[faults]]
+//! kind = "fc_link_drop"    # nothing crosses between the vehicle and its daemon
+//! vehicle = 2
+//! at_s = 40.0
+//! duration_s = 3.0
+//!
+//! [[faults]]
+//! kind = "daemon_restart"  # the daemon stops at at_s and starts afresh duration_s later
+//! vehicle = 4
+//! at_s = 50.0
+//! duration_s = 2.0
+//!
+//! [[faults]]
+//! kind = "gps_noise"       # Gaussian noise on the reported position, per axis
+//! sigma_m = 2.0            # vehicle omitted: every vehicle
+//! ```
+//!
+//! `at_s` defaults to 0 and `duration_s` to the rest of the run.
+
+use serde::{Deserialize, Serialize};
+
+/// One fault.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FaultSpec {
+    /// The vehicle stops flying and stops talking at `at_s`, for good.
+    Lost {
+        /// System id.
+        vehicle: u8,
+        /// Time, s.
+        at_s: f64,
+    },
+    /// The vehicle flies `velocity_mps` (north, east), ignoring setpoints, for a while.
+    ForcedAway {
+        /// System id.
+        vehicle: u8,
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s.
+        duration_s: f64,
+        /// Push velocity [north, east], m/s.
+        velocity_mps: [f64; 2],
+    },
+    /// No frame crosses between two vehicles.
+    LinkCut {
+        /// The two system ids.
+        between: [u8; 2],
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s (default: to the end).
+        #[serde(default = "forever")]
+        duration_s: f64,
+    },
+    /// Every peer frame is lost with probability `p`.
+    PacketLoss {
+        /// Loss probability, 0-1.
+        p: f64,
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s (default: to the end).
+        #[serde(default = "forever")]
+        duration_s: f64,
+    },
+    /// Nothing crosses between the vehicle's FC and its daemon.
+    FcLinkDrop {
+        /// System id.
+        vehicle: u8,
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s.
+        duration_s: f64,
+    },
+    /// The daemon stops at `at_s` and starts afresh `duration_s` later.
+    DaemonRestart {
+        /// System id.
+        vehicle: u8,
+        /// Time, s.
+        at_s: f64,
+        /// Down time, s.
+        #[serde(default = "two")]
+        duration_s: f64,
+    },
+    /// Gaussian noise of `sigma_m` per horizontal axis on the reported position.
+    GpsNoise {
+        /// System id (default: every vehicle).
+        #[serde(default)]
+        vehicle: Option<u8>,
+        /// Standard deviation, m.
+        sigma_m: f64,
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s (default: to the end).
+        #[serde(default = "forever")]
+        duration_s: f64,
+    },
+}
+
+fn forever() -> f64 {
+    f64::INFINITY
+}
+fn two() -> f64 {
+    2.0
+}
+
+impl FaultSpec {
+    /// Checks values; `key` is the entry's key (`faults[i]`), `sysids` the formation's.
+    pub fn validate(&self, key: &str, sysids: &[u8]) -> Result<(), String> {
+        let vehicle = |v: u8| {
+            if sysids.contains(&v) {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{key}.vehicle: {v} is not one of the formation's system ids {sysids:?}"
+                ))
+            }
+        };
+        let (at, dur) = self.window();
+        if !(at.is_finite() && at >= 0.0) {
+            return Err(format!("{key}.at_s: {at} must be a time >= 0"));
+        }
+        if dur.is_nan() || dur <= 0.0 {
+            return Err(format!("{key}.duration_s: {dur} must be > 0"));
+        }
+        match self {
+            Self::Lost { vehicle: v, .. }
+            | Self::FcLinkDrop { vehicle: v, .. }
+            | Self::DaemonRestart { vehicle: v, .. } => vehicle(*v),
+            Self::ForcedAway {
+                vehicle: v,
+                velocity_mps,
+                ..
+            } => {
+                vehicle(*v)?;
+                let s = velocity_mps[0].hypot(velocity_mps[1]);
+                if !(s.is_finite() && s <= 100.0) {
+                    return Err(format!("{key}.velocity_mps: {s} m/s is outside [0, 100]"));
+                }
+                Ok(())
+            }
+            Self::LinkCut { between, .. } => {
+                if between[0] == between[1] {
+                    return Err(format!("{key}.between: a vehicle and itself"));
+                }
+                between
+                    .iter()
+                    .try_for_each(|&v| vehicle(v).map_err(|e| e.replace(".vehicle", ".between")))
+            }
+            Self::PacketLoss { p, .. } => {
+                if (0.0..=1.0).contains(p) {
+                    Ok(())
+                } else {
+                    Err(format!("{key}.p: {p} is outside [0, 1]"))
+                }
+            }
+            Self::GpsNoise {
+                vehicle: v,
+                sigma_m,
+                ..
+            } => {
+                if let Some(v) = v {
+                    vehicle(*v)?;
+                }
+                if sigma_m.is_finite() && (0.0..=1000.0).contains(sigma_m) {
+                    Ok(())
+                } else {
+                    Err(format!("{key}.sigma_m: {sigma_m} is outside [0, 1000]"))
+                }
+            }
+        }
+    }
+
+    /// (start, duration) of the fault, s.
+    pub fn window(&self) -> (f64, f64) {
+        match *self {
+            Self::Lost { at_s, .. } => (at_s, f64::INFINITY),
+            Self::ForcedAway {
+                at_s, duration_s, ..
+            }
+            | Self::LinkCut {
+                at_s, duration_s, ..
+            }
+            | Self::PacketLoss {
+                at_s, duration_s, ..
+            }
+            | Self::FcLinkDrop {
+                at_s, duration_s, ..
+            }
+            | Self::DaemonRestart {
+                at_s, duration_s, ..
+            }
+            | Self::GpsNoise {
+                at_s, duration_s, ..
+            } => (at_s, duration_s),
+        }
+    }
+
+    fn active(&self, t: f64) -> bool {
+        let (at, d) = self.window();
+        t >= at && t < at + d
+    }
+}
+
+/// The faults of one run, asked by system id and time.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults(pub Vec<FaultSpec>);
+
+impl Faults {
+    /// True once `v` is lost.
+    pub fn lost(&self, v: u8, t: f64) -> bool {
+        self.0
+            .iter()
+            .any(|f| matches!(f, FaultSpec::Lost { vehicle, .. } if *vehicle == v) && f.active(t))
+    }
+
+    /// Time at which `v` is lost, if it is.
+    pub fn lost_at(&self, v: u8) -> Option<f64> {
+        self.0.iter().find_map(|f| match f {
+            FaultSpec::Lost { vehicle, at_s } if *vehicle == v => Some(*at_s),
+            _ => None,
+        })
+    }
+
+    /// The push velocity [north, east] of `v` at `t`, m/s.
+    pub fn push(&self, v: u8, t: f64) -> Option<[f64; 2]> {
+        self.0.iter().find_map(|f| match f {
+            FaultSpec::ForcedAway {
+                vehicle,
+                velocity_mps,
+                ..
+            } if *vehicle == v && f.active(t) => Some(*velocity_mps),
+            _ => None,
+        })
+    }
+
+    /// True when the link between `a` and `b` is cut at `t`.
+    pub fn cut(&self, a: u8, b: u8, t: f64) -> bool {
+        self.0.iter().any(|f| match f {
+            FaultSpec::LinkCut { between, .. } => {
+                (*between == [a, b] || *between == [b, a]) && f.active(t)
+            }
+            _ => false,
+        })
+    }
+
+    /// Probability that a peer frame is lost at `t` (independent faults combine).
+    pub fn packet_loss(&self, t: f64) -> f64 {
+        let keep: f64 = self
+            .0
+            .iter()
+            .filter_map(|f| match f {
+                FaultSpec::PacketLoss { p, .. } if f.active(t) => Some(1.0 - p),
+                _ => None,
+            })
+            .product();
+        1.0 - keep
+    }
+
+    /// True when the FC link of `v` is down at `t`.
+    pub fn fc_down(&self, v: u8, t: f64) -> bool {
+        self.0.iter().any(|f| {
+            matches!(f, FaultSpec::FcLinkDrop { vehicle, .. } if *vehicle == v) && f.active(t)
+        })
+    }
+
+    /// True while the daemon of `v` is down at `t`.
+    pub fn daemon_down(&self, v: u8, t: f64) -> bool {
+        self.0.iter().any(|f| {
+            matches!(f, FaultSpec::DaemonRestart { vehicle, .. } if *vehicle == v) && f.active(t)
+        })
+    }
+
+    /// GPS noise sigma on `v` at `t`, m (0 = none).
+    pub fn gps_sigma(&self, v: u8, t: f64) -> f64 {
+        self.0
+            .iter()
+            .filter_map(|f| match f {
+                FaultSpec::GpsNoise {
+                    vehicle, sigma_m, ..
+                } if vehicle.is_none_or(|x| x == v) && f.active(t) => Some(*sigma_m),
+                _ => None,
+            })
+            .fold(0.0, f64::max)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Deserialize)]
+    struct File {
+        faults: Vec<FaultSpec>,
+    }
+
+    #[test]
+    fn parses_every_kind_and_answers_by_time() {
+        let f: File = toml::from_str(
+            r#"
+            [[faults]]
+            kind = "lost"
+            vehicle = 3
+            at_s = 60.0
+            [[faults]]
+            kind = "forced_away"
+            vehicle = 2
+            at_s = 10.0
+            duration_s = 5.0
+            velocity_mps = [0.0, 15.0]
+            [[faults]]
+            kind = "link_cut"
+            between = [2, 4]
+            at_s = 30.0
+            duration_s = 20.0
+            [[faults]]
+            kind = "packet_loss"
+            p = 0.2
+            [[faults]]
+            kind = "fc_link_drop"
+            vehicle = 2
+            at_s = 40.0
+            duration_s = 3.0
+            [[faults]]
+            kind = "daemon_restart"
+            vehicle = 4
+            at_s = 50.0
+            [[faults]]
+            kind = "gps_noise"
+            sigma_m = 2.0
+            "#,
+        )
+        .unwrap();
+        let ids = [1, 2, 3, 4, 5];
+        for (i, x) in f.faults.iter().enumerate() {
+            x.validate(&format!("faults[{i}]"), &ids).unwrap();
+        }
+        let fs = Faults(f.faults);
+        assert!(!fs.lost(3, 59.9) && fs.lost(3, 60.0) && fs.lost(3, 1e9));
+        assert_eq!(fs.push(2, 12.0), Some([0.0, 15.0]));
+        assert_eq!(fs.push(2, 15.0), None);
+        assert!(fs.cut(4, 2, 35.0) && !fs.cut(2, 4, 50.0) && !fs.cut(1, 2, 35.0));
+        assert!((fs.packet_loss(0.0) - 0.2).abs() < 1e-12);
+        assert!(fs.fc_down(2, 41.0) && !fs.fc_down(2, 43.0));
+        assert!(fs.daemon_down(4, 51.9) && !fs.daemon_down(4, 52.0));
+        assert_eq!(fs.gps_sigma(5, 100.0), 2.0);
+    }
+
+    #[test]
+    fn bad_entries_name_the_key() {
+        let f: File = toml::from_str(
+            r#"
+            [[faults]]
+            kind = "lost"
+            vehicle = 9
+            at_s = 1.0
+            "#,
+        )
+        .unwrap();
+        let e = f.faults[0].validate("faults[0]", &[1, 2]).unwrap_err();
+        assert!(e.starts_with("faults[0].vehicle: 9"), "{e}");
+        let e = toml::from_str::<File>(
+            r#"
+            [[faults]]
+            kind = "lost"
+            vehicle = 1
+            at_s = 1.0
+            colour = "red"
+            "#,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("colour"), "{e}");
+        let e = toml::from_str::<File>("[[faults]]\nkind = \"meteor\"\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("meteor"), "{e}");
+        let bad = FaultSpec::PacketLoss {
+            p: 1.5,
+            at_s: 0.0,
+            duration_s: 1.0,
+        };
+        assert!(bad.validate("faults[0]", &[1]).unwrap_err().contains(".p"));
+    }
+}
