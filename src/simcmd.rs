@@ -115,7 +115,6 @@ fn write_trace(res: &SimResult, path: &Path) -> anyhow::Result<()> {
 
 fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
     let m = &res.resolved.mission;
-    let n = m.uavs;
     let obstacles: Vec<PlotObstacle> = m
         .obstacles
         .iter()
@@ -143,8 +142,10 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
             samples: Vec::new(),
         })
         .collect();
-    for (k, r) in res.trace.iter().enumerate() {
-        tracks[k % n].samples.push((r.t, r.north, r.east));
+    for r in &res.trace {
+        if let Some(k) = res.resolved.sysids.iter().position(|&id| id == r.id) {
+            tracks[k].samples.push((r.t, r.north, r.east));
+        }
     }
     let route: Vec<(f64, f64)> = res.route.iter().map(|p| (p.x, p.y)).collect();
     let title = format!(
@@ -165,7 +166,15 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
         },
         &out.join("map.png"),
     )?;
-    let steps = res.trace.len() / n.max(1);
+    // Rows of one time step (a lost vehicle has none after its loss); a designed link
+    // joins the vehicles flying its two slots at that time (a repair moves them).
+    let mut steps: Vec<&[cmufc_sitl::sim::TraceRow]> = Vec::new();
+    let mut rest = &res.trace[..];
+    while let Some(first) = rest.first() {
+        let k = rest.iter().take_while(|r| r.t == first.t).count();
+        steps.push(&rest[..k]);
+        rest = &rest[k..];
+    }
     let links: Vec<PlotLink> = res
         .links
         .iter()
@@ -173,12 +182,17 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
             let mut l = PlotLink {
                 a: res.resolved.sysids[a],
                 b: res.resolved.sysids[b],
-                t_s: Vec::with_capacity(steps),
-                length_m: Vec::with_capacity(steps),
-                range_m: Vec::with_capacity(steps),
+                t_s: Vec::with_capacity(steps.len()),
+                length_m: Vec::with_capacity(steps.len()),
+                range_m: Vec::with_capacity(steps.len()),
             };
-            for s in 0..steps {
-                let (ra, rb) = (&res.trace[s * n + a], &res.trace[s * n + b]);
+            for rows in &steps {
+                let (Some(ra), Some(rb)) = (
+                    rows.iter().find(|r| r.slot == a),
+                    rows.iter().find(|r| r.slot == b),
+                ) else {
+                    continue;
+                };
                 l.t_s.push(ra.t);
                 l.length_m
                     .push((ra.north - rb.north).hypot(ra.east - rb.east));

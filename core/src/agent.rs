@@ -442,6 +442,10 @@ impl Agent {
                 .zip(&st.occupant)
                 .all(|(o, &t)| o.map_or(VACANT, |v| v as u8) == t);
             if same_problems && !same {
+                // Views raced (two repair candidates within a hair of each other): the
+                // lexicographically smallest occupant list wins. Min is order-independent
+                // and every vehicle republishes what it holds, so the group converges on
+                // one list within a few peer periods, with no negotiation round.
                 self.repair.disagreements += 1;
                 self.repair.events.push(RepairEvent::Disagreement {
                     peer: self.cfg.slots[from],
@@ -449,9 +453,42 @@ impl Agent {
                     digest: self.repair.assignment.digest(),
                     peer_epoch: st.epoch,
                 });
+                let ours_bytes: Vec<u8> =
+                    ours.iter().map(|o| o.map_or(VACANT, |v| v as u8)).collect();
+                if st.occupant < ours_bytes {
+                    self.adopt(&st.occupant, st.epoch);
+                }
             }
         }
         self.peer_status[from] = Some((st, now));
+    }
+
+    /// Takes `occupant` (a peer's list, validated: same vehicles as ours) as our assignment.
+    fn adopt(&mut self, occupant: &[u8], peer_epoch: u16) {
+        let n = occupant.len();
+        let mut a = Assignment {
+            occupant: occupant
+                .iter()
+                .map(|&v| (v != VACANT).then_some(usize::from(v)))
+                .collect(),
+            slot_of: vec![None; n],
+            moves: Vec::new(),
+        };
+        for (s, o) in a.occupant.iter().enumerate() {
+            if let Some(v) = *o {
+                a.slot_of[v] = Some(s);
+                if v != s {
+                    // Every vehicle moves at most once, from its designed slot.
+                    a.moves.push(crate::repair::Move {
+                        vehicle: v,
+                        from: v,
+                        to: s,
+                    });
+                }
+            }
+        }
+        self.repair.epoch = self.repair.epoch.max(peer_epoch);
+        self.repair.assignment = a;
     }
 
     /// This vehicle's swarm status for its peers (None for formations larger than
@@ -1034,5 +1071,88 @@ mod tests {
         a.handle_fc(120.0, &fc(), &m);
         a.tick(120.05);
         assert!(a.started());
+    }
+
+    fn agent5(sysid: u8) -> Agent {
+        let m = Mission {
+            origin: GeoOrigin::default(),
+            altitude_m: 100.0,
+            start: ne(0.0, 0.0),
+            target: ne(0.0, 1000.0),
+            uavs: 5,
+            shape: Shape::V,
+            topology: Topology::Tree,
+            spacing_m: 60.0,
+            min_spacing_m: 20.0,
+            obstacles: vec![],
+            interferers: vec![],
+            arrival_radius_m: 10.0,
+            controller: Controller::Cmufc,
+            law: LawParams::default(),
+            channel: ChannelParams::default(),
+        };
+        let ctx = Arc::new(LawContext::new(&m).unwrap());
+        Agent::new(ctx, AgentConfig::new(sysid, vec![1, 2, 3, 4, 5])).unwrap()
+    }
+
+    /// Runs agent `sysid` of five for 4 s: everyone in its slot and ready; vehicle 1 goes
+    /// silent at 1 s. Each peer period's frames arrive in the order `perm` gives.
+    fn fly_with_a_loss(sysid: u8, perm: &[usize]) -> Assignment {
+        let mut a = agent5(sysid);
+        let ctx = a.context().clone();
+        let st = a.law_state().clone();
+        let slot = |k: usize| ctx.desired_slot(&st, k);
+        let ready = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        a.set_ready(0.0, true);
+        let me = usize::from(sysid - 1);
+        for step in 0..80 {
+            let t = f64::from(step) * 0.05;
+            let p = slot(me);
+            let own = gpi(&a, p.x, p.y, 0);
+            let h = MavHeader {
+                system_id: u32::from(sysid),
+                component_id: COMP_AUTOPILOT,
+                sequence: 0,
+            };
+            a.handle_fc(t, &h, &own);
+            if step % 2 == 0 {
+                for &k in perm {
+                    if k == me || (k == 0 && t >= 1.0) {
+                        continue;
+                    }
+                    let q = slot(k);
+                    let m = gpi(&a, q.x, q.y, 0);
+                    a.handle_peer(t, &peer(k as u32 + 1), &m);
+                    a.handle_peer(t, &peer(k as u32 + 1), &ready);
+                }
+            }
+            a.tick(t);
+        }
+        a.assignment().clone()
+    }
+
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Every daemon computes the same assignment whatever order the peer states arrive
+        /// in, and every daemon computes the same one as the others.
+        #[test]
+        fn every_daemon_agrees_whatever_the_arrival_order(
+            perm in Just((0..5usize).collect::<Vec<_>>()).prop_shuffle(),
+        ) {
+            let reference = fly_with_a_loss(2, &[0, 1, 2, 3, 4]);
+            prop_assert!(!reference.moves.is_empty());
+            prop_assert_eq!(reference.occupant[0], Some(1));
+            for sysid in 2..=5 {
+                prop_assert_eq!(&fly_with_a_loss(sysid, &perm), &reference);
+            }
+        }
     }
 }

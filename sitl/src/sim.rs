@@ -23,6 +23,15 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::sync::Arc;
 
+/// The formation must regain connectivity within this long of losing it after one fault
+/// (`max_reconnect_s`), seconds. Detection takes `lost_timeout_s` (1.5 s) plus the relay of
+/// the news (a few 0.1 s peer periods); then the repair UAV crosses at most one designed
+/// link: from rest under a_formation = 4 m/s^2, accelerating and braking, a 200 m link (the
+/// longest in the bundled scenarios, paper-interference) takes 2 sqrt(200 / 4) = 14.1 s.
+/// 1.5 + 0.5 + 14.1 = 16.1 s, rounded up to 20 s for the leader's and the scale's settling.
+/// A vehicle pushed away (a `forced_away` fault) adds the time it is held away.
+pub const RECONNECT_BOUND_S: f64 = 20.0;
+
 /// `summary.json`: the required keys first, then extras.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {

@@ -1,0 +1,227 @@
+//! Self-repair (paper Sec. 3.3, issue: repair) end to end in the lockstep simulator: every
+//! run goes through the real agents, the swarm status they gossip, and encoded MAVLink.
+
+use cmufc_core::mission::Controller;
+use cmufc_core::proto::{self, MavMessage};
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::{FrameLog, LogLink, RECONNECT_BOUND_S, SimResult, run, run_logged};
+use std::path::{Path, PathBuf};
+
+fn path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("config/scenarios/{name}.toml"))
+}
+
+/// The bundled scenario `name`, with `extra` TOML appended (more faults).
+fn scenario(name: &str, extra: &str) -> (Scenario, PathBuf) {
+    let p = path(name);
+    let text = std::fs::read_to_string(&p).unwrap() + extra;
+    (Scenario::parse(&text, &p).expect("scenario parses"), p)
+}
+
+fn sim(sc: &Scenario, p: &Path) -> SimResult {
+    let r = sc.resolve(sc.seed, Controller::Cmufc, p).expect("layout");
+    run(sc, r).expect("run")
+}
+
+fn assert_repaired(r: &SimResult) {
+    let s = &r.summary;
+    assert!(s.reached_target, "{s:#?}");
+    assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
+    assert_eq!(s.obstacle_clearance_violations, 0, "{s:#?}");
+    assert!(s.max_reconnect_s <= RECONNECT_BOUND_S, "{s:#?}");
+    // Views may race (counted in repair_disagreements), but they converge: at the end the
+    // vehicles still flying hold distinct slots.
+    let t_end = r.trace.last().unwrap().t;
+    let mut slots: Vec<usize> = r
+        .trace
+        .iter()
+        .filter(|t| t.t == t_end)
+        .map(|t| t.slot)
+        .collect();
+    let k = slots.len();
+    slots.sort_unstable();
+    slots.dedup();
+    assert_eq!(
+        slots.len(),
+        k,
+        "two vehicles in one slot at the end: {s:#?}"
+    );
+}
+
+#[test]
+fn one_of_five_lost_the_four_reconnect_keep_l_min_and_arrive() {
+    // Whichever vehicle is lost, at 60 s of paper-complex (beside the interferer).
+    for id in 1..=5 {
+        let (mut sc, p) = scenario("vehicle-loss", "");
+        sc.faults = vec![cmufc_sitl::faults::FaultSpec::Lost {
+            vehicle: id,
+            at_s: 60.0,
+        }];
+        let r = sim(&sc, &p);
+        assert_repaired(&r);
+        assert_eq!(r.summary.lost_vehicles, 1);
+        // Losing a vehicle with a child in the tree moves that child up.
+        if id <= 3 {
+            assert!(r.summary.repairs >= 1, "lost {id}: {:#?}", r.summary);
+        }
+    }
+}
+
+#[test]
+fn the_apex_lost_at_any_point_of_the_flight() {
+    // Every 10 s from 40 s to 140 s of paper-complex: turns, obstacles and the
+    // interferer's zone, where the candidates' reach times race.
+    for at in (40..=140).step_by(10) {
+        let (mut sc, p) = scenario("vehicle-loss", "");
+        sc.faults = vec![cmufc_sitl::faults::FaultSpec::Lost {
+            vehicle: 1,
+            at_s: f64::from(at),
+        }];
+        let r = sim(&sc, &p);
+        assert_repaired(&r);
+        assert_eq!(r.summary.repairs, 1, "lost at {at}: {:#?}", r.summary);
+    }
+}
+
+#[test]
+fn the_bundled_vehicle_loss_scenario_repairs_the_apex() {
+    let (sc, p) = scenario("vehicle-loss", "");
+    let r = sim(&sc, &p);
+    assert_repaired(&r);
+    assert_eq!(r.summary.repairs, 1);
+    // After the loss, vehicle 2 flies the apex slot and vehicle 4 the left arm.
+    let last = |id: u8| r.trace.iter().rev().find(|t| t.id == id).unwrap().slot;
+    assert_eq!((last(2), last(4), last(3), last(5)), (0, 1, 2, 4));
+    assert!(r.trace.iter().rev().take(4).all(|t| t.id != 1));
+}
+
+#[test]
+fn two_lost() {
+    let (sc, p) = scenario(
+        "vehicle-loss",
+        "\n[[faults]]\nkind = \"lost\"\nvehicle = 3\nat_s = 90.0\n",
+    );
+    let r = sim(&sc, &p);
+    assert_repaired(&r);
+    assert_eq!(r.summary.lost_vehicles, 2);
+    assert!(r.summary.repairs >= 2, "{:#?}", r.summary);
+}
+
+#[test]
+fn a_cut_off_but_alive_uav_is_brought_back() {
+    // paper-repair: UAV 3 is pushed ~100 m out beside the 36 dBm interferer, where R_c is
+    // 60-90 m, and loses its links; it comes back and the network reconnects.
+    let (sc, p) = scenario("paper-repair", "");
+    let r = sim(&sc, &p);
+    assert_repaired(&r);
+    assert!(
+        r.summary.max_reconnect_s > 0.0,
+        "the push must break connectivity"
+    );
+    assert_eq!(r.summary.lost_vehicles, 0);
+    // At the end every vehicle is back in its designed slot.
+    for id in 1..=5u8 {
+        let t = r.trace.iter().rev().find(|t| t.id == id).unwrap();
+        assert_eq!(t.slot, usize::from(id - 1), "{t:?}");
+    }
+}
+
+#[test]
+fn link_cut_packet_loss_fc_drop_and_gps_noise_are_survived() {
+    let (sc, p) = scenario(
+        "paper-complex",
+        r#"
+[[faults]]
+kind = "link_cut"
+between = [1, 2]
+at_s = 30.0
+duration_s = 20.0
+
+[[faults]]
+kind = "packet_loss"
+p = 0.2
+
+[[faults]]
+kind = "fc_link_drop"
+vehicle = 2
+at_s = 40.0
+duration_s = 2.0
+
+[[faults]]
+kind = "gps_noise"
+sigma_m = 1.0
+"#,
+    );
+    let r = sim(&sc, &p);
+    assert_repaired(&r);
+    // 20% of the peer frames were lost on top of the radio's own losses.
+    let s = &r.summary;
+    assert!(
+        (s.radio_frames_delivered as f64) < 0.85 * s.radio_frames_sent as f64,
+        "{s:#?}"
+    );
+}
+
+/// Records the restarted vehicle's setpoints and reported velocities.
+struct Watch {
+    k: usize,
+    setpoints: Vec<(u64, [f32; 2])>,
+    velocity: Vec<(u64, [f32; 2])>,
+}
+impl FrameLog for Watch {
+    fn enabled(&self) -> bool {
+        false
+    }
+    fn record(&mut self, vehicle: usize, t_us: u64, link: LogLink, frame: &[u8]) {
+        if vehicle != self.k {
+            return;
+        }
+        let Ok((f, _)) = proto::decode(frame) else {
+            return;
+        };
+        match (link, f.msg) {
+            (LogLink::FcOut, MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)) => {
+                self.setpoints.push((t_us, [d.vx, d.vy]));
+            }
+            (LogLink::FcIn, MavMessage::GLOBAL_POSITION_INT(d)) => self
+                .velocity
+                .push((t_us, [f32::from(d.vx) * 0.01, f32::from(d.vy) * 0.01])),
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
+    let (sc, p) = scenario(
+        "paper-complex",
+        "\n[[faults]]\nkind = \"daemon_restart\"\nvehicle = 4\nat_s = 70.0\nduration_s = 1.0\n",
+    );
+    let r = sc.resolve(sc.seed, Controller::Cmufc, &p).unwrap();
+    let mut w = Watch {
+        k: 3,
+        setpoints: Vec::new(),
+        velocity: Vec::new(),
+    };
+    let res = run_logged(&sc, r, &mut w).unwrap();
+    assert_repaired(&res);
+    // The first setpoint after the restart is within one step of a_formation (4 m/s^2,
+    // 20 Hz) of the velocity the vehicle reports; so is every later change.
+    let restart_us = 71_000_000u64;
+    let after: Vec<_> = w.setpoints.iter().filter(|s| s.0 >= restart_us).collect();
+    assert!(!after.is_empty());
+    let (t0, sp0) = after[0];
+    let (_, v0) = w.velocity.iter().rev().find(|v| v.0 <= *t0).unwrap();
+    let step = |a: [f32; 2], b: [f32; 2]| f64::from((a[0] - b[0]).hypot(a[1] - b[1]));
+    let bound = 4.0 * 0.05 + 1e-3;
+    assert!(step(*sp0, *v0) <= bound, "{sp0:?} vs {v0:?}");
+    for pair in after.windows(2) {
+        assert!(step(pair[0].1, pair[1].1) <= bound + 0.05, "{pair:?}");
+    }
+    // And no setpoint went out while it was down.
+    assert!(
+        !w.setpoints
+            .iter()
+            .any(|s| (70_000_000..71_000_000).contains(&s.0))
+    );
+}
