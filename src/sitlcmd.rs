@@ -208,6 +208,13 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
 
     // World loop.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0052_4144_494F);
+    // Faults (`[[faults]]`, sitl/src/faults.rs). A daemon restart is the launcher's to do.
+    let faults = cmufc_sitl::faults::Faults(sc.faults.clone());
+    let mut fault_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0FA0_17ED);
+    let mut dead = vec![false; n];
+    // Fault times count from the moment every vehicle is at altitude (the lockstep
+    // simulator's t = 0); before it no fault is active.
+    let mut airborne_at: Option<f64> = None;
     let wall0 = Instant::now();
     let mut step: u64 = 0;
     let mut t = 0.0;
@@ -233,6 +240,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         gcs: gcs_socks,
         gcs_addr: a.gcs,
         buf: Vec::with_capacity(512),
+        fc_down: vec![false; n],
     };
     loop {
         tokio::select! {
@@ -240,9 +248,15 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             _ = tokio::signal::ctrl_c() => break,
         }
         // Everything that arrived since the last step.
+        let ft_in = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         while let Ok(inb) = rx_in.try_recv() {
             match inb {
-                Inbound::Vehicle(k, bytes, _from) => {
+                Inbound::Vehicle(k, bytes, from) => {
+                    // A lost vehicle hears nothing; a dropped FC link carries nothing from
+                    // the daemon (the GCS still gets through).
+                    if dead[k] || (out_links.fc_down[k] && from != Some(a.gcs)) {
+                        continue;
+                    }
                     let mut frames = Vec::new();
                     proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
                     for f in frames {
@@ -273,6 +287,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     };
                     let Some(i) = index_of(sys) else { continue };
                     peer_addr.insert(sys, from);
+                    if dead[i] {
+                        continue;
+                    }
                     for f in &frames {
                         match &f.msg {
                             MavMessage::DEBUG_VECT(d)
@@ -301,6 +318,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         }
                         let Some(j) = index_of(sj) else { continue };
                         metrics.sent += 1;
+                        if dead[j]
+                            || faults.cut(sys, sj, ft_in)
+                            || fault_rng.random::<f64>() < faults.packet_loss(ft_in)
+                        {
+                            continue;
+                        }
                         let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
                         let range = rc[i].min(rc[j]);
                         if d > range {
@@ -320,16 +343,32 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         // Physics and the personalities' streams.
         step += 1;
         t = step as f64 * dt;
+        let ft = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         for k in 0..n {
-            let demand = fcs[k].velocity_demand(t).unwrap_or([0.0; 3]);
+            let id = resolved.sysids[k];
+            dead[k] |= faults.lost(id, ft);
+            if dead[k] {
+                continue;
+            }
+            out_links.fc_down[k] = faults.fc_down(id, ft);
+            let demand = match faults.push(id, ft) {
+                Some([pn, pe]) => [pn, pe, 0.0],
+                None => fcs[k].velocity_demand(t).unwrap_or([0.0; 3]),
+            };
             vehicles[k].track(demand, dt);
-            let out = fcs[k].poll(t, vehicles[k].pos, vehicles[k].vel, &m.origin);
+            let sigma = faults.gps_sigma(id, ft);
+            let mut reported = vehicles[k].pos;
+            if sigma > 0.0 {
+                reported[0] += cmufc_sitl::faults::standard_normal(&mut fault_rng) * sigma;
+                reported[1] += cmufc_sitl::faults::standard_normal(&mut fault_rng) * sigma;
+            }
+            let out = fcs[k].poll(t, reported, vehicles[k].vel, &m.origin);
             for r in out {
                 out_links.send(k, &r).await;
             }
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
-        metrics.safety(&pos, &m);
+        metrics.safety(&pos, &m, &dead);
         if step.is_multiple_of(5) {
             for k in 0..n {
                 rc[k] = ctx.comm_range(pos[k]);
@@ -338,10 +377,14 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);
             if airborne || metrics.started {
                 metrics.started = true;
-                metrics.connectivity(t, &pos, &rc, &links, &slots);
+                airborne_at.get_or_insert(t);
+                metrics.connectivity(t, &pos, &rc, &links, &slots, &dead);
             }
             if step.is_multiple_of(10) {
                 for k in 0..n {
+                    if dead[k] {
+                        continue;
+                    }
                     let v = &vehicles[k];
                     trace.push(TraceRow {
                         t,
@@ -357,12 +400,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        let all_arrived = arrived.iter().all(|a| a.is_some());
+        let all_arrived = (0..n).all(|k| dead[k] || arrived[k].is_some());
         if all_arrived || t >= duration {
             break;
         }
     }
-    let reached_at = if arrived.iter().all(|x| x.is_some()) {
+    let reached_at = if (0..n).all(|k| dead[k] || arrived[k].is_some()) {
         arrived
             .iter()
             .flatten()
@@ -381,6 +424,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         ctx.route.length(),
     );
     summary.min_scale = min_scale;
+    summary.lost_vehicles = dead.iter().filter(|&&d| d).count();
     simcmd::print_table(&summary);
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)?;
@@ -409,6 +453,8 @@ struct VehicleLinks {
     gcs: Vec<Arc<UdpSocket>>,
     gcs_addr: SocketAddr,
     buf: Vec<u8>,
+    /// The FC link of each vehicle is down (fault): nothing goes to its daemon.
+    fc_down: Vec<bool>,
 }
 
 impl VehicleLinks {
@@ -422,11 +468,13 @@ impl VehicleLinks {
         };
         self.seqs[k] = self.seqs[k].wrapping_add(1);
         proto::encode(h, msg, &mut self.buf);
-        if let (Some(s), Some(r)) = (&self.daemon_udp[k], self.daemon_remote[k]) {
-            let _ = s.send_to(&self.buf, r).await;
-        }
-        if let Some(tx) = &self.tcp_tx[k] {
-            let _ = tx.try_send(self.buf.clone());
+        if !self.fc_down[k] {
+            if let (Some(s), Some(r)) = (&self.daemon_udp[k], self.daemon_remote[k]) {
+                let _ = s.send_to(&self.buf, r).await;
+            }
+            if let Some(tx) = &self.tcp_tx[k] {
+                let _ = tx.try_send(self.buf.clone());
+            }
         }
         let _ = self.gcs[k].send_to(&self.buf, self.gcs_addr).await;
     }
@@ -541,9 +589,15 @@ impl Metrics {
         }
     }
 
-    fn safety(&mut self, pos: &[Ne], m: &cmufc_core::mission::Mission) {
+    fn safety(&mut self, pos: &[Ne], m: &cmufc_core::mission::Mission, dead: &[bool]) {
         for i in 0..self.n {
+            if dead[i] {
+                continue;
+            }
             for j in 0..i {
+                if dead[j] {
+                    continue;
+                }
                 let d = (pos[i] - pos[j]).norm();
                 self.min_uav = self.min_uav.min(d);
                 if d < m.law.l_min {
@@ -567,13 +621,16 @@ impl Metrics {
         rc: &[f64],
         links: &[(usize, usize)],
         slots: &[Option<Ne>],
+        dead: &[bool],
     ) {
-        let n = self.n;
+        // Over the vehicles not lost, re-indexed densely.
+        let live: Vec<usize> = (0..self.n).filter(|&k| !dead[k]).collect();
+        let n = live.len();
         let mut edges = Vec::new();
-        for i in 0..n {
-            for j in 0..i {
+        for (ii, &i) in live.iter().enumerate() {
+            for (jj, &j) in live.iter().enumerate().take(ii) {
                 if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
-                    edges.push((j, i));
+                    edges.push((jj, ii));
                 }
             }
         }
@@ -591,6 +648,11 @@ impl Metrics {
             .min(algebraic_connectivity(n, edges.iter().copied()));
         let mut all = true;
         for &(a, b) in links {
+            // The SITL does not know the repaired assignment: designed links count between
+            // the vehicles of the designed slots, while both fly.
+            if dead[a] || dead[b] {
+                continue;
+            }
             let r = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
             self.max_ratio = self.max_ratio.max(r);
             all &= r <= 1.0;
@@ -598,7 +660,7 @@ impl Metrics {
         if all {
             self.designed += 1;
         }
-        for k in 0..n {
+        for &k in &live {
             if let Some(s) = slots[k] {
                 self.err_sq += (pos[k] - s).norm_squared();
                 self.err_n += 1;

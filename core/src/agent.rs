@@ -503,10 +503,17 @@ impl Agent {
                 if v == self.own_slot {
                     return 0;
                 }
+                // Rounded up, plus one unit for the time in flight: along any loop of
+                // relays an age only grows, so news of a silent vehicle dies out instead
+                // of circulating (rounded to nearest, it stayed a few seconds old for ever
+                // on real links). News older than 25 s is not relayed.
                 self.news[v].map_or(NO_NEWS, |t| {
-                    ((now - t).max(0.0) * 10.0)
-                        .round()
-                        .min(f64::from(NO_NEWS - 1)) as u8
+                    let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
+                    if age < f64::from(NO_NEWS) {
+                        age as u8
+                    } else {
+                        NO_NEWS
+                    }
                 })
             })
             .collect();
@@ -535,7 +542,9 @@ impl Agent {
     /// start only: before it, a vehicle not heard yet is still booting).
     fn update_assignment(&mut self, now: f64) {
         let n = self.peers.len();
-        if !self.started || n > MAX_VEHICLES {
+        // The baseline (ALGORITHM.md item 12) does not repair.
+        let baseline = self.ctx.mission.controller != crate::mission::Controller::Cmufc;
+        if !self.started || n > MAX_VEHICLES || baseline {
             return;
         }
         let timeout = self.cfg.lost_timeout_s;
@@ -1153,6 +1162,28 @@ mod tests {
             for sysid in 2..=5 {
                 prop_assert_eq!(&fly_with_a_loss(sysid, &perm), &reference);
             }
+        }
+    }
+
+    #[test]
+    fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
+        // Vehicles 2 and 3 relay each other's status every 0.1 s, 7 ms in flight; vehicle 1
+        // was heard once, at t = 0, and never again.
+        let mut a = agent5(2);
+        let mut b = agent5(3);
+        let m = gpi(&a, 0.0, 0.0, 0);
+        a.handle_peer(0.0, &peer(1), &m);
+        for step in 1..400 {
+            let t = f64::from(step) * 0.1;
+            let sa = a.swarm_status(t).unwrap();
+            let sb = b.swarm_status(t + 0.05).unwrap();
+            b.handle_peer(t + 0.007, &peer(2), &sa);
+            a.handle_peer(t + 0.057, &peer(3), &sb);
+        }
+        // 40 s later both know it is at least 25 s old (the relay limit), not a few seconds.
+        for ag in [&a, &b] {
+            let age = 40.0 - ag.news[0].unwrap_or(f64::NEG_INFINITY);
+            assert!(age >= 25.0, "news of vehicle 1 is only {age} s old");
         }
     }
 }

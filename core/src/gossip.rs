@@ -18,7 +18,8 @@
 //! | 17 .. 17+n | age of the sender's latest news of each vehicle, 0.1 s (255 = none) |
 //! | 17+n .. 17+2n | vehicle in each slot by the sender's assignment (255 = vacant) |
 //!
-//! Ages, not timestamps: daemons do not share a clock. A relayed age only grows, so news
+//! Ages, not timestamps: daemons do not share a clock. A relayed age is rounded up and one
+//! unit (0.1 s) is added for the time in flight, so along any loop of relays it only grows, and news
 //! of a vehicle that went silent cannot circulate for ever.
 
 use crate::proto::MavMessage;

@@ -1,5 +1,5 @@
 //! Fault injection: a scenario's `[[faults]]` entries, and the questions the simulators ask
-//! of them at a given time. Pure: no clock, no randomness (the caller draws the noise).
+//! of them at a given time. Pure: no clock; the caller owns the random stream.
 //!
 //! ```toml
 //! [[faults]]
@@ -312,6 +312,13 @@ impl Faults {
             })
             .fold(0.0, f64::max)
     }
+}
+
+/// A standard normal draw (Box-Muller), for the GPS noise.
+pub fn standard_normal(rng: &mut impl rand::RngExt) -> f64 {
+    let u1: f64 = rng.random::<f64>().max(1e-300);
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

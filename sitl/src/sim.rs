@@ -304,7 +304,10 @@ pub fn run_logged(
             }
             let sigma = faults.gps_sigma(id, t);
             let error = if sigma > 0.0 {
-                [gauss(&mut fault_rng) * sigma, gauss(&mut fault_rng) * sigma]
+                [
+                    crate::faults::standard_normal(&mut fault_rng) * sigma,
+                    crate::faults::standard_normal(&mut fault_rng) * sigma,
+                ]
             } else {
                 [0.0, 0.0]
             };
@@ -635,13 +638,6 @@ pub fn run_logged(
 fn rejects_of(a: &Agent) -> u64 {
     let r = a.rejects;
     r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc + r.bad_status
-}
-
-/// A standard normal draw (Box-Muller).
-fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.random::<f64>().max(1e-300);
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 /// A repair event as log records: the values of [`cmufc_core::tlog::repair`] and the
