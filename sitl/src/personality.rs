@@ -7,7 +7,8 @@
 //!
 //! Sources: `/work/shared/MAVLINK.md`; ACK results follow PX4 `Commander::handle_command`
 //! (`src/modules/commander/Commander.cpp`) and ArduPilot `GCS_MAVLINK::_set_mode_common`.
-//! Not modelled: RC sticks (only [`FlightController::pilot_set_mode`]), missions, RTL
+//! Not modelled: RC sticks (only [`FlightController::pilot_set_mode`] and
+//! [`FlightController::pilot_arm`], the mode switch and the arm switch), missions, RTL
 //! flight (accepted, holds), yaw, battery, ArduPilot auto-disarm, per-link stream rates.
 
 // REQUEST_DATA_STREAM and MAV_DATA_STREAM are deprecated in common.xml, but ArduPilot
@@ -223,6 +224,9 @@ pub struct FcConfig {
     /// ArduPilot: the mode is reset to STABILIZE at this boot time, s, as the RC mode switch
     /// is read early in boot (MAVLINK.md §8). Default None.
     pub boot_mode_reset_at_s: Option<f64>,
+    /// ArduPilot `GUID_OPTIONS` bit 0, "Allow Arming from Transmitter": the pilot may arm
+    /// in GUIDED with the RC. Default false (ArduCopter's default GUID_OPTIONS is 0).
+    pub guided_rc_arming: bool,
     /// Home, local NED of the simulation frame, metres.
     pub home: [f64; 3],
 }
@@ -237,6 +241,7 @@ impl FcConfig {
             guided_timeout_s: 3.0,
             ekf_ready_after_s: 0.0,
             boot_mode_reset_at_s: None,
+            guided_rc_arming: false,
             home: [0.0; 3],
         }
     }
@@ -478,6 +483,38 @@ impl FlightController {
             self.enter(mode);
         }
         ok
+    }
+
+    /// Simulates the pilot arming with the RC (arm switch or sticks): the checks of an
+    /// unforced COMPONENT_ARM_DISARM, plus ArduCopter's mode check for an RC arm, which
+    /// allows GUIDED only with [`FcConfig::guided_rc_arming`] (`ModeGuided::allows_arming`).
+    /// Armed already is Ok. A refusal changes nothing, returns the FC's reason, and the FC
+    /// sends it as a STATUSTEXT with its next outputs.
+    pub fn pilot_arm(&mut self, now: f64) -> Result<(), String> {
+        if self.armed {
+            return Ok(());
+        }
+        let mut out = Vec::new();
+        let accepted = if self.mode == Mode::Ap(ApMode::Guided) && !self.cfg.guided_rc_arming {
+            out.push(text(CRITICAL, "Arm: Mode not armable"));
+            false
+        } else {
+            self.arm_disarm(now, 1.0, 0.0, &mut out) == ACCEPTED
+        };
+        if accepted {
+            return Ok(());
+        }
+        let why = match out.last() {
+            Some(MavMessage::STATUSTEXT(s)) => s.text.to_str().unwrap_or("").to_string(),
+            _ => "arming refused".to_string(),
+        };
+        self.pending.extend(out);
+        Err(why)
+    }
+
+    /// Which autopilot this FC imitates.
+    pub fn autopilot(&self) -> Autopilot {
+        self.cfg.autopilot
     }
 
     fn disarm(&mut self) {
@@ -1415,6 +1452,50 @@ mod tests {
         fc.handle(0.0, &COMPANION, &sp(1.0));
         assert_eq!(fc.setpoints.accepted, 1);
         assert_eq!(fc.velocity_demand(0.0), None);
+    }
+
+    #[test]
+    fn pilot_rc_arming_has_the_arm_checks_and_ardupilot_guided_needs_guid_options() {
+        let refusal = |r: Result<(), String>| vec![r.unwrap_err()];
+        // Given PX4 in OFFBOARD on a setpoint stream
+        let mut fc = FlightController::new(FcConfig::px4(1));
+        fc.handle(0.0, &COMPANION, &sp(0.0));
+        assert!(fc.pilot_set_mode(0.0, Mode::Px4(Px4Mode::Offboard)));
+        // When the stream stops and the pilot arms, Then PX4 refuses, as for a command
+        assert_eq!(
+            refusal(fc.pilot_arm(2.0)),
+            ["Arming denied: No offboard signal"]
+        );
+        assert!(!fc.armed());
+        // When the stream is alive, Then the RC arms it
+        fc.handle(2.0, &COMPANION, &sp(0.0));
+        assert_eq!(fc.pilot_arm(2.0), Ok(()));
+        assert!(fc.armed());
+        // Given ArduPilot in GUIDED with the default GUID_OPTIONS (0)
+        let cfg = FcConfig {
+            ekf_ready_after_s: 5.0,
+            ..FcConfig::ardupilot(1)
+        };
+        let mut fc = FlightController::new(cfg.clone());
+        fc.handle(0.0, &GCS, &set_mode(1.0, 4.0, 0.0));
+        // When the pilot arms with the RC, Then the mode is not armable from the RC, and the
+        // FC says so on its links
+        assert_eq!(refusal(fc.pilot_arm(10.0)), ["Arm: Mode not armable"]);
+        let mut pos = [0.0; 3];
+        let out = fly(&mut fc, &mut pos, 10.0, 10.0, |_, _| {});
+        assert_eq!(texts(&out), ["Arm: Mode not armable"]);
+        // Given GUID_OPTIONS bit 0, Then the EKF check still applies, then it arms
+        let mut fc = FlightController::new(FcConfig {
+            guided_rc_arming: true,
+            ..cfg
+        });
+        fc.handle(0.0, &GCS, &set_mode(1.0, 4.0, 0.0));
+        assert_eq!(
+            refusal(fc.pilot_arm(1.0)),
+            ["PreArm: Need Position Estimate"]
+        );
+        assert_eq!(fc.pilot_arm(5.0), Ok(()));
+        assert!(fc.armed() && fc.mode_name() == "GUIDED");
     }
 
     #[test]
