@@ -51,6 +51,11 @@ pub const CLIMB_TOLERANCE_M: f64 = 1.0;
 /// Interval between arm attempts after a refusal, s. ArduPilot refuses until its EKF
 /// converges (32-42 s in SITL); 2 s gives about 20 logged refusals instead of 40.
 pub const ARM_RETRY_INTERVAL_S: f64 = 2.0;
+/// Words of the notice that the session waits for the pilot to arm (vehicle disarmed in
+/// OFFBOARD/GUIDED, `auto_arm` off). A GCS shows it; the SITL's simulated pilot acts on it.
+pub const PILOT_ARM_NOTICE: &str = "waiting for the pilot to arm";
+/// Words of the notice that the session waits for the pilot to select OFFBOARD/GUIDED.
+pub const PILOT_MODE_NOTICE: &str = "waiting for the pilot to select";
 
 /// The flight stack on the other end, from HEARTBEAT.autopilot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -918,10 +923,7 @@ impl FcSession {
             if !self.noticed {
                 self.noticed = true;
                 let cur = mode_name(self.autopilot, b.custom_mode);
-                let msg = format!(
-                    "armed in {cur}: waiting for the pilot to select {}",
-                    self.name(target)
-                );
+                let msg = format!("armed in {cur}: {PILOT_MODE_NOTICE} {}", self.name(target));
                 self.info(msg);
             }
             return;
@@ -979,10 +981,7 @@ impl FcSession {
         if !self.cfg.auto_arm {
             if !self.noticed {
                 self.noticed = true;
-                self.info(format!(
-                    "in {}: waiting for the pilot to arm",
-                    self.name(target)
-                ));
+                self.info(format!("in {}: {PILOT_ARM_NOTICE}", self.name(target)));
             }
             return;
         }
@@ -1130,9 +1129,7 @@ impl FcSession {
             self.fail(now, format!("{name} could not be set"));
         } else if !self.mode_left_to_pilot {
             self.mode_left_to_pilot = true;
-            self.warn(format!(
-                "{name} could not be set: waiting for the pilot to select it"
-            ));
+            self.warn(format!("{name} could not be set: {PILOT_MODE_NOTICE} it"));
         }
     }
 

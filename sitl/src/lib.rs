@@ -4,6 +4,8 @@
 //! - [`vehicle`]: the vehicle model (velocity tracking under v_max, a_max, response lag)
 //!   and its minimal flight-controller behaviour;
 //! - [`faults`]: fault injection (`[[faults]]`: lost vehicles, pushes, cut links, ...);
+//! - [`pilot`]: a simulated safety pilot that arms (and selects the mode) when the daemon
+//!   asks, as the pilot of a real vehicle does with `fc.auto_arm = false`;
 //! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics.
 
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
@@ -11,6 +13,7 @@
 
 pub mod faults;
 pub mod personality;
+pub mod pilot;
 pub mod scenario;
 pub mod sim;
 pub mod vehicle;
