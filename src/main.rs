@@ -5,6 +5,7 @@
 mod check;
 mod config;
 mod daemon;
+mod fleet;
 mod launch;
 mod link;
 mod logfile;
@@ -50,14 +51,14 @@ enum Cmd {
         after_help = "Examples:\n  cmufc run --config config/field/vehicle-1.toml\n  RUST_LOG=debug cmufc run --config /etc/cmufc/vehicle.toml"
     )]
     Run(RunArgs),
-    /// Serve the scenario's SITL vehicles on UDP/TCP (PX4-like or ArduPilot-like), a GCS port and the radio hub.
+    /// Serve the SITL vehicles of a scenario or of a folder of daemon configs on UDP/TCP (PX4-like or ArduPilot-like), a GCS port and the radio hub.
     #[command(
-        after_help = "Examples:\n  cmufc sitl config/scenarios/paper-interference.toml\n  cmufc sitl config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5"
+        after_help = "Examples:\n  cmufc sitl config/scenarios/paper-interference.toml\n  cmufc sitl config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5\n  cmufc sitl --configs config/sitl/field-5 --pilot     # the field configs' mission; simulated pilots arm"
     )]
     Sitl(sitlcmd::SitlArgs),
-    /// Fly the whole formation: the SITL plus one daemon process per vehicle.
+    /// Fly the whole formation: the SITL plus one daemon process per vehicle, from a scenario or from the vehicles' own config files.
     #[command(
-        after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm"
+        after_help = "Examples:\n  cmufc launch config/scenarios/paper-interference.toml --autopilot px4 --speedup 5\n  cmufc launch config/scenarios/paper-interference.toml --autopilot ardupilot --speedup 5 --out runs/pi-apm\n  cmufc launch --configs config/sitl/field-5 --pilot --speedup 5     # the field files, SITL connection strings"
     )]
     Launch(launch::LaunchArgs),
     /// Feed one vehicle's logged inputs back through the law and compare the setpoints.

@@ -9,6 +9,12 @@
 //! - GCS: every vehicle also binds 18570+k and streams to the GCS address (14550), which
 //!   QGroundControl and MAVProxy listen on by default;
 //! - radio hub: 14600; daemons send their peer frames there.
+//!
+//! With `--configs DIR` instead of a scenario, the world is the configs' mission
+//! ([`crate::fleet`]), each vehicle is served where its daemon's `fc.connection` points
+//! ([`Endpoint::for_connection`], the same rule that gives the ports above), and the radio
+//! hub where `peers.send_to` points. `--pilot` adds each vehicle's safety pilot
+//! ([`cmufc_sitl::pilot`]), who arms when a daemon with `fc.auto_arm = false` asks.
 
 use crate::simcmd;
 use anyhow::Context;
@@ -18,7 +24,8 @@ use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
-use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::pilot::{Pilot, PilotConfig};
+use cmufc_sitl::scenario::{Resolved, Scenario};
 use cmufc_sitl::sim::{SimResult, Summary, TraceRow};
 use cmufc_sitl::vehicle::Vehicle;
 use rand::{RngExt, SeedableRng};
@@ -45,9 +52,20 @@ pub enum AutopilotArg {
 
 /// Arguments of `cmufc sitl`.
 #[derive(clap::Args, Debug, Clone)]
+#[group(skip)]
+#[command(group(clap::ArgGroup::new("world").required(true).args(["scenario", "configs"])))]
 pub struct SitlArgs {
-    /// Scenario file.
-    pub scenario: PathBuf,
+    /// Scenario file (or --configs).
+    pub scenario: Option<PathBuf>,
+    /// A folder of per-vehicle daemon configs instead of a scenario: the world is their
+    /// [mission], each vehicle is served where its fc.connection points, the radio hub where
+    /// peers.send_to points (e.g. config/sitl/field-5).
+    #[arg(long, value_name = "DIR")]
+    pub configs: Option<PathBuf>,
+    /// Simulate each vehicle's safety pilot, who arms (and selects OFFBOARD/GUIDED) when its
+    /// daemon asks: for daemons with fc.auto_arm = false, like the field configs.
+    #[arg(long)]
+    pub pilot: bool,
     /// Autopilot personality.
     #[arg(long, value_enum, default_value_t = AutopilotArg::Px4)]
     pub autopilot: AutopilotArg,
@@ -63,13 +81,14 @@ pub struct SitlArgs {
     /// GCS address the vehicles stream to.
     #[arg(long, default_value = "127.0.0.1:14550")]
     pub gcs: SocketAddr,
-    /// UDP port of the peer radio hub.
-    #[arg(long, default_value_t = 14600)]
+    /// UDP port of the peer radio hub (with --configs: peers.send_to).
+    #[arg(long, default_value_t = 14600, conflicts_with = "configs")]
     pub radio_port: u16,
     /// Address to bind everything on.
     #[arg(long, default_value = "127.0.0.1")]
     pub bind: std::net::IpAddr,
-    /// Offset added to every port (to run several SITLs side by side).
+    /// Offset added to every port (to run several SITLs side by side); with --configs,
+    /// to the GCS ports only (the configs name the others).
     #[arg(long, default_value_t = 0)]
     pub port_offset: u16,
     /// ArduPilot's EKF delay before arming is allowed, simulated seconds.
@@ -88,9 +107,136 @@ pub fn fc_connection(a: AutopilotArg, bind: std::net::IpAddr, k: usize, offset: 
     }
 }
 
+/// UDP port of a SITL vehicle, above the daemon's `udpin` port (PX4 SITL: 14580 for 14540).
+pub const UDPIN_VEHICLE_PORT_ABOVE: u16 = 40;
+
+/// The SITL's side of one vehicle's FC link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Endpoint {
+    /// A UDP socket bound at `bind` that sends to `to` (the daemon's `udpin` address), or
+    /// to whoever sent to it last when None (the daemon's `udpout`).
+    Udp {
+        /// The vehicle's own address.
+        bind: SocketAddr,
+        /// The daemon's address, if fixed.
+        to: Option<SocketAddr>,
+    },
+    /// A TCP server at `listen` (the daemon's `tcpout`).
+    Tcp {
+        /// The vehicle's own address.
+        listen: SocketAddr,
+    },
+}
+
+impl Endpoint {
+    /// The SITL side of the daemon's connection string `c`: `udpin:A:P` is a vehicle that
+    /// sends from port P + [`UDPIN_VEHICLE_PORT_ABOVE`] to A:P (127.0.0.1 for 0.0.0.0),
+    /// `udpout:A:P` one bound at A:P, `tcpout:A:P` one listening at A:P. A serial port or
+    /// any other link cannot be simulated.
+    pub fn for_connection(c: &str) -> Result<Self, String> {
+        let (proto, rest) = c.split_once(':').unwrap_or((c, ""));
+        let addr = || {
+            rest.parse::<SocketAddr>()
+                .map_err(|_| format!("{c:?}: expected {proto}:<ip address>:<port>"))
+        };
+        match proto {
+            "udpin" => {
+                let mut to = addr()?;
+                if to.ip().is_unspecified() {
+                    to.set_ip(match to {
+                        SocketAddr::V4(_) => std::net::Ipv4Addr::LOCALHOST.into(),
+                        SocketAddr::V6(_) => std::net::Ipv6Addr::LOCALHOST.into(),
+                    });
+                }
+                let port = to
+                    .port()
+                    .checked_add(UDPIN_VEHICLE_PORT_ABOVE)
+                    .ok_or_else(|| {
+                        format!("{c:?}: the SITL vehicle would send from a port above 65535")
+                    })?;
+                Ok(Self::Udp {
+                    bind: SocketAddr::new(to.ip(), port),
+                    to: Some(to),
+                })
+            }
+            "udpout" => Ok(Self::Udp {
+                bind: addr()?,
+                to: None,
+            }),
+            "tcpout" => Ok(Self::Tcp { listen: addr()? }),
+            _ => Err(format!(
+                "{c:?}: the SITL serves udpin, udpout and tcpout links only; a SITL copy of a field config uses e.g. \"udpin:127.0.0.1:14540\""
+            )),
+        }
+    }
+
+    /// The address the SITL binds for this vehicle.
+    pub fn sitl_addr(&self) -> SocketAddr {
+        match *self {
+            Self::Udp { bind, .. } => bind,
+            Self::Tcp { listen } => listen,
+        }
+    }
+}
+
+/// What the SITL serves: the world, and where each vehicle and the radio hub listen.
+struct World {
+    /// Name, airframe ([vehicle]) and [sim] settings.
+    sc: Scenario,
+    /// The layout: mission, start positions, system ids (slot order).
+    resolved: Resolved,
+    /// Seed of the layout (scenario) and of the radio's losses.
+    seed: u64,
+    /// Each vehicle's FC link, in slot order.
+    endpoints: Vec<Endpoint>,
+    /// The peer radio hub.
+    hub: SocketAddr,
+}
+
+fn world(a: &SitlArgs) -> anyhow::Result<World> {
+    if let Some(dir) = &a.configs {
+        let f = crate::fleet::Fleet::load(dir)?;
+        let seed = a.seed.unwrap_or(0);
+        return Ok(World {
+            sc: f.scenario(a.duration_s),
+            resolved: f.resolved(seed),
+            seed,
+            endpoints: f.endpoints.clone(),
+            hub: f.hub,
+        });
+    }
+    let path = a
+        .scenario
+        .as_ref()
+        .context("give a scenario file or --configs DIR")?;
+    let sc = Scenario::load(path)?;
+    let seed = a.seed.unwrap_or(sc.seed);
+    let resolved = sc.resolve(seed, Controller::Cmufc, path)?;
+    let endpoints = (0..resolved.mission.uavs)
+        .map(|k| Endpoint::for_connection(&fc_connection(a.autopilot, a.bind, k, a.port_offset)))
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("--port-offset {}: {e}", a.port_offset))?;
+    Ok(World {
+        sc,
+        resolved,
+        seed,
+        endpoints,
+        hub: SocketAddr::new(a.bind, a.radio_port),
+    })
+}
+
+/// Which link of a vehicle a frame came in on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Via {
+    /// The daemon's FC link, with the sender's address on UDP.
+    Daemon(Option<SocketAddr>),
+    /// The vehicle's GCS port.
+    Gcs,
+}
+
 enum Inbound {
-    /// A frame for vehicle k from its daemon (or the GCS).
-    Vehicle(usize, Vec<u8>, Option<SocketAddr>),
+    /// A frame for vehicle k.
+    Vehicle(usize, Vec<u8>, Via),
     /// A peer frame to the radio hub, from `SocketAddr`.
     Radio(Vec<u8>, SocketAddr),
 }
@@ -108,9 +254,13 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         a.speedup.is_finite() && a.speedup > 0.0 && a.speedup <= 200.0,
         "--speedup must be in (0, 200]"
     );
-    let sc = Scenario::load(&a.scenario)?;
-    let seed = a.seed.unwrap_or(sc.seed);
-    let resolved = sc.resolve(seed, Controller::Cmufc, &a.scenario)?;
+    let World {
+        sc,
+        resolved,
+        seed,
+        endpoints,
+        hub,
+    } = world(&a)?;
     let m = resolved.mission.clone();
     let ctx = LawContext::new(&m)?;
     let n = m.uavs;
@@ -121,26 +271,29 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     // Vehicle sockets.
     let mut daemon_udp: Vec<Option<Arc<UdpSocket>>> = Vec::new();
     let mut daemon_remote: Vec<Option<SocketAddr>> = vec![None; n];
+    // `udpout` daemons: the vehicle answers whoever sent to it last.
+    let mut learn_remote = vec![false; n];
     let mut tcp_tx: Vec<Option<mpsc::Sender<Vec<u8>>>> = vec![None; n];
     let mut gcs_socks = Vec::new();
-    for k in 0..n {
-        match a.autopilot {
-            AutopilotArg::Px4 => {
+    for (k, e) in endpoints.iter().enumerate() {
+        match *e {
+            Endpoint::Udp { bind, to } => {
                 let s = Arc::new(
-                    UdpSocket::bind((a.bind, 14580 + a.port_offset + k as u16))
+                    UdpSocket::bind(bind)
                         .await
-                        .context("binding a PX4 vehicle port")?,
+                        .with_context(|| format!("binding vehicle {k}'s UDP port {bind}"))?,
                 );
-                daemon_remote[k] = Some(SocketAddr::new(a.bind, 14540 + a.port_offset + k as u16));
+                daemon_remote[k] = to;
+                learn_remote[k] = to.is_none();
                 spawn_udp_reader(s.clone(), tx_in.clone(), move |b, from| {
-                    Inbound::Vehicle(k, b, Some(from))
+                    Inbound::Vehicle(k, b, Via::Daemon(Some(from)))
                 });
                 daemon_udp.push(Some(s));
             }
-            AutopilotArg::Ardupilot => {
-                let l = TcpListener::bind((a.bind, 5760 + a.port_offset + 10 * k as u16))
+            Endpoint::Tcp { listen } => {
+                let l = TcpListener::bind(listen)
                     .await
-                    .context("binding an ArduPilot vehicle port")?;
+                    .with_context(|| format!("binding vehicle {k}'s TCP port {listen}"))?;
                 let (otx, orx) = mpsc::channel::<Vec<u8>>(4096);
                 tcp_tx[k] = Some(otx);
                 spawn_tcp_server(l, k, tx_in.clone(), orx);
@@ -148,15 +301,15 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         }
         let g = Arc::new(UdpSocket::bind((a.bind, 18570 + a.port_offset + k as u16)).await?);
-        spawn_udp_reader(g.clone(), tx_in.clone(), move |b, from| {
-            Inbound::Vehicle(k, b, Some(from))
+        spawn_udp_reader(g.clone(), tx_in.clone(), move |b, _| {
+            Inbound::Vehicle(k, b, Via::Gcs)
         });
         gcs_socks.push(g);
     }
     let radio = Arc::new(
-        UdpSocket::bind((a.bind, a.radio_port))
+        UdpSocket::bind(hub)
             .await
-            .context("binding the radio hub")?,
+            .with_context(|| format!("binding the radio hub {hub}"))?,
     );
     spawn_udp_reader(radio.clone(), tx_in.clone(), Inbound::Radio);
     drop(tx_in);
@@ -179,6 +332,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             Autopilot::ArduPilot => {
                 let mut c = FcConfig::ardupilot(resolved.sysids[k]);
                 c.ekf_ready_after_s = a.ekf_delay_s;
+                // GUID_OPTIONS = 1, as docs/deploy.md sets it: the pilot arms in GUIDED
+                // from the RC.
+                c.guided_rc_arming = true;
                 c
             }
         };
@@ -192,17 +348,29 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         a.autopilot,
         a.speedup
     );
-    for k in 0..n {
+    for (k, e) in endpoints.iter().enumerate() {
+        let daemon = match *e {
+            Endpoint::Udp { to: Some(to), .. } => format!("udpin:{to}"),
+            Endpoint::Udp { bind, to: None } => format!("udpout:{bind}"),
+            Endpoint::Tcp { listen } => format!("tcpout:{listen}"),
+        };
         println!(
             "  vehicle {} (sysid {}): daemon {}   GCS {} -> {}",
             k,
             resolved.sysids[k],
-            fc_connection(a.autopilot, a.bind, k, a.port_offset),
+            daemon,
             SocketAddr::new(a.bind, 18570 + a.port_offset + k as u16),
             a.gcs
         );
     }
-    println!("  radio hub: udp {}:{}", a.bind, a.radio_port);
+    println!("  radio hub: udp {hub}");
+    if a.pilot {
+        let p = PilotConfig::default();
+        println!(
+            "  pilots: arm when the daemon asks, after {} s (retry every {} s)",
+            p.reaction_s, p.retry_s
+        );
+    }
     println!("ready");
     let _ = std::io::stdout().flush();
 
@@ -231,6 +399,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut interval = tokio::time::interval(Duration::from_secs_f64(dt / a.speedup));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut rc = vec![f64::INFINITY; n];
+    let mut pilots: Vec<Option<Pilot>> = (0..n)
+        .map(|_| a.pilot.then(|| Pilot::new(PilotConfig::default())))
+        .collect();
     let mut out_links = VehicleLinks {
         sysids: resolved.sysids.clone(),
         seqs: vec![0u8; n],
@@ -251,11 +422,14 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         let ft_in = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         while let Ok(inb) = rx_in.try_recv() {
             match inb {
-                Inbound::Vehicle(k, bytes, from) => {
+                Inbound::Vehicle(k, bytes, via) => {
                     // A lost vehicle hears nothing; a dropped FC link carries nothing from
                     // the daemon (the GCS still gets through).
-                    if dead[k] || (out_links.fc_down[k] && from != Some(a.gcs)) {
+                    if dead[k] || (out_links.fc_down[k] && via != Via::Gcs) {
                         continue;
+                    }
+                    if let (Via::Daemon(Some(from)), true) = (via, learn_remote[k]) {
+                        out_links.daemon_remote[k] = Some(from);
                     }
                     let mut frames = Vec::new();
                     proto::decode_all(&bytes, &mut stats, |f| frames.push(f));
@@ -269,6 +443,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                             let mut b = Vec::with_capacity(64);
                             proto::encode(f.header, &f.msg, &mut b);
                             let _ = out_links.gcs[k].send_to(&b, a.gcs).await;
+                            // The pilot reads the daemon's messages on the GCS.
+                            if let (MavMessage::STATUSTEXT(s), Some(p)) =
+                                (&f.msg, pilots[k].as_mut())
+                            {
+                                p.hear(t, s.text.to_str().unwrap_or(""));
+                            }
                         }
                         let replies = fcs[k].handle(t, &f.header, &f.msg);
                         for r in replies {
@@ -365,6 +545,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             let out = fcs[k].poll(t, reported, vehicles[k].vel, &m.origin);
             for r in out {
                 out_links.send(k, &r).await;
+            }
+            if let Some(act) = pilots[k].as_mut().and_then(|p| p.act(t, &mut fcs[k])) {
+                println!(
+                    "  t {t:.1} s: pilot of vehicle {k} (sysid {}): {act}",
+                    resolved.sysids[k]
+                );
             }
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -521,7 +707,7 @@ fn spawn_tcp_server(
                         Ok(0) | Err(_) => return,
                         Ok(n) => {
                             if tx2
-                                .send(Inbound::Vehicle(k, b[..n].to_vec(), None))
+                                .send(Inbound::Vehicle(k, b[..n].to_vec(), Via::Daemon(None)))
                                 .await
                                 .is_err()
                             {
@@ -728,5 +914,60 @@ impl Metrics {
             radio_frames_delivered: self.delivered,
             rejected_inputs: 0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn addr(s: &str) -> SocketAddr {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn endpoints_follow_the_daemons_connection_strings() {
+        // The scenario ports are the same rule: PX4 vehicle k sends from 14580+k to the
+        // daemon's 14540+k, ArduPilot vehicle k serves TCP 5760+10k.
+        let lo = std::net::Ipv4Addr::LOCALHOST.into();
+        assert_eq!(
+            Endpoint::for_connection(&fc_connection(AutopilotArg::Px4, lo, 2, 100)),
+            Ok(Endpoint::Udp {
+                bind: addr("127.0.0.1:14682"),
+                to: Some(addr("127.0.0.1:14642")),
+            })
+        );
+        assert_eq!(
+            Endpoint::for_connection(&fc_connection(AutopilotArg::Ardupilot, lo, 2, 0)),
+            Ok(Endpoint::Tcp {
+                listen: addr("127.0.0.1:5780")
+            })
+        );
+        // A daemon listening on every interface is reached on loopback; one that sends
+        // (udpout) is answered from the address it sends to.
+        assert_eq!(
+            Endpoint::for_connection("udpin:0.0.0.0:14540"),
+            Ok(Endpoint::Udp {
+                bind: addr("127.0.0.1:14580"),
+                to: Some(addr("127.0.0.1:14540")),
+            })
+        );
+        assert_eq!(
+            Endpoint::for_connection("udpout:127.0.0.1:14580"),
+            Ok(Endpoint::Udp {
+                bind: addr("127.0.0.1:14580"),
+                to: None,
+            })
+        );
+        for bad in [
+            "serial:/dev/ttyAMA0:921600",
+            "tcpin:0.0.0.0:5760",
+            "udpbcast:192.168.1.255:14550",
+        ] {
+            let e = Endpoint::for_connection(bad).unwrap_err();
+            assert!(e.contains("udpin, udpout and tcpout links only"), "{e}");
+        }
+        let e = Endpoint::for_connection("udpin:127.0.0.1:65500").unwrap_err();
+        assert!(e.contains("above 65535"), "{e}");
     }
 }
