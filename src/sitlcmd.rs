@@ -44,9 +44,9 @@ use tokio::sync::mpsc;
 /// Autopilot personality on the command line.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AutopilotArg {
-    /// PX4: OFFBOARD, 1 s offboard-loss failsafe, ports 14540+i.
+    /// PX4: OFFBOARD, 1 s offboard-loss failsafe, ports 14540+i (scenario).
     Px4,
-    /// ArduPilot: GUIDED, 3 s velocity timeout, TCP 5760+10i.
+    /// ArduPilot: GUIDED, 3 s velocity timeout, TCP 5760+10i (scenario).
     Ardupilot,
 }
 
