@@ -1773,7 +1773,12 @@ mod tests {
         );
         let bcast: SocketAddr = "255.255.255.255:14600".parse().unwrap();
         let e = probe_route(bind, bcast, false).unwrap_err();
-        assert!(e.contains("peers.broadcast = true"), "{e}");
+        // Where no interface routes broadcast at all (a network namespace with only
+        // loopback), the kernel says so before it checks SO_BROADCAST.
+        assert!(
+            e.contains("peers.broadcast = true") || e.contains("no route"),
+            "{e}"
+        );
     }
 
     #[test]

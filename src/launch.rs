@@ -167,6 +167,9 @@ struct Plan {
     sitl: Vec<std::ffi::OsString>,
     /// (sysid, config file) of each daemon.
     daemons: Vec<(u8, PathBuf)>,
+    /// The scenario's `daemon_restart` faults: (sysid, at_s, down_s), in formation time
+    /// (from the moment the SITL reports every vehicle at altitude).
+    restarts: Vec<(u8, f64, f64)>,
 }
 
 fn apname(a: AutopilotArg) -> &'static str {
@@ -217,7 +220,24 @@ fn scenario_plan(a: &LaunchArgs, path: &Path) -> anyhow::Result<Plan> {
         std::fs::write(&cpath, toml::to_string_pretty(c)?)?;
         daemons.push((c.sysid, cpath));
     }
-    Ok(Plan { out, sitl, daemons })
+    let restarts = sc
+        .faults
+        .iter()
+        .filter_map(|f| match f {
+            cmufc_sitl::faults::FaultSpec::DaemonRestart {
+                vehicle,
+                at_s,
+                duration_s,
+            } => Some((*vehicle, *at_s, *duration_s)),
+            _ => None,
+        })
+        .collect();
+    Ok(Plan {
+        out,
+        sitl,
+        daemons,
+        restarts,
+    })
 }
 
 /// A launch of the configs in `dir`: copies in OUT/<folder name> with the log in OUT and
@@ -270,7 +290,43 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
     if let Some(seed) = a.seed {
         sitl.extend(["--seed".into(), seed.to_string().into()]);
     }
-    Ok(Plan { out, sitl, daemons })
+    Ok(Plan {
+        out,
+        sitl,
+        daemons,
+        restarts: Vec::new(),
+    })
+}
+
+/// Starts `cmufc run --config cpath` with its log in OUT/vehicle-<id>.log (appended to
+/// when `append`: a restarted daemon).
+fn spawn_daemon(
+    exe: &Path,
+    out: &Path,
+    sysid: u8,
+    cpath: &Path,
+    append: bool,
+) -> anyhow::Result<Child> {
+    let path = out.join(format!("vehicle-{sysid}.log"));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    Command::new(exe)
+        .arg("run")
+        .arg("--config")
+        .arg(cpath)
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+        )
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("starting cmufc run")
 }
 
 /// Runs `cmufc launch`.
@@ -280,7 +336,12 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
         (None, Some(dir)) => configs_plan(&a, dir)?,
         _ => anyhow::bail!("give a scenario file or --configs DIR"),
     };
-    let Plan { out, sitl, daemons } = plan;
+    let Plan {
+        out,
+        sitl,
+        daemons,
+        restarts,
+    } = plan;
     let exe = std::env::current_exe()?;
     let mut children = Children(Vec::new());
 
@@ -313,29 +374,63 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
     children.0.push(("sitl".into(), sitl));
 
     for (sysid, cpath) in &daemons {
-        let log = std::fs::File::create(out.join(format!("vehicle-{sysid}.log")))?;
-        let child = Command::new(&exe)
-            .arg("run")
-            .arg("--config")
-            .arg(cpath)
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
-            )
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .context("starting cmufc run")?;
+        let child = spawn_daemon(&exe, &out, *sysid, cpath, false)?;
         println!("  daemon {sysid} started: {}", cpath.display());
         children.0.push((format!("daemon {sysid}"), child));
     }
 
-    // The SITL ends the mission (all arrived, or its time limit): relay its table.
-    let mut rest = Vec::new();
-    for l in lines {
-        let l = l?;
-        println!("{l}");
-        rest.push(l);
+    // The SITL ends the mission (all arrived, or its time limit): relay its table. Its
+    // "airborne" line starts the clock of the daemon_restart faults: at at_s the daemon
+    // is killed (SIGKILL, a crash), and down_s later started afresh, as systemd would.
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in lines.map_while(Result::ok) {
+            if tx.send(l).is_err() {
+                return;
+            }
+        }
+    });
+    let wall = |sim_s: f64| Duration::from_secs_f64((sim_s / a.speedup).max(0.0));
+    let mut airborne: Option<Instant> = None;
+    // Per restart: when it was killed (None = not yet), and whether it is done.
+    let mut state: Vec<(Option<Instant>, bool)> = vec![(None, false); restarts.len()];
+    loop {
+        match rx.recv_timeout(Duration::from_millis(10)) {
+            Ok(l) => {
+                if l.starts_with("airborne") {
+                    airborne.get_or_insert_with(Instant::now);
+                }
+                println!("{l}");
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        let Some(t0) = airborne else { continue };
+        for (i, &(sysid, at_s, down_s)) in restarts.iter().enumerate() {
+            let Some(k) = daemons.iter().position(|d| d.0 == sysid) else {
+                continue;
+            };
+            let (killed, done) = &mut state[i];
+            if *done {
+                continue;
+            }
+            match killed {
+                None if t0.elapsed() >= wall(at_s) => {
+                    let c = &mut children.0[k + 1].1;
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    println!("  daemon {sysid} killed at {at_s} s (fault daemon_restart)");
+                    *killed = Some(Instant::now());
+                }
+                Some(t) if t.elapsed() >= wall(down_s) => {
+                    let child = spawn_daemon(&exe, &out, sysid, &daemons[k].1, true)?;
+                    children.0[k + 1].1 = child;
+                    println!("  daemon {sysid} restarted after {down_s} s");
+                    *done = true;
+                }
+                _ => {}
+            }
+        }
     }
     let status = children.0[0].1.wait()?;
     for (_, c) in children.0.iter_mut().skip(1) {

@@ -227,9 +227,12 @@ impl Vehicle {
         self.peer_in += next.peer_in;
     }
 
-    /// Repair announcements of the companion (STATUSTEXT mentioning a repair).
+    /// Repair announcements of the companion: a STATUSTEXT "repair epoch ..." that moves a
+    /// vehicle ("<id> slot <from>-><to>"), as `Agent::repairs` counts them.
     fn repairs(&self) -> impl Iterator<Item = &Status> {
-        (self.texts.iter()).filter(|s| !s.from_fc && s.text.to_lowercase().contains("repair"))
+        (self.texts.iter()).filter(|s| {
+            !s.from_fc && s.text.starts_with("repair epoch") && s.text.contains(" slot ")
+        })
     }
 }
 
@@ -304,7 +307,9 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                     v.slot_vects.push(t);
                 }
                 MavMessage::STATUSTEXT(d) => v.text(t_us, false, d),
-                MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::HEARTBEAT(_)
+                MavMessage::GLOBAL_POSITION_INT(_)
+                | MavMessage::HEARTBEAT(_)
+                | MavMessage::V2_EXTENSION(_)
                     if h.component_id == COMP_ONBOARD =>
                 {
                     v.peer_out += 1
@@ -315,7 +320,9 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
             && h.component_id == COMP_ONBOARD
             && matches!(
                 r.frame.msg,
-                MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::HEARTBEAT(_)
+                MavMessage::GLOBAL_POSITION_INT(_)
+                    | MavMessage::HEARTBEAT(_)
+                    | MavMessage::V2_EXTENSION(_)
             )
         {
             v.peer_in += 1;

@@ -563,7 +563,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);
             if airborne || metrics.started {
                 metrics.started = true;
-                airborne_at.get_or_insert(t);
+                if airborne_at.is_none() {
+                    airborne_at = Some(t);
+                    // `cmufc launch` times the daemon_restart faults from this line.
+                    println!("airborne at {t:.2} s: fault times count from here");
+                    let _ = std::io::stdout().flush();
+                }
                 metrics.connectivity(t, &pos, &rc, &links, &slots, &dead);
             }
             if step.is_multiple_of(10) {

@@ -93,3 +93,91 @@ fn launch_paper_repair_reconnects_and_returns_to_the_design() {
     assert!(d.iter().all(|x| x.is_some() && *x == d[0]), "{d:?}");
     assert!(logs(&out)[0].contains("lost []"), "{}", logs(&out)[0]);
 }
+
+#[test]
+fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
+    use cmufc_core::proto::{DecodeStats, MavMessage};
+    // paper-complex on ArduPilot; vehicle 4's daemon is killed 30 s into the flight and
+    // restarted 1 s later. ArduPilot keeps the vehicle in GUIDED (it stops after
+    // GUID_TIMEOUT), so the new daemon finds it armed in its mode and resumes. (PX4's
+    // offboard-loss action switches mode after COM_OF_LOSS_T = 1 s, and the new daemon
+    // then leaves the vehicle to the pilot: docs/deploy.md, "Restarts in flight".)
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-complex.toml"),
+    )
+    .unwrap()
+    .replace("name = \"paper-complex\"", "name = \"restart\"")
+        + "\n[[faults]]\nkind = \"daemon_restart\"\nvehicle = 4\nat_s = 30.0\nduration_s = 1.0\n";
+    let sc = dir.join("restart.toml");
+    std::fs::write(&sc, text).unwrap();
+    let out = dir.join("launch-restart");
+    let _ = std::fs::remove_dir_all(&out);
+    let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .arg("launch")
+        .arg(&sc)
+        .args(["--autopilot", "ardupilot", "--speedup", "5"])
+        .args(["--port-offset", "1900", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("daemon 4 killed"), "{stdout}");
+    assert!(stdout.contains("daemon 4 restarted"), "{stdout}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_repaired(&s, &out);
+    let log4 = &logs(&out)[3];
+    assert!(log4.contains("resuming the formation"), "{log4}");
+    assert!(!log4.contains("PilotOverride"), "{log4}");
+    // The restarted daemon's own log: its first setpoint is within one control step of
+    // a_formation (4 m/s^2 at 20 Hz, with 0.3 m/s for the FC's own response) of the
+    // velocity its FC reports.
+    let mut tlogs: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("vehicle-4-")
+                && p.extension().is_some_and(|x| x == "tlog")
+        })
+        .collect();
+    tlogs.sort();
+    assert_eq!(tlogs.len(), 2, "{tlogs:?}");
+    let bytes = std::fs::read(&tlogs[1]).unwrap();
+    let recs = cmufc_core::tlog::read(&bytes, &mut DecodeStats::default());
+    let mut vel = None;
+    let mut first = None;
+    for r in &recs {
+        match &r.frame.msg {
+            MavMessage::GLOBAL_POSITION_INT(d)
+                if r.frame.header.system_id == 4 && r.frame.header.component_id == 1 =>
+            {
+                vel = Some([f32::from(d.vx) * 0.01, f32::from(d.vy) * 0.01]);
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
+                first = Some(([sp.vx, sp.vy], vel.expect("a position before the setpoint")));
+                break;
+            }
+            _ => {}
+        }
+    }
+    let (sp, v) = first.expect("the restarted daemon sent setpoints");
+    let speed = v[0].hypot(v[1]);
+    assert!(
+        speed > 3.0,
+        "the vehicle was flying when the daemon came back: {v:?}"
+    );
+    let jump = (sp[0] - v[0]).hypot(sp[1] - v[1]);
+    assert!(
+        jump <= 0.5,
+        "setpoint {sp:?} vs velocity {v:?}: a jump of {jump} m/s"
+    );
+}

@@ -12,6 +12,7 @@
 //! WaitHeartbeat -> RequestStreams -> WaitPosition -> [PX4: PreStream] -> SetMode -> Arm
 //!   -> [ArduPilot: Takeoff] -> Climb -> Flying -> Ending -> Done
 //! active phases -> FcLost (no HEARTBEAT for fc_heartbeat_timeout_s)
+//! WaitPosition -> Flying (already armed in our mode at H: a restarted daemon resumes)
 //! Takeoff | Climb | Flying | Ending -> PilotOverride (mode changed or disarmed by others)
 //! any phase -> Failed(reason) (invalid config, or a command's budget exhausted)
 //! ```
@@ -48,6 +49,9 @@ const STREAMS: [u32; 2] = [GLOBAL_POSITION_INT_DATA::ID, LOCAL_POSITION_NED_DATA
 pub const MAX_SETPOINT_GAP_S: f64 = 0.5;
 /// The climb is done within this distance of H, metres.
 pub const CLIMB_TOLERANCE_M: f64 = 1.0;
+/// A session that finds its vehicle armed in its mode within this of H resumes the
+/// formation instead of setting up (a restarted daemon), metres.
+pub const RESUME_TOLERANCE_M: f64 = 10.0;
 /// Interval between arm attempts after a refusal, s. ArduPilot refuses until its EKF
 /// converges (32-42 s in SITL); 2 s gives about 20 logged refusals instead of 40.
 pub const ARM_RETRY_INTERVAL_S: f64 = 2.0;
@@ -881,6 +885,25 @@ impl FcSession {
     fn step_wait_position(&mut self, now: f64, out: &mut Vec<MavMessage>) {
         if self.position_fresh(now) {
             self.info("valid position estimate".into());
+            // A restarted daemon: the vehicle is already armed in our mode and flying at
+            // H. Resume the formation at once: no hold stream (it would brake the vehicle),
+            // no mode request, no arming.
+            let target = self.flight_mode();
+            let resume = self
+                .beat
+                .is_some_and(|b| b.armed && self.shows(target, b.custom_mode))
+                && self.fix.is_some_and(|f| {
+                    (f.relative_alt_m - self.cfg.altitude_m).abs() <= RESUME_TOLERANCE_M
+                });
+            if resume {
+                let alt = self.fix.map_or(0.0, |f| f.relative_alt_m);
+                self.info(format!(
+                    "armed in {} at {alt:.1} m: resuming the formation",
+                    self.name(target)
+                ));
+                self.enter(now, Phase::Flying);
+                return;
+            }
             let next = match self.autopilot {
                 Some(Autopilot::Px4) => Phase::PreStream,
                 _ => Phase::SetMode,

@@ -186,6 +186,15 @@ def main():
                 bad("DEBUG_VECT %d: name %r, %r %r %r" % (sysid, m.name, m.x, m.y, m.z))
             elif math.hypot(m.x, m.y) > a.max_offset_m or not 0.0 < m.z <= 2.0:
                 bad("DEBUG_VECT %d: slot %.1f %.1f scale %.3f" % (sysid, m.x, m.y, m.z))
+        elif t == "V2_EXTENSION":
+            # The companion's swarm status (core/src/gossip.rs): local-use type 0x8C3F,
+            # version 1, n vehicles, ages and an occupant list of n bytes each.
+            p = bytes(m.payload)
+            n = p[16] if len(p) > 16 else 0
+            if m.message_type != 0x8C3F or p[0] != 1 or not 0 < n <= 116:
+                bad("V2_EXTENSION %d: type %#x version %d n %d" % (sysid, m.message_type, p[0], n))
+            elif any(v != 255 and v >= n for v in p[17 + n:17 + 2 * n]):
+                bad("V2_EXTENSION %d: occupant list %r" % (sysid, list(p[17 + n:17 + 2 * n])))
         elif t == "STATUSTEXT":
             texts.append({"sysid": sysid, "severity": m.severity, "text": m.text})
             if m.severity > mavlink2.MAV_SEVERITY_DEBUG or not m.text or not m.text.isprintable():
