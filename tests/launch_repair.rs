@@ -1,6 +1,10 @@
 //! The repair scenarios end to end over real sockets (issue: repair): `cmufc launch` runs
 //! the SITL, which injects the scenario's `[[faults]]`, and one `cmufc run` per vehicle; the
 //! daemons detect the fault from what their radios carry and repair the formation.
+//!
+//! Port offsets 1500, 1550 and 1700: every port family (FC 14540+, SITL 14580+, radio
+//! 14600, peers 15000+, GCS 18570+) stays clear of the other tests' offsets; two offsets
+//! 400, 420 or 460 apart would put one run's radio or FC ports on another's peer ports.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -117,7 +121,7 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
         .arg("launch")
         .arg(&sc)
         .args(["--autopilot", "ardupilot", "--speedup", "5"])
-        .args(["--port-offset", "1900", "--out"])
+        .args(["--port-offset", "1550", "--out"])
         .arg(&out)
         .output()
         .unwrap();

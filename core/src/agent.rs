@@ -402,7 +402,9 @@ impl Agent {
                 self.hear(v, now - f64::from(age) * 0.1);
             }
         }
-        if self.started && st.started {
+        // The baseline (ALGORITHM.md item 12) has neither the repair nor this follow.
+        let cmufc = self.ctx.mission.controller == crate::mission::Controller::Cmufc;
+        if self.started && st.started && cmufc {
             // Follow the copy of the virtual leader of the vehicle nearest the root that we
             // hear: each follows one closer to the root, so every copy converges on the
             // root's, hop by hop, also where the root is out of direct range.
