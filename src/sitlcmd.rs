@@ -97,6 +97,17 @@ pub struct SitlArgs {
     /// Stop after this many simulated seconds (default: the scenario's duration).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// Radio impairment: every peer frame is lost with this probability (0-1), on top of
+    /// the channel model and any packet_loss fault.
+    #[arg(long, default_value_t = 0.0)]
+    pub radio_loss: f64,
+    /// Radio impairment: every delivered peer frame is held this long, simulated ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub radio_delay_ms: f64,
+    /// Radio impairment: plus a uniform random extra delay up to this, simulated ms, which
+    /// reorders frames.
+    #[arg(long, default_value_t = 0.0)]
+    pub radio_jitter_ms: f64,
 }
 
 /// The daemon's FC connection string for vehicle `k`.
@@ -254,6 +265,17 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         a.speedup.is_finite() && a.speedup > 0.0 && a.speedup <= 200.0,
         "--speedup must be in (0, 200]"
     );
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&a.radio_loss),
+        "--radio-loss must be in [0, 1]"
+    );
+    anyhow::ensure!(
+        a.radio_delay_ms.is_finite()
+            && a.radio_jitter_ms.is_finite()
+            && (0.0..=10_000.0).contains(&a.radio_delay_ms)
+            && (0.0..=10_000.0).contains(&a.radio_jitter_ms),
+        "--radio-delay-ms and --radio-jitter-ms must be in [0, 10000]"
+    );
     let World {
         sc,
         resolved,
@@ -383,6 +405,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     // Fault times count from the moment every vehicle is at altitude (the lockstep
     // simulator's t = 0); before it no fault is active.
     let mut airborne_at: Option<f64> = None;
+    // The impaired radio's frames in flight (--radio-delay-ms, --radio-jitter-ms).
+    let mut in_flight: std::collections::BinaryHeap<InFlight> = Default::default();
+    let mut flight_seq = 0u64;
     let wall0 = Instant::now();
     let mut step: u64 = 0;
     let mut t = 0.0;
@@ -514,10 +539,32 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         if margin < fade && rng.random::<f64>() < 0.5 * (1.0 - margin / fade) {
                             continue;
                         }
+                        if a.radio_loss > 0.0 && fault_rng.random::<f64>() < a.radio_loss {
+                            continue;
+                        }
                         metrics.delivered += 1;
-                        let _ = radio.send_to(&bytes, addr).await;
+                        let hold = (a.radio_delay_ms
+                            + a.radio_jitter_ms * fault_rng.random::<f64>())
+                            * 1e-3;
+                        if hold > 0.0 {
+                            in_flight.push(InFlight {
+                                due: t + hold,
+                                seq: flight_seq,
+                                bytes: bytes.clone(),
+                                to: addr,
+                            });
+                            flight_seq += 1;
+                        } else {
+                            let _ = radio.send_to(&bytes, addr).await;
+                        }
                     }
                 }
+            }
+        }
+        // Frames the impaired radio held, now due.
+        while in_flight.peek().is_some_and(|f| f.due <= t) {
+            if let Some(f) = in_flight.pop() {
+                let _ = radio.send_to(&f.bytes, f.to).await;
             }
         }
         // Physics and the personalities' streams.
@@ -633,6 +680,32 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
 }
 
 #[allow(clippy::too_many_arguments)]
+/// A peer frame the impaired radio holds until `due` (simulated s); earliest first, then
+/// in the order sent.
+struct InFlight {
+    due: f64,
+    seq: u64,
+    bytes: Vec<u8>,
+    to: SocketAddr,
+}
+impl PartialEq for InFlight {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == std::cmp::Ordering::Equal
+    }
+}
+impl Eq for InFlight {}
+impl PartialOrd for InFlight {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for InFlight {
+    /// Reversed: `BinaryHeap` is a max-heap and the earliest frame must come out first.
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        o.due.total_cmp(&self.due).then(o.seq.cmp(&self.seq))
+    }
+}
+
 /// The vehicles' outbound links: to each vehicle's daemon (UDP for PX4, TCP for
 /// ArduPilot) and to the GCS.
 struct VehicleLinks {

@@ -217,6 +217,9 @@ pub struct Agent {
     peer_ready: Vec<Option<(u32, f64)>>,
     /// The start gate has opened: the leader moves.
     started: bool,
+    /// Whether each peer's own latest companion HEARTBEAT said ACTIVE (it flies the
+    /// formation), by slot; None before its first.
+    peer_flying: Vec<Option<bool>>,
     /// Latest news of each vehicle (agent clock, s): direct frames, or the ages relayed in
     /// the peers' swarm status. Indexed by vehicle (its designed slot).
     news: Vec<Option<f64>>,
@@ -269,6 +272,7 @@ impl Agent {
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
+            peer_flying: vec![None; n],
             news: vec![None; n],
             peer_status: vec![None; n],
             repair: RepairState {
@@ -365,7 +369,12 @@ impl Agent {
             MavMessage::GLOBAL_POSITION_INT(d) => match self.validate_gpi(d, now) {
                 Some(s) => {
                     self.peers[slot] = Some(s);
-                    self.hear(slot, now);
+                    // News for the repair only from a vehicle that flies the formation:
+                    // not from one whose companion last said STANDBY (its pilot took
+                    // over, its FC link died, its mission ended).
+                    if self.peer_flying[slot] != Some(false) {
+                        self.hear(slot, now);
+                    }
                 }
                 None => self.rejects.bad_value += 1,
             },
@@ -375,7 +384,11 @@ impl Agent {
                     mask |= 1 << slot;
                 }
                 self.peer_ready[slot] = Some((mask, now));
-                self.hear(slot, now);
+                let active = h.system_status == MavState::MAV_STATE_ACTIVE;
+                self.peer_flying[slot] = Some(active);
+                if active {
+                    self.hear(slot, now);
+                }
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
                 match SwarmStatus::from_extension(d, self.peers.len()) {
@@ -396,9 +409,12 @@ impl Agent {
     /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
     /// peer's assignment agrees with ours.
     fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
-        self.hear(from, now);
+        if st.flying {
+            self.hear(from, now);
+        }
         for (v, &age) in st.ages_ds.iter().enumerate() {
-            if age != NO_NEWS && v != self.own_slot {
+            // The sender's own entry is not news: its `flying` flag decides (above).
+            if age != NO_NEWS && v != self.own_slot && v != from {
                 self.hear(v, now - f64::from(age) * 0.1);
             }
         }
@@ -503,7 +519,7 @@ impl Agent {
         let ages_ds = (0..n)
             .map(|v| {
                 if v == self.own_slot {
-                    return 0;
+                    return if self.ready_since.is_some() { 0 } else { NO_NEWS };
                 }
                 // Rounded up, plus one unit for the time in flight: along any loop of
                 // relays an age only grows, so news of a silent vehicle dies out instead
@@ -529,6 +545,7 @@ impl Agent {
         Some(
             SwarmStatus {
                 started: self.started,
+                flying: self.ready_since.is_some(),
                 epoch: self.repair.epoch,
                 sigma: self.law.sigma as f32,
                 speed: self.law.leader_speed as f32,
@@ -546,7 +563,10 @@ impl Agent {
         let n = self.peers.len();
         // The baseline (ALGORITHM.md item 12) does not repair.
         let baseline = self.ctx.mission.controller != crate::mission::Controller::Cmufc;
-        if !self.started || n > MAX_VEHICLES || baseline {
+        // At the target the assignment is frozen: vehicles that end their mission one by
+        // one (and so stop flying the formation) are not repaired around.
+        let arrived = self.law.escape.is_none() && self.law.sigma >= self.law.route.length() - 0.5;
+        if !self.started || n > MAX_VEHICLES || baseline || arrived {
             return;
         }
         let timeout = self.cfg.lost_timeout_s;
