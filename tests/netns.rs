@@ -314,24 +314,12 @@ fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
         "{}",
         logs[4]
     );
-    for k in 0..3 {
-        assert!(
-            logs[k].contains("lost [5]"),
-            "vehicle {}: {}",
-            k + 1,
-            logs[k]
-        );
-        assert!(
-            logs[k].contains("lost [4, 5]"),
-            "vehicle {}: {}",
-            k + 1,
-            logs[k]
-        );
-        assert!(
-            logs[k].contains("target reached"),
-            "vehicle {}: {all}",
-            k + 1
-        );
+    for (k, log) in logs.iter().enumerate().take(3) {
+        let id = k + 1;
+        assert!(log.contains("lost [5]"), "vehicle {id}: {log}");
+        assert!(log.contains("lost [4, 5]"), "vehicle {id}: {log}");
+        assert!(!log.contains("lost []"), "vehicle 5 is not back: {log}");
+        assert!(log.contains("target reached"), "vehicle {id}: {all}");
     }
     assert_eq!(s["uav_distance_violations"], 0, "{s:#}");
     assert_eq!(s["obstacle_clearance_violations"], 0, "{s:#}");
