@@ -519,7 +519,11 @@ impl Agent {
         let ages_ds = (0..n)
             .map(|v| {
                 if v == self.own_slot {
-                    return if self.ready_since.is_some() { 0 } else { NO_NEWS };
+                    return if self.ready_since.is_some() {
+                        0
+                    } else {
+                        NO_NEWS
+                    };
                 }
                 // Rounded up, plus one unit for the time in flight: along any loop of
                 // relays an age only grows, so news of a silent vehicle dies out instead
