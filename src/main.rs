@@ -15,6 +15,7 @@ mod review;
 mod simcmd;
 mod simlog;
 mod sitlcmd;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -46,6 +47,11 @@ enum Cmd {
         after_help = "Examples:\n  cmufc sim\n  cmufc sim config/scenarios/paper-interference.toml --controller apf\n  cmufc sim config/scenarios/paper-complex.toml --seed 42 --out runs/pc42"
     )]
     Sim(simcmd::SimArgs),
+    /// Monte Carlo sweep: run a scenario over seeds S..S+N in parallel, write sweep.json.
+    #[command(
+        after_help = "Each seed resolves the scenario's random ranges (obstacles, interferers and their power, start jitter). A run succeeds when it reaches the target with no l_min violation and no disconnection longer than 20 s. sweep.json depends only on the seeds, not on --jobs.\n\nExamples:\n  cmufc sweep config/scenarios/paper-complex.toml --runs 100\n  cmufc sweep config/scenarios/paper-interference.toml --runs 20 --seed 100 --controller apf --jobs 1\n  cmufc sweep config/scenarios/paper-complex.toml --runs 50 --controller cmufc --out runs/pc-sweep"
+    )]
+    Sweep(sweep::SweepArgs),
     /// Run the onboard daemon for one vehicle (PX4 offboard or ArduPilot GUIDED).
     #[command(
         after_help = "Examples:\n  cmufc run --config config/field/vehicle-1.toml\n  RUST_LOG=debug cmufc run --config /etc/cmufc/vehicle.toml"
@@ -144,6 +150,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Sim(a) => simcmd::run_cmd(a),
+        Cmd::Sweep(a) => sweep::run_cmd(a),
         Cmd::Run(a) => run_daemon(a),
         Cmd::Sitl(a) => sitlcmd::run_cmd(a),
         Cmd::Launch(a) => launch::run_cmd(a),

@@ -1,0 +1,578 @@
+//! `cmufc sweep`: a Monte Carlo sweep of one scenario over seeds S..S+N, for one or both
+//! controllers, in parallel, into `sweep.json` and a table.
+//!
+//! Each seed resolves the scenario's random ranges (obstacle and interferer placement,
+//! interferer power, start jitter) and runs the lockstep simulator without field logs or
+//! plots. Runs are independent, so the results depend only on the seeds, never on the
+//! number of jobs or on which thread ran what: `sweep.json` holds no wall times.
+
+use anyhow::Context;
+use cmufc_core::graph::is_connected;
+use cmufc_core::mission::Controller;
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::{self, SimResult, TraceRow};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The reconnect bound: a run in which the UAVs' usable-link graph stays disconnected for
+/// longer than this in one stretch is a failure, seconds of simulated time.
+pub const RECONNECT_BOUND_S: f64 = 20.0;
+
+/// Arguments of `cmufc sweep`.
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Number of seeds per controller (S..S+N).
+    #[arg(long)]
+    pub runs: u64,
+    /// First seed S (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Control law(s) to sweep.
+    #[arg(long, value_enum, default_value_t = SweepController::Both)]
+    pub controller: SweepController,
+    /// Parallel runs (default: every core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output folder for sweep.json (default: runs/<scenario>-sweep/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Controllers on the command line of `cmufc sweep`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SweepController {
+    /// CMUFC (the paper's algorithm).
+    Cmufc,
+    /// The traditional APF formation baseline.
+    Apf,
+    /// Both, on the same seeds.
+    Both,
+}
+
+impl SweepController {
+    fn controllers(self) -> Vec<Controller> {
+        match self {
+            SweepController::Cmufc => vec![Controller::Cmufc],
+            SweepController::Apf => vec![Controller::Apf],
+            SweepController::Both => vec![Controller::Cmufc, Controller::Apf],
+        }
+    }
+}
+
+/// What one run contributes to the sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// The seed of the layout and the radio.
+    pub seed: u64,
+    /// The run's figures; `None` when the seed gave no feasible layout or the run failed
+    /// to start (the reason is in `error`).
+    pub figures: Option<RunFigures>,
+    /// Why there are no figures.
+    pub error: Option<String>,
+}
+
+/// The figures of one simulated run that the sweep aggregates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunFigures {
+    /// Every UAV arrived in its final slot at the target.
+    pub reached_target: bool,
+    /// UAV-UAV plus UAV-obstacle l_min violations (physics-step pairs).
+    pub violations: u64,
+    /// Smallest UAV-UAV distance, metres.
+    pub min_uav_distance_m: f64,
+    /// Smallest UAV-obstacle-edge distance, metres (None without obstacles).
+    pub min_obstacle_clearance_m: Option<f64>,
+    /// Fraction of control steps with a connected usable-link graph.
+    pub connected_fraction: f64,
+    /// Longest stretch with a disconnected usable-link graph, seconds.
+    pub max_reconnect_s: f64,
+}
+
+impl RunFigures {
+    /// From a finished run.
+    pub fn of(res: &SimResult) -> Self {
+        let s = &res.summary;
+        Self {
+            reached_target: s.reached_target,
+            violations: s.uav_distance_violations + s.obstacle_clearance_violations,
+            min_uav_distance_m: s.min_uav_distance_m,
+            min_obstacle_clearance_m: s.min_obstacle_clearance_m,
+            connected_fraction: s.connected_fraction,
+            max_reconnect_s: max_reconnect_s(res),
+        }
+    }
+
+    /// Why this run is not a success (reached the target, no violation, never disconnected
+    /// longer than [`RECONNECT_BOUND_S`]); `None` for a success.
+    pub fn failure(&self) -> Option<String> {
+        let mut why = Vec::new();
+        if !self.reached_target {
+            why.push("did not reach the target".to_string());
+        }
+        if self.violations > 0 {
+            why.push(format!("{} l_min violations", self.violations));
+        }
+        if self.max_reconnect_s > RECONNECT_BOUND_S {
+            why.push(format!(
+                "disconnected for {:.1} s (bound {RECONNECT_BOUND_S} s)",
+                self.max_reconnect_s
+            ));
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+}
+
+/// The longest time the run's usable-link graph stayed disconnected, seconds.
+///
+/// Swap point: `summary.json` will carry `max_reconnect_s`; until then this recomputes it
+/// from the trace, whose rows hold every UAV's position and R_c at the trace rate, with the
+/// simulator's own link rule (distance <= min(R_c,i, R_c,j)).
+pub fn max_reconnect_s(res: &SimResult) -> f64 {
+    longest_disconnected_s(
+        &res.trace,
+        res.resolved.mission.uavs,
+        res.summary.sim_time_s,
+    )
+}
+
+/// The longest stretch of disconnected trace samples: from the first disconnected sample to
+/// the next connected one (or to `end_s`). `trace` holds `n` rows per sample, in time order.
+pub fn longest_disconnected_s(trace: &[TraceRow], n: usize, end_s: f64) -> f64 {
+    if n == 0 {
+        return 0.0;
+    }
+    let mut longest: f64 = 0.0;
+    let mut since: Option<f64> = None;
+    let mut edges = Vec::with_capacity(n * n / 2);
+    for rows in trace.chunks_exact(n) {
+        edges.clear();
+        for i in 0..n {
+            for j in 0..i {
+                let (a, b) = (&rows[i], &rows[j]);
+                if (a.north - b.north).hypot(a.east - b.east) <= a.rc.min(b.rc) {
+                    edges.push((j, i));
+                }
+            }
+        }
+        let t = rows[0].t;
+        match (is_connected(n, edges.iter().copied()), since) {
+            (false, None) => since = Some(t),
+            (true, Some(t0)) => {
+                longest = longest.max(t - t0);
+                since = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(t0) = since {
+        longest = longest.max(end_s - t0);
+    }
+    longest
+}
+
+/// One controller's aggregate: the object under its name in `sweep.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerStats {
+    /// Scenario name.
+    pub scenario: String,
+    /// First seed S; the seeds are S..S+runs.
+    pub first_seed: u64,
+    /// Runs (seeds).
+    pub runs: u64,
+    /// Fraction of runs that reached the target with no violation and no disconnected
+    /// stretch longer than `reconnect_bound_s`.
+    pub success_rate: f64,
+    /// Fraction of runs with `connected_fraction == 1.0`.
+    pub always_connected_rate: f64,
+    /// l_min violations of both kinds, all runs.
+    pub violations: u64,
+    /// Smallest UAV-UAV distance of any run, metres.
+    pub worst_min_uav_distance_m: Option<f64>,
+    /// Smallest obstacle clearance of any run, metres (None without obstacles).
+    pub worst_min_obstacle_clearance_m: Option<f64>,
+    /// Mean connected fraction over the simulated runs.
+    pub mean_connected_fraction: Option<f64>,
+    /// Smallest connected fraction of any run.
+    pub worst_connected_fraction: Option<f64>,
+    /// Longest disconnected stretch of any run, seconds.
+    pub worst_max_reconnect_s: Option<f64>,
+    /// The bound a success stays within, seconds ([`RECONNECT_BOUND_S`]).
+    pub reconnect_bound_s: f64,
+    /// The runs that failed, in seed order, with the reason.
+    pub failed: Vec<FailedRun>,
+}
+
+/// One failed run in `sweep.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailedRun {
+    /// Its seed.
+    pub seed: u64,
+    /// Why it failed.
+    pub reason: String,
+}
+
+/// Aggregates one controller's outcomes (any order; they are sorted by seed).
+pub fn aggregate(scenario: &str, first_seed: u64, outcomes: &[RunOutcome]) -> ControllerStats {
+    let mut sorted: Vec<&RunOutcome> = outcomes.iter().collect();
+    sorted.sort_by_key(|o| o.seed);
+    let figs: Vec<&RunFigures> = sorted.iter().filter_map(|o| o.figures.as_ref()).collect();
+    let runs = sorted.len() as u64;
+    let rate = |k: usize| {
+        if runs == 0 {
+            0.0
+        } else {
+            k as f64 / runs as f64
+        }
+    };
+    let fold_min = |v: Vec<f64>| v.into_iter().reduce(f64::min);
+    let failed: Vec<FailedRun> = sorted
+        .iter()
+        .filter_map(|o| {
+            let reason = match (&o.figures, &o.error) {
+                (Some(f), _) => f.failure()?,
+                (None, Some(e)) => e.clone(),
+                (None, None) => "no result".to_string(),
+            };
+            Some(FailedRun {
+                seed: o.seed,
+                reason,
+            })
+        })
+        .collect();
+    ControllerStats {
+        scenario: scenario.to_string(),
+        first_seed,
+        runs,
+        success_rate: rate(sorted.len() - failed.len()),
+        always_connected_rate: rate(figs.iter().filter(|f| f.connected_fraction == 1.0).count()),
+        violations: figs.iter().map(|f| f.violations).sum(),
+        worst_min_uav_distance_m: fold_min(figs.iter().map(|f| f.min_uav_distance_m).collect()),
+        worst_min_obstacle_clearance_m: fold_min(
+            figs.iter()
+                .filter_map(|f| f.min_obstacle_clearance_m)
+                .collect(),
+        ),
+        mean_connected_fraction: (!figs.is_empty())
+            .then(|| figs.iter().map(|f| f.connected_fraction).sum::<f64>() / figs.len() as f64),
+        worst_connected_fraction: fold_min(figs.iter().map(|f| f.connected_fraction).collect()),
+        worst_max_reconnect_s: figs.iter().map(|f| f.max_reconnect_s).reduce(f64::max),
+        reconnect_bound_s: RECONNECT_BOUND_S,
+        failed,
+    }
+}
+
+/// Resolves and runs `seed` with `controller`; a layout or setup error becomes the outcome.
+pub fn run_one(sc: &Scenario, path: &Path, controller: Controller, seed: u64) -> RunOutcome {
+    let res = sc
+        .resolve(seed, controller, path)
+        .map_err(|e| format!("no layout: {e}"))
+        .and_then(|r| sim::run(sc, r).map_err(|e| format!("run failed: {e}")));
+    match res {
+        Ok(r) => RunOutcome {
+            seed,
+            figures: Some(RunFigures::of(&r)),
+            error: None,
+        },
+        Err(e) => RunOutcome {
+            seed,
+            figures: None,
+            error: Some(e),
+        },
+    }
+}
+
+/// Runs every (controller, seed) on `jobs` threads; `progress` is called once per finished
+/// run. The outcomes come back per controller in seed order, whatever `jobs` is.
+pub fn sweep(
+    sc: &Scenario,
+    path: &Path,
+    controllers: &[Controller],
+    seeds: std::ops::Range<u64>,
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Vec<(Controller, Vec<RunOutcome>)> {
+    let tasks: Vec<(usize, Controller, u64)> = controllers
+        .iter()
+        .enumerate()
+        .flat_map(|(c, &ctrl)| seeds.clone().map(move |s| (c, ctrl, s)))
+        .collect();
+    let results: Vec<Mutex<Option<RunOutcome>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, tasks.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(_, ctrl, seed)) = tasks.get(k) else {
+                        break;
+                    };
+                    let o = run_one(sc, path, ctrl, seed);
+                    *results[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(o);
+                    progress();
+                }
+            });
+        }
+    });
+    let mut out: Vec<(Controller, Vec<RunOutcome>)> =
+        controllers.iter().map(|&c| (c, Vec::new())).collect();
+    for ((c, _, _), r) in tasks.iter().zip(results) {
+        if let Some(o) = r.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            out[*c].1.push(o);
+        }
+    }
+    out
+}
+
+/// Runs `cmufc sweep`.
+pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(a.runs >= 1, "--runs must be at least 1");
+    let sc = Scenario::load(&a.scenario)?;
+    let first = a.seed.unwrap_or(sc.seed);
+    let end = first
+        .checked_add(a.runs)
+        .context("--seed + --runs overflows")?;
+    let jobs = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
+    let controllers = a.controller.controllers();
+    let total = a.runs * controllers.len() as u64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} runs, {elapsed_precise} elapsed, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("sweep {}", sc.name));
+    let wall = std::time::Instant::now();
+    let per = sweep(&sc, &a.scenario, &controllers, first..end, jobs, &|| {
+        bar.inc(1)
+    });
+    bar.finish_and_clear();
+    let elapsed = wall.elapsed().as_secs_f64();
+
+    let stats: BTreeMap<&str, ControllerStats> = per
+        .iter()
+        .map(|(c, o)| (c.name(), aggregate(&sc.name, first, o)))
+        .collect();
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-sweep", sc.name)));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("sweep.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&stats)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+
+    println!(
+        "{}: seeds {first}..{end} ({} runs per controller), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
+        sc.name,
+        a.runs,
+        total as f64 / elapsed.max(1e-9)
+    );
+    let order: Vec<&ControllerStats> = controllers
+        .iter()
+        .filter_map(|c| stats.get(c.name()))
+        .collect();
+    let names: Vec<&str> = controllers.iter().map(|c| c.name()).collect();
+    print_table(&names, &order);
+    println!();
+    println!("sweep.json in {}", path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.prec$}"))
+}
+
+/// Prints the sweep's figures, one column per controller, then the failed seeds.
+pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
+    type Row = (&'static str, fn(&ControllerStats) -> String);
+    let rows: [Row; 10] = [
+        ("runs", |s| s.runs.to_string()),
+        ("success rate", |s| format!("{:.3}", s.success_rate)),
+        ("always connected rate", |s| {
+            format!("{:.3}", s.always_connected_rate)
+        }),
+        ("violations (total)", |s| s.violations.to_string()),
+        ("worst min UAV distance", |s| {
+            opt(s.worst_min_uav_distance_m, 2) + " m"
+        }),
+        ("worst min obstacle clearance", |s| {
+            opt(s.worst_min_obstacle_clearance_m, 2) + " m"
+        }),
+        ("mean connected fraction", |s| {
+            opt(s.mean_connected_fraction, 4)
+        }),
+        ("worst connected fraction", |s| {
+            opt(s.worst_connected_fraction, 4)
+        }),
+        ("longest disconnected", |s| {
+            opt(s.worst_max_reconnect_s, 1) + " s"
+        }),
+        ("failed runs", |s| s.failed.len().to_string()),
+    ];
+    let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+    let cells: Vec<Vec<String>> = rows
+        .iter()
+        .map(|(_, f)| stats.iter().map(|s| f(s)).collect())
+        .collect();
+    let cw = cells
+        .iter()
+        .flatten()
+        .map(String::len)
+        .chain(names.iter().map(|n| n.len()))
+        .max()
+        .unwrap_or(0);
+    let head: String = names.iter().map(|n| format!("  {n:>cw$}")).collect();
+    println!("  {:<w$}{head}", "");
+    for ((k, _), c) in rows.iter().zip(&cells) {
+        let line: String = c.iter().map(|v| format!("  {v:>cw$}")).collect();
+        println!("  {k:<w$}{line}");
+    }
+    for (n, s) in names.iter().zip(stats) {
+        if s.failed.is_empty() {
+            continue;
+        }
+        println!();
+        println!("  {n}: failed seeds");
+        for f in &s.failed {
+            println!("    seed {}: {}", f.seed, f.reason);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(t: f64, pos: &[(f64, f64)], rc: f64) -> Vec<TraceRow> {
+        pos.iter()
+            .enumerate()
+            .map(|(k, &(n, e))| TraceRow {
+                t,
+                id: k as u8 + 1,
+                north: n,
+                east: e,
+                vn: 0.0,
+                ve: 0.0,
+                rc,
+                scale: 1.0,
+                slot: k,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn longest_disconnected_stretch_runs_to_the_next_connected_sample_or_the_end() {
+        // Given three UAVs 50 m apart in a line, with R_c 60 m (connected) or 40 m (not).
+        let line = [(0.0, 0.0), (0.0, 50.0), (0.0, 100.0)];
+        let mut trace = Vec::new();
+        for (k, rc) in [60.0, 40.0, 40.0, 60.0, 40.0, 60.0, 40.0]
+            .iter()
+            .enumerate()
+        {
+            trace.extend(rows(k as f64 * 0.1, &line, *rc));
+        }
+        // When the run ends at 0.7 s, disconnected since 0.6 s.
+        let s = longest_disconnected_s(&trace, 3, 0.7);
+        // Then the longest stretch is 0.1..0.3 s.
+        assert!((s - 0.2).abs() < 1e-9, "{s}");
+        // And a run that ends long after its last (disconnected) sample counts to the end.
+        let s = longest_disconnected_s(&trace, 3, 5.0);
+        assert!((s - 4.4).abs() < 1e-9, "{s}");
+        // And a connected run has none.
+        assert_eq!(longest_disconnected_s(&rows(0.0, &line, 60.0), 3, 1.0), 0.0);
+    }
+
+    fn figs(reached: bool, viol: u64, cf: f64, gap: f64) -> RunFigures {
+        RunFigures {
+            reached_target: reached,
+            violations: viol,
+            min_uav_distance_m: 15.0,
+            min_obstacle_clearance_m: Some(20.0 - viol as f64),
+            connected_fraction: cf,
+            max_reconnect_s: gap,
+        }
+    }
+
+    #[test]
+    fn success_needs_the_target_no_violation_and_short_disconnections() {
+        assert_eq!(figs(true, 0, 0.9, RECONNECT_BOUND_S).failure(), None);
+        let f = figs(false, 3, 0.5, RECONNECT_BOUND_S + 1.0)
+            .failure()
+            .unwrap();
+        assert!(f.contains("did not reach"), "{f}");
+        assert!(f.contains("3 l_min violations"), "{f}");
+        assert!(f.contains("disconnected for 21.0 s"), "{f}");
+    }
+
+    #[test]
+    fn aggregate_sorts_by_seed_and_counts_layout_errors_as_failures() {
+        let o = |seed, f: Option<RunFigures>| RunOutcome {
+            seed,
+            error: f.is_none().then(|| "no layout: x".to_string()),
+            figures: f,
+        };
+        let s = aggregate(
+            "t",
+            5,
+            &[
+                o(7, Some(figs(true, 2, 0.5, 30.0))),
+                o(5, Some(figs(true, 0, 1.0, 0.0))),
+                o(8, None),
+                o(6, Some(figs(true, 0, 0.9, 1.0))),
+            ],
+        );
+        assert_eq!(s.runs, 4);
+        assert_eq!(s.success_rate, 0.5);
+        assert_eq!(s.always_connected_rate, 0.25);
+        assert_eq!(s.violations, 2);
+        assert_eq!(s.worst_min_obstacle_clearance_m, Some(18.0));
+        assert_eq!(s.worst_connected_fraction, Some(0.5));
+        assert!((s.mean_connected_fraction.unwrap() - 0.8).abs() < 1e-12);
+        assert_eq!(s.worst_max_reconnect_s, Some(30.0));
+        let seeds: Vec<u64> = s.failed.iter().map(|f| f.seed).collect();
+        assert_eq!(seeds, [7, 8]);
+        assert_eq!(s.failed[1].reason, "no layout: x");
+    }
+
+    #[test]
+    fn the_trace_recomputes_the_simulators_disconnections() {
+        // Given paper-interference with the fixed formation, which disconnects for about
+        // 31% of the run (docs/algorithm.md), and with CMUFC, which never does.
+        let p =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-interference.toml");
+        let sc = Scenario::load(&p).unwrap();
+        for (ctrl, connected) in [(Controller::Apf, false), (Controller::Cmufc, true)] {
+            let r = sim::run_scenario(&sc, sc.seed, ctrl, &p).unwrap();
+            let n = r.resolved.mission.uavs;
+            // When the trace samples are checked with the simulator's link rule.
+            let samples = r.trace.len() / n;
+            let down = r
+                .trace
+                .chunks_exact(n)
+                .filter(|rows| longest_disconnected_s(rows, n, rows[0].t + 1.0) > 0.0)
+                .count();
+            // Then their disconnected share matches the summary's control-step figure.
+            let share = down as f64 / samples as f64;
+            assert!(
+                (share - (1.0 - r.summary.connected_fraction)).abs() < 0.01,
+                "{ctrl:?}: trace {share} vs summary {}",
+                1.0 - r.summary.connected_fraction
+            );
+            // And the longest stretch fits in the total time disconnected.
+            let longest = max_reconnect_s(&r);
+            let total = (1.0 - r.summary.connected_fraction) * r.summary.sim_time_s;
+            assert_eq!(longest == 0.0, connected, "{ctrl:?}: {longest}");
+            assert!(longest <= total + 0.2, "{ctrl:?}: {longest} > {total}");
+        }
+    }
+}
