@@ -115,6 +115,8 @@ pub struct Report {
     pub log_records: u64,
     /// Bytes of log lost to write errors.
     pub log_dropped_bytes: u64,
+    /// FC position to formation setpoint latency, and the formation setpoint rate.
+    pub timing: crate::latency::SetpointTiming,
 }
 
 fn end_action(a: crate::config::Action) -> EndAction {
@@ -280,6 +282,9 @@ pub async fn run(
 
     loop {
         let mut control_due = false;
+        // When the own FC position that made this control pass due arrived, and when this
+        // loop took it.
+        let mut position_at = None;
         tokio::select! {
             _ = shutdown.changed() => break,
             Some((f, at)) = fc_rx.recv() => {
@@ -289,6 +294,7 @@ pub async fn run(
                 {
                     clock.on_fc_time(f64::from(d.time_boot_ms) / 1000.0, at);
                     control_due = true;
+                    position_at = Some((at, Instant::now()));
                 }
                 let now = clock.now(at);
                 io.log(now, f.header, &f.msg);
@@ -386,6 +392,7 @@ pub async fn run(
                         };
                         if let TickResult::Setpoint(sp, _) = tick {
                             io.send_fc(now, &MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp));
+                            report.timing.record(position_at, Instant::now());
                         }
                         for d in cmufc_core::tlog::decisions((now * 1000.0) as u32, out.as_ref()) {
                             io.decision(now, &d);
@@ -496,6 +503,7 @@ pub async fn run(
         report.log_dropped_bytes = l.dropped_bytes;
     }
     report.rejects = agent.rejects;
+    tracing::info!("control timing: {}", report.timing);
     tracing::info!(?report, "daemon stopped");
     Ok(report)
 }

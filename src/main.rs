@@ -6,6 +6,7 @@ mod check;
 mod config;
 mod daemon;
 mod fleet;
+mod latency;
 mod launch;
 mod link;
 mod logfile;
