@@ -26,6 +26,28 @@ use tokio::sync::watch;
 /// the daemon stops commanding, seconds.
 pub const STALE_HOLD_S: f64 = 1.0;
 
+/// A control tick falls due when an own FC position arrives this early before its scheduled
+/// time, as a fraction of the control period. A position stream at the control rate lands on
+/// the tick grid give or take jitter and the rounding of the grid's running sum; a position
+/// a hair before its tick would otherwise leave that tick to the watchdog, with a position
+/// up to a watchdog period old. The schedule still advances by whole periods: the rate holds.
+pub const TICK_EARLY_FRACTION: f64 = 0.1;
+
+/// Without a triggering position (the 10 ms watchdog), a control tick falls due this late
+/// after its scheduled time, as a fraction of the control period: a position due about now
+/// gets to trigger it first, and without positions the ticks keep their rate.
+pub const WATCHDOG_LATE_FRACTION: f64 = 0.25;
+
+/// True when the control tick scheduled at `next` is due at `now` (seconds), with ticks
+/// `period` apart; `position` says an own FC position just arrived.
+fn tick_due(now: f64, next: f64, period: f64, position: bool) -> bool {
+    if position {
+        now >= next - TICK_EARLY_FRACTION * period
+    } else {
+        now >= next + WATCHDOG_LATE_FRACTION * period
+    }
+}
+
 /// The daemon's clock, paced by the FC's `time_boot_ms`.
 #[derive(Debug, Clone)]
 pub struct FcClock {
@@ -351,7 +373,7 @@ pub async fn run(
             );
         }
 
-        if now >= next_control {
+        if tick_due(now, next_control, control_dt, position_at.is_some()) {
             next_control = (next_control + control_dt).max(now);
             match session.setpoints(now) {
                 Setpoints::None => {}
@@ -524,6 +546,34 @@ mod tests {
                 _ => String::new(),
             })
             .collect()
+    }
+
+    #[test]
+    fn a_position_makes_its_tick_due_a_hair_early_and_the_watchdog_waits_for_it() {
+        // Given ticks every 20 ms and positions at exactly 50 Hz, on whole microseconds.
+        let dt = 1.0 / 50.0;
+        let mut next = 0.0;
+        let mut ticks = 0;
+        for k in 0..5_000u32 {
+            let now = f64::from(k) * 0.02;
+            let now = (now * 1e6).round() / 1e6;
+            // When each position arrives, its tick is due, even where the running sum of
+            // the schedule has drifted above the position's time.
+            assert!(
+                tick_due(now, next, dt, true),
+                "position {k} at {now} s, tick at {next} s"
+            );
+            // And the watchdog, a few ms before or after, leaves it to the position.
+            assert!(!tick_due(now - 0.004, next, dt, false));
+            assert!(!tick_due(now + 0.004, next, dt, false));
+            next = (next + dt).max(now);
+            ticks += 1;
+        }
+        assert_eq!(ticks, 5_000);
+        // And a position half a period early is not: no extra ticks, the rate holds.
+        assert!(!tick_due(0.01, 0.02, dt, true));
+        // And without positions the watchdog ticks a quarter period late.
+        assert!(tick_due(0.025, 0.02, dt, false));
     }
 
     #[test]
