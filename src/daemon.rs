@@ -33,13 +33,27 @@ pub const STALE_HOLD_S: f64 = 1.0;
 /// up to a watchdog period old. The schedule still advances by whole periods: the rate holds.
 pub const TICK_EARLY_FRACTION: f64 = 0.1;
 
-/// Without a triggering position (the 10 ms watchdog), a control tick falls due this late
-/// after its scheduled time, as a fraction of the control period: a position due about now
-/// gets to trigger it first, and without positions the ticks keep their rate.
-pub const WATCHDOG_LATE_FRACTION: f64 = 0.25;
+/// Without a triggering position (the watchdog), a control tick falls due this late
+/// after its scheduled time, as a fraction of the control period: a position due about now,
+/// even one delayed by a busy machine, gets to trigger it first; without positions the ticks
+/// keep their rate, half a period behind the grid.
+pub const WATCHDOG_LATE_FRACTION: f64 = 0.5;
 
 /// True when the control tick scheduled at `next` is due at `now` (seconds), with ticks
 /// `period` apart; `position` says an own FC position just arrived.
+/// The watchdog wakes the control loop at least this often, seconds: the FC session's
+/// timeouts and retries are polled then, and without positions the loop waits no longer.
+pub const WATCHDOG_MAX_S: f64 = 0.05;
+
+/// How long the watchdog sleeps after a control pass at `now`: until the next control tick
+/// would fall due without a position (`next` + the late fraction of `period`), at most
+/// [`WATCHDOG_MAX_S`], at least 1 ms; daemon seconds turned into wall seconds at the FC
+/// clock's `rate`. While positions come at the control rate it never fires.
+fn watchdog_wait(now: f64, next: f64, period: f64, rate: f64) -> Duration {
+    let s = (next + WATCHDOG_LATE_FRACTION * period - now) / rate.max(1e-3);
+    Duration::from_secs_f64(s.clamp(0.001, WATCHDOG_MAX_S))
+}
+
 fn tick_due(now: f64, next: f64, period: f64, position: bool) -> bool {
     if position {
         now >= next - TICK_EARLY_FRACTION * period
@@ -298,8 +312,9 @@ pub async fn run(
     let mut last_out: Option<cmufc_core::law::StepOutput> = None;
     let mut arrival_announced = false;
     let mut last_fresh_tick: Option<f64> = None;
-    let mut watchdog = tokio::time::interval(Duration::from_millis(10));
-    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // Rescheduled after every control pass (see `watchdog_wait`).
+    let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
+    tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
 
     loop {
@@ -334,7 +349,7 @@ pub async fn run(
                 }
                 agent.handle_peer(now, &f.header, &f.msg);
             }
-            _ = watchdog.tick() => { control_due = true; }
+            _ = &mut watchdog => { control_due = true; }
         }
         if !control_due {
             continue;
@@ -511,6 +526,10 @@ pub async fn run(
             next_hb = (next_hb + hb_dt).max(now);
             io.send_fc(now, &agent.heartbeat(now));
         }
+        watchdog.as_mut().reset(
+            tokio::time::Instant::now()
+                + watchdog_wait(now, next_control, control_dt, clock.rate()),
+        );
     }
     report.phase = format!("{:?}", session.phase());
     if let Ok(s) = io.fc.stats.lock() {
@@ -572,8 +591,30 @@ mod tests {
         assert_eq!(ticks, 5_000);
         // And a position half a period early is not: no extra ticks, the rate holds.
         assert!(!tick_due(0.01, 0.02, dt, true));
-        // And without positions the watchdog ticks a quarter period late.
-        assert!(tick_due(0.025, 0.02, dt, false));
+        // And without positions the watchdog ticks half a period late.
+        assert!(!tick_due(0.029, 0.02, dt, false));
+        assert!(tick_due(0.03, 0.02, dt, false));
+    }
+
+    #[test]
+    fn the_watchdog_sleeps_until_a_late_tick_and_never_longer_than_its_cap() {
+        let dt = 0.02;
+        let late = WATCHDOG_LATE_FRACTION * dt;
+        let close = |a: Duration, b: f64| (a.as_secs_f64() - b).abs() < 1e-6;
+        // Given a pass at 1.000 s and the next tick at 1.020 s: 20 ms plus the late margin
+        // at FC rate 1.
+        assert!(close(watchdog_wait(1.0, 1.02, dt, 1.0), 0.02 + late));
+        // Beside a SITL at 5x, a fifth of that.
+        assert!(close(
+            watchdog_wait(1.0, 1.02, dt, 5.0),
+            (0.02 + late) / 5.0
+        ));
+        // An overdue tick wakes it in 1 ms; a 5 Hz control rate in at most the cap.
+        assert_eq!(watchdog_wait(2.0, 1.0, dt, 1.0), Duration::from_millis(1));
+        assert_eq!(
+            watchdog_wait(1.0, 1.2, 0.2, 1.0),
+            Duration::from_secs_f64(WATCHDOG_MAX_S)
+        );
     }
 
     #[test]
