@@ -11,6 +11,8 @@
 #                                [-c "PEERS:GCS_RATE ..."] [-x WRAPPER]
 #   default cases "5:0 100:0 100:2000": 5 peers, 100 peers, 100 peers + 2000 GCS frames/s;
 #   -x runs the daemon under a wrapper, e.g. -x "chrt -f 50" (real-time priority, as root).
+# CMUFC_BIN=path runs that daemon binary instead of this tree's (e.g. an older build, to
+# compare; one without the control timing report shows only CPU and RSS).
 # Everything stays on 127.0.0.1; every process it starts is stopped by its PID. To keep the
 # ports away from anything else, run it in a network namespace of its own:
 #   ip netns add perf; ip netns exec perf ip link set lo up
@@ -38,7 +40,7 @@ done
 
 target=${CARGO_TARGET_DIR:-target}
 cargo build --release --quiet --bin cmufc --example peer_load
-cmufc=$target/release/cmufc
+cmufc=${CMUFC_BIN:-$target/release/cmufc}
 load=$target/release/examples/peer_load
 hz=$(getconf CLK_TCK)
 work=$(mktemp -d /tmp/bench-daemon.XXXXXX)
@@ -118,7 +120,7 @@ cpu_ticks() { # pid -> utime + stime of every thread, clock ticks
   awk '{ sub(/^.*\) /, ""); print $12 + $13 }' "/proc/$1/stat"
 }
 
-echo "daemon wrapper: ${wrapper:-none}"
+echo "daemon: $cmufc $("$cmufc" --version | cut -d' ' -f2-); wrapper: ${wrapper:-none}"
 echo "machine: $(nproc) cores, $(lscpu | sed -n 's/^Model name: *//p'); load average $(cut -d' ' -f1-3 /proc/loadavg)"
 printf '%-6s %-9s %-3s %8s %9s %8s %8s %8s %8s %9s %s\n' peers gcs_fps run cpu_% peak_rss p50_us p99_us max_us loop99us rate_hz notes
 results=$work/results.txt
