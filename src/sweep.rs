@@ -388,9 +388,13 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn opt(v: Option<f64>, prec: usize) -> String {
-    v.map_or("-".to_string(), |x| format!("{x:.prec$}"))
+/// `v` with `prec` decimals and `unit`, or "-".
+fn opt(v: Option<f64>, prec: usize, unit: &str) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.prec$}{unit}"))
 }
+
+/// Failed seeds the table lists per controller; sweep.json lists them all.
+const TABLE_FAILED_SEEDS: usize = 10;
 
 /// Prints the sweep's figures, one column per controller, then the failed seeds.
 pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
@@ -403,19 +407,19 @@ pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
         }),
         ("violations (total)", |s| s.violations.to_string()),
         ("worst min UAV distance", |s| {
-            opt(s.worst_min_uav_distance_m, 2) + " m"
+            opt(s.worst_min_uav_distance_m, 2, " m")
         }),
         ("worst min obstacle clearance", |s| {
-            opt(s.worst_min_obstacle_clearance_m, 2) + " m"
+            opt(s.worst_min_obstacle_clearance_m, 2, " m")
         }),
         ("mean connected fraction", |s| {
-            opt(s.mean_connected_fraction, 4)
+            opt(s.mean_connected_fraction, 4, "")
         }),
         ("worst connected fraction", |s| {
-            opt(s.worst_connected_fraction, 4)
+            opt(s.worst_connected_fraction, 4, "")
         }),
         ("longest disconnected", |s| {
-            opt(s.worst_max_reconnect_s, 1) + " s"
+            opt(s.worst_max_reconnect_s, 1, " s")
         }),
         ("failed runs", |s| s.failed.len().to_string()),
     ];
@@ -443,8 +447,14 @@ pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
         }
         println!();
         println!("  {n}: failed seeds");
-        for f in &s.failed {
+        for f in s.failed.iter().take(TABLE_FAILED_SEEDS) {
             println!("    seed {}: {}", f.seed, f.reason);
+        }
+        if s.failed.len() > TABLE_FAILED_SEEDS {
+            println!(
+                "    ... and {} more (sweep.json lists every one)",
+                s.failed.len() - TABLE_FAILED_SEEDS
+            );
         }
     }
 }
