@@ -155,7 +155,7 @@ for c in $cases; do
     for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
     wait 2>/dev/null || true
     cpu=$(awk -v a="$t0" -v b="$t1" -v hz="$hz" -v w="$window" 'BEGIN { printf "%.2f", 100 * (b - a) / hz / w }')
-    timing=$(grep -o 'control timing: .*' "$dir/daemon.log" | tail -1 | sed 's/\x1b\[[0-9;]*m//g')
+    timing=$( (grep -o 'control timing: .*' "$dir/daemon.log" || true) | tail -1 | sed 's/\x1b\[[0-9;]*m//g')
     arrival=$(sed -n 's/.*latency over [0-9]* ticks: \(p50 [^;]*\);.*/\1/p' <<<"$timing")
     in_loop=$(sed -n 's/.*in the control loop: \(p50 [^;]*\);.*/\1/p' <<<"$timing")
     p50=$(sed -n 's/^p50 \([0-9]*\) us.*/\1/p' <<<"$arrival")
