@@ -7,20 +7,16 @@
 //! number of jobs or on which thread ran what: `sweep.json` holds no wall times.
 
 use anyhow::Context;
-use cmufc_core::graph::is_connected;
 use cmufc_core::mission::Controller;
 use cmufc_sitl::scenario::Scenario;
-use cmufc_sitl::sim::{self, SimResult, TraceRow};
+pub use cmufc_sitl::sim::RECONNECT_BOUND_S;
+use cmufc_sitl::sim::{self, SimResult};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-
-/// The reconnect bound: a run in which the UAVs' usable-link graph stays disconnected for
-/// longer than this in one stretch is a failure, seconds of simulated time.
-pub const RECONNECT_BOUND_S: f64 = 20.0;
 
 /// Arguments of `cmufc sweep`.
 #[derive(clap::Args, Debug)]
@@ -128,52 +124,11 @@ impl RunFigures {
     }
 }
 
-/// The longest time the run's usable-link graph stayed disconnected, seconds.
-///
-/// Swap point: `summary.json` will carry `max_reconnect_s`; until then this recomputes it
-/// from the trace, whose rows hold every UAV's position and R_c at the trace rate, with the
-/// simulator's own link rule (distance <= min(R_c,i, R_c,j)).
+/// The longest time the run's usable-link graph stayed disconnected, seconds: the
+/// simulator's `max_reconnect_s` (of the vehicles not lost; a break still open at the end
+/// counts to the end). A success stays within [`RECONNECT_BOUND_S`], the simulator's bound.
 pub fn max_reconnect_s(res: &SimResult) -> f64 {
-    longest_disconnected_s(
-        &res.trace,
-        res.resolved.mission.uavs,
-        res.summary.sim_time_s,
-    )
-}
-
-/// The longest stretch of disconnected trace samples: from the first disconnected sample to
-/// the next connected one (or to `end_s`). `trace` holds `n` rows per sample, in time order.
-pub fn longest_disconnected_s(trace: &[TraceRow], n: usize, end_s: f64) -> f64 {
-    if n == 0 {
-        return 0.0;
-    }
-    let mut longest: f64 = 0.0;
-    let mut since: Option<f64> = None;
-    let mut edges = Vec::with_capacity(n * n / 2);
-    for rows in trace.chunks_exact(n) {
-        edges.clear();
-        for i in 0..n {
-            for j in 0..i {
-                let (a, b) = (&rows[i], &rows[j]);
-                if (a.north - b.north).hypot(a.east - b.east) <= a.rc.min(b.rc) {
-                    edges.push((j, i));
-                }
-            }
-        }
-        let t = rows[0].t;
-        match (is_connected(n, edges.iter().copied()), since) {
-            (false, None) => since = Some(t),
-            (true, Some(t0)) => {
-                longest = longest.max(t - t0);
-                since = None;
-            }
-            _ => {}
-        }
-    }
-    if let Some(t0) = since {
-        longest = longest.max(end_s - t0);
-    }
-    longest
+    res.summary.max_reconnect_s
 }
 
 /// One controller's aggregate: the object under its name in `sweep.json`.
@@ -463,45 +418,6 @@ pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
 mod tests {
     use super::*;
 
-    fn rows(t: f64, pos: &[(f64, f64)], rc: f64) -> Vec<TraceRow> {
-        pos.iter()
-            .enumerate()
-            .map(|(k, &(n, e))| TraceRow {
-                t,
-                id: k as u8 + 1,
-                north: n,
-                east: e,
-                vn: 0.0,
-                ve: 0.0,
-                rc,
-                scale: 1.0,
-                slot: k,
-            })
-            .collect()
-    }
-
-    #[test]
-    fn longest_disconnected_stretch_runs_to_the_next_connected_sample_or_the_end() {
-        // Given three UAVs 50 m apart in a line, with R_c 60 m (connected) or 40 m (not).
-        let line = [(0.0, 0.0), (0.0, 50.0), (0.0, 100.0)];
-        let mut trace = Vec::new();
-        for (k, rc) in [60.0, 40.0, 40.0, 60.0, 40.0, 60.0, 40.0]
-            .iter()
-            .enumerate()
-        {
-            trace.extend(rows(k as f64 * 0.1, &line, *rc));
-        }
-        // When the run ends at 0.7 s, disconnected since 0.6 s.
-        let s = longest_disconnected_s(&trace, 3, 0.7);
-        // Then the longest stretch is 0.1..0.3 s.
-        assert!((s - 0.2).abs() < 1e-9, "{s}");
-        // And a run that ends long after its last (disconnected) sample counts to the end.
-        let s = longest_disconnected_s(&trace, 3, 5.0);
-        assert!((s - 4.4).abs() < 1e-9, "{s}");
-        // And a connected run has none.
-        assert_eq!(longest_disconnected_s(&rows(0.0, &line, 60.0), 3, 1.0), 0.0);
-    }
-
     fn figs(reached: bool, viol: u64, cf: f64, gap: f64) -> RunFigures {
         RunFigures {
             reached_target: reached,
@@ -552,37 +468,5 @@ mod tests {
         let seeds: Vec<u64> = s.failed.iter().map(|f| f.seed).collect();
         assert_eq!(seeds, [7, 8]);
         assert_eq!(s.failed[1].reason, "no layout: x");
-    }
-
-    #[test]
-    fn the_trace_recomputes_the_simulators_disconnections() {
-        // Given paper-interference with the fixed formation, which disconnects for about
-        // 31% of the run (docs/algorithm.md), and with CMUFC, which never does.
-        let p =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-interference.toml");
-        let sc = Scenario::load(&p).unwrap();
-        for (ctrl, connected) in [(Controller::Apf, false), (Controller::Cmufc, true)] {
-            let r = sim::run_scenario(&sc, sc.seed, ctrl, &p).unwrap();
-            let n = r.resolved.mission.uavs;
-            // When the trace samples are checked with the simulator's link rule.
-            let samples = r.trace.len() / n;
-            let down = r
-                .trace
-                .chunks_exact(n)
-                .filter(|rows| longest_disconnected_s(rows, n, rows[0].t + 1.0) > 0.0)
-                .count();
-            // Then their disconnected share matches the summary's control-step figure.
-            let share = down as f64 / samples as f64;
-            assert!(
-                (share - (1.0 - r.summary.connected_fraction)).abs() < 0.01,
-                "{ctrl:?}: trace {share} vs summary {}",
-                1.0 - r.summary.connected_fraction
-            );
-            // And the longest stretch fits in the total time disconnected.
-            let longest = max_reconnect_s(&r);
-            let total = (1.0 - r.summary.connected_fraction) * r.summary.sim_time_s;
-            assert_eq!(longest == 0.0, connected, "{ctrl:?}: {longest}");
-            assert!(longest <= total + 0.2, "{ctrl:?}: {longest} > {total}");
-        }
     }
 }

@@ -67,8 +67,17 @@ fn sweep_json_has_both_controllers_with_every_key_and_does_not_depend_on_jobs() 
     assert_eq!(v["cmufc"]["success_rate"], 1.0);
     assert_eq!(v["cmufc"]["always_connected_rate"], 1.0);
     assert_eq!(v["cmufc"]["violations"], 0);
-    // The fixed formation does not.
+    // The fixed formation does not: it stays disconnected past the 20 s reconnect bound
+    // (about 40 s on every seed).
     assert!(v["apf"]["mean_connected_fraction"].as_f64().unwrap() < 1.0);
+    assert_eq!(v["apf"]["success_rate"], 0.0);
+    for f in v["apf"]["failed"].as_array().unwrap() {
+        assert!(
+            f["reason"].as_str().unwrap().contains("disconnected for"),
+            "{f}"
+        );
+    }
+    assert!(v["apf"]["worst_max_reconnect_s"].as_f64().unwrap() > 20.0);
     // The table shows the same figures.
     for row in [
         "success rate",
