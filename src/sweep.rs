@@ -301,7 +301,7 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:40}] {pos}/{len} runs, {elapsed_precise} elapsed, eta {eta}",
+            "{prefix} {pos}/{len} runs [{wide_bar}] {elapsed} (eta {eta})",
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
