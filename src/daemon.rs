@@ -26,6 +26,42 @@ use tokio::sync::watch;
 /// the daemon stops commanding, seconds.
 pub const STALE_HOLD_S: f64 = 1.0;
 
+/// A control tick falls due when an own FC position arrives this early before its scheduled
+/// time, as a fraction of the control period. A position stream at the control rate lands on
+/// the tick grid give or take jitter and the rounding of the grid's running sum; a position
+/// a hair before its tick would otherwise leave that tick to the watchdog, with a position
+/// up to a watchdog period old. The schedule still advances by whole periods: the rate holds.
+pub const TICK_EARLY_FRACTION: f64 = 0.1;
+
+/// Without a triggering position (the watchdog), a control tick falls due this late
+/// after its scheduled time, as a fraction of the control period: a position due about now,
+/// even one delayed by a busy machine, gets to trigger it first; without positions the ticks
+/// keep their rate, half a period behind the grid.
+pub const WATCHDOG_LATE_FRACTION: f64 = 0.5;
+
+/// True when the control tick scheduled at `next` is due at `now` (seconds), with ticks
+/// `period` apart; `position` says an own FC position just arrived.
+/// The watchdog wakes the control loop at least this often, seconds: the FC session's
+/// timeouts and retries are polled then, and without positions the loop waits no longer.
+pub const WATCHDOG_MAX_S: f64 = 0.05;
+
+/// How long the watchdog sleeps after a control pass at `now`: until the next control tick
+/// would fall due without a position (`next` + the late fraction of `period`), at most
+/// [`WATCHDOG_MAX_S`], at least 1 ms; daemon seconds turned into wall seconds at the FC
+/// clock's `rate`. While positions come at the control rate it never fires.
+fn watchdog_wait(now: f64, next: f64, period: f64, rate: f64) -> Duration {
+    let s = (next + WATCHDOG_LATE_FRACTION * period - now) / rate.max(1e-3);
+    Duration::from_secs_f64(s.clamp(0.001, WATCHDOG_MAX_S))
+}
+
+fn tick_due(now: f64, next: f64, period: f64, position: bool) -> bool {
+    if position {
+        now >= next - TICK_EARLY_FRACTION * period
+    } else {
+        now >= next + WATCHDOG_LATE_FRACTION * period
+    }
+}
+
 /// The daemon's clock, paced by the FC's `time_boot_ms`.
 #[derive(Debug, Clone)]
 pub struct FcClock {
@@ -115,6 +151,8 @@ pub struct Report {
     pub log_records: u64,
     /// Bytes of log lost to write errors.
     pub log_dropped_bytes: u64,
+    /// FC position to formation setpoint latency, and the formation setpoint rate.
+    pub timing: crate::latency::SetpointTiming,
 }
 
 fn end_action(a: crate::config::Action) -> EndAction {
@@ -274,12 +312,16 @@ pub async fn run(
     let mut last_out: Option<cmufc_core::law::StepOutput> = None;
     let mut arrival_announced = false;
     let mut last_fresh_tick: Option<f64> = None;
-    let mut watchdog = tokio::time::interval(Duration::from_millis(10));
-    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // Rescheduled after every control pass (see `watchdog_wait`).
+    let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
+    tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
 
     loop {
         let mut control_due = false;
+        // When the own FC position that made this control pass due arrived, and when this
+        // loop took it.
+        let mut position_at = None;
         tokio::select! {
             _ = shutdown.changed() => break,
             Some((f, at)) = fc_rx.recv() => {
@@ -289,6 +331,7 @@ pub async fn run(
                 {
                     clock.on_fc_time(f64::from(d.time_boot_ms) / 1000.0, at);
                     control_due = true;
+                    position_at = Some((at, Instant::now()));
                 }
                 let now = clock.now(at);
                 io.log(now, f.header, &f.msg);
@@ -306,7 +349,7 @@ pub async fn run(
                 }
                 agent.handle_peer(now, &f.header, &f.msg);
             }
-            _ = watchdog.tick() => { control_due = true; }
+            _ = &mut watchdog => { control_due = true; }
         }
         if !control_due {
             continue;
@@ -345,7 +388,7 @@ pub async fn run(
             );
         }
 
-        if now >= next_control {
+        if tick_due(now, next_control, control_dt, position_at.is_some()) {
             next_control = (next_control + control_dt).max(now);
             match session.setpoints(now) {
                 Setpoints::None => {}
@@ -386,6 +429,7 @@ pub async fn run(
                         };
                         if let TickResult::Setpoint(sp, _) = tick {
                             io.send_fc(now, &MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp));
+                            report.timing.record(position_at, Instant::now());
                         }
                         for d in cmufc_core::tlog::decisions((now * 1000.0) as u32, out.as_ref()) {
                             io.decision(now, &d);
@@ -482,6 +526,10 @@ pub async fn run(
             next_hb = (next_hb + hb_dt).max(now);
             io.send_fc(now, &agent.heartbeat(now));
         }
+        watchdog.as_mut().reset(
+            tokio::time::Instant::now()
+                + watchdog_wait(now, next_control, control_dt, clock.rate()),
+        );
     }
     report.phase = format!("{:?}", session.phase());
     if let Ok(s) = io.fc.stats.lock() {
@@ -496,6 +544,7 @@ pub async fn run(
         report.log_dropped_bytes = l.dropped_bytes;
     }
     report.rejects = agent.rejects;
+    tracing::info!("control timing: {}", report.timing);
     tracing::info!(?report, "daemon stopped");
     Ok(report)
 }
@@ -516,6 +565,56 @@ mod tests {
                 _ => String::new(),
             })
             .collect()
+    }
+
+    #[test]
+    fn a_position_makes_its_tick_due_a_hair_early_and_the_watchdog_waits_for_it() {
+        // Given ticks every 20 ms and positions at exactly 50 Hz, on whole microseconds.
+        let dt = 1.0 / 50.0;
+        let mut next = 0.0;
+        let mut ticks = 0;
+        for k in 0..5_000u32 {
+            let now = f64::from(k) * 0.02;
+            let now = (now * 1e6).round() / 1e6;
+            // When each position arrives, its tick is due, even where the running sum of
+            // the schedule has drifted above the position's time.
+            assert!(
+                tick_due(now, next, dt, true),
+                "position {k} at {now} s, tick at {next} s"
+            );
+            // And the watchdog, a few ms before or after, leaves it to the position.
+            assert!(!tick_due(now - 0.004, next, dt, false));
+            assert!(!tick_due(now + 0.004, next, dt, false));
+            next = (next + dt).max(now);
+            ticks += 1;
+        }
+        assert_eq!(ticks, 5_000);
+        // And a position half a period early is not: no extra ticks, the rate holds.
+        assert!(!tick_due(0.01, 0.02, dt, true));
+        // And without positions the watchdog ticks half a period late.
+        assert!(!tick_due(0.029, 0.02, dt, false));
+        assert!(tick_due(0.03, 0.02, dt, false));
+    }
+
+    #[test]
+    fn the_watchdog_sleeps_until_a_late_tick_and_never_longer_than_its_cap() {
+        let dt = 0.02;
+        let late = WATCHDOG_LATE_FRACTION * dt;
+        let close = |a: Duration, b: f64| (a.as_secs_f64() - b).abs() < 1e-6;
+        // Given a pass at 1.000 s and the next tick at 1.020 s: 20 ms plus the late margin
+        // at FC rate 1.
+        assert!(close(watchdog_wait(1.0, 1.02, dt, 1.0), 0.02 + late));
+        // Beside a SITL at 5x, a fifth of that.
+        assert!(close(
+            watchdog_wait(1.0, 1.02, dt, 5.0),
+            (0.02 + late) / 5.0
+        ));
+        // An overdue tick wakes it in 1 ms; a 5 Hz control rate in at most the cap.
+        assert_eq!(watchdog_wait(2.0, 1.0, dt, 1.0), Duration::from_millis(1));
+        assert_eq!(
+            watchdog_wait(1.0, 1.2, 0.2, 1.0),
+            Duration::from_secs_f64(WATCHDOG_MAX_S)
+        );
     }
 
     #[test]

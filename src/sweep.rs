@@ -1,0 +1,472 @@
+//! `cmufc sweep`: a Monte Carlo sweep of one scenario over seeds S..S+N, for one or both
+//! controllers, in parallel, into `sweep.json` and a table.
+//!
+//! Each seed resolves the scenario's random ranges (obstacle and interferer placement,
+//! interferer power, start jitter) and runs the lockstep simulator without field logs or
+//! plots. Runs are independent, so the results depend only on the seeds, never on the
+//! number of jobs or on which thread ran what: `sweep.json` holds no wall times.
+
+use anyhow::Context;
+use cmufc_core::mission::Controller;
+use cmufc_sitl::scenario::Scenario;
+pub use cmufc_sitl::sim::RECONNECT_BOUND_S;
+use cmufc_sitl::sim::{self, SimResult};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Arguments of `cmufc sweep`.
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Number of seeds per controller (S..S+N).
+    #[arg(long)]
+    pub runs: u64,
+    /// First seed S (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Control law(s) to sweep.
+    #[arg(long, value_enum, default_value_t = SweepController::Both)]
+    pub controller: SweepController,
+    /// Parallel runs (default: every core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output folder for sweep.json (default: runs/<scenario>-sweep/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Controllers on the command line of `cmufc sweep`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SweepController {
+    /// CMUFC (the paper's algorithm).
+    Cmufc,
+    /// The traditional APF formation baseline.
+    Apf,
+    /// Both, on the same seeds.
+    Both,
+}
+
+impl SweepController {
+    fn controllers(self) -> Vec<Controller> {
+        match self {
+            SweepController::Cmufc => vec![Controller::Cmufc],
+            SweepController::Apf => vec![Controller::Apf],
+            SweepController::Both => vec![Controller::Cmufc, Controller::Apf],
+        }
+    }
+}
+
+/// What one run contributes to the sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// The seed of the layout and the radio.
+    pub seed: u64,
+    /// The run's figures; `None` when the seed gave no feasible layout or the run failed
+    /// to start (the reason is in `error`).
+    pub figures: Option<RunFigures>,
+    /// Why there are no figures.
+    pub error: Option<String>,
+}
+
+/// The figures of one simulated run that the sweep aggregates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunFigures {
+    /// Every UAV arrived in its final slot at the target.
+    pub reached_target: bool,
+    /// UAV-UAV plus UAV-obstacle l_min violations (physics-step pairs).
+    pub violations: u64,
+    /// Smallest UAV-UAV distance, metres.
+    pub min_uav_distance_m: f64,
+    /// Smallest UAV-obstacle-edge distance, metres (None without obstacles).
+    pub min_obstacle_clearance_m: Option<f64>,
+    /// Fraction of control steps with a connected usable-link graph.
+    pub connected_fraction: f64,
+    /// Longest stretch with a disconnected usable-link graph, seconds.
+    pub max_reconnect_s: f64,
+}
+
+impl RunFigures {
+    /// From a finished run.
+    pub fn of(res: &SimResult) -> Self {
+        let s = &res.summary;
+        Self {
+            reached_target: s.reached_target,
+            violations: s.uav_distance_violations + s.obstacle_clearance_violations,
+            min_uav_distance_m: s.min_uav_distance_m,
+            min_obstacle_clearance_m: s.min_obstacle_clearance_m,
+            connected_fraction: s.connected_fraction,
+            max_reconnect_s: max_reconnect_s(res),
+        }
+    }
+
+    /// Why this run is not a success (reached the target, no violation, never disconnected
+    /// longer than [`RECONNECT_BOUND_S`]); `None` for a success.
+    pub fn failure(&self) -> Option<String> {
+        let mut why = Vec::new();
+        if !self.reached_target {
+            why.push("did not reach the target".to_string());
+        }
+        if self.violations > 0 {
+            why.push(format!("{} l_min violations", self.violations));
+        }
+        if self.max_reconnect_s > RECONNECT_BOUND_S {
+            why.push(format!(
+                "disconnected for {:.1} s (bound {RECONNECT_BOUND_S} s)",
+                self.max_reconnect_s
+            ));
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+}
+
+/// The longest time the run's usable-link graph stayed disconnected, seconds: the
+/// simulator's `max_reconnect_s` (of the vehicles not lost; a break still open at the end
+/// counts to the end). A success stays within [`RECONNECT_BOUND_S`], the simulator's bound.
+pub fn max_reconnect_s(res: &SimResult) -> f64 {
+    res.summary.max_reconnect_s
+}
+
+/// One controller's aggregate: the object under its name in `sweep.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerStats {
+    /// Scenario name.
+    pub scenario: String,
+    /// First seed S; the seeds are S..S+runs.
+    pub first_seed: u64,
+    /// Runs (seeds).
+    pub runs: u64,
+    /// Fraction of runs that reached the target with no violation and no disconnected
+    /// stretch longer than `reconnect_bound_s`.
+    pub success_rate: f64,
+    /// Fraction of runs with `connected_fraction == 1.0`.
+    pub always_connected_rate: f64,
+    /// l_min violations of both kinds, all runs.
+    pub violations: u64,
+    /// Smallest UAV-UAV distance of any run, metres.
+    pub worst_min_uav_distance_m: Option<f64>,
+    /// Smallest obstacle clearance of any run, metres (None without obstacles).
+    pub worst_min_obstacle_clearance_m: Option<f64>,
+    /// Mean connected fraction over the simulated runs.
+    pub mean_connected_fraction: Option<f64>,
+    /// Smallest connected fraction of any run.
+    pub worst_connected_fraction: Option<f64>,
+    /// Longest disconnected stretch of any run, seconds.
+    pub worst_max_reconnect_s: Option<f64>,
+    /// The bound a success stays within, seconds ([`RECONNECT_BOUND_S`]).
+    pub reconnect_bound_s: f64,
+    /// The runs that failed, in seed order, with the reason.
+    pub failed: Vec<FailedRun>,
+}
+
+/// One failed run in `sweep.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailedRun {
+    /// Its seed.
+    pub seed: u64,
+    /// Why it failed.
+    pub reason: String,
+}
+
+/// Aggregates one controller's outcomes (any order; they are sorted by seed).
+pub fn aggregate(scenario: &str, first_seed: u64, outcomes: &[RunOutcome]) -> ControllerStats {
+    let mut sorted: Vec<&RunOutcome> = outcomes.iter().collect();
+    sorted.sort_by_key(|o| o.seed);
+    let figs: Vec<&RunFigures> = sorted.iter().filter_map(|o| o.figures.as_ref()).collect();
+    let runs = sorted.len() as u64;
+    let rate = |k: usize| {
+        if runs == 0 {
+            0.0
+        } else {
+            k as f64 / runs as f64
+        }
+    };
+    let fold_min = |v: Vec<f64>| v.into_iter().reduce(f64::min);
+    let failed: Vec<FailedRun> = sorted
+        .iter()
+        .filter_map(|o| {
+            let reason = match (&o.figures, &o.error) {
+                (Some(f), _) => f.failure()?,
+                (None, Some(e)) => e.clone(),
+                (None, None) => "no result".to_string(),
+            };
+            Some(FailedRun {
+                seed: o.seed,
+                reason,
+            })
+        })
+        .collect();
+    ControllerStats {
+        scenario: scenario.to_string(),
+        first_seed,
+        runs,
+        success_rate: rate(sorted.len() - failed.len()),
+        always_connected_rate: rate(figs.iter().filter(|f| f.connected_fraction == 1.0).count()),
+        violations: figs.iter().map(|f| f.violations).sum(),
+        worst_min_uav_distance_m: fold_min(figs.iter().map(|f| f.min_uav_distance_m).collect()),
+        worst_min_obstacle_clearance_m: fold_min(
+            figs.iter()
+                .filter_map(|f| f.min_obstacle_clearance_m)
+                .collect(),
+        ),
+        mean_connected_fraction: (!figs.is_empty())
+            .then(|| figs.iter().map(|f| f.connected_fraction).sum::<f64>() / figs.len() as f64),
+        worst_connected_fraction: fold_min(figs.iter().map(|f| f.connected_fraction).collect()),
+        worst_max_reconnect_s: figs.iter().map(|f| f.max_reconnect_s).reduce(f64::max),
+        reconnect_bound_s: RECONNECT_BOUND_S,
+        failed,
+    }
+}
+
+/// Resolves and runs `seed` with `controller`; a layout or setup error becomes the outcome.
+pub fn run_one(sc: &Scenario, path: &Path, controller: Controller, seed: u64) -> RunOutcome {
+    let res = sc
+        .resolve(seed, controller, path)
+        .map_err(|e| format!("no layout: {e}"))
+        .and_then(|r| sim::run(sc, r).map_err(|e| format!("run failed: {e}")));
+    match res {
+        Ok(r) => RunOutcome {
+            seed,
+            figures: Some(RunFigures::of(&r)),
+            error: None,
+        },
+        Err(e) => RunOutcome {
+            seed,
+            figures: None,
+            error: Some(e),
+        },
+    }
+}
+
+/// Runs every (controller, seed) on `jobs` threads; `progress` is called once per finished
+/// run. The outcomes come back per controller in seed order, whatever `jobs` is.
+pub fn sweep(
+    sc: &Scenario,
+    path: &Path,
+    controllers: &[Controller],
+    seeds: std::ops::Range<u64>,
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Vec<(Controller, Vec<RunOutcome>)> {
+    let tasks: Vec<(usize, Controller, u64)> = controllers
+        .iter()
+        .enumerate()
+        .flat_map(|(c, &ctrl)| seeds.clone().map(move |s| (c, ctrl, s)))
+        .collect();
+    let results: Vec<Mutex<Option<RunOutcome>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, tasks.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(_, ctrl, seed)) = tasks.get(k) else {
+                        break;
+                    };
+                    let o = run_one(sc, path, ctrl, seed);
+                    *results[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(o);
+                    progress();
+                }
+            });
+        }
+    });
+    let mut out: Vec<(Controller, Vec<RunOutcome>)> =
+        controllers.iter().map(|&c| (c, Vec::new())).collect();
+    for ((c, _, _), r) in tasks.iter().zip(results) {
+        if let Some(o) = r.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            out[*c].1.push(o);
+        }
+    }
+    out
+}
+
+/// Runs `cmufc sweep`.
+pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(a.runs >= 1, "--runs must be at least 1");
+    let sc = Scenario::load(&a.scenario)?;
+    let first = a.seed.unwrap_or(sc.seed);
+    let end = first
+        .checked_add(a.runs)
+        .context("--seed + --runs overflows")?;
+    let jobs = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
+    let controllers = a.controller.controllers();
+    let total = a.runs * controllers.len() as u64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} {pos}/{len} runs [{wide_bar}] {elapsed} (eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("sweep {}", sc.name));
+    let wall = std::time::Instant::now();
+    let per = sweep(&sc, &a.scenario, &controllers, first..end, jobs, &|| {
+        bar.inc(1)
+    });
+    bar.finish_and_clear();
+    let elapsed = wall.elapsed().as_secs_f64();
+
+    let stats: BTreeMap<&str, ControllerStats> = per
+        .iter()
+        .map(|(c, o)| (c.name(), aggregate(&sc.name, first, o)))
+        .collect();
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-sweep", sc.name)));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("sweep.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&stats)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+
+    println!(
+        "{}: seeds {first}..{end} ({} runs per controller), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
+        sc.name,
+        a.runs,
+        total as f64 / elapsed.max(1e-9)
+    );
+    let order: Vec<&ControllerStats> = controllers
+        .iter()
+        .filter_map(|c| stats.get(c.name()))
+        .collect();
+    let names: Vec<&str> = controllers.iter().map(|c| c.name()).collect();
+    print_table(&names, &order);
+    println!();
+    println!("sweep.json in {}", path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `v` with `prec` decimals and `unit`, or "-".
+fn opt(v: Option<f64>, prec: usize, unit: &str) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.prec$}{unit}"))
+}
+
+/// Failed seeds the table lists per controller; sweep.json lists them all.
+const TABLE_FAILED_SEEDS: usize = 10;
+
+/// Prints the sweep's figures, one column per controller, then the failed seeds.
+pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
+    type Row = (&'static str, fn(&ControllerStats) -> String);
+    let rows: [Row; 10] = [
+        ("runs", |s| s.runs.to_string()),
+        ("success rate", |s| format!("{:.3}", s.success_rate)),
+        ("always connected rate", |s| {
+            format!("{:.3}", s.always_connected_rate)
+        }),
+        ("violations (total)", |s| s.violations.to_string()),
+        ("worst min UAV distance", |s| {
+            opt(s.worst_min_uav_distance_m, 2, " m")
+        }),
+        ("worst min obstacle clearance", |s| {
+            opt(s.worst_min_obstacle_clearance_m, 2, " m")
+        }),
+        ("mean connected fraction", |s| {
+            opt(s.mean_connected_fraction, 4, "")
+        }),
+        ("worst connected fraction", |s| {
+            opt(s.worst_connected_fraction, 4, "")
+        }),
+        ("longest disconnected", |s| {
+            opt(s.worst_max_reconnect_s, 1, " s")
+        }),
+        ("failed runs", |s| s.failed.len().to_string()),
+    ];
+    let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+    let cells: Vec<Vec<String>> = rows
+        .iter()
+        .map(|(_, f)| stats.iter().map(|s| f(s)).collect())
+        .collect();
+    let cw = cells
+        .iter()
+        .flatten()
+        .map(String::len)
+        .chain(names.iter().map(|n| n.len()))
+        .max()
+        .unwrap_or(0);
+    let head: String = names.iter().map(|n| format!("  {n:>cw$}")).collect();
+    println!("  {:<w$}{head}", "");
+    for ((k, _), c) in rows.iter().zip(&cells) {
+        let line: String = c.iter().map(|v| format!("  {v:>cw$}")).collect();
+        println!("  {k:<w$}{line}");
+    }
+    for (n, s) in names.iter().zip(stats) {
+        if s.failed.is_empty() {
+            continue;
+        }
+        println!();
+        println!("  {n}: failed seeds");
+        for f in s.failed.iter().take(TABLE_FAILED_SEEDS) {
+            println!("    seed {}: {}", f.seed, f.reason);
+        }
+        if s.failed.len() > TABLE_FAILED_SEEDS {
+            println!(
+                "    ... and {} more (sweep.json lists every one)",
+                s.failed.len() - TABLE_FAILED_SEEDS
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn figs(reached: bool, viol: u64, cf: f64, gap: f64) -> RunFigures {
+        RunFigures {
+            reached_target: reached,
+            violations: viol,
+            min_uav_distance_m: 15.0,
+            min_obstacle_clearance_m: Some(20.0 - viol as f64),
+            connected_fraction: cf,
+            max_reconnect_s: gap,
+        }
+    }
+
+    #[test]
+    fn success_needs_the_target_no_violation_and_short_disconnections() {
+        assert_eq!(figs(true, 0, 0.9, RECONNECT_BOUND_S).failure(), None);
+        let f = figs(false, 3, 0.5, RECONNECT_BOUND_S + 1.0)
+            .failure()
+            .unwrap();
+        assert!(f.contains("did not reach"), "{f}");
+        assert!(f.contains("3 l_min violations"), "{f}");
+        assert!(f.contains("disconnected for 21.0 s"), "{f}");
+    }
+
+    #[test]
+    fn aggregate_sorts_by_seed_and_counts_layout_errors_as_failures() {
+        let o = |seed, f: Option<RunFigures>| RunOutcome {
+            seed,
+            error: f.is_none().then(|| "no layout: x".to_string()),
+            figures: f,
+        };
+        let s = aggregate(
+            "t",
+            5,
+            &[
+                o(7, Some(figs(true, 2, 0.5, 30.0))),
+                o(5, Some(figs(true, 0, 1.0, 0.0))),
+                o(8, None),
+                o(6, Some(figs(true, 0, 0.9, 1.0))),
+            ],
+        );
+        assert_eq!(s.runs, 4);
+        assert_eq!(s.success_rate, 0.5);
+        assert_eq!(s.always_connected_rate, 0.25);
+        assert_eq!(s.violations, 2);
+        assert_eq!(s.worst_min_obstacle_clearance_m, Some(18.0));
+        assert_eq!(s.worst_connected_fraction, Some(0.5));
+        assert!((s.mean_connected_fraction.unwrap() - 0.8).abs() < 1e-12);
+        assert_eq!(s.worst_max_reconnect_s, Some(30.0));
+        let seeds: Vec<u64> = s.failed.iter().map(|f| f.seed).collect();
+        assert_eq!(seeds, [7, 8]);
+        assert_eq!(s.failed[1].reason, "no layout: x");
+    }
+}
