@@ -15,6 +15,7 @@
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
 //! - [`gossip`]: the swarm status the companions exchange for the repair;
+//! - [`signing`]: MAVLink 2 signing: the formation key, signing and verifying frames;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
@@ -35,6 +36,7 @@ pub mod proto;
 pub mod repair;
 pub mod safety;
 pub mod sapf;
+pub mod signing;
 pub mod tlog;
 
 pub use mavlink;

@@ -130,12 +130,21 @@ pub struct DecodeStats {
 /// next 0xFD after garbage or a bad frame. A truncated frame at the end is left: the
 /// number of bytes consumed is returned so that a stream reader can keep the rest.
 pub fn decode_all(buf: &[u8], stats: &mut DecodeStats, mut on_frame: impl FnMut(Frame)) -> usize {
+    decode_all_raw(buf, stats, |f, _| on_frame(f))
+}
+
+/// [`decode_all`], handing each frame over with its bytes (for signature checks).
+pub fn decode_all_raw(
+    buf: &[u8],
+    stats: &mut DecodeStats,
+    mut on_frame: impl FnMut(Frame, &[u8]),
+) -> usize {
     let mut i = 0;
     while i < buf.len() {
         match decode(&buf[i..]) {
             Ok((f, used)) => {
                 stats.frames += 1;
-                on_frame(f);
+                on_frame(f, &buf[i..i + used]);
                 i += used;
             }
             Err(FrameError::Truncated { .. }) => return i,
