@@ -20,6 +20,13 @@ use mavlink::dialects::ardupilotmega::{
 };
 use std::sync::Arc;
 
+/// A sender whose `time_boot_ms` went backwards is believed (it restarted) once nothing
+/// from it was accepted for this long, s. Before that, older and repeated times are
+/// refused as out of order and duplicates.
+pub const SENDER_RESTART_S: f64 = 1.0;
+/// Largest believable distance below or above the mission origin, metres.
+pub const MAX_ALTITUDE_M: f64 = 20_000.0;
+
 /// `SET_POSITION_TARGET_LOCAL_NED.type_mask` for velocity only (0x0DC7: ignore position,
 /// acceleration, yaw and yaw rate).
 pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
@@ -58,6 +65,12 @@ pub struct AgentConfig {
     /// For this long after its last news, the repair UAV and its child reach toward a
     /// problem vehicle as a relay, s.
     pub relay_window_s: f64,
+    /// Frames per second accepted from one peer, on the agent's clock (a daemon sends
+    /// about 40: position, heartbeat, swarm status and slot at 10 Hz, plus status texts);
+    /// more is a flood and is dropped.
+    pub peer_rate_hz: f64,
+    /// Frames a peer may send at once above `peer_rate_hz` (the token bucket's depth).
+    pub peer_burst: f64,
 }
 
 impl AgentConfig {
@@ -73,6 +86,8 @@ impl AgentConfig {
             start_gate_timeout_s: 120.0,
             lost_timeout_s: LOST_TIMEOUT_S,
             relay_window_s: 20.0,
+            peer_rate_hz: 100.0,
+            peer_burst: 50.0,
         }
     }
 }
@@ -101,6 +116,91 @@ pub struct Rejects {
     pub bad_status: u64,
     /// FC frames from another system, or a component other than the autopilot.
     pub foreign_fc: u64,
+    /// Positions older than the sender's latest (by `time_boot_ms`).
+    pub out_of_order: u64,
+    /// Positions with the same `time_boot_ms` as the sender's latest.
+    pub duplicate: u64,
+    /// Positions whose `time_boot_ms` jumps implausibly far ahead of the sender's latest.
+    pub bad_time: u64,
+    /// Peer frames beyond the per-sender rate limit (`peer_rate_hz`, `peer_burst`).
+    pub flood: u64,
+}
+
+/// Why one input was dropped (each adds one to its counter in [`Rejects`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reject {
+    /// See [`Rejects::bad_value`].
+    BadValue,
+    /// See [`Rejects::unknown_peer`].
+    UnknownPeer,
+    /// See [`Rejects::spoofed_own_id`].
+    SpoofedOwnId,
+    /// See [`Rejects::bad_status`].
+    BadStatus,
+    /// See [`Rejects::foreign_fc`].
+    ForeignFc,
+    /// See [`Rejects::out_of_order`].
+    OutOfOrder,
+    /// See [`Rejects::duplicate`].
+    Duplicate,
+    /// See [`Rejects::bad_time`].
+    BadTime,
+    /// See [`Rejects::flood`].
+    Flood,
+}
+
+impl Rejects {
+    fn count(&mut self, r: Reject) {
+        let c = match r {
+            Reject::BadValue => &mut self.bad_value,
+            Reject::UnknownPeer => &mut self.unknown_peer,
+            Reject::SpoofedOwnId => &mut self.spoofed_own_id,
+            Reject::BadStatus => &mut self.bad_status,
+            Reject::ForeignFc => &mut self.foreign_fc,
+            Reject::OutOfOrder => &mut self.out_of_order,
+            Reject::Duplicate => &mut self.duplicate,
+            Reject::BadTime => &mut self.bad_time,
+            Reject::Flood => &mut self.flood,
+        };
+        *c += 1;
+    }
+
+    /// Inputs dropped, all reasons.
+    pub fn total(&self) -> u64 {
+        self.bad_value
+            + self.unknown_peer
+            + self.spoofed_own_id
+            + self.bad_status
+            + self.foreign_fc
+            + self.out_of_order
+            + self.duplicate
+            + self.bad_time
+            + self.flood
+    }
+}
+
+/// The ordering check of one sender's `time_boot_ms`: `prev` is the (time_boot_ms, agent
+/// time) of its latest accepted position.
+fn check_order(prev: Option<(u32, f64)>, time_boot_ms: u32, now: f64) -> Result<(), Reject> {
+    let Some((last, t)) = prev else {
+        return Ok(());
+    };
+    let quiet = now - t;
+    if quiet > SENDER_RESTART_S {
+        // Silent long enough: a restarted sender starts its clock again.
+        return Ok(());
+    }
+    if time_boot_ms == last {
+        return Err(Reject::Duplicate);
+    }
+    if time_boot_ms < last {
+        return Err(Reject::OutOfOrder);
+    }
+    // Its clock may run at most twice as fast as ours, plus 10 s of slack.
+    if f64::from(time_boot_ms - last) > 1000.0 * (2.0 * quiet.max(0.0) + 10.0) {
+        return Err(Reject::BadTime);
+    }
+    Ok(())
 }
 
 /// One vehicle's picture of the network (see [`Agent::network_view`]).
@@ -226,6 +326,12 @@ pub struct Agent {
     /// Latest swarm status of each peer, with its arrival time.
     peer_status: Vec<Option<(SwarmStatus, f64)>>,
     repair: RepairState,
+    /// (time_boot_ms, agent time) of the latest accepted own position.
+    own_seen: Option<(u32, f64)>,
+    /// (time_boot_ms, agent time) of each peer's latest accepted position, by slot.
+    peer_seen: Vec<Option<(u32, f64)>>,
+    /// Each peer's rate-limit bucket (tokens, agent time of the last refill), by slot.
+    peer_tokens: Vec<(f64, f64)>,
 }
 
 /// Errors constructing an agent.
@@ -283,6 +389,9 @@ impl Agent {
                 disagreements: 0,
                 events: Vec::new(),
             },
+            own_seen: None,
+            peer_seen: vec![None; n],
+            peer_tokens: vec![(cfg.peer_burst, f64::NEG_INFINITY); n],
             cfg,
         })
     }
@@ -320,11 +429,14 @@ impl Agent {
             return None;
         }
         let p = self.origin().from_mavlink_int(d.lat, d.lon, d.alt);
-        if !p.iter().all(|x| x.is_finite()) || ne(p[0], p[1]).norm() > self.cfg.max_range_m {
+        if !p.iter().all(|x| x.is_finite())
+            || ne(p[0], p[1]).norm() > self.cfg.max_range_m
+            || p[2].abs() > MAX_ALTITUDE_M
+        {
             return None;
         }
         let v = ne(f64::from(d.vx) * 0.01, f64::from(d.vy) * 0.01);
-        if v.norm() > self.cfg.max_speed {
+        if v.norm() > self.cfg.max_speed || f64::from(d.vz).abs() * 0.01 > self.cfg.max_speed {
             return None;
         }
         Some(Stamped {
@@ -337,47 +449,98 @@ impl Agent {
         })
     }
 
-    /// A message from our own flight controller.
+    /// A message from our own flight controller (dropped and counted if it fails the
+    /// boundary checks; see [`Agent::accept_fc`]).
     pub fn handle_fc(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
-        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT {
-            self.rejects.foreign_fc += 1;
-            return;
-        }
-        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
-            match self.validate_gpi(d, now) {
-                Some(s) => {
-                    self.own = Some(s);
-                    self.last_gpi = Some(d.clone());
-                }
-                None => self.rejects.bad_value += 1,
-            }
-        }
+        let _ = self.accept_fc(now, header, msg);
     }
 
-    /// A message from another vehicle's daemon on the peer network.
+    /// [`Agent::handle_fc`], saying why a message was dropped.
+    pub fn accept_fc(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let r = self.fc_input(now, header, msg);
+        if let Err(e) = r {
+            self.rejects.count(e);
+        }
+        r
+    }
+
+    fn fc_input(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) -> Result<(), Reject> {
+        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT {
+            return Err(Reject::ForeignFc);
+        }
+        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+            let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+            check_order(self.own_seen, d.time_boot_ms, now)?;
+            self.own = Some(s);
+            self.own_seen = Some((d.time_boot_ms, now));
+            self.last_gpi = Some(d.clone());
+        }
+        Ok(())
+    }
+
+    /// A message from another vehicle's daemon on the peer network (dropped and counted if
+    /// it fails the boundary checks; see [`Agent::accept_peer`]).
     pub fn handle_peer(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
+        let _ = self.accept_peer(now, header, msg);
+    }
+
+    /// [`Agent::handle_peer`], saying why a message was dropped.
+    pub fn accept_peer(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let r = self.peer_input(now, header, msg);
+        if let Err(e) = r {
+            self.rejects.count(e);
+        }
+        r
+    }
+
+    fn peer_input(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) -> Result<(), Reject> {
         let sys = header.system_id;
         if sys == u32::from(self.cfg.sysid) {
-            self.rejects.spoofed_own_id += 1;
-            return;
+            return Err(Reject::SpoofedOwnId);
         }
-        let Some(slot) = self.cfg.slots.iter().position(|&s| u32::from(s) == sys) else {
-            self.rejects.unknown_peer += 1;
-            return;
+        let slot = self
+            .cfg
+            .slots
+            .iter()
+            .position(|&s| u32::from(s) == sys)
+            .ok_or(Reject::UnknownPeer)?;
+        // Per-sender token bucket on the agent's clock.
+        let (tokens, t) = self.peer_tokens[slot];
+        let refill = if now > t {
+            (now - t) * self.cfg.peer_rate_hz
+        } else {
+            0.0
         };
+        let tokens = (tokens + refill).min(self.cfg.peer_burst);
+        let t = if now > t { now } else { t };
+        if tokens.is_nan() || tokens < 1.0 {
+            self.peer_tokens[slot] = (tokens, t);
+            return Err(Reject::Flood);
+        }
+        self.peer_tokens[slot] = (tokens - 1.0, t);
         match msg {
-            MavMessage::GLOBAL_POSITION_INT(d) => match self.validate_gpi(d, now) {
-                Some(s) => {
-                    self.peers[slot] = Some(s);
-                    // News for the repair only from a vehicle that flies the formation:
-                    // not from one whose companion last said STANDBY (its pilot took
-                    // over, its FC link died, its mission ended).
-                    if self.peer_flying[slot] != Some(false) {
-                        self.hear(slot, now);
-                    }
+            MavMessage::GLOBAL_POSITION_INT(d) => {
+                let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+                check_order(self.peer_seen[slot], d.time_boot_ms, now)?;
+                self.peers[slot] = Some(s);
+                self.peer_seen[slot] = Some((d.time_boot_ms, now));
+                // News for the repair only from a vehicle that flies the formation:
+                // not from one whose companion last said STANDBY (its pilot took
+                // over, its FC link died, its mission ended).
+                if self.peer_flying[slot] != Some(false) {
+                    self.hear(slot, now);
                 }
-                None => self.rejects.bad_value += 1,
-            },
+            }
             MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
                 let mut mask = h.custom_mode;
                 if h.system_status == MavState::MAV_STATE_ACTIVE && slot < 32 {
@@ -391,13 +554,13 @@ impl Agent {
                 }
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
-                match SwarmStatus::from_extension(d, self.peers.len()) {
-                    Ok(st) => self.handle_status(now, slot, st),
-                    Err(_) => self.rejects.bad_status += 1,
-                }
+                let st = SwarmStatus::from_extension(d, self.peers.len())
+                    .map_err(|_| Reject::BadStatus)?;
+                self.handle_status(now, slot, st);
             }
             _ => {}
         }
+        Ok(())
     }
 
     fn hear(&mut self, vehicle: usize, t: f64) {
@@ -1048,6 +1211,156 @@ mod tests {
         assert_eq!(a.rejects.bad_value, 3);
         assert!(a.own_state().is_none());
         assert!(a.peer_view(0, 0.0).is_none());
+    }
+
+    /// `gpi` with its `time_boot_ms`.
+    fn gpi_at(a: &Agent, n: f64, e: f64, time_boot_ms: u32) -> MavMessage {
+        let mut m = gpi(a, n, e, 0);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
+            d.time_boot_ms = time_boot_ms;
+        }
+        m
+    }
+
+    #[test]
+    fn a_peer_claiming_our_id_is_refused_and_changes_nothing() {
+        // Given agent 2 with a fresh own state.
+        let mut a = agent();
+        a.handle_fc(0.0, &fc(), &gpi_at(&a, 5.0, 5.0, 100));
+        let before = a.own_state();
+        // When a peer frame claims system id 2, from the FC's component or ours.
+        for comp in [COMP_ONBOARD, COMP_AUTOPILOT] {
+            let h = MavHeader {
+                system_id: 2,
+                component_id: comp,
+                sequence: 0,
+            };
+            let m = gpi_at(&a, 900.0, 0.0, 200);
+            assert_eq!(a.accept_peer(0.01, &h, &m), Err(Reject::SpoofedOwnId));
+        }
+        // Then it is counted and neither our state nor any peer's moved.
+        assert_eq!(a.rejects.spoofed_own_id, 2);
+        assert_eq!(a.own_state(), before);
+        assert!((0..3).all(|k| a.peer_view(k, 0.01).is_none() || k == 1));
+    }
+
+    #[test]
+    fn duplicated_and_out_of_order_positions_are_refused_per_sender() {
+        let mut a = agent();
+        let p = peer(3);
+        assert_eq!(a.accept_peer(1.0, &p, &gpi_at(&a, 10.0, 0.0, 5000)), Ok(()));
+        // The same time again (a duplicate), and an older one (reordered).
+        let dup = gpi_at(&a, 99.0, 0.0, 5000);
+        let old = gpi_at(&a, 98.0, 0.0, 4900);
+        assert_eq!(a.accept_peer(1.05, &p, &dup), Err(Reject::Duplicate));
+        assert_eq!(a.accept_peer(1.06, &p, &old), Err(Reject::OutOfOrder));
+        // Another sender's clock is its own.
+        assert_eq!(a.accept_peer(1.07, &peer(1), &old), Ok(()));
+        // Newer passes; the state is the newer one.
+        assert_eq!(a.accept_peer(1.1, &p, &gpi_at(&a, 11.0, 0.0, 5100)), Ok(()));
+        assert!((a.peer_view(2, 1.1).unwrap().pos.x - 11.0).abs() < 0.01);
+        // The FC's stream is checked the same way.
+        assert_eq!(a.accept_fc(1.0, &fc(), &gpi_at(&a, 0.0, 0.0, 700)), Ok(()));
+        assert_eq!(
+            a.accept_fc(1.02, &fc(), &gpi_at(&a, 0.0, 0.0, 700)),
+            Err(Reject::Duplicate)
+        );
+        assert_eq!(
+            a.accept_fc(1.04, &fc(), &gpi_at(&a, 0.0, 0.0, 600)),
+            Err(Reject::OutOfOrder)
+        );
+        assert_eq!(a.rejects.duplicate, 2);
+        assert_eq!(a.rejects.out_of_order, 2);
+    }
+
+    #[test]
+    fn a_restarted_sender_is_believed_after_a_silence() {
+        // Given a peer heard at time_boot_ms 60 000.
+        let mut a = agent();
+        let p = peer(3);
+        a.accept_peer(10.0, &p, &gpi_at(&a, 0.0, 0.0, 60_000))
+            .unwrap();
+        // When it restarts and talks from 500 ms again: refused until it has been
+        // unheard (nothing accepted) for SENDER_RESTART_S, then believed.
+        let m = gpi_at(&a, 1.0, 0.0, 500);
+        assert_eq!(a.accept_peer(10.5, &p, &m), Err(Reject::OutOfOrder));
+        assert_eq!(
+            a.accept_peer(10.0 + SENDER_RESTART_S + 0.01, &p, &m),
+            Ok(())
+        );
+    }
+
+    #[test]
+    fn absurd_times_and_values_are_refused() {
+        let mut a = agent();
+        let p = peer(3);
+        a.accept_peer(1.0, &p, &gpi_at(&a, 0.0, 0.0, 1000)).unwrap();
+        // 1000 s ahead after 0.1 s: implausible.
+        let m = gpi_at(&a, 0.0, 0.0, 1_001_000);
+        assert_eq!(a.accept_peer(1.1, &p, &m), Err(Reject::BadTime));
+        let m = gpi_at(&a, 0.0, 0.0, u32::MAX);
+        assert_eq!(a.accept_peer(1.2, &p, &m), Err(Reject::BadTime));
+        // Altitude 100 km, a vertical speed of 300 m/s, extremes of every field.
+        let mut high = gpi_at(&a, 0.0, 0.0, 1100);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut high {
+            d.alt = 100_000_000;
+        }
+        assert_eq!(a.accept_peer(1.3, &p, &high), Err(Reject::BadValue));
+        let mut climb = gpi_at(&a, 0.0, 0.0, 1200);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut climb {
+            d.vz = 30_000;
+        }
+        assert_eq!(a.accept_peer(1.4, &p, &climb), Err(Reject::BadValue));
+        for (lat, lon, alt) in [
+            (i32::MAX, i32::MAX, i32::MAX),
+            (i32::MIN, i32::MIN, i32::MIN),
+            (900_000_000, 1_800_000_000, 0),
+            (-900_000_000, -1_800_000_000, -1),
+        ] {
+            let m = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: 1300,
+                lat,
+                lon,
+                alt,
+                relative_alt: i32::MIN,
+                vx: i16::MIN,
+                vy: i16::MAX,
+                vz: i16::MIN,
+                hdg: u16::MAX,
+            });
+            assert!(a.accept_peer(1.5, &p, &m).is_err());
+            assert!(a.accept_fc(1.5, &fc(), &m).is_err());
+        }
+        assert_eq!(a.rejects.bad_time, 2);
+        assert!(a.rejects.bad_value >= 10, "{:?}", a.rejects);
+        // The agent still ticks without a panic and holds no state from any of it.
+        assert_eq!(a.tick(1.6), TickResult::NoOwnState);
+        assert!((a.peer_view(2, 1.45).unwrap().pos.norm()) < 0.01);
+    }
+
+    #[test]
+    fn a_flooding_peer_is_rate_limited_and_others_are_not() {
+        // Given peer 3 sending 1000 heartbeats within 10 ms, and peer 1 at its normal rate.
+        let mut a = agent();
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let mut passed = 0;
+        for i in 0..1000 {
+            if a.accept_peer(2.0 + i as f64 * 1e-5, &peer(3), &hb).is_ok() {
+                passed += 1;
+            }
+        }
+        // Then only the burst (plus the trickle refilled meanwhile) passes.
+        let cfg = AgentConfig::new(2, vec![1, 2, 3]);
+        assert!(passed <= cfg.peer_burst as usize + 2, "{passed}");
+        assert_eq!(a.rejects.flood, 1000 - passed as u64);
+        // Peer 1 is unaffected, and peer 3 is heard again once it slows down.
+        assert_eq!(a.accept_peer(2.01, &peer(1), &hb), Ok(()));
+        assert_eq!(a.accept_peer(2.1, &peer(3), &hb), Ok(()));
+        // A normal stream (30 frames/s for 10 s) is never limited.
+        let mut b = agent();
+        for i in 0..300 {
+            assert_eq!(b.accept_peer(i as f64 / 30.0, &peer(3), &hb), Ok(()));
+        }
     }
 
     #[test]

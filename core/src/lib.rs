@@ -17,6 +17,7 @@
 //! - [`gossip`]: the swarm status the companions exchange for the repair;
 //! - [`signing`]: MAVLink 2 signing: the formation key, signing and verifying frames;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
+//! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
 
@@ -28,6 +29,7 @@ pub mod formation;
 pub mod geo;
 pub mod gossip;
 pub mod graph;
+pub mod ingest;
 pub mod law;
 pub mod mission;
 pub mod params;
