@@ -343,17 +343,30 @@ impl Verifier {
 }
 
 /// The timestamp file's text (docs/security.md, "Timestamp file"): the latest signing
-/// timestamp used, in decimal, on one line.
-pub fn timestamp_file_text(ts: u64) -> String {
-    format!("{ts}\n")
+/// timestamp used, in decimal, on one line; followed by ` running` while the link is in
+/// use (so a start after a crash knows timestamps past it may have been used).
+pub fn timestamp_file_text(ts: u64, running: bool) -> String {
+    if running {
+        format!("{ts} running\n")
+    } else {
+        format!("{ts}\n")
+    }
 }
 
-/// Parses a timestamp file's text; None when it is not one decimal number in range.
-pub fn parse_timestamp_file(text: &str) -> Option<u64> {
-    text.trim()
+/// Parses a timestamp file's text into (timestamp, written at a clean exit); None when it
+/// is not a decimal number in range, optionally followed by `running`.
+pub fn parse_timestamp_file(text: &str) -> Option<(u64, bool)> {
+    let mut words = text.split_whitespace();
+    let ts = words
+        .next()?
         .parse::<u64>()
         .ok()
-        .filter(|t| *t <= TIMESTAMP_MAX)
+        .filter(|t| *t <= TIMESTAMP_MAX)?;
+    match (words.next(), words.next()) {
+        (None, _) => Some((ts, true)),
+        (Some("running"), None) => Some((ts, false)),
+        _ => None,
+    }
 }
 
 #[cfg(test)]
@@ -539,8 +552,16 @@ mod tests {
                 "{bad:?}"
             );
         }
-        assert_eq!(parse_timestamp_file(&timestamp_file_text(T0)), Some(T0));
+        assert_eq!(
+            parse_timestamp_file(&timestamp_file_text(T0, false)),
+            Some((T0, true))
+        );
+        assert_eq!(
+            parse_timestamp_file(&timestamp_file_text(T0, true)),
+            Some((T0, false))
+        );
         assert_eq!(parse_timestamp_file("x"), None);
+        assert_eq!(parse_timestamp_file("5 stopped"), None);
         assert_eq!(parse_timestamp_file(&u64::MAX.to_string()), None);
     }
 
