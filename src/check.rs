@@ -329,6 +329,23 @@ pub struct LogObs {
     pub free_bytes: Option<u64>,
 }
 
+/// MAVLink 2 signing as configured, and what the peer link's signature checks decided.
+#[derive(Debug, Clone, Default)]
+pub struct SigningObs {
+    /// `[signing] key_file`, if set (signing on).
+    pub key_file: Option<PathBuf>,
+    /// The key loaded: its key id (Err: why not).
+    pub key: Option<Result<String, String>>,
+    /// Link id in our signatures.
+    pub link_id: u8,
+    /// `[signing] fc`: the FC link is signed too.
+    pub fc: bool,
+    /// The timestamp file, the timestamp stored in it, and whether its folder is writable.
+    pub timestamp: Option<(PathBuf, u64, Result<(), String>)>,
+    /// The peer link's signature checks.
+    pub auth: cmufc_core::signing::AuthStats,
+}
+
 /// The local clock.
 #[derive(Debug, Clone, Copy)]
 pub struct ClockObs {
@@ -355,6 +372,8 @@ pub struct Observed<'a> {
     pub peers: &'a PeerObs,
     /// Log folder.
     pub log: &'a LogObs,
+    /// Signing.
+    pub signing: &'a SigningObs,
     /// Local clock.
     pub clock: ClockObs,
     /// When the table is made.
@@ -806,17 +825,75 @@ fn peer_items(o: &Observed) -> Vec<Item> {
 }
 
 fn signing_item(o: &Observed) -> Item {
+    let s = o.signing;
+    let Some(key_file) = &s.key_file else {
+        let mut d = format!(
+            "off ([signing] key_file not set): frames are neither signed nor verified; \
+             signed frames seen: FC {} of {}, peers {} of {}",
+            o.fc.signed, o.fc.frames, o.peers.signed, o.peers.frames
+        );
+        if o.peers.signed > 0 {
+            d.push_str("; peers sign: give this vehicle the formation key (docs/security.md)");
+        }
+        if o.fc.signed > 0 {
+            d.push_str(
+                "; the FC signs: if it also requires signed input it ignores the daemon's commands",
+            );
+        }
+        return item("signing", Status::Off, d);
+    };
+    let key_id = match &s.key {
+        Some(Ok(id)) => id.clone(),
+        Some(Err(e)) => return item("signing", Status::Fail, e.clone()),
+        None => return item("signing", Status::Skip, "key not loaded"),
+    };
+    let a = &s.auth;
     let mut d = format!(
-        "MAVLink 2 signing is not implemented in cmufc: it signs nothing and verifies \
-         nothing; signed frames seen: FC {} of {}, peers {} of {}",
-        o.fc.signed, o.fc.frames, o.peers.signed, o.peers.frames
+        "on: key {} (id {key_id}), link id {}; peer frames verified {}, refused: unsigned {}, \
+         bad signature {}, replayed {}",
+        key_file.display(),
+        s.link_id,
+        a.verified,
+        a.unsigned,
+        a.bad_signature,
+        a.replayed
     );
-    if o.fc.signed > 0 {
-        d.push_str(
-            "; the FC signs: if it also requires signed input it ignores the daemon's commands",
+    let mut status = Status::Ok;
+    if let Some((p, stored, writable)) = &s.timestamp {
+        let _ = write!(d, "; timestamp file {} (stored {stored})", p.display());
+        if let Err(e) = writable {
+            let _ = write!(
+                d,
+                ": its folder is not writable ({e}): timestamps cannot be kept across restarts"
+            );
+            status = Status::Fail;
+        }
+    }
+    if s.fc {
+        let _ = write!(
+            d,
+            "; FC link signed too ({} of {} FC frames arrived signed)",
+            o.fc.signed, o.fc.frames
         );
     }
-    item("signing", Status::Off, d)
+    if a.rejected() > 0 && status == Status::Ok {
+        status = Status::Warn;
+        let from = a.refused_sysids();
+        let members: Vec<u8> = from
+            .iter()
+            .copied()
+            .filter(|v| o.cfg.mission.vehicles.contains(v))
+            .collect();
+        let _ = write!(d, "; refused frames from system ids {}", list(from));
+        if !members.is_empty() {
+            let _ = write!(
+                d,
+                " (formation members {}: same key file and signing on there? their key id must be {key_id})",
+                list(members)
+            );
+        }
+    }
+    item("signing", status, d)
 }
 
 fn time_item(o: &Observed) -> Item {
@@ -1297,7 +1374,16 @@ impl PeerWatch {
         }
     }
     fn note_sent(&mut self, bytes: &[u8]) {
-        self.sent.push_back(bytes.to_vec());
+        // Compared with what comes back re-encoded unsigned (see `on_frame`).
+        let plain = match proto::decode(bytes) {
+            Ok((f, _)) => {
+                let mut b = Vec::new();
+                proto::encode(f.header, &f.msg, &mut b);
+                b
+            }
+            Err(_) => bytes.to_vec(),
+        };
+        self.sent.push_back(plain);
         while self.sent.len() > 64 {
             self.sent.pop_front();
         }
@@ -1399,9 +1485,39 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
     // Opened on a thread: a `tcpin` link waits for its client without a time limit, and
     // the check must end in bounded time.
     let (otx, orx) = std::sync::mpsc::channel();
+    // Signing: the same key, link id and timestamp file `cmufc run` will use.
+    let mut sobs = SigningObs {
+        key_file: cfg.signing.key_file.clone(),
+        link_id: cfg.signing_link_id(),
+        fc: cfg.signing.fc,
+        ..SigningObs::default()
+    };
+    let peer_signing = match crate::keys::peer_signing(&cfg) {
+        Ok(Some(ps)) => {
+            sobs.key = Some(Ok(ps.key.key_id()));
+            let path = cfg.signing_timestamp_file();
+            let dir = path
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+                .unwrap_or(Path::new("."))
+                .to_path_buf();
+            sobs.timestamp = Some((path, ps.stored, probe_writable(&dir)));
+            Some(ps)
+        }
+        Ok(None) => None,
+        Err(e) => {
+            sobs.key = Some(Err(format!("{e:#}")));
+            None
+        }
+    };
+    let fc_signing = crate::keys::fc_signing(&cfg).ok().flatten();
     let (conn, connect) = (cfg.fc.connection.clone(), a.connect_timeout);
     std::thread::spawn(move || {
-        let _ = otx.send(FcLink::open(&conn, Duration::from_secs_f64(connect)));
+        let _ = otx.send(FcLink::open_signed(
+            &conn,
+            Duration::from_secs_f64(connect),
+            fc_signing,
+        ));
     });
     let wait = if cfg.fc.connection.starts_with("tcpin:") {
         a.timeout
@@ -1437,10 +1553,11 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
         sent: VecDeque::new(),
         buf: Vec::with_capacity(300),
     };
-    let mut peers = match PeerLink::open(
+    let mut peers = match PeerLink::open_signed(
         cfg.peers.bind,
         cfg.peers.send_to.clone(),
         cfg.peers.broadcast,
+        peer_signing,
     ) {
         Ok(l) => {
             pw.obs.open = Some(Ok(()));
@@ -1484,6 +1601,9 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
             while let Ok(r) = l.rx.try_recv() {
                 pw.on_frame(r);
             }
+            if let Ok(s) = l.auth.lock() {
+                sobs.auth = *s;
+            }
             if now >= next_hb {
                 next_hb += Duration::from_secs(1);
                 let bytes = l.send(cfg.sysid, COMP_ONBOARD, &peer_heartbeat()).to_vec();
@@ -1500,6 +1620,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 fc: &fcw.obs,
                 peers: &pw.obs,
                 log: &log,
+                signing: &sobs,
                 clock: ClockObs {
                     unix_s: unix_us() as f64 * 1e-6,
                     kernel_synced: kernel_clock_synced(),
@@ -1612,6 +1733,7 @@ mod tests {
             fc,
             peers,
             log,
+            signing: &SigningObs::default(),
             clock: ClockObs {
                 unix_s: 1.8e9,
                 kernel_synced: Some(true),
@@ -1744,6 +1866,7 @@ mod tests {
             fc: &fc,
             peers: &p,
             log: &l,
+            signing: &SigningObs::default(),
             clock: ClockObs {
                 unix_s: 1000.0,
                 kernel_synced: None,
@@ -1752,6 +1875,73 @@ mod tests {
             watched_s: 1.0,
         });
         assert_eq!(status(&items, "time sync"), Status::Fail);
+    }
+
+    #[test]
+    fn check_signing_row_reports_the_real_state() {
+        let (c, a, now) = (cfg(), args(), Instant::now());
+        let (fc, p, l) = healthy(&c, now);
+        let row = |s: &SigningObs| {
+            let items = evaluate(&Observed {
+                cfg: &c,
+                route: (1.0, false),
+                args: &a,
+                fc: &fc,
+                peers: &p,
+                log: &l,
+                signing: s,
+                clock: ClockObs {
+                    unix_s: 1.8e9,
+                    kernel_synced: Some(true),
+                },
+                now,
+                watched_s: 10.0,
+            });
+            items.into_iter().find(|i| i.name == "signing").unwrap()
+        };
+        // Off: says so, not "not implemented".
+        let off = row(&SigningObs::default());
+        assert_eq!(off.status, Status::Off);
+        assert!(
+            off.detail.starts_with("off ([signing] key_file not set)"),
+            "{}",
+            off.detail
+        );
+        // On, all verified.
+        let mut on = SigningObs {
+            key_file: Some("/etc/cmufc/formation.key".into()),
+            key: Some(Ok("1a2b3c4d".into())),
+            link_id: 1,
+            timestamp: Some(("/var/lib/cmufc/ts".into(), 42, Ok(()))),
+            ..SigningObs::default()
+        };
+        on.auth.verified = 120;
+        let ok = row(&on);
+        assert_eq!(ok.status, Status::Ok, "{}", ok.detail);
+        assert!(ok.detail.contains("on: key /etc/cmufc/formation.key (id 1a2b3c4d), link id 1; peer frames verified 120"), "{}", ok.detail);
+        assert!(ok.detail.contains("(stored 42)"), "{}", ok.detail);
+        // Refused frames from a member: a warning that names it.
+        on.auth.unsigned = 7;
+        on.auth.refused_from[0] |= 1 << 3;
+        let warn = row(&on);
+        assert_eq!(warn.status, Status::Warn);
+        assert!(warn.detail.contains("unsigned 7"), "{}", warn.detail);
+        assert!(
+            warn.detail.contains("formation members 3"),
+            "{}",
+            warn.detail
+        );
+        // A key that does not load, or a timestamp folder that cannot be written: fail.
+        let bad = SigningObs {
+            key: Some(Err("signing.key_file k: permissions 0o644".into())),
+            ..on.clone()
+        };
+        assert_eq!(row(&bad).status, Status::Fail);
+        let ro = SigningObs {
+            timestamp: Some(("/ro/ts".into(), 0, Err("read-only".into()))),
+            ..on
+        };
+        assert_eq!(row(&ro).status, Status::Fail);
     }
 
     #[test]

@@ -44,6 +44,32 @@ pub struct DaemonConfig {
     /// Channel parameters.
     #[serde(default)]
     pub channel: ChannelParams,
+    /// MAVLink 2 signing (docs/security.md). Off unless `key_file` is set.
+    #[serde(default, skip_serializing_if = "SigningSection::is_off")]
+    pub signing: SigningSection,
+}
+
+/// `[signing]`: MAVLink 2 signing of the peer link, and optionally the FC link.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SigningSection {
+    /// The formation's key file (`cmufc keygen`, mode 0600). Without it signing is off.
+    pub key_file: Option<PathBuf>,
+    /// Link id in our signatures, [0, 255]. Default: this vehicle's sysid.
+    pub link_id: Option<u8>,
+    /// Where the latest signing timestamp is kept across restarts. Default:
+    /// `signing-timestamp-<sysid>` in `log.dir`.
+    pub timestamp_file: Option<PathBuf>,
+    /// Sign the FC link too, and drop FC frames without a valid signature (the FC must
+    /// hold the same key). Default false.
+    pub fc: bool,
+}
+
+impl SigningSection {
+    /// Nothing set: signing off (the section is then left out when written).
+    pub fn is_off(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// `[fc]`.
@@ -302,6 +328,20 @@ fn with_line(text: &str, m: String) -> String {
 }
 
 impl DaemonConfig {
+    /// The signing timestamp file (`signing.timestamp_file`, or its default).
+    pub fn signing_timestamp_file(&self) -> PathBuf {
+        self.signing.timestamp_file.clone().unwrap_or_else(|| {
+            self.log
+                .dir
+                .join(format!("signing-timestamp-{}", self.sysid))
+        })
+    }
+
+    /// The link id in our signatures (`signing.link_id`, or the sysid).
+    pub fn signing_link_id(&self) -> u8 {
+        self.signing.link_id.unwrap_or(self.sysid)
+    }
+
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text =
@@ -323,6 +363,19 @@ impl DaemonConfig {
             return Err(format!("sysid: {} is reserved; use 1-254", self.sysid));
         }
         check_connection(&self.fc.connection).map_err(|e| format!("fc.connection: {e}"))?;
+        let s = &self.signing;
+        if s.key_file.is_none() && (s.fc || s.link_id.is_some() || s.timestamp_file.is_some()) {
+            return Err(
+                "signing.key_file: needed by the other [signing] keys (signing is off without it)"
+                    .into(),
+            );
+        }
+        if s.key_file
+            .as_ref()
+            .is_some_and(|p| p.as_os_str().is_empty())
+        {
+            return Err("signing.key_file: empty path".into());
+        }
         if self.peers.send_to.is_empty() {
             return Err("peers.send_to: needs at least one address".into());
         }
@@ -496,6 +549,14 @@ mod tests {
                 east_m: 500.0,
                 power_dbm: 20.0,
             });
+        }
+        if c.signing.is_off() {
+            c.signing = SigningSection {
+                key_file: Some("/etc/cmufc/formation.key".into()),
+                link_id: Some(1),
+                timestamp_file: Some("/var/lib/cmufc/signing-timestamp".into()),
+                fc: false,
+            };
         }
         c
     }

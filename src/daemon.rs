@@ -10,7 +10,7 @@ use crate::config::DaemonConfig;
 use crate::link::{FcLink, PeerLink};
 use crate::logfile::TlogFile;
 use crate::simlog::Sidecar;
-use cmufc_core::agent::{Agent, AgentConfig, TickResult, VELOCITY_ONLY_MASK};
+use cmufc_core::agent::{Agent, AgentConfig, Reject, TickResult, VELOCITY_ONLY_MASK};
 use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, Setpoints};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
@@ -111,6 +111,10 @@ pub struct Report {
     pub peer_decode: cmufc_core::proto::DecodeStats,
     /// Inputs the agent rejected at its boundary.
     pub rejects: cmufc_core::agent::Rejects,
+    /// Whether the peer link signs and verifies (docs/security.md).
+    pub signing: bool,
+    /// What the peer link's signature checks decided (zeros with signing off).
+    pub peer_auth: cmufc_core::signing::AuthStats,
     /// Records written to the field log.
     pub log_records: u64,
     /// Bytes of log lost to write errors.
@@ -148,6 +152,71 @@ fn velocity(sysid: u8, now: f64, v: [f64; 3]) -> MavMessage {
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         ..Default::default()
     })
+}
+
+/// Refusal counters are logged (decisions, and a warning) at most this often, when they
+/// changed, s.
+pub const REJECTS_EVERY_S: f64 = 1.0;
+
+/// Every refusal counter of the daemon's inputs: the agent's boundary checks, the peer
+/// link's signature checks and decoder.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Counters {
+    rejects: cmufc_core::agent::Rejects,
+    auth: cmufc_core::signing::AuthStats,
+    peer_crc: u64,
+}
+
+impl Counters {
+    fn read(agent: &Agent, peers: &PeerLink) -> Self {
+        Self {
+            rejects: agent.rejects,
+            auth: peers.auth.lock().map(|a| *a).unwrap_or_default(),
+            peer_crc: peers.stats.lock().map(|s| s.crc_errors).unwrap_or(0),
+        }
+    }
+
+    /// (decision name in the field log, name in the log line, count).
+    fn named(&self) -> [(&'static str, &'static str, u64); 13] {
+        let (r, a) = (&self.rejects, &self.auth);
+        [
+            ("RJ_VALUE", "bad value", r.bad_value),
+            ("RJ_UNKPEER", "unknown peer", r.unknown_peer),
+            ("RJ_OWNID", "own id", r.spoofed_own_id),
+            ("RJ_FOREIGN", "foreign fc", r.foreign_fc),
+            ("RJ_ORDER", "out of order", r.out_of_order),
+            ("RJ_DUP", "duplicate", r.duplicate),
+            ("RJ_TIME", "bad time", r.bad_time),
+            ("RJ_FLOOD", "flood", r.flood),
+            ("RJ_UNSIGND", "unsigned", a.unsigned),
+            ("RJ_BADSIG", "bad signature", a.bad_signature),
+            ("RJ_REPLAY", "replayed", a.replayed),
+            ("RJ_CRC", "crc", self.peer_crc),
+            ("SIG_OK", "verified", a.verified),
+        ]
+    }
+
+    fn decisions(&self, time_boot_ms: u32) -> Vec<MavMessage> {
+        self.named()
+            .iter()
+            .map(|(n, _, v)| cmufc_core::tlog::named(time_boot_ms, n, *v as f64))
+            .collect()
+    }
+
+    /// The non-zero refusal counters, for the log line.
+    fn describe(&self) -> String {
+        let parts: Vec<String> = self
+            .named()
+            .iter()
+            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK")
+            .map(|(_, h, v)| format!("{h} {v}"))
+            .collect();
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join(", ")
+        }
+    }
 }
 
 /// The daemon's links and its field log: every frame out goes through here, and every
@@ -274,6 +343,8 @@ pub async fn run(
     let mut last_out: Option<cmufc_core::law::StepOutput> = None;
     let mut arrival_announced = false;
     let mut last_fresh_tick: Option<f64> = None;
+    let mut next_rejects = 0.0;
+    let mut last_counters = Counters::default();
     let mut watchdog = tokio::time::interval(Duration::from_millis(10));
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
@@ -297,14 +368,17 @@ pub async fn run(
             }
             Some((f, at)) = peer_rx.recv() => {
                 let now = clock.now(at);
-                io.log(now, f.header, &f.msg);
                 // Only the formation's own vehicles count as peers heard (not a GCS).
                 if f.header.system_id != u32::from(sysid)
                     && cfg.mission.vehicles.iter().any(|&v| u32::from(v) == f.header.system_id)
                 {
                     last_peer_heard = Some(now);
                 }
-                agent.handle_peer(now, &f.header, &f.msg);
+                // A flood is counted, not logged (it would fill the disk); every other
+                // frame is, refused or not, so the log shows what arrived.
+                if agent.accept_peer(now, &f.header, &f.msg) != Err(Reject::Flood) {
+                    io.log(now, f.header, &f.msg);
+                }
             }
             _ = watchdog.tick() => { control_due = true; }
         }
@@ -474,6 +548,25 @@ pub async fn run(
             ) {
                 io.decision(now, &d);
             }
+            if now >= next_rejects {
+                next_rejects = now + REJECTS_EVERY_S;
+                let seen = Counters::read(&agent, &io.peers);
+                if seen != last_counters {
+                    let w = (now * 1000.0) as u32;
+                    for d in seen.decisions(w) {
+                        io.decision(now, &d);
+                    }
+                    // Our own broadcast echo counts as own-id frames all the time: a
+                    // warning only when another counter moved.
+                    let (mut a, mut b) = (seen, last_counters);
+                    (a.auth.verified, b.auth.verified) = (0, 0);
+                    (a.rejects.spoofed_own_id, b.rejects.spoofed_own_id) = (0, 0);
+                    if a != b {
+                        tracing::warn!("inputs refused so far: {}", seen.describe());
+                    }
+                    last_counters = seen;
+                }
+            }
             if let Some(l) = io.tlog.as_mut() {
                 l.tick();
             }
@@ -496,6 +589,10 @@ pub async fn run(
         report.log_dropped_bytes = l.dropped_bytes;
     }
     report.rejects = agent.rejects;
+    report.signing = io.peers.signing();
+    if let Ok(a) = io.peers.auth.lock() {
+        report.peer_auth = *a;
+    }
     tracing::info!(?report, "daemon stopped");
     Ok(report)
 }

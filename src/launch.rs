@@ -126,6 +126,7 @@ pub fn sitl_configs(
                 dir: log_dir.to_path_buf(),
                 max_file_mb: 64.0,
             },
+            signing: Default::default(),
             law: m.law.clone(),
             channel: m.channel.clone(),
         })

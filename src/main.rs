@@ -6,6 +6,7 @@ mod check;
 mod config;
 mod daemon;
 mod fleet;
+mod keys;
 mod launch;
 mod link;
 mod logfile;
@@ -76,6 +77,11 @@ enum Cmd {
         after_help = "Exit status: 0 ready, 1 not ready (every failing item is listed with its reason).\n\nExamples:\n  cmufc check --config /etc/cmufc/vehicle-1.toml\n  cmufc check --config config/sitl/paper-interference/vehicle-1.toml --allow-missing-peers --timeout 5"
     )]
     Check(check::CheckArgs),
+    /// Write a new MAVLink 2 signing key for a formation (32 random bytes, mode 0600).
+    #[command(
+        after_help = "Copy the file to every vehicle and set [signing] key_file (docs/security.md).\n\nExamples:\n  cmufc keygen --out /etc/cmufc/formation.key\n  cmufc keygen --out /etc/cmufc/formation.key --force"
+    )]
+    Keygen(keys::KeygenArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout.
     #[command(
         after_help = "Examples:\n  cmufc completions bash > /etc/bash_completion.d/cmufc\n  cmufc completions zsh > ~/.zfunc/_cmufc\n  cmufc completions fish > ~/.config/fish/completions/cmufc.fish"
@@ -115,11 +121,17 @@ fn init_tracing() {
 fn run_daemon(a: RunArgs) -> anyhow::Result<ExitCode> {
     init_tracing();
     let cfg = config::DaemonConfig::load(&a.config)?;
-    let fc = link::FcLink::open(&cfg.fc.connection, std::time::Duration::from_secs(60))?;
-    let peers = link::PeerLink::open(
+    let peer_signing = keys::peer_signing(&cfg)?;
+    let fc = link::FcLink::open_signed(
+        &cfg.fc.connection,
+        std::time::Duration::from_secs(60),
+        keys::fc_signing(&cfg)?,
+    )?;
+    let peers = link::PeerLink::open_signed(
         cfg.peers.bind,
         cfg.peers.send_to.clone(),
         cfg.peers.broadcast,
+        peer_signing,
     )?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -150,6 +162,7 @@ fn main() -> ExitCode {
         Cmd::Replay(a) => replay::run_cmd(a),
         Cmd::Review(a) => review::run_cmd(a),
         Cmd::Check(a) => check::run_cmd(a),
+        Cmd::Keygen(a) => keys::run_keygen(a),
         Cmd::Completions(a) => completions(a),
     };
     match res {
