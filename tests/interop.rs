@@ -827,3 +827,139 @@ fn pymavlink_reads_our_tlogs_with_the_same_counts_and_values() {
         assert!(counts.get("NAMED_VALUE_FLOAT").copied().unwrap_or(0) > 10_000);
     }
 }
+
+/// MAVLink 2 signing against pymavlink's implementation, both ways, with no sockets: frames
+/// pymavlink signs with the formation key pass our peer gate (and one signed with another
+/// key, an unsigned one and a replay do not); frames we sign verify in pymavlink (and our
+/// replay and a frame signed with another key do not).
+#[test]
+fn signing_interoperates_with_pymavlink_both_ways() {
+    use cmufc_core::ingest::PeerGate;
+    use cmufc_core::proto::{COMP_ONBOARD, MavHeader, MavMessage};
+    use cmufc_core::signing::{Signer, SigningKey, Verifier};
+    let Some(py) = python_or_skip("signing_interoperates_with_pymavlink_both_ways") else {
+        return;
+    };
+    let key_hex: String = (0..32u32).map(|i| format!("{:02x}", i * 7 + 3)).collect();
+    let key = || SigningKey::parse(&key_hex).unwrap();
+    let ts: u64 = 38_000_000_000_000; // 2027, 10 µs units since 2015
+    let hex = |s: &str| -> Vec<u8> {
+        (0..s.len() / 2)
+            .map(|i| u8::from_str_radix(&s[2 * i..2 * i + 2], 16).unwrap())
+            .collect()
+    };
+
+    // pymavlink signs, we verify.
+    let o = Command::new(&py)
+        .arg(script("signing.py"))
+        .args(["sign", &key_hex, &ts.to_string()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    let mut gate = PeerGate::new(Some(Verifier::new(key(), ts)));
+    let mut got = Vec::new();
+    let signed: Vec<Vec<u8>> = r["signed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| hex(f.as_str().unwrap()))
+        .collect();
+    assert_eq!(signed.len(), 5);
+    for f in &signed {
+        gate.admit(f, ts, |fr| got.push(fr));
+    }
+    for f in [
+        hex(r["wrong_key"].as_str().unwrap()),
+        hex(r["unsigned"].as_str().unwrap()),
+        signed[0].clone(), // replayed
+    ] {
+        gate.admit(&f, ts, |fr| got.push(fr));
+    }
+    let times: Vec<u32> = got
+        .iter()
+        .map(|f| match &f.msg {
+            MavMessage::GLOBAL_POSITION_INT(d) => d.time_boot_ms,
+            m => panic!("{m:?}"),
+        })
+        .collect();
+    assert_eq!(times, [1000, 1100, 1200, 1300, 1400]);
+    assert!(got.iter().all(|f| f.signed && f.header.system_id == 3));
+    let st = gate.verifier.as_ref().unwrap().stats;
+    assert_eq!(
+        (st.verified, st.bad_signature, st.unsigned, st.replayed),
+        (5, 1, 1, 1),
+        "{st:?}"
+    );
+
+    // We sign, pymavlink verifies.
+    let mut signer = Signer::new(key(), 4, 0);
+    let mut other = Signer::new(SigningKey::from_bytes([0x22; 32]), 4, 0);
+    let mut lines = Vec::new();
+    let mut first = Vec::new();
+    for i in 0..3u32 {
+        let mut b = Vec::new();
+        let h = MavHeader {
+            system_id: 2,
+            component_id: COMP_ONBOARD,
+            sequence: i as u8,
+        };
+        let m = MavMessage::GLOBAL_POSITION_INT(
+            mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: 10 + i,
+                lat: 473_977_420,
+                lon: 85_455_940,
+                ..Default::default()
+            },
+        );
+        signer.encode(h, &m, ts + u64::from(i), &mut b);
+        if i == 0 {
+            first = b.clone();
+            let mut w = Vec::new();
+            // An older timestamp: pymavlink records a stream's timestamp before it checks
+            // the signature, so a newer forged one would lock our stream out there.
+            other.encode(h, &m, ts - 100, &mut w);
+            lines.push(w);
+        }
+        lines.push(b);
+    }
+    lines.push(first); // replayed
+    let mut child = Command::new(&py)
+        .arg(script("signing.py"))
+        .args(["verify", &key_hex])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        let mut stdin = child.stdin.take().unwrap();
+        for l in &lines {
+            let h: String = l.iter().map(|b| format!("{b:02x}")).collect();
+            writeln!(stdin, "{h}").unwrap();
+        }
+    }
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    let accepted: Vec<(String, u64, u64)> = r["accepted"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            (
+                a[0].as_str().unwrap().to_string(),
+                a[1].as_u64().unwrap(),
+                a[2].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let want: Vec<(String, u64, u64)> = (10..13)
+        .map(|t| ("GLOBAL_POSITION_INT".to_string(), 2, t))
+        .collect();
+    assert_eq!(accepted, want, "pymavlink: {r}");
+    assert_eq!(
+        r["bad_data"], 2,
+        "the other key's frame and the replay: {r}"
+    );
+}
