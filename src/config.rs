@@ -847,6 +847,53 @@ mod tests {
     }
 
     #[test]
+    fn config_mutations_load_or_are_refused_never_panic() {
+        // A bounded, fixed-seed run of what the cargo-fuzz target `config` does without a
+        // bound (docs/security.md): mutated copies of the shipped configs.
+        let mut s = 0x5eed_c0f1_9000_0001u64;
+        let mut next = move || {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            s.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        };
+        const TOKENS: [&str; 10] = [
+            "0",
+            "-1",
+            "1e308",
+            "nan",
+            "inf",
+            "[]",
+            "\"\"",
+            "256",
+            "[signing]",
+            "=",
+        ];
+        let files = example_configs();
+        let mut loaded = 0;
+        for i in 0..1000 {
+            let mut b = std::fs::read(&files[i % files.len()]).unwrap();
+            for _ in 0..1 + next() % 3 {
+                let at = (next() as usize) % b.len();
+                match next() % 3 {
+                    0 => b.truncate(at),
+                    1 => {
+                        let t = TOKENS[(next() as usize) % TOKENS.len()];
+                        b.splice(at..at, t.bytes());
+                    }
+                    _ => b[at] ^= 1 << (next() % 7),
+                }
+            }
+            let text = String::from_utf8_lossy(&b);
+            if let Ok(c) = DaemonConfig::parse(&text, Path::new("m.toml")) {
+                loaded += 1;
+                let _ = cmufc_core::law::LawContext::new(&c.mission());
+            }
+        }
+        assert!(loaded > 20, "{loaded}");
+    }
+
+    #[test]
     fn config_unknown_key_names_file_line_and_key() {
         let (path, line) = broken_example("unknown", "control_hz = 20.0", "control_hzz = 20.0");
         let e = DaemonConfig::load(&path).unwrap_err();
