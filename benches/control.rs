@@ -122,7 +122,13 @@ fn main() {
     // Ingest: bytes -> decoded frame -> validated peer state.
     let m = mission(5, Shape::V);
     let ctx = Arc::new(LawContext::new(&m).unwrap());
-    let mut agent = Agent::new(ctx, AgentConfig::new(1, vec![1, 2, 3, 4, 5])).unwrap();
+    // No flood limit here (400 000 frames in 0.4 s of agent time); each frame is still
+    // fully validated, and after its sender's first it is refused as a duplicate, the
+    // last check.
+    let mut acfg = AgentConfig::new(1, vec![1, 2, 3, 4, 5]);
+    acfg.peer_rate_hz = f64::INFINITY;
+    acfg.peer_burst = f64::INFINITY;
+    let mut agent = Agent::new(ctx, acfg).unwrap();
     let (lat, lon, alt) = m.origin.to_mavlink_int([120.0, 340.0, -100.0]);
     let mut frames = Vec::new();
     for sys in 2..=5u32 {

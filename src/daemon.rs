@@ -68,10 +68,20 @@ impl FcClock {
         (self.last_now * 1e6).round() / 1e6
     }
 
-    /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`.
+    /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`. A jump ahead of
+    /// more than twice the elapsed time (at the measured rate) plus 10 s is ignored: one
+    /// corrupted but CRC-valid frame must not throw the clock hours ahead. A real jump
+    /// is believed once that much time has passed.
     pub fn on_fc_time(&mut self, fc_s: f64, at: Instant) {
         if !fc_s.is_finite() {
             return;
+        }
+        if let Some((prev, w)) = self.anchor {
+            let wall = at.saturating_duration_since(w).as_secs_f64();
+            if fc_s > prev + 10.0 + 2.0 * wall * self.rate.max(1.0) {
+                tracing::debug!(fc_s, prev, "implausible FC time jump ignored");
+                return;
+            }
         }
         let now = self.now(at);
         let reboot = self.anchor.is_some_and(|(prev, _)| fc_s < prev - 1.0);
@@ -600,6 +610,22 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_absurd_fc_time_jump_does_not_move_the_clock() {
+        let t0 = Instant::now();
+        let mut c = FcClock::new(t0);
+        c.on_fc_time(100.0, t0);
+        let at = t0 + Duration::from_millis(20);
+        c.on_fc_time(100.02, at);
+        // 49 days ahead in one frame: ignored.
+        c.on_fc_time(4_000_000.0, at + Duration::from_millis(20));
+        let now = c.now(at + Duration::from_millis(40));
+        assert!(now < 1.0, "{now}");
+        // A reboot (backwards) is still followed, and the clock never goes back.
+        c.on_fc_time(0.5, at + Duration::from_millis(60));
+        assert!(c.now(at + Duration::from_millis(80)) >= now);
+    }
 
     fn strs(v: &[MavMessage]) -> Vec<String> {
         v.iter()
