@@ -187,12 +187,13 @@ impl Counters {
     }
 
     /// (decision name in the field log, name in the log line, count).
-    fn named(&self) -> [(&'static str, &'static str, u64); 13] {
+    fn named(&self) -> [(&'static str, &'static str, u64); 14] {
         let (r, a) = (&self.rejects, &self.auth);
         [
             ("RJ_VALUE", "bad value", r.bad_value),
             ("RJ_UNKPEER", "unknown peer", r.unknown_peer),
             ("RJ_OWNID", "own id", r.spoofed_own_id),
+            ("RJ_STATUS", "bad status", r.bad_status),
             ("RJ_FOREIGN", "foreign fc", r.foreign_fc),
             ("RJ_ORDER", "out of order", r.out_of_order),
             ("RJ_DUP", "duplicate", r.duplicate),

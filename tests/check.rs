@@ -234,7 +234,9 @@ fn check_against_the_px4_sitl() {
     );
     assert_eq!(row(&text, "signing").0, "off", "{text}");
     assert!(
-        row(&text, "signing").1.contains("not implemented"),
+        row(&text, "signing")
+            .1
+            .starts_with("off ([signing] key_file not set)"),
         "{text}"
     );
     let (t_status, t_detail) = row(&text, "time sync");
