@@ -67,7 +67,8 @@ pub struct AgentConfig {
     pub relay_window_s: f64,
     /// Frames per second accepted from one peer, on the agent's clock (a daemon sends
     /// about 40: position, heartbeat, swarm status and slot at 10 Hz, plus status texts);
-    /// more is a flood and is dropped.
+    /// more is a flood and is dropped. The margin covers a SITL at 5x speed during the
+    /// first second, before the daemon's clock has measured the FC's rate.
     pub peer_rate_hz: f64,
     /// Frames a peer may send at once above `peer_rate_hz` (the token bucket's depth).
     pub peer_burst: f64,
@@ -86,8 +87,8 @@ impl AgentConfig {
             start_gate_timeout_s: 120.0,
             lost_timeout_s: LOST_TIMEOUT_S,
             relay_window_s: 20.0,
-            peer_rate_hz: 100.0,
-            peer_burst: 50.0,
+            peer_rate_hz: 250.0,
+            peer_burst: 100.0,
         }
     }
 }
@@ -556,6 +557,17 @@ impl Agent {
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
                 let st = SwarmStatus::from_extension(d, self.peers.len())
                     .map_err(|_| Reject::BadStatus)?;
+                // Finite is not enough: the leader copy must be one the law could hold
+                // (progress on the route, a speed below max_speed, a scale in (0, 1]),
+                // or one frame could send the virtual leader to the end of the route.
+                let len = self.ctx.route.length() as f32;
+                if !((0.0..=len * 1.001 + 1.0).contains(&st.sigma)
+                    && (0.0..=self.cfg.max_speed as f32).contains(&st.speed)
+                    && st.scale > 0.0
+                    && st.scale <= 1.0)
+                {
+                    return Err(Reject::BadStatus);
+                }
                 self.handle_status(now, slot, st);
             }
             _ => {}
@@ -1336,6 +1348,42 @@ mod tests {
         // The agent still ticks without a panic and holds no state from any of it.
         assert_eq!(a.tick(1.6), TickResult::NoOwnState);
         assert!((a.peer_view(2, 1.45).unwrap().pos.norm()) < 0.01);
+    }
+
+    #[test]
+    fn a_swarm_status_with_an_absurd_leader_is_refused() {
+        // Found by the ingest harness (core/src/ingest.rs): one finite but absurd status
+        // (speed 1e29 m/s) sent the virtual leader to the end of the route.
+        use crate::gossip::SwarmStatus;
+        let mut a = agent();
+        let st = |sigma: f32, speed: f32, scale: f32| {
+            SwarmStatus {
+                started: true,
+                epoch: 0,
+                sigma,
+                speed,
+                scale,
+                ages_ds: vec![0, 0, 0],
+                occupant: vec![0, 1, 2],
+            }
+            .to_message()
+        };
+        for (sigma, speed, scale) in [
+            (10.0, 1.0e29, 1.0),
+            (10.0, -5.0, 1.0),
+            (1.0e9, 5.0, 1.0),
+            (-1.0, 5.0, 1.0),
+            (10.0, 5.0, 0.0),
+            (10.0, 5.0, 7.0),
+        ] {
+            assert_eq!(
+                a.accept_peer(1.0, &peer(1), &st(sigma, speed, scale)),
+                Err(Reject::BadStatus),
+                "{sigma} {speed} {scale}"
+            );
+        }
+        assert_eq!(a.rejects.bad_status, 6);
+        assert_eq!(a.accept_peer(1.1, &peer(1), &st(10.0, 5.0, 0.8)), Ok(()));
     }
 
     #[test]

@@ -159,6 +159,9 @@ pub mod fuzzing {
         let mut ts = TS0;
         let mut out = Outcome::default();
         let mut buf = Vec::new();
+        // Ready from the start: the start gate opens once the peers say so (heartbeats),
+        // so the input reaches the started formation's paths too.
+        agent.set_ready(0.0, true);
         while !inp.0.is_empty() && out.records < 4096 {
             out.records += 1;
             let kind = inp.u8();
@@ -166,7 +169,7 @@ pub mod fuzzing {
             now += f64::from(dt_ms) * 1e-3;
             ts += u64::from(dt_ms) * 100;
             buf.clear();
-            match kind % 6 {
+            match kind % 7 {
                 0 | 1 => {
                     let n = usize::from(inp.u8());
                     buf.extend_from_slice(inp.take(n));
@@ -189,7 +192,29 @@ pub mod fuzzing {
                         component_id: comp,
                         sequence: inp.u8(),
                     };
-                    let msg = if k == 5 {
+                    let msg = if k == 6 {
+                        // A swarm status (core/src/gossip.rs): mostly well formed, with
+                        // any floats, epochs, ages and occupants the input holds.
+                        let f = |i: &mut Input| f32::from_le_bytes(i.u32().to_le_bytes());
+                        let st = crate::gossip::SwarmStatus {
+                            started: inp.u8() & 1 == 1,
+                            epoch: inp.u16(),
+                            sigma: f(&mut inp),
+                            speed: f(&mut inp),
+                            scale: f(&mut inp),
+                            ages_ds: inp.take(3).to_vec(),
+                            occupant: inp.take(3).iter().map(|b| b % 4).collect(),
+                        };
+                        let mut m = st.to_message();
+                        if let MavMessage::V2_EXTENSION(d) = &mut m
+                            && inp.u8() & 7 == 0
+                        {
+                            // Now and then a raw payload.
+                            let raw = inp.take(249);
+                            d.payload[..raw.len()].copy_from_slice(raw);
+                        }
+                        m
+                    } else if k == 5 {
                         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                             custom_mode: inp.u32(),
                             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
@@ -245,7 +270,7 @@ pub mod fuzzing {
                 }
             }
             // Kinds 1 and 4 come from the FC, the rest from peers.
-            if kind % 6 == 1 || kind % 6 == 4 {
+            if kind % 7 == 1 || kind % 7 == 4 {
                 fc_bytes(&mut fc_stats, &mut agent, &buf, now);
             } else {
                 peer_datagram(&mut gate, &mut agent, &buf, now, ts);
@@ -258,6 +283,14 @@ pub mod fuzzing {
                 );
                 assert!(o.vel_cmd.x.is_finite() && o.vel_cmd.y.is_finite(), "{o:?}");
             }
+            // What peers report never drives the virtual leader beyond believable values.
+            let law = agent.law_state();
+            assert!(
+                law.leader_speed.is_finite() && law.leader_speed <= 100.0,
+                "leader speed {}",
+                law.leader_speed
+            );
+            assert!(law.sigma.is_finite() && law.scale.is_finite(), "{law:?}");
             let v = agent.network_view(now);
             assert!(v.known <= 3 && v.usable_links <= 3, "{v:?}");
             let _ = agent.peer_position(now);
@@ -292,7 +325,7 @@ mod tests {
         let mut v = vec![rng.next() as u8];
         let mut t_ms = 0u32;
         for _ in 0..records {
-            let kind = [4u8, 4, 2, 3, 5][(rng.next() % 5) as usize];
+            let kind = [4u8, 4, 2, 3, 5, 6][(rng.next() % 6) as usize];
             let dt = 20 + (rng.next() % 40) as u8;
             t_ms += u32::from(dt);
             v.extend([kind, dt]);
@@ -303,7 +336,21 @@ mod tests {
                 v.extend([[0u8, 2][(rng.next() % 2) as usize], 0]);
             }
             v.push(rng.next() as u8); // sequence
-            if kind == 5 {
+            if kind == 6 {
+                v.push(1); // started
+                v.extend(rng.bytes(2)); // epoch
+                // sigma, speed, scale: plausible or anything.
+                for _ in 0..3 {
+                    let x = if rng.next().is_multiple_of(4) {
+                        f32::from_bits(rng.next() as u32)
+                    } else {
+                        (rng.next() % 200) as f32 * 0.5
+                    };
+                    v.extend(x.to_le_bytes());
+                }
+                v.extend(rng.bytes(6)); // ages, occupants
+                v.push(1); // not raw
+            } else if kind == 5 {
                 v.extend(rng.bytes(4));
                 v.push(rng.next() as u8);
             } else {
