@@ -694,7 +694,11 @@ impl Agent {
         let ages_ds = (0..n)
             .map(|v| {
                 if v == self.own_slot {
-                    return if self.ready_since.is_some() { 0 } else { NO_NEWS };
+                    return if self.ready_since.is_some() {
+                        0
+                    } else {
+                        NO_NEWS
+                    };
                 }
                 // Rounded up, plus one unit for the time in flight: along any loop of
                 // relays an age only grows, so news of a silent vehicle dies out instead
@@ -1359,6 +1363,7 @@ mod tests {
         let st = |sigma: f32, speed: f32, scale: f32| {
             SwarmStatus {
                 started: true,
+                flying: true,
                 epoch: 0,
                 sigma,
                 speed,

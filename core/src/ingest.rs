@@ -198,6 +198,7 @@ pub mod fuzzing {
                         let f = |i: &mut Input| f32::from_le_bytes(i.u32().to_le_bytes());
                         let st = crate::gossip::SwarmStatus {
                             started: inp.u8() & 1 == 1,
+                            flying: true,
                             epoch: inp.u16(),
                             sigma: f(&mut inp),
                             speed: f(&mut inp),
