@@ -10,7 +10,7 @@ use crate::config::DaemonConfig;
 use crate::link::{FcLink, PeerLink};
 use crate::logfile::TlogFile;
 use crate::simlog::Sidecar;
-use cmufc_core::agent::{Agent, AgentConfig, TickResult, VELOCITY_ONLY_MASK};
+use cmufc_core::agent::{Agent, AgentConfig, Reject, TickResult, VELOCITY_ONLY_MASK};
 use cmufc_core::fc_session::{EndAction, Event, FcSession, Phase, Setpoints};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
@@ -104,10 +104,20 @@ impl FcClock {
         (self.last_now * 1e6).round() / 1e6
     }
 
-    /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`.
+    /// Feeds an FC timestamp (`time_boot_ms` / 1000) that arrived at `at`. A jump ahead of
+    /// more than twice the elapsed time (at the measured rate) plus 10 s is ignored: one
+    /// corrupted but CRC-valid frame must not throw the clock hours ahead. A real jump
+    /// is believed once that much time has passed.
     pub fn on_fc_time(&mut self, fc_s: f64, at: Instant) {
         if !fc_s.is_finite() {
             return;
+        }
+        if let Some((prev, w)) = self.anchor {
+            let wall = at.saturating_duration_since(w).as_secs_f64();
+            if fc_s > prev + 10.0 + 2.0 * wall * self.rate.max(1.0) {
+                tracing::debug!(fc_s, prev, "implausible FC time jump ignored");
+                return;
+            }
         }
         let now = self.now(at);
         let reboot = self.anchor.is_some_and(|(prev, _)| fc_s < prev - 1.0);
@@ -147,6 +157,10 @@ pub struct Report {
     pub peer_decode: cmufc_core::proto::DecodeStats,
     /// Inputs the agent rejected at its boundary.
     pub rejects: cmufc_core::agent::Rejects,
+    /// Whether the peer link signs and verifies (docs/security.md).
+    pub signing: bool,
+    /// What the peer link's signature checks decided (zeros with signing off).
+    pub peer_auth: cmufc_core::signing::AuthStats,
     /// Records written to the field log.
     pub log_records: u64,
     /// Bytes of log lost to write errors.
@@ -186,6 +200,72 @@ fn velocity(sysid: u8, now: f64, v: [f64; 3]) -> MavMessage {
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         ..Default::default()
     })
+}
+
+/// Refusal counters are logged (decisions, and a warning) at most this often, when they
+/// changed, s.
+pub const REJECTS_EVERY_S: f64 = 1.0;
+
+/// Every refusal counter of the daemon's inputs: the agent's boundary checks, the peer
+/// link's signature checks and decoder.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Counters {
+    rejects: cmufc_core::agent::Rejects,
+    auth: cmufc_core::signing::AuthStats,
+    peer_crc: u64,
+}
+
+impl Counters {
+    fn read(agent: &Agent, peers: &PeerLink) -> Self {
+        Self {
+            rejects: agent.rejects,
+            auth: peers.auth.lock().map(|a| *a).unwrap_or_default(),
+            peer_crc: peers.stats.lock().map(|s| s.crc_errors).unwrap_or(0),
+        }
+    }
+
+    /// (decision name in the field log, name in the log line, count).
+    fn named(&self) -> [(&'static str, &'static str, u64); 14] {
+        let (r, a) = (&self.rejects, &self.auth);
+        [
+            ("RJ_VALUE", "bad value", r.bad_value),
+            ("RJ_UNKPEER", "unknown peer", r.unknown_peer),
+            ("RJ_OWNID", "own id", r.spoofed_own_id),
+            ("RJ_STATUS", "bad status", r.bad_status),
+            ("RJ_FOREIGN", "foreign fc", r.foreign_fc),
+            ("RJ_ORDER", "out of order", r.out_of_order),
+            ("RJ_DUP", "duplicate", r.duplicate),
+            ("RJ_TIME", "bad time", r.bad_time),
+            ("RJ_FLOOD", "flood", r.flood),
+            ("RJ_UNSIGND", "unsigned", a.unsigned),
+            ("RJ_BADSIG", "bad signature", a.bad_signature),
+            ("RJ_REPLAY", "replayed", a.replayed),
+            ("RJ_CRC", "crc", self.peer_crc),
+            ("SIG_OK", "verified", a.verified),
+        ]
+    }
+
+    fn decisions(&self, time_boot_ms: u32) -> Vec<MavMessage> {
+        self.named()
+            .iter()
+            .map(|(n, _, v)| cmufc_core::tlog::named(time_boot_ms, n, *v as f64))
+            .collect()
+    }
+
+    /// The non-zero refusal counters, for the log line.
+    fn describe(&self) -> String {
+        let parts: Vec<String> = self
+            .named()
+            .iter()
+            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK")
+            .map(|(_, h, v)| format!("{h} {v}"))
+            .collect();
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join(", ")
+        }
+    }
 }
 
 /// The daemon's links and its field log: every frame out goes through here, and every
@@ -315,6 +395,8 @@ pub async fn run(
     // Rescheduled after every control pass (see `watchdog_wait`).
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
+    let mut next_rejects = 0.0;
+    let mut last_counters = Counters::default();
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
 
     loop {
@@ -340,14 +422,17 @@ pub async fn run(
             }
             Some((f, at)) = peer_rx.recv() => {
                 let now = clock.now(at);
-                io.log(now, f.header, &f.msg);
                 // Only the formation's own vehicles count as peers heard (not a GCS).
                 if f.header.system_id != u32::from(sysid)
                     && cfg.mission.vehicles.iter().any(|&v| u32::from(v) == f.header.system_id)
                 {
                     last_peer_heard = Some(now);
                 }
-                agent.handle_peer(now, &f.header, &f.msg);
+                // A flood is counted, not logged (it would fill the disk); every other
+                // frame is, refused or not, so the log shows what arrived.
+                if agent.accept_peer(now, &f.header, &f.msg) != Err(Reject::Flood) {
+                    io.log(now, f.header, &f.msg);
+                }
             }
             _ = &mut watchdog => { control_due = true; }
         }
@@ -518,6 +603,25 @@ pub async fn run(
             ) {
                 io.decision(now, &d);
             }
+            if now >= next_rejects {
+                next_rejects = now + REJECTS_EVERY_S;
+                let seen = Counters::read(&agent, &io.peers);
+                if seen != last_counters {
+                    let w = (now * 1000.0) as u32;
+                    for d in seen.decisions(w) {
+                        io.decision(now, &d);
+                    }
+                    // Our own broadcast echo counts as own-id frames all the time: a
+                    // warning only when another counter moved.
+                    let (mut a, mut b) = (seen, last_counters);
+                    (a.auth.verified, b.auth.verified) = (0, 0);
+                    (a.rejects.spoofed_own_id, b.rejects.spoofed_own_id) = (0, 0);
+                    if a != b {
+                        tracing::warn!("inputs refused so far: {}", seen.describe());
+                    }
+                    last_counters = seen;
+                }
+            }
             if let Some(l) = io.tlog.as_mut() {
                 l.tick();
             }
@@ -545,6 +649,10 @@ pub async fn run(
     }
     report.rejects = agent.rejects;
     tracing::info!("control timing: {}", report.timing);
+    report.signing = io.peers.signing();
+    if let Ok(a) = io.peers.auth.lock() {
+        report.peer_auth = *a;
+    }
     tracing::info!(?report, "daemon stopped");
     Ok(report)
 }
@@ -552,6 +660,22 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_absurd_fc_time_jump_does_not_move_the_clock() {
+        let t0 = Instant::now();
+        let mut c = FcClock::new(t0);
+        c.on_fc_time(100.0, t0);
+        let at = t0 + Duration::from_millis(20);
+        c.on_fc_time(100.02, at);
+        // 49 days ahead in one frame: ignored.
+        c.on_fc_time(4_000_000.0, at + Duration::from_millis(20));
+        let now = c.now(at + Duration::from_millis(40));
+        assert!(now < 1.0, "{now}");
+        // A reboot (backwards) is still followed, and the clock never goes back.
+        c.on_fc_time(0.5, at + Duration::from_millis(60));
+        assert!(c.now(at + Duration::from_millis(80)) >= now);
+    }
 
     fn strs(v: &[MavMessage]) -> Vec<String> {
         v.iter()

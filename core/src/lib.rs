@@ -15,7 +15,9 @@
 //! - [`mission`]: the mission every daemon shares;
 //! - [`proto`]: MAVLink 2 frames in and out;
 //! - [`gossip`]: the swarm status the companions exchange for the repair;
+//! - [`signing`]: MAVLink 2 signing: the formation key, signing and verifying frames;
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
+//! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
 
@@ -27,6 +29,7 @@ pub mod formation;
 pub mod geo;
 pub mod gossip;
 pub mod graph;
+pub mod ingest;
 pub mod law;
 pub mod mission;
 pub mod params;
@@ -35,6 +38,7 @@ pub mod proto;
 pub mod repair;
 pub mod safety;
 pub mod sapf;
+pub mod signing;
 pub mod tlog;
 
 pub use mavlink;
