@@ -624,17 +624,8 @@ impl Agent {
                 );
             }
             // Same problem vehicles, different assignment: a disagreement.
-            let ours = &self.repair.assignment.occupant;
-            let same_problems = (0..ours.len()).all(|v| {
-                let in_ours = ours.contains(&Some(v));
-                let in_theirs = st.occupant.contains(&(v as u8));
-                in_ours == in_theirs
-            });
-            let same = ours
-                .iter()
-                .zip(&st.occupant)
-                .all(|(o, &t)| o.map_or(VACANT, |v| v as u8) == t);
-            if same_problems && !same {
+            let ours = occupant_bytes(&self.repair.assignment);
+            if ours != st.occupant && present(&ours) == present(&st.occupant) {
                 // Views raced (two repair candidates within a hair of each other): the
                 // lexicographically smallest occupant list wins. Min is order-independent
                 // and every vehicle republishes what it holds, so the group converges on
@@ -646,9 +637,7 @@ impl Agent {
                     digest: self.repair.assignment.digest(),
                     peer_epoch: st.epoch,
                 });
-                let ours_bytes: Vec<u8> =
-                    ours.iter().map(|o| o.map_or(VACANT, |v| v as u8)).collect();
-                if st.occupant < ours_bytes {
+                if st.occupant < ours {
                     self.adopt(&st.occupant, st.epoch);
                 }
             }
@@ -714,13 +703,7 @@ impl Agent {
                 })
             })
             .collect();
-        let occupant = self
-            .repair
-            .assignment
-            .occupant
-            .iter()
-            .map(|o| o.map_or(VACANT, |v| v as u8))
-            .collect();
+        let occupant = occupant_bytes(&self.repair.assignment);
         Some(
             SwarmStatus {
                 started: self.started,
@@ -1106,6 +1089,26 @@ impl Agent {
     pub fn velocity_reference(&self) -> Option<Ne> {
         self.law.v_ref
     }
+}
+
+/// The swarm status's occupant list of `a`: the vehicle in each slot, [`VACANT`] if none.
+fn occupant_bytes(a: &Assignment) -> Vec<u8> {
+    a.occupant
+        .iter()
+        .map(|o| o.map_or(VACANT, |v| v as u8))
+        .collect()
+}
+
+/// Which vehicles an occupant list places (one pass; lists are at most
+/// [`MAX_VEHICLES`] long).
+fn present(occupant: &[u8]) -> [bool; MAX_VEHICLES] {
+    let mut p = [false; MAX_VEHICLES];
+    for &v in occupant {
+        if let Some(x) = p.get_mut(usize::from(v)) {
+            *x = true;
+        }
+    }
+    p
 }
 
 #[cfg(test)]

@@ -522,12 +522,13 @@ pub fn run_logged(
         }
         min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
         let mut all_designed = true;
+        // Designed links between the slots' current occupants (as the first vehicle still
+        // flying sees them) count; a vacant slot's links do not.
+        let occupant = &agents[live.first().copied().unwrap_or(0)]
+            .assignment()
+            .occupant;
         for &(a, b) in &links {
-            // Designed links between the slots' current occupants count; a vacant slot's
-            // links do not.
-            let occ = &agents[live.first().copied().unwrap_or(0)];
-            let (Some(a), Some(b)) = (occ.assignment().occupant[a], occ.assignment().occupant[b])
-            else {
+            let (Some(a), Some(b)) = (occupant[a], occupant[b]) else {
                 continue;
             };
             if dead[a] || dead[b] {
