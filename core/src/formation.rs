@@ -1,4 +1,4 @@
-//! Formation shapes (V, line, wedge) and designed communication topologies (string, ring,
+//! Formation shapes (V, line, wedge, grid, nested V) and designed communication topologies (string, ring,
 //! tree, star; paper Fig. 3).
 //!
 //! Offsets are in the **formation frame**: `x` forward along the leader's direction of
@@ -19,6 +19,19 @@ pub enum Shape {
     Line,
     /// A filled wedge: rows of 1, 2, 3, ... on a triangular lattice of one spacing.
     Wedge,
+    /// A square grid of one spacing, ceil(sqrt(n)) columns, rows front to back; a partial
+    /// last row is filled from the centre outward. Layer = Manhattan distance (in cells)
+    /// from the front row's centre slot, so every slot has a one-spacing neighbour in the
+    /// layer ahead and the tree topology is a spanning tree of one-spacing links.
+    Grid,
+    /// A V of Vs: groups of 5 (an apex and two arms of 2, one spacing apart, as [`Shape::V`])
+    /// whose apexes sit on a big V of 3 spacings between groups. Each group's outer arm
+    /// lies on the big V's arm, one spacing short of the next group's apex, so the big V's
+    /// arms are unbroken lines of one spacing with the groups' inner arms hanging off them.
+    /// Layer = 3 x (group layer in the big V) + layer within the group; the last group may
+    /// be partial.
+    #[serde(rename = "nestedv")]
+    NestedV,
 }
 
 /// Designed communication topology (paper Fig. 3).
@@ -53,6 +66,9 @@ pub struct Formation {
     links: Vec<(usize, usize)>,
     /// Nominal length of each designed link at scale 1, metres (same order as `links`).
     link_len: Vec<f64>,
+    /// Largest distance of a slot from the centre at scale 1, metres (the law asks for it
+    /// on every step; kept so that it costs O(1), not O(N)).
+    radius: f64,
 }
 
 impl Formation {
@@ -71,6 +87,7 @@ impl Formation {
             .iter()
             .map(|&(a, b)| (offsets[a] - offsets[b]).norm())
             .collect();
+        let radius = offsets.iter().map(|o| o.norm()).fold(0.0, f64::max);
         Self {
             shape,
             topology,
@@ -79,6 +96,7 @@ impl Formation {
             layers,
             links,
             link_len,
+            radius,
         }
     }
 
@@ -119,7 +137,7 @@ impl Formation {
 
     /// Largest distance of a slot from the centre at scale 1, metres.
     pub fn radius(&self) -> f64 {
-        self.offsets.iter().map(|o| o.norm()).fold(0.0, f64::max)
+        self.radius
     }
 
     /// True when slots `a` and `b` share a designed link.
@@ -132,31 +150,88 @@ impl Formation {
     /// north, clockwise), metres: `s (x f + y r)` with f = forward, r = right.
     #[inline]
     pub fn slot_offset_ne(&self, slot: usize, scale: f64, heading: f64) -> Ne {
-        let f = ne(heading.cos(), heading.sin());
+        self.slot_offset_along(slot, scale, ne(heading.cos(), heading.sin()))
+    }
+
+    /// [`Formation::slot_offset_ne`] with the unit forward vector `f` = (cos, sin) of the
+    /// heading already computed, for loops over every slot at one heading.
+    #[inline]
+    pub fn slot_offset_along(&self, slot: usize, scale: f64, f: Ne) -> Ne {
         let o = self.offsets[slot];
         scale * (o.x * f + o.y * rot90(f))
     }
+}
+
+/// Offset and layer of V position `k` (0 apex, then left 1, right 1, left 2, ...), one
+/// spacing `l` apart along the +-45 degree arms.
+fn v_position(k: usize, l: f64) -> (Ne, u32) {
+    let (c, s) = (
+        std::f64::consts::FRAC_PI_4.cos(),
+        std::f64::consts::FRAC_PI_4.sin(),
+    );
+    let m = k.div_ceil(2) as f64;
+    let side = if k % 2 == 1 { -1.0 } else { 1.0 };
+    let o = if k == 0 {
+        Ne::zeros()
+    } else {
+        ne(-m * l * c, side * m * l * s)
+    };
+    (o, k.div_ceil(2) as u32)
+}
+
+/// Puts slots in the module's numbering: layer by layer, left to right (y ascending, then
+/// x descending) within a layer.
+fn number_by_layer(off: Vec<Ne>, layers: Vec<u32>) -> (Vec<Ne>, Vec<u32>) {
+    let mut idx: Vec<usize> = (0..off.len()).collect();
+    idx.sort_by(|&a, &b| {
+        layers[a]
+            .cmp(&layers[b])
+            .then(off[a].y.total_cmp(&off[b].y))
+            .then(off[b].x.total_cmp(&off[a].x))
+    });
+    (
+        idx.iter().map(|&i| off[i]).collect(),
+        idx.iter().map(|&i| layers[i]).collect(),
+    )
 }
 
 fn raw_offsets(shape: Shape, n: usize, l: f64) -> (Vec<Ne>, Vec<u32>) {
     let mut off = Vec::with_capacity(n);
     let mut layers = Vec::with_capacity(n);
     match shape {
-        Shape::V => {
-            let (c, s) = (
-                std::f64::consts::FRAC_PI_4.cos(),
-                std::f64::consts::FRAC_PI_4.sin(),
-            );
+        Shape::Grid => {
+            let cols = (1..=n.max(1)).find(|c| c * c >= n).unwrap_or(1);
+            let centre = (cols - 1) / 2;
+            let mut row = 0usize;
+            while off.len() < n {
+                // Columns from the centre outward, left before right.
+                let mut cs: Vec<usize> = (0..cols).collect();
+                cs.sort_by_key(|&j| (j.abs_diff(centre), j));
+                let take = (n - off.len()).min(cols);
+                for &j in cs.iter().take(take) {
+                    off.push(ne(-(row as f64) * l, (j as f64 - centre as f64) * l));
+                    layers.push((row + j.abs_diff(centre)) as u32);
+                }
+                row += 1;
+            }
+            return number_by_layer(off, layers);
+        }
+        Shape::NestedV => {
             for k in 0..n {
-                // 0 apex; then left 1, right 1, left 2, right 2, ...
-                let m = k.div_ceil(2) as f64;
-                let side = if k % 2 == 1 { -1.0 } else { 1.0 };
-                off.push(if k == 0 {
-                    Ne::zeros()
-                } else {
-                    ne(-m * l * c, side * m * l * s)
-                });
-                layers.push(k.div_ceil(2) as u32);
+                let (group, member) = (k / 5, k % 5);
+                let (apex, big_layer) = v_position(group, 3.0 * l);
+                let (o, small_layer) = v_position(member, l);
+                off.push(apex + o);
+                layers.push(3 * big_layer + small_layer);
+            }
+            return number_by_layer(off, layers);
+        }
+        Shape::V => {
+            // 0 apex; then left 1, right 1, left 2, right 2, ...
+            for k in 0..n {
+                let (o, layer) = v_position(k, l);
+                off.push(o);
+                layers.push(layer);
             }
         }
         Shape::Line => {
@@ -290,6 +365,44 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn grid_and_nested_v_have_one_spacing_trees_and_no_close_slots() {
+        for shape in [Shape::Grid, Shape::NestedV] {
+            for n in [1, 2, 4, 5, 7, 10, 30, 100, 250] {
+                let f = Formation::new(shape, Topology::Tree, n, 30.0);
+                assert_eq!(f.len(), n);
+                assert_eq!(f.links().len(), n.saturating_sub(1), "{shape:?} {n}");
+                for &l in f.link_lengths() {
+                    assert!((l - 30.0).abs() < 1e-9, "{shape:?} {n}: {l}");
+                }
+                // Only slot 0 is in the front layer, and slots come layer by layer.
+                assert_eq!(f.layer(0), 0);
+                for k in 1..n {
+                    assert!(
+                        f.layer(k) >= 1 && f.layer(k) >= f.layer(k - 1),
+                        "{shape:?} {n}"
+                    );
+                }
+                for a in 0..n {
+                    for b in 0..a {
+                        let d = (f.offset(a) - f.offset(b)).norm();
+                        assert!(d > 30.0 - 1e-9, "{shape:?} {n}: slots {a} {b} {d}");
+                    }
+                }
+            }
+        }
+        // The nested V's first group is the V of 5.
+        let nv = Formation::new(Shape::NestedV, Topology::Tree, 5, 60.0);
+        let v = Formation::new(Shape::V, Topology::Tree, 5, 60.0);
+        assert_eq!(
+            nv,
+            Formation {
+                shape: Shape::NestedV,
+                ..v
+            }
+        );
     }
 
     #[test]

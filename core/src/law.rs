@@ -19,7 +19,7 @@
 use crate::channel::{Channel, InterfererMw};
 use crate::consensus::{ConsensusGains, Neighbour, consensus_input};
 use crate::formation::Formation;
-use crate::geo::{Ne, rot90};
+use crate::geo::{Ne, ne, rot90};
 use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
 use crate::repair::Layering;
@@ -369,9 +369,11 @@ impl LawContext {
         let leader_now = st.escape.unwrap_or_else(|| route.point_at(st.sigma));
         let heading_now = self.heading_at(&route, st.sigma, st.scale);
         let mut lag: f64 = 0.0;
+        let fwd_now = ne(heading_now.cos(), heading_now.sin());
         for k in 0..n.min(inp.swarm.len()) {
             if let Some(s) = inp.swarm[k] {
-                lag = lag.max((s.pos - self.slot(leader_now, k, st.scale, heading_now)).norm());
+                let slot = leader_now + self.formation.slot_offset_along(k, st.scale, fwd_now);
+                lag = lag.max((s.pos - slot).norm());
             }
         }
         let positions: Vec<Option<Ne>> = inp.swarm.iter().map(|s| s.map(|k| k.pos)).collect();
@@ -465,8 +467,9 @@ impl LawContext {
                         route.point_at(s_ahead)
                     };
                     let h = self.heading_at(&route, s_ahead, st.scale);
+                    let fwd = ne(h.cos(), h.sin());
                     for (k, slot) in pos.iter_mut().enumerate() {
-                        let q = self.slot(lp, k, st.scale, h);
+                        let q = lp + self.formation.slot_offset_along(k, st.scale, fwd);
                         compact |= self.near_obstacle(q);
                         *slot = Some(q);
                     }

@@ -496,14 +496,20 @@ mod tests {
 
     #[test]
     fn every_shape_and_topology_layers_into_a_tree() {
-        for shape in [Shape::V, Shape::Line, Shape::Wedge] {
+        for shape in [
+            Shape::V,
+            Shape::Line,
+            Shape::Wedge,
+            Shape::Grid,
+            Shape::NestedV,
+        ] {
             for topo in [
                 Topology::String,
                 Topology::Ring,
                 Topology::Tree,
                 Topology::Star,
             ] {
-                for n in [1, 2, 5, 9, 16] {
+                for n in [1, 2, 5, 9, 16, 37] {
                     let f = Formation::new(shape, topo, n, 30.0);
                     let l = Layering::new(&f);
                     let roots = (0..n).filter(|&s| l.parent[s].is_none()).count();

@@ -98,7 +98,7 @@ impl<'de> Deserialize<'de> for Sample {
 pub struct SwarmSpec {
     /// Number of UAVs M, [1, 255].
     pub uavs: usize,
-    /// Formation shape: "v", "line" or "wedge".
+    /// Formation shape: "v", "line", "wedge", "grid" or "nestedv".
     #[serde(default = "default_shape")]
     pub shape: Shape,
     /// Designed topology: "string", "ring", "tree" or "star".
