@@ -6,7 +6,9 @@
 //! - [`faults`]: fault injection (`[[faults]]`: lost vehicles, pushes, cut links, ...);
 //! - [`pilot`]: a simulated safety pilot that arms (and selects the mode) when the daemon
 //!   asks, as the pilot of a real vehicle does with `fc.auto_arm = false`;
-//! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics.
+//! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics;
+//! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
+//!   to nearby vehicles.
 
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -16,4 +18,5 @@ pub mod personality;
 pub mod pilot;
 pub mod scenario;
 pub mod sim;
+pub mod spatial;
 pub mod vehicle;

@@ -8,9 +8,27 @@
 //! and its setpoint crosses the FC link back, and the metrics are sampled.
 //!
 //! Deterministic: one seed drives the layout and another, derived one, the radio.
+//!
+//! Scale (docs/scale.md): the pairwise work visits only nearby vehicles through a uniform
+//! grid spatial hash ([`crate::spatial::Grid`]) and keeps its results: the radio offers a
+//! frame only to the vehicles within the sender's R_c (a receiver beyond it is beyond
+//! min(R_c,i, R_c,j) too) and visits them in slot order, so it draws the same random
+//! numbers as a loop over everyone; the l_min metric looks only at pairs closer than
+//! max(l_min, the smallest distance so far); the usable-link graph is built from pairs
+//! within R_c. Each peer frame is encoded once, crosses as bytes, and is decoded once per
+//! sender; every receiver in range gets that decoded frame. lambda_2 (a dense eigenproblem)
+//! is computed on every control step up to [`LAMBDA2_DENSE_MAX`] live vehicles, above that
+//! once per [`LAMBDA2_PERIOD_S`]; a disconnected graph's lambda_2 is 0 without it.
+
+/// Up to this many live vehicles lambda_2 is computed on every control step.
+pub const LAMBDA2_DENSE_MAX: usize = 64;
+/// Above [`LAMBDA2_DENSE_MAX`] live vehicles lambda_2 of a connected graph is sampled once
+/// per this long, seconds, so `min_lambda2` is the smallest sampled value.
+pub const LAMBDA2_PERIOD_S: f64 = 1.0;
 
 use crate::faults::Faults;
 use crate::scenario::{Resolved, Scenario};
+use crate::spatial::Grid;
 use crate::vehicle::Vehicle;
 use cmufc_core::agent::{Agent, AgentConfig, TickResult};
 use cmufc_core::geo::{Ne, ne};
@@ -256,7 +274,14 @@ pub fn run_logged(
     let mut scales = vec![1.0; n];
     let mut done = vec![false; n];
     let mut reached_at = None;
-    let mut edges: Vec<(usize, usize)> = Vec::with_capacity(n * n / 2);
+    let mut edges: Vec<(usize, usize)> = Vec::new();
+    // Spatial hashes: one per physics step for the l_min metric, one per control step for
+    // the radio and the usable-link graph.
+    let mut near_grid = Grid::new();
+    let mut radio_grid = Grid::new();
+    let mut near: Vec<usize> = Vec::new();
+    let mut dense_of = vec![usize::MAX; n];
+    let mut lambda2_due = 0.0f64;
     let mut bad_frames = 0u64;
     // Faults: vehicles lost for good, daemons down, and the repair counters of agents that
     // a restart replaced.
@@ -325,22 +350,30 @@ pub fn run_logged(
                 Err(_) => bad_frames += 1,
             }
         }
-        // Safety metrics on every physics step, over the vehicles not lost.
+        // Safety metrics on every physics step, over the vehicles not lost. Only pairs
+        // closer than max(l_min, the smallest distance so far) can change them; before the
+        // first step that is every pair.
+        let reach = l_min.max(min_uav);
+        near_grid.rebuild(
+            (0..n)
+                .filter(|&k| !dead[k])
+                .map(|k| (k, ne(vehicles[k].pos[0], vehicles[k].pos[1]))),
+            reach,
+        );
         for i in 0..n {
             if dead[i] {
                 continue;
             }
             let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
-            for j in 0..i {
-                if dead[j] {
-                    continue;
+            near_grid.for_each_near(pi, reach, |j| {
+                if j < i {
+                    let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
+                    min_uav = min_uav.min(d);
+                    if d < l_min {
+                        uav_viol += 1;
+                    }
                 }
-                let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
-                min_uav = min_uav.min(d);
-                if d < l_min {
-                    uav_viol += 1;
-                }
-            }
+            });
             for o in &m.obstacles {
                 let c = o.edge_distance(pi);
                 min_obs = min_obs.min(c);
@@ -356,6 +389,11 @@ pub fn run_logged(
         for k in 0..n {
             rc[k] = ctx.comm_range(pos[k]);
         }
+        let rc_max = (0..n)
+            .filter(|&k| !dead[k])
+            .map(|k| rc[k])
+            .fold(0.0, f64::max);
+        radio_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), rc_max);
         // Peer radio: frames due this period, from every agent to every other.
         if step.is_multiple_of(peer_every) {
             if logging {
@@ -399,11 +437,24 @@ pub fn run_logged(
                         &msg,
                     );
                     log.record(i, t_us, LogLink::PeerOut, &buf);
-                    for j in 0..n {
+                    // Decoded once; every receiver gets the same frame, as it would decode
+                    // the same bytes.
+                    let frame = proto::decode(&buf).map(|(f, _)| f).ok();
+                    sent += (n - 1) as u64;
+                    // Receivers in slot order. With packet loss every other vehicle draws
+                    // its loss first, as before; without it only those within R_c,i can
+                    // receive.
+                    near.clear();
+                    if loss > 0.0 {
+                        near.extend(0..n);
+                    } else {
+                        radio_grid.for_each_near(pos[i], rc[i], |j| near.push(j));
+                        near.sort_unstable();
+                    }
+                    for &j in &near {
                         if j == i {
                             continue;
                         }
-                        sent += 1;
                         if dead[j]
                             || down[j]
                             || faults.cut(resolved.sysids[i], resolved.sysids[j], t)
@@ -426,9 +477,9 @@ pub fn run_logged(
                         }
                         delivered += 1;
                         log.record(j, t_us, LogLink::PeerIn, &buf);
-                        match proto::decode(&buf) {
-                            Ok((f, _)) => agents[j].handle_peer(t, &f.header, &f.msg),
-                            Err(_) => bad_frames += 1,
+                        match &frame {
+                            Some(f) => agents[j].handle_peer(t, &f.header, &f.msg),
+                            None => bad_frames += 1,
                         }
                     }
                 }
@@ -506,13 +557,18 @@ pub fn run_logged(
         edges.clear();
         let live: Vec<usize> = (0..n).filter(|&k| !dead[k]).collect();
         for (ii, &i) in live.iter().enumerate() {
-            for (jj, &j) in live.iter().enumerate().take(ii) {
-                if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
+            dense_of[i] = ii;
+        }
+        for (ii, &i) in live.iter().enumerate() {
+            radio_grid.for_each_near(pos[i], rc[i], |j| {
+                let jj = dense_of[j];
+                if jj < ii && (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
                     edges.push((jj, ii));
                 }
-            }
+            });
         }
-        if is_connected(live.len(), edges.iter().copied()) {
+        let connected = is_connected(live.len(), edges.iter().copied());
+        if connected {
             connected_steps += 1;
             if let Some(since) = disconnected_since.take() {
                 max_reconnect = max_reconnect.max(t - since);
@@ -520,7 +576,14 @@ pub fn run_logged(
         } else if disconnected_since.is_none() {
             disconnected_since = Some(t);
         }
-        min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
+        if live.len() <= LAMBDA2_DENSE_MAX {
+            min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
+        } else if !connected {
+            min_l2 = 0.0;
+        } else if t >= lambda2_due {
+            lambda2_due = t + LAMBDA2_PERIOD_S;
+            min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
+        }
         let mut all_designed = true;
         // Designed links between the slots' current occupants (as the first vehicle still
         // flying sees them) count; a vacant slot's links do not.
