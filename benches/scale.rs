@@ -1,0 +1,144 @@
+//! Scale (issue 7 item 3): simulation speed (simulated seconds per wall second, `sim::run`
+//! as `wall_time_s`: planning and the lockstep loop with every FC, setpoint and peer frame
+//! encoded and decoded as MAVLink 2, no logs) for N = 5 ... 250 vehicles in line, grid and
+//! nested V formations, with the world of `config/scenarios/scale-*.toml` (R_c about 200 m).
+//!
+//! Run: `cargo bench --bench scale` (prints a table of medians; not a pass/fail test).
+//! `CMUFC_BENCH_RUNS` sets the runs per cell (default 3), `CMUFC_BENCH_SIM_S` the simulated
+//! time per run (default 60 s), `CMUFC_BENCH_SIZES` the sizes (default 5,10,30,100,250),
+//! `CMUFC_BENCH_PLOT` a PNG to draw the table into (docs/scale.png is made so).
+//! Targets (docs/scale.md): 100 vehicles at >= 100x real time; 1000 at >= 5x.
+
+use cmufc_core::formation::Shape;
+use cmufc_core::mission::Controller;
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::run;
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+use std::path::Path;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn env<T: std::str::FromStr>(key: &str, default: T) -> T {
+    std::env::var(key)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let runs: usize = env("CMUFC_BENCH_RUNS", 3);
+    let sim_s: f64 = env("CMUFC_BENCH_SIM_S", 60.0);
+    let sizes: Vec<usize> = env("CMUFC_BENCH_SIZES", "5,10,30,100,250".to_string())
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    let p = root.join("config/scenarios/scale-100-line.toml");
+    let base = Scenario::load(&p).expect("scenario");
+    let mut table: Vec<(&str, Vec<(usize, f64)>)> = Vec::new();
+    println!("shape    N     sim s   median x real time   ms per sim s   frames delivered/sent");
+    for (name, shape) in [
+        ("line", Shape::Line),
+        ("grid", Shape::Grid),
+        ("nestedv", Shape::NestedV),
+    ] {
+        let mut series = Vec::new();
+        for &n in &sizes {
+            let mut sc = base.clone();
+            sc.swarm.uavs = n;
+            sc.swarm.shape = shape;
+            sc.sim.duration_s = sim_s;
+            let mut speed = Vec::new();
+            let mut ratio = 0.0;
+            let mut t = 0.0;
+            for _ in 0..runs {
+                let r = sc.resolve(sc.seed, Controller::Cmufc, &p).expect("layout");
+                let res = run(&sc, r).expect("run");
+                t = res.summary.sim_time_s;
+                speed.push(t / res.summary.wall_time_s);
+                ratio = res.summary.radio_frames_delivered as f64
+                    / res.summary.radio_frames_sent.max(1) as f64;
+            }
+            let x = median(speed);
+            println!(
+                "{name:<8} {n:<5} {t:6.1}   {x:18.1}   {:12.2}   {ratio:.3}",
+                1000.0 / x
+            );
+            series.push((n, x));
+        }
+        table.push((name, series));
+    }
+    if let Ok(png) = std::env::var("CMUFC_BENCH_PLOT") {
+        plot(root, Path::new(&png), &table).expect("plot");
+        println!("plot: {png}");
+    }
+}
+
+/// Speed against N on log-log axes, one line per shape, with the two targets.
+fn plot(
+    root: &Path,
+    png: &Path,
+    table: &[(&str, Vec<(usize, f64)>)],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let font = std::fs::read(root.join("assets/DejaVuSans.ttf"))?;
+    let font: &'static [u8] = Box::leak(font.into_boxed_slice());
+    register_font("sans-serif", FontStyle::Normal, font).map_err(|_| "font")?;
+    let area = BitMapBackend::new(png, (1000, 650)).into_drawing_area();
+    area.fill(&WHITE)?;
+    let pts = table.iter().flat_map(|(_, s)| s.iter());
+    let y_max = pts.clone().map(|p| p.1).fold(200.0, f64::max) * 1.5;
+    let y_min = pts.map(|p| p.1).fold(5.0, f64::min) / 1.5;
+    let mut chart = ChartBuilder::on(&area)
+        .caption(
+            "cmufc lockstep sim (MAVLink included): speed against formation size",
+            ("sans-serif", 22),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
+        .build_cartesian_2d((4.0f64..1200.0).log_scale(), (y_min..y_max).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("vehicles N")
+        .y_desc("x real time (median)")
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    let colours = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+    ];
+    for ((name, s), c) in table.iter().zip(colours) {
+        let line: Vec<(f64, f64)> = s.iter().map(|&(n, x)| (n as f64, x)).collect();
+        chart
+            .draw_series(LineSeries::new(line.clone(), c.stroke_width(2)))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart.draw_series(line.iter().map(|&p| Circle::new(p, 4, c.filled())))?;
+    }
+    for (n, x, label) in [
+        (100.0, 100.0, "target 100x at N=100"),
+        (1000.0, 5.0, "target 5x at N=1000"),
+    ] {
+        chart
+            .draw_series(std::iter::once(TriangleMarker::new(
+                (n, x),
+                8,
+                RED.filled(),
+            )))?
+            .label(label)
+            .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, RED.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()?;
+    area.present()?;
+    Ok(())
+}
