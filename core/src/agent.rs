@@ -281,6 +281,10 @@ struct RepairState {
     /// Alive set the assignment was computed from.
     alive: Vec<bool>,
     assignment: Assignment,
+    /// `assignment` as the swarm status's occupant list, and the vehicles it places: kept
+    /// with the assignment, so a received status is compared without rebuilding them.
+    occupant: Vec<u8>,
+    placed: [bool; MAX_VEHICLES],
     epoch: u16,
     repairs: u64,
     disagreements: u64,
@@ -323,9 +327,15 @@ pub struct Agent {
     peer_flying: Vec<Option<bool>>,
     /// Latest news of each vehicle (agent clock, s): direct frames, or the ages relayed in
     /// the peers' swarm status. Indexed by vehicle (its designed slot).
-    news: Vec<Option<f64>>,
+    /// `f64::NEG_INFINITY`: never heard of.
+    news: Vec<f64>,
     /// Latest swarm status of each peer, with its arrival time.
     peer_status: Vec<Option<(SwarmStatus, f64)>>,
+    /// The two heaviest peers with a fresh started status at one agent time, for the
+    /// leader follow (see [`Agent::heaviest_fresh`]).
+    follow_cache: Option<(f64, [(f64, usize); 2])>,
+    /// Slot of each system id (`u8::MAX`: not in the formation).
+    slot_of_sysid: [u8; 256],
     repair: RepairState,
     /// (time_boot_ms, agent time) of the latest accepted own position.
     own_seen: Option<(u32, f64)>,
@@ -366,6 +376,12 @@ impl Agent {
             .position(|&s| s == cfg.sysid)
             .ok_or(AgentError::NotInFormation(cfg.sysid))?;
         let n = cfg.slots.len();
+        let mut slot_of_sysid = [u8::MAX; 256];
+        for (slot, &id) in cfg.slots.iter().enumerate() {
+            // At most 255 vehicles (one per system id), so a slot fits below u8::MAX.
+            slot_of_sysid[usize::from(id)] = slot as u8;
+        }
+        let identity = Assignment::identity(n);
         Ok(Self {
             law: LawState::new(&ctx),
             ctx,
@@ -380,11 +396,15 @@ impl Agent {
             peer_ready: vec![None; n],
             started: false,
             peer_flying: vec![None; n],
-            news: vec![None; n],
+            news: vec![f64::NEG_INFINITY; n],
             peer_status: vec![None; n],
+            follow_cache: None,
+            slot_of_sysid,
             repair: RepairState {
                 alive: vec![true; n],
-                assignment: Assignment::identity(n),
+                occupant: occupant_bytes(&identity),
+                placed: present(&occupant_bytes(&identity)),
+                assignment: identity,
                 epoch: 0,
                 repairs: 0,
                 disagreements: 0,
@@ -509,11 +529,11 @@ impl Agent {
         if sys == u32::from(self.cfg.sysid) {
             return Err(Reject::SpoofedOwnId);
         }
-        let slot = self
-            .cfg
-            .slots
-            .iter()
-            .position(|&s| u32::from(s) == sys)
+        let slot = u8::try_from(sys)
+            .ok()
+            .map(|id| self.slot_of_sysid[usize::from(id)])
+            .filter(|&s| s != u8::MAX)
+            .map(usize::from)
             .ok_or(Reject::UnknownPeer)?;
         // Per-sender token bucket on the agent's clock.
         let (tokens, t) = self.peer_tokens[slot];
@@ -577,7 +597,7 @@ impl Agent {
 
     fn hear(&mut self, vehicle: usize, t: f64) {
         if let Some(n) = self.news.get_mut(vehicle) {
-            *n = Some(n.map_or(t, |old| old.max(t)));
+            *n = n.max(t);
         }
     }
 
@@ -587,10 +607,24 @@ impl Agent {
         if st.flying {
             self.hear(from, now);
         }
-        for (v, &age) in st.ages_ds.iter().enumerate() {
-            // The sender's own entry is not news: its `flying` flag decides (above).
-            if age != NO_NEWS && v != self.own_slot && v != from {
-                self.hear(v, now - f64::from(age) * 0.1);
+        // The sender's own entry is not news: its `flying` flag decides (above); nor is
+        // ours. Both are put back after a branch-free merge over all vehicles (this loop
+        // runs once per status received, over every vehicle: the gossip's O(N)).
+        let keep = [
+            (self.own_slot, self.news.get(self.own_slot).copied()),
+            (from, self.news.get(from).copied()),
+        ];
+        for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
+            let t = if age == NO_NEWS {
+                f64::NEG_INFINITY
+            } else {
+                now - f64::from(age) * 0.1
+            };
+            *n = n.max(t);
+        }
+        for (v, old) in keep {
+            if let Some(old) = old {
+                self.news[v] = old;
             }
         }
         // The baseline (ALGORITHM.md item 12) has neither the repair nor this follow.
@@ -599,20 +633,13 @@ impl Agent {
             // Follow the copy of the virtual leader of the vehicle nearest the root that we
             // hear: each follows one closer to the root, so every copy converges on the
             // root's, hop by hop, also where the root is out of direct range.
+            let [first, second] = self.heaviest_fresh(now);
             let weight = |v: usize| {
                 self.repair.assignment.slot_of[v]
                     .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s])
             };
             let ours = weight(self.own_slot);
-            let best_other = (0..self.peer_status.len())
-                .filter(|&v| v != from && v != self.own_slot)
-                .filter(|&v| {
-                    self.peer_status[v]
-                        .as_ref()
-                        .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
-                })
-                .map(weight)
-                .fold(f64::NEG_INFINITY, f64::max);
+            let best_other = if first.1 == from { second.0 } else { first.0 };
             let w = weight(from);
             if w > ours && w >= best_other {
                 self.law.follow(
@@ -624,8 +651,7 @@ impl Agent {
                 );
             }
             // Same problem vehicles, different assignment: a disagreement.
-            let ours = occupant_bytes(&self.repair.assignment);
-            if ours != st.occupant && present(&ours) == present(&st.occupant) {
+            if self.repair.occupant != st.occupant && self.repair.placed == present(&st.occupant) {
                 // Views raced (two repair candidates within a hair of each other): the
                 // lexicographically smallest occupant list wins. Min is order-independent
                 // and every vehicle republishes what it holds, so the group converges on
@@ -637,12 +663,59 @@ impl Agent {
                     digest: self.repair.assignment.digest(),
                     peer_epoch: st.epoch,
                 });
-                if st.occupant < ours {
+                if st.occupant < self.repair.occupant {
                     self.adopt(&st.occupant, st.epoch);
                 }
             }
         }
+        // Keep the follow cache exact: `from` now holds a fresh status.
+        if let Some((at, top)) = &mut self.follow_cache
+            && *at == now
+        {
+            let in_top = top.iter().any(|&(_, v)| v == from);
+            if !st.started && in_top {
+                self.follow_cache = None;
+            } else if st.started && !in_top && from != self.own_slot {
+                let w = self.repair.assignment.slot_of[from]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(top, (w, from));
+            }
+        }
         self.peer_status[from] = Some((st, now));
+    }
+
+    /// The two heaviest peers (weight of the slot each holds, vehicle) whose latest status
+    /// says started and is at most [`STATUS_FRESH_S`] old at `now`; `(-inf, usize::MAX)`
+    /// fills the missing. One pass per agent time and assignment instead of one per status
+    /// received: with N peers that is O(N) per tick, not O(N^2).
+    fn heaviest_fresh(&mut self, now: f64) -> [(f64, usize); 2] {
+        if let Some((at, top)) = self.follow_cache
+            && at == now
+        {
+            return top;
+        }
+        let mut top = [(f64::NEG_INFINITY, usize::MAX); 2];
+        for (v, entry) in self.peer_status.iter().enumerate() {
+            if v != self.own_slot
+                && entry
+                    .as_ref()
+                    .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
+            {
+                let w = self.repair.assignment.slot_of[v]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(&mut top, (w, v));
+            }
+        }
+        self.follow_cache = Some((now, top));
+        top
+    }
+
+    /// Replaces the assignment, keeping what is derived from it in step.
+    fn set_assignment(&mut self, a: Assignment) {
+        self.repair.occupant = occupant_bytes(&a);
+        self.repair.placed = present(&self.repair.occupant);
+        self.repair.assignment = a;
+        self.follow_cache = None;
     }
 
     /// Takes `occupant` (a peer's list, validated: same vehicles as ours) as our assignment.
@@ -670,7 +743,7 @@ impl Agent {
             }
         }
         self.repair.epoch = self.repair.epoch.max(peer_epoch);
-        self.repair.assignment = a;
+        self.set_assignment(a);
     }
 
     /// This vehicle's swarm status for its peers (None for formations larger than
@@ -693,17 +766,16 @@ impl Agent {
                 // relays an age only grows, so news of a silent vehicle dies out instead
                 // of circulating (rounded to nearest, it stayed a few seconds old for ever
                 // on real links). News older than 25 s is not relayed.
-                self.news[v].map_or(NO_NEWS, |t| {
-                    let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
-                    if age < f64::from(NO_NEWS) {
-                        age as u8
-                    } else {
-                        NO_NEWS
-                    }
-                })
+                let t = self.news[v];
+                let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
+                if age < f64::from(NO_NEWS) {
+                    age as u8
+                } else {
+                    NO_NEWS
+                }
             })
             .collect();
-        let occupant = occupant_bytes(&self.repair.assignment);
+        let occupant = self.repair.occupant.clone();
         Some(
             SwarmStatus {
                 started: self.started,
@@ -733,7 +805,7 @@ impl Agent {
         }
         let timeout = self.cfg.lost_timeout_s;
         let alive: Vec<bool> = (0..n)
-            .map(|v| v == self.own_slot || self.news[v].is_some_and(|t| now - t <= timeout))
+            .map(|v| v == self.own_slot || now - self.news[v] <= timeout)
             .collect();
         if alive == self.repair.alive {
             return;
@@ -784,7 +856,7 @@ impl Agent {
             own_slot: a.slot_of[self.own_slot].unwrap_or(self.own_slot),
             digest: a.digest(),
         });
-        self.repair.assignment = a;
+        self.set_assignment(a);
     }
 
     /// Relay (Sec. 3.3): the repair UAV that took a problem vehicle's slot, and the one
@@ -806,7 +878,8 @@ impl Agent {
         }
         // The head of the chain filled the designed slot of problem vehicle p.
         let p = moves[i].to;
-        let (Some(last), Some(heard)) = (self.peers[p], self.news[p]) else {
+        let heard = self.news[p];
+        let Some(last) = self.peers[p].filter(|_| heard.is_finite()) else {
             return Ne::zeros();
         };
         let age = now - heard;
@@ -1097,6 +1170,20 @@ fn occupant_bytes(a: &Assignment) -> Vec<u8> {
         .iter()
         .map(|o| o.map_or(VACANT, |v| v as u8))
         .collect()
+}
+
+/// Inserts `(weight, vehicle)` into `top`, the two heaviest distinct vehicles, heaviest
+/// first (a vehicle already in it is not added again: its weight is its slot's).
+fn insert_top2(top: &mut [(f64, usize); 2], e: (f64, usize)) {
+    if top.iter().any(|&(_, v)| v == e.1) {
+        return;
+    }
+    if e.0 > top[0].0 {
+        top[1] = top[0];
+        top[0] = e;
+    } else if e.0 > top[1].0 {
+        top[1] = e;
+    }
 }
 
 /// Which vehicles an occupant list places (one pass; lists are at most
@@ -1573,7 +1660,7 @@ mod tests {
         }
         // 40 s later both know it is at least 25 s old (the relay limit), not a few seconds.
         for ag in [&a, &b] {
-            let age = 40.0 - ag.news[0].unwrap_or(f64::NEG_INFINITY);
+            let age = 40.0 - ag.news[0];
             assert!(age >= 25.0, "news of vehicle 1 is only {age} s old");
         }
     }
