@@ -804,12 +804,11 @@ impl Agent {
             return;
         }
         let timeout = self.cfg.lost_timeout_s;
-        let alive: Vec<bool> = (0..n)
-            .map(|v| v == self.own_slot || now - self.news[v] <= timeout)
-            .collect();
-        if alive == self.repair.alive {
+        let is_alive = |v: usize| v == self.own_slot || now - self.news[v] <= timeout;
+        if (0..n).all(|v| is_alive(v) == self.repair.alive[v]) {
             return;
         }
+        let alive: Vec<bool> = (0..n).map(is_alive).collect();
         let own = self.own.map(|o| o.kin);
         let states: Vec<Option<Kin>> = (0..n)
             .map(|v| {

@@ -173,6 +173,10 @@ impl LawContext {
 
     /// R_c (Eq. 10) at `p` at the mission altitude, metres.
     pub fn comm_range(&self, p: Ne) -> f64 {
+        if self.interferers.is_empty() {
+            // Noise-limited: the same everywhere (what Eq. 10 gives with no sources).
+            return self.channel.comm_range_for(0.0);
+        }
         self.channel
             .comm_range(p, self.mission.altitude_m, &self.interferers)
     }
@@ -314,14 +318,14 @@ impl LawContext {
     }
 
     /// Ratio `margin * min(R_c,a, R_c,b) / L_ab` minimised over designed links whose ends
-    /// are both in `pos` (None = unknown), or +inf.
-    fn fit_ratio(&self, pos: &[Option<Ne>]) -> f64 {
+    /// are both below `n` and known (`pos(k)` is None for unknown), or +inf.
+    fn fit_ratio(&self, n: usize, pos: impl Fn(usize) -> Option<Ne>) -> f64 {
         let mut rc = [f64::NAN; 64];
         let mut rc_vec = Vec::new();
-        let rcs: &mut [f64] = if pos.len() <= rc.len() {
-            &mut rc[..pos.len()]
+        let rcs: &mut [f64] = if n <= rc.len() {
+            &mut rc[..n]
         } else {
-            rc_vec.resize(pos.len(), f64::NAN);
+            rc_vec.resize(n, f64::NAN);
             &mut rc_vec
         };
         let margin = self.mission.law.scale_margin;
@@ -332,9 +336,10 @@ impl LawContext {
             .iter()
             .zip(self.formation.link_lengths())
         {
-            let (Some(pa), Some(pb)) =
-                (pos.get(a).copied().flatten(), pos.get(b).copied().flatten())
-            else {
+            if a >= n || b >= n {
+                continue;
+            }
+            let (Some(pa), Some(pb)) = (pos(a), pos(b)) else {
                 continue;
             };
             if rcs[a].is_nan() {
@@ -376,9 +381,8 @@ impl LawContext {
                 lag = lag.max((s.pos - slot).norm());
             }
         }
-        let positions: Vec<Option<Ne>> = inp.swarm.iter().map(|s| s.map(|k| k.pos)).collect();
         let fit_now = if cmufc {
-            self.fit_ratio(&positions)
+            self.fit_ratio(inp.swarm.len(), |k| inp.swarm[k].map(|s| s.pos))
         } else {
             f64::INFINITY
         };
@@ -473,7 +477,7 @@ impl LawContext {
                         compact |= self.near_obstacle(q);
                         *slot = Some(q);
                     }
-                    bound = bound.min(self.fit_ratio(&pos));
+                    bound = bound.min(self.fit_ratio(pos.len(), |k| pos[k]));
                 }
                 st.lookahead_bound = bound;
                 st.lookahead_compact = compact;

@@ -26,6 +26,12 @@ pub const LAMBDA2_DENSE_MAX: usize = 64;
 /// per this long, seconds, so `min_lambda2` is the smallest sampled value.
 pub const LAMBDA2_PERIOD_S: f64 = 1.0;
 
+/// Formations at least this large tick their agents on all cores (rayon's pool: the
+/// `RAYON_NUM_THREADS` environment variable sets its size). Below it a tick is a few
+/// microseconds per agent and handing work to threads costs more than it saves; a sweep
+/// of small formations parallelises over runs instead.
+pub const PARALLEL_MIN_VEHICLES: usize = 24;
+
 use crate::faults::Faults;
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
@@ -38,6 +44,7 @@ use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -485,13 +492,20 @@ pub fn run_logged(
                 }
             }
         }
-        // Control: every agent ticks; its setpoint crosses the FC link.
-        for k in 0..n {
-            if dead[k] || down[k] {
+        // Control: every agent ticks (independently: on all cores for large formations,
+        // with the same result), then its setpoint crosses the FC link, in slot order.
+        let tick_one = |(k, a): (usize, &mut Agent)| {
+            (!dead[k] && !down[k]).then(|| (a.tick(t), a.take_events()))
+        };
+        let ticks: Vec<_> = if n >= PARALLEL_MIN_VEHICLES {
+            agents.par_iter_mut().enumerate().map(tick_one).collect()
+        } else {
+            agents.iter_mut().enumerate().map(tick_one).collect()
+        };
+        for (k, tick) in ticks.into_iter().enumerate() {
+            let Some((tick, events)) = tick else {
                 continue;
-            }
-            let tick = agents[k].tick(t);
-            let events = agents[k].take_events();
+            };
             if logging {
                 for e in &events {
                     log_decisions(
