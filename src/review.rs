@@ -893,6 +893,15 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         repairs,
         max_reconnect_s: max_reconnect,
         lost_vehicles: 0,
+        reassignments: vehicles
+            .iter()
+            .map(|v| {
+                v.texts
+                    .iter()
+                    .filter(|s| !s.from_fc && s.text.starts_with("repair epoch"))
+                    .count() as u64
+            })
+            .sum(),
         repair_disagreements: vehicles
             .iter()
             .map(|v| {
@@ -1038,6 +1047,11 @@ fn table(rv: &Review) -> Vec<Row> {
             "repairs",
             s.repairs.to_string(),
             "repair events in the logs",
+        ),
+        row(
+            "reassignments",
+            s.reassignments.to_string(),
+            "\"repair epoch\" decisions in the logs, summed over vehicles",
         ),
         row(
             "route length",

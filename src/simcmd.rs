@@ -262,6 +262,7 @@ pub fn print_table(s: &Summary) {
             format!("{:.2} m", s.formation_rms_error_m),
         ),
         ("repairs", s.repairs.to_string()),
+        ("reassignments", s.reassignments.to_string()),
     ];
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
     for (k, v) in rows {

@@ -984,6 +984,7 @@ impl Metrics {
                 .broken_since
                 .map_or(self.max_reconnect, |s| self.max_reconnect.max(t - s)),
             lost_vehicles: 0,
+            reassignments: 0,
             repair_disagreements: 0,
             max_designed_link_ratio: self.max_ratio,
             min_scale: f64::NAN,

@@ -225,3 +225,37 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
             .any(|s| (70_000_000..71_000_000).contains(&s.0))
     );
 }
+
+/// A 60-vehicle line, 40 m apart, with R_c = 198 m (`scale-100-line`'s world): about a
+/// dozen radio hops end to end, so news of the far end arrives seconds old.
+fn long_line(lost: Option<(u8, f64)>) -> SimResult {
+    let (mut sc, p) = scenario("scale-100-line", "");
+    sc.swarm.uavs = 60;
+    sc.sim.duration_s = 70.0;
+    sc.faults = lost
+        .map(|(vehicle, at_s)| cmufc_sitl::faults::FaultSpec::Lost { vehicle, at_s })
+        .into_iter()
+        .collect();
+    sim(&sc, &p)
+}
+
+#[test]
+fn many_hops_across_nobody_is_taken_for_lost_and_a_real_loss_is_seen_by_all() {
+    // Before each vehicle's timeout allowed for its usual relay delay, every vehicle took
+    // the far half of such a line for lost on nearly every status (a 100-vehicle line
+    // logged 1000-2000 "repair epoch" decisions per vehicle).
+    let quiet = long_line(None);
+    assert_eq!(quiet.summary.reassignments, 0, "{:#?}", quiet.summary);
+    // An end vehicle (the last slot, eleven hops from the other end) lost at 40 s: each of
+    // the 59 survivors recomputes once or twice (the swarm status settles on one list), and
+    // nobody is taken for lost besides it.
+    let r = long_line(Some((60, 40.0)));
+    let s = &r.summary;
+    assert_eq!(s.lost_vehicles, 1);
+    assert!(
+        (59..=2 * 59).contains(&s.reassignments),
+        "{} reassignments: {s:#?}",
+        s.reassignments
+    );
+    assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
+}

@@ -34,6 +34,16 @@ pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
 /// Default [`AgentConfig::lost_timeout_s`], s: fifteen peer periods at 10 Hz, three
 /// times the extrapolation bound, so a few lost frames never start a repair.
 pub const LOST_TIMEOUT_S: f64 = 1.5;
+/// News of a vehicle that usually arrives up to this old (a direct link, or a hop or two
+/// of relays: five peer periods) gets the plain lost timeout, s. A vehicle whose news
+/// usually arrives older, many radio hops away in a large formation, has the excess added.
+pub const RELAY_ALLOWANCE_S: f64 = 0.5;
+/// A vehicle taken for lost is back when its news is this much younger than the age at
+/// which it was lost, s: the relays' 0.1 s rounding lets stale news of a silent vehicle
+/// creep fresher by a tenth of a second per hop now and then.
+const BACK_MARGIN_S: f64 = 0.5;
+/// Weight of one arrival in a vehicle's usual news age.
+const USUAL_AGE_GAIN: f64 = 0.05;
 /// Gain with which a copy of the virtual leader follows the one nearer the root, per status
 /// received (10 Hz: a time constant of about 1 s).
 const FOLLOW_GAIN: f64 = 0.1;
@@ -59,8 +69,8 @@ pub struct AgentConfig {
     /// `system_status` ACTIVE); if a peer never does, it starts this long after we are
     /// ready, without it, s.
     pub start_gate_timeout_s: f64,
-    /// A vehicle with no news (direct or relayed) for longer than this is a problem
-    /// vehicle, and the formation repairs around it (Sec. 3.3), s.
+    /// A vehicle whose news (direct or relayed) has not advanced for longer than this is a
+    /// problem vehicle, and the formation repairs around it (Sec. 3.3), s.
     pub lost_timeout_s: f64,
     /// For this long after its last news, the repair UAV and its child reach toward a
     /// problem vehicle as a relay, s.
@@ -325,10 +335,9 @@ pub struct Agent {
     /// Whether each peer's own latest companion HEARTBEAT said ACTIVE (it flies the
     /// formation), by slot; None before its first.
     peer_flying: Vec<Option<bool>>,
-    /// Latest news of each vehicle (agent clock, s): direct frames, or the ages relayed in
-    /// the peers' swarm status. Indexed by vehicle (its designed slot).
-    /// `f64::NEG_INFINITY`: never heard of.
-    news: Vec<f64>,
+    /// News of each vehicle: direct frames, or the ages relayed in the peers' swarm
+    /// status. Indexed by vehicle (its designed slot).
+    news: Vec<News>,
     /// Latest swarm status of each peer, with its arrival time.
     peer_status: Vec<Option<(SwarmStatus, f64)>>,
     /// The two heaviest peers with a fresh started status at one agent time, for the
@@ -396,7 +405,7 @@ impl Agent {
             peer_ready: vec![None; n],
             started: false,
             peer_flying: vec![None; n],
-            news: vec![f64::NEG_INFINITY; n],
+            news: vec![News::NONE; n],
             peer_status: vec![None; n],
             follow_cache: None,
             slot_of_sysid,
@@ -557,9 +566,12 @@ impl Agent {
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 // News for the repair only from a vehicle that flies the formation:
                 // not from one whose companion last said STANDBY (its pilot took
-                // over, its FC link died, its mission ended).
-                if self.peer_flying[slot] != Some(false) {
-                    self.hear(slot, now);
+                // over, its FC link died, its mission ended), nor, before the start
+                // (when news opens the gate of a large formation), from one not heard
+                // saying ACTIVE yet.
+                let flying = self.peer_flying[slot];
+                if flying == Some(true) || (flying.is_none() && self.started) {
+                    self.hear(slot, now, now);
                 }
             }
             MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
@@ -571,7 +583,7 @@ impl Agent {
                 let active = h.system_status == MavState::MAV_STATE_ACTIVE;
                 self.peer_flying[slot] = Some(active);
                 if active {
-                    self.hear(slot, now);
+                    self.hear(slot, now, now);
                 }
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
@@ -595,32 +607,38 @@ impl Agent {
         Ok(())
     }
 
-    fn hear(&mut self, vehicle: usize, t: f64) {
+    /// News of `vehicle` as of `t` (agent clock), heard at `now`.
+    fn hear(&mut self, vehicle: usize, t: f64, now: f64) {
         if let Some(n) = self.news.get_mut(vehicle) {
-            *n = n.max(t);
+            n.hear(t, now);
         }
+    }
+
+    /// Whether `vehicle` counts as alive at `now`, given whether it did (`was`): its news
+    /// is younger than the lost timeout plus however much its news usually arrives older
+    /// than [`RELAY_ALLOWANCE_S`]; once lost, [`BACK_MARGIN_S`] younger than that.
+    fn news_fresh(&self, vehicle: usize, now: f64, was: bool) -> bool {
+        let n = &self.news[vehicle];
+        let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
+        let limit = self.cfg.lost_timeout_s + (usual - RELAY_ALLOWANCE_S).max(0.0)
+            - if was { 0.0 } else { BACK_MARGIN_S };
+        now - n.t <= limit
     }
 
     /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
     /// peer's assignment agrees with ours.
     fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
         if st.flying {
-            self.hear(from, now);
+            self.hear(from, now, now);
         }
         // The sender's own entry is not news: its `flying` flag decides (above); nor is
         // ours. Both are put back after a branch-free merge over all vehicles (this loop
         // runs once per status received, over every vehicle: the gossip's O(N)).
-        let keep = [
-            (self.own_slot, self.news.get(self.own_slot).copied()),
-            (from, self.news.get(from).copied()),
-        ];
+        let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
         for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
-            let t = if age == NO_NEWS {
-                f64::NEG_INFINITY
-            } else {
-                now - f64::from(age) * 0.1
-            };
-            *n = n.max(t);
+            if age != NO_NEWS {
+                n.hear(now - f64::from(age) * 0.1, now);
+            }
         }
         for (v, old) in keep {
             if let Some(old) = old {
@@ -766,7 +784,7 @@ impl Agent {
                 // relays an age only grows, so news of a silent vehicle dies out instead
                 // of circulating (rounded to nearest, it stayed a few seconds old for ever
                 // on real links). News older than 25 s is not relayed.
-                let t = self.news[v];
+                let t = self.news[v].t;
                 let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
                 if age < f64::from(NO_NEWS) {
                     age as u8
@@ -803,8 +821,8 @@ impl Agent {
         if !self.started || n > MAX_VEHICLES || baseline || arrived {
             return;
         }
-        let timeout = self.cfg.lost_timeout_s;
-        let is_alive = |v: usize| v == self.own_slot || now - self.news[v] <= timeout;
+        let is_alive =
+            |v: usize| v == self.own_slot || self.news_fresh(v, now, self.repair.alive[v]);
         if (0..n).all(|v| is_alive(v) == self.repair.alive[v]) {
             return;
         }
@@ -877,7 +895,7 @@ impl Agent {
         }
         // The head of the chain filled the designed slot of problem vehicle p.
         let p = moves[i].to;
-        let heard = self.news[p];
+        let heard = self.news[p].t;
         let Some(last) = self.peers[p].filter(|_| heard.is_finite()) else {
             return Ne::zeros();
         };
@@ -1096,8 +1114,11 @@ impl Agent {
         mask
     }
 
-    /// Opens the start gate when every slot is known ready (formations of up to 32), or
-    /// when we have waited `start_gate_timeout_s` since we became ready. Latched.
+    /// Opens the start gate when every slot is known ready, or when we have waited
+    /// `start_gate_timeout_s` since we became ready. Latched. Up to 32 vehicles, "known
+    /// ready" is the relayed ready mask; beyond, it is fresh news of every vehicle (before
+    /// the start, news comes only from vehicles that say they are ready: see
+    /// [`Agent::accept_peer`]), so a large formation does not sit out the timeout.
     fn update_start_gate(&mut self, now: f64) -> bool {
         if self.started {
             return true;
@@ -1127,7 +1148,11 @@ impl Agent {
         }
         let n = self.peer_ready.len();
         let full = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
-        let all = n <= 32 && self.ready_mask(now) & full == full;
+        let all = if n <= 32 {
+            self.ready_mask(now) & full == full
+        } else {
+            (0..n).all(|v| v == self.own_slot || self.news_fresh(v, now, true))
+        };
         if all || now - since >= self.cfg.start_gate_timeout_s {
             self.started = true;
         }
@@ -1169,6 +1194,44 @@ fn occupant_bytes(a: &Assignment) -> Vec<u8> {
         .iter()
         .map(|o| o.map_or(VACANT, |v| v as u8))
         .collect()
+}
+
+/// What an agent knows of one vehicle being alive (agent clock, s).
+///
+/// In a formation many radio hops across, gossip takes a peer period or two per hop, so
+/// news of the far end is seconds old on arrival although it is renewed every period.
+/// Judged by a fixed age, a 100-vehicle line took its far half for lost on nearly every
+/// status. So each vehicle's usual arrival age is learnt, and its timeout allows for it
+/// (see [`Agent::news_fresh`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct News {
+    /// As of when the latest news is; `-inf`: never heard of.
+    t: f64,
+    /// How old its news usually is when it arrives fresher than what we had (0 for
+    /// direct frames), s; NaN before the first. A moving average over arrivals, fed only
+    /// with arrivals within half a lost timeout of it: the last, stale news of a vehicle
+    /// that fell silent does not teach it.
+    usual: f64,
+}
+
+impl News {
+    const NONE: Self = Self {
+        t: f64::NEG_INFINITY,
+        usual: f64::NAN,
+    };
+
+    /// News as of `t`, heard at `now`; only fresher news counts.
+    fn hear(&mut self, t: f64, now: f64) {
+        if t > self.t {
+            self.t = t;
+            let age = (now - t).max(0.0);
+            if self.usual.is_nan() {
+                self.usual = age;
+            } else if age <= self.usual + 0.5 * LOST_TIMEOUT_S {
+                self.usual += USUAL_AGE_GAIN * (age - self.usual);
+            }
+        }
+    }
 }
 
 /// Inserts `(weight, vehicle)` into `top`, the two heaviest distinct vehicles, heaviest
@@ -1659,7 +1722,7 @@ mod tests {
         }
         // 40 s later both know it is at least 25 s old (the relay limit), not a few seconds.
         for ag in [&a, &b] {
-            let age = 40.0 - ag.news[0];
+            let age = 40.0 - ag.news[0].t;
             assert!(age >= 25.0, "news of vehicle 1 is only {age} s old");
         }
     }

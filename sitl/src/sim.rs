@@ -36,7 +36,7 @@ use crate::faults::Faults;
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::vehicle::Vehicle;
-use cmufc_core::agent::{Agent, AgentConfig, TickResult};
+use cmufc_core::agent::{Agent, AgentConfig, RepairEvent, TickResult};
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
@@ -101,6 +101,10 @@ pub struct Summary {
     pub max_reconnect_s: f64,
     /// Extra: vehicles lost to faults.
     pub lost_vehicles: usize,
+    /// Extra: assignment recomputations (a vehicle's set of problem vehicles changed),
+    /// summed over vehicles. A vehicle lost costs each survivor one or two; more means
+    /// vehicles were taken for lost and back.
+    pub reassignments: u64,
     /// Extra: peer assignments that disagreed with a vehicle's own (same problem vehicles,
     /// different slots), summed over vehicles.
     pub repair_disagreements: u64,
@@ -295,6 +299,7 @@ pub fn run_logged(
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
     let mut repairs_seen = 0u64;
+    let mut reassignments = 0u64;
     let mut disagreements_before = 0u64;
     let mut rejects_before = 0u64;
     let mut disconnected_since: Option<f64> = None;
@@ -506,6 +511,10 @@ pub fn run_logged(
             let Some((tick, events)) = tick else {
                 continue;
             };
+            reassignments += events
+                .iter()
+                .filter(|e| matches!(e, RepairEvent::Reassigned { .. }))
+                .count() as u64;
             if logging {
                 for e in &events {
                     log_decisions(
@@ -695,6 +704,7 @@ pub fn run_logged(
         },
         repairs,
         max_reconnect_s: max_reconnect,
+        reassignments,
         lost_vehicles: dead.iter().filter(|&&d| d).count(),
         repair_disagreements: disagreements,
         max_designed_link_ratio: max_ratio,

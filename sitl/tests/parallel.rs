@@ -15,11 +15,9 @@ fn run_on(threads: usize) -> SimResult {
     sc.swarm.uavs = 30;
     sc.swarm.shape = Shape::Grid;
     sc.sim.duration_s = 40.0;
-    sc.faults = toml::from_str::<Faults>(
-        "[[faults]]\nkind = \"lost\"\nvehicle = 3\nat_s = 20.0\n",
-    )
-    .expect("fault")
-    .faults;
+    sc.faults = toml::from_str::<Faults>("[[faults]]\nkind = \"lost\"\nvehicle = 3\nat_s = 20.0\n")
+        .expect("fault")
+        .faults;
     let resolved = sc.resolve(sc.seed, Controller::Cmufc, &p).expect("layout");
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -35,7 +33,7 @@ struct Faults {
 
 #[test]
 fn one_thread_and_four_give_the_same_run() {
-    assert!(30 >= PARALLEL_MIN_VEHICLES);
+    const { assert!(30 >= PARALLEL_MIN_VEHICLES) };
     let (a, b) = (run_on(1), run_on(4));
     let mut sa = a.summary.clone();
     let mut sb = b.summary.clone();
@@ -43,5 +41,8 @@ fn one_thread_and_four_give_the_same_run() {
     sb.wall_time_s = 0.0;
     assert_eq!(sa, sb);
     assert!(a.trace == b.trace, "traces differ");
-    assert!(a.summary.repairs >= 1, "the lost vehicle was repaired around");
+    assert!(
+        a.summary.repairs >= 1,
+        "the lost vehicle was repaired around"
+    );
 }
