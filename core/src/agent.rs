@@ -1706,6 +1706,51 @@ mod tests {
     }
 
     #[test]
+    fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
+        use crate::gossip::SwarmStatus;
+        // Vehicle 2 hears of vehicle 5 only through 3's status, 2.5 s old on arrival
+        // (a dozen radio hops), renewed every 0.1 s.
+        let mut a = agent5(2);
+        let status = |age5: u8| {
+            SwarmStatus {
+                started: false,
+                flying: true,
+                epoch: 0,
+                sigma: 0.0,
+                speed: 0.0,
+                scale: 1.0,
+                ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
+                occupant: vec![0, 1, 2, 3, 4],
+            }
+            .to_message()
+        };
+        for step in 1..=100 {
+            let t = f64::from(step) * 0.1;
+            a.handle_peer(t, &peer(3), &status(25));
+            // A fixed 1.5 s age limit would take it for lost on every status.
+            assert!(a.news_fresh(4, t, true), "lost at {t} s");
+        }
+        // It falls silent at 10 s (its last news is as of 7.5 s): 3's news of it only
+        // ages, though, rounded, now and then arrives a tenth younger than before. Lost
+        // once 1.5 s + (2.5 - 0.5) s have passed since its last news (by then as of
+        // 7.6 s), so at 11.2 s, and not back.
+        let mut lost_at = None;
+        for step in 101..=200 {
+            let t = f64::from(step) * 0.1;
+            let age = (25 + (step - 100) - (step % 7 == 0) as i32) as u8;
+            a.handle_peer(t, &peer(3), &status(age));
+            let alive = a.news_fresh(4, t, lost_at.is_none());
+            match lost_at {
+                None if !alive => lost_at = Some(t),
+                Some(_) => assert!(!alive, "back at {t} s"),
+                None => {}
+            }
+        }
+        let lost_at = lost_at.expect("lost");
+        assert!((11.1..=11.3).contains(&lost_at), "lost at {lost_at} s");
+    }
+
+    #[test]
     fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
         // Vehicles 2 and 3 relay each other's status every 0.1 s, 7 ms in flight; vehicle 1
         // was heard once, at t = 0, and never again.
