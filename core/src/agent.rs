@@ -34,6 +34,16 @@ pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
 /// Default [`AgentConfig::lost_timeout_s`], s: fifteen peer periods at 10 Hz, three
 /// times the extrapolation bound, so a few lost frames never start a repair.
 pub const LOST_TIMEOUT_S: f64 = 1.5;
+/// News of a vehicle that usually arrives up to this old (a direct link, or a hop or two
+/// of relays: five peer periods) gets the plain lost timeout, s. A vehicle whose news
+/// usually arrives older, many radio hops away in a large formation, has the excess added.
+pub const RELAY_ALLOWANCE_S: f64 = 0.5;
+/// A vehicle taken for lost is back when its news is this much younger than the age at
+/// which it was lost, s: the relays' 0.1 s rounding lets stale news of a silent vehicle
+/// creep fresher by a tenth of a second per hop now and then.
+const BACK_MARGIN_S: f64 = 0.5;
+/// Weight of one arrival in a vehicle's usual news age.
+const USUAL_AGE_GAIN: f64 = 0.05;
 /// Gain with which a copy of the virtual leader follows the one nearer the root, per status
 /// received (10 Hz: a time constant of about 1 s).
 const FOLLOW_GAIN: f64 = 0.1;
@@ -59,8 +69,8 @@ pub struct AgentConfig {
     /// `system_status` ACTIVE); if a peer never does, it starts this long after we are
     /// ready, without it, s.
     pub start_gate_timeout_s: f64,
-    /// A vehicle with no news (direct or relayed) for longer than this is a problem
-    /// vehicle, and the formation repairs around it (Sec. 3.3), s.
+    /// A vehicle whose news (direct or relayed) has not advanced for longer than this is a
+    /// problem vehicle, and the formation repairs around it (Sec. 3.3), s.
     pub lost_timeout_s: f64,
     /// For this long after its last news, the repair UAV and its child reach toward a
     /// problem vehicle as a relay, s.
@@ -281,6 +291,10 @@ struct RepairState {
     /// Alive set the assignment was computed from.
     alive: Vec<bool>,
     assignment: Assignment,
+    /// `assignment` as the swarm status's occupant list, and the vehicles it places: kept
+    /// with the assignment, so a received status is compared without rebuilding them.
+    occupant: Vec<u8>,
+    placed: [bool; MAX_VEHICLES],
     epoch: u16,
     repairs: u64,
     disagreements: u64,
@@ -321,11 +335,16 @@ pub struct Agent {
     /// Whether each peer's own latest companion HEARTBEAT said ACTIVE (it flies the
     /// formation), by slot; None before its first.
     peer_flying: Vec<Option<bool>>,
-    /// Latest news of each vehicle (agent clock, s): direct frames, or the ages relayed in
-    /// the peers' swarm status. Indexed by vehicle (its designed slot).
-    news: Vec<Option<f64>>,
+    /// News of each vehicle: direct frames, or the ages relayed in the peers' swarm
+    /// status. Indexed by vehicle (its designed slot).
+    news: Vec<News>,
     /// Latest swarm status of each peer, with its arrival time.
     peer_status: Vec<Option<(SwarmStatus, f64)>>,
+    /// The two heaviest peers with a fresh started status at one agent time, for the
+    /// leader follow (see [`Agent::heaviest_fresh`]).
+    follow_cache: Option<(f64, [(f64, usize); 2])>,
+    /// Slot of each system id (`u8::MAX`: not in the formation).
+    slot_of_sysid: [u8; 256],
     repair: RepairState,
     /// (time_boot_ms, agent time) of the latest accepted own position.
     own_seen: Option<(u32, f64)>,
@@ -366,6 +385,12 @@ impl Agent {
             .position(|&s| s == cfg.sysid)
             .ok_or(AgentError::NotInFormation(cfg.sysid))?;
         let n = cfg.slots.len();
+        let mut slot_of_sysid = [u8::MAX; 256];
+        for (slot, &id) in cfg.slots.iter().enumerate() {
+            // At most 255 vehicles (one per system id), so a slot fits below u8::MAX.
+            slot_of_sysid[usize::from(id)] = slot as u8;
+        }
+        let identity = Assignment::identity(n);
         Ok(Self {
             law: LawState::new(&ctx),
             ctx,
@@ -380,11 +405,15 @@ impl Agent {
             peer_ready: vec![None; n],
             started: false,
             peer_flying: vec![None; n],
-            news: vec![None; n],
+            news: vec![News::NONE; n],
             peer_status: vec![None; n],
+            follow_cache: None,
+            slot_of_sysid,
             repair: RepairState {
                 alive: vec![true; n],
-                assignment: Assignment::identity(n),
+                occupant: occupant_bytes(&identity),
+                placed: present(&occupant_bytes(&identity)),
+                assignment: identity,
                 epoch: 0,
                 repairs: 0,
                 disagreements: 0,
@@ -509,11 +538,11 @@ impl Agent {
         if sys == u32::from(self.cfg.sysid) {
             return Err(Reject::SpoofedOwnId);
         }
-        let slot = self
-            .cfg
-            .slots
-            .iter()
-            .position(|&s| u32::from(s) == sys)
+        let slot = u8::try_from(sys)
+            .ok()
+            .map(|id| self.slot_of_sysid[usize::from(id)])
+            .filter(|&s| s != u8::MAX)
+            .map(usize::from)
             .ok_or(Reject::UnknownPeer)?;
         // Per-sender token bucket on the agent's clock.
         let (tokens, t) = self.peer_tokens[slot];
@@ -537,9 +566,12 @@ impl Agent {
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 // News for the repair only from a vehicle that flies the formation:
                 // not from one whose companion last said STANDBY (its pilot took
-                // over, its FC link died, its mission ended).
-                if self.peer_flying[slot] != Some(false) {
-                    self.hear(slot, now);
+                // over, its FC link died, its mission ended), nor, before the start
+                // (when news opens the gate of a large formation), from one not heard
+                // saying ACTIVE yet.
+                let flying = self.peer_flying[slot];
+                if flying == Some(true) || (flying.is_none() && self.started) {
+                    self.hear(slot, now, now);
                 }
             }
             MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
@@ -551,7 +583,7 @@ impl Agent {
                 let active = h.system_status == MavState::MAV_STATE_ACTIVE;
                 self.peer_flying[slot] = Some(active);
                 if active {
-                    self.hear(slot, now);
+                    self.hear(slot, now, now);
                 }
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
@@ -575,22 +607,42 @@ impl Agent {
         Ok(())
     }
 
-    fn hear(&mut self, vehicle: usize, t: f64) {
+    /// News of `vehicle` as of `t` (agent clock), heard at `now`.
+    fn hear(&mut self, vehicle: usize, t: f64, now: f64) {
         if let Some(n) = self.news.get_mut(vehicle) {
-            *n = Some(n.map_or(t, |old| old.max(t)));
+            n.hear(t, now);
         }
+    }
+
+    /// Whether `vehicle` counts as alive at `now`, given whether it did (`was`): its news
+    /// is younger than the lost timeout plus however much its news usually arrives older
+    /// than [`RELAY_ALLOWANCE_S`]; once lost, [`BACK_MARGIN_S`] younger than that.
+    fn news_fresh(&self, vehicle: usize, now: f64, was: bool) -> bool {
+        let n = &self.news[vehicle];
+        let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
+        let limit = self.cfg.lost_timeout_s + (usual - RELAY_ALLOWANCE_S).max(0.0)
+            - if was { 0.0 } else { BACK_MARGIN_S };
+        now - n.t <= limit
     }
 
     /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
     /// peer's assignment agrees with ours.
     fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
         if st.flying {
-            self.hear(from, now);
+            self.hear(from, now, now);
         }
-        for (v, &age) in st.ages_ds.iter().enumerate() {
-            // The sender's own entry is not news: its `flying` flag decides (above).
-            if age != NO_NEWS && v != self.own_slot && v != from {
-                self.hear(v, now - f64::from(age) * 0.1);
+        // The sender's own entry is not news: its `flying` flag decides (above); nor is
+        // ours. Both are put back after a branch-free merge over all vehicles (this loop
+        // runs once per status received, over every vehicle: the gossip's O(N)).
+        let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
+        for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
+            if age != NO_NEWS {
+                n.hear(now - f64::from(age) * 0.1, now);
+            }
+        }
+        for (v, old) in keep {
+            if let Some(old) = old {
+                self.news[v] = old;
             }
         }
         // The baseline (ALGORITHM.md item 12) has neither the repair nor this follow.
@@ -599,20 +651,13 @@ impl Agent {
             // Follow the copy of the virtual leader of the vehicle nearest the root that we
             // hear: each follows one closer to the root, so every copy converges on the
             // root's, hop by hop, also where the root is out of direct range.
+            let [first, second] = self.heaviest_fresh(now);
             let weight = |v: usize| {
                 self.repair.assignment.slot_of[v]
                     .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s])
             };
             let ours = weight(self.own_slot);
-            let best_other = (0..self.peer_status.len())
-                .filter(|&v| v != from && v != self.own_slot)
-                .filter(|&v| {
-                    self.peer_status[v]
-                        .as_ref()
-                        .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
-                })
-                .map(weight)
-                .fold(f64::NEG_INFINITY, f64::max);
+            let best_other = if first.1 == from { second.0 } else { first.0 };
             let w = weight(from);
             if w > ours && w >= best_other {
                 self.law.follow(
@@ -624,8 +669,7 @@ impl Agent {
                 );
             }
             // Same problem vehicles, different assignment: a disagreement.
-            let ours = occupant_bytes(&self.repair.assignment);
-            if ours != st.occupant && present(&ours) == present(&st.occupant) {
+            if self.repair.occupant != st.occupant && self.repair.placed == present(&st.occupant) {
                 // Views raced (two repair candidates within a hair of each other): the
                 // lexicographically smallest occupant list wins. Min is order-independent
                 // and every vehicle republishes what it holds, so the group converges on
@@ -637,12 +681,59 @@ impl Agent {
                     digest: self.repair.assignment.digest(),
                     peer_epoch: st.epoch,
                 });
-                if st.occupant < ours {
+                if st.occupant < self.repair.occupant {
                     self.adopt(&st.occupant, st.epoch);
                 }
             }
         }
+        // Keep the follow cache exact: `from` now holds a fresh status.
+        if let Some((at, top)) = &mut self.follow_cache
+            && *at == now
+        {
+            let in_top = top.iter().any(|&(_, v)| v == from);
+            if !st.started && in_top {
+                self.follow_cache = None;
+            } else if st.started && !in_top && from != self.own_slot {
+                let w = self.repair.assignment.slot_of[from]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(top, (w, from));
+            }
+        }
         self.peer_status[from] = Some((st, now));
+    }
+
+    /// The two heaviest peers (weight of the slot each holds, vehicle) whose latest status
+    /// says started and is at most [`STATUS_FRESH_S`] old at `now`; `(-inf, usize::MAX)`
+    /// fills the missing. One pass per agent time and assignment instead of one per status
+    /// received: with N peers that is O(N) per tick, not O(N^2).
+    fn heaviest_fresh(&mut self, now: f64) -> [(f64, usize); 2] {
+        if let Some((at, top)) = self.follow_cache
+            && at == now
+        {
+            return top;
+        }
+        let mut top = [(f64::NEG_INFINITY, usize::MAX); 2];
+        for (v, entry) in self.peer_status.iter().enumerate() {
+            if v != self.own_slot
+                && entry
+                    .as_ref()
+                    .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
+            {
+                let w = self.repair.assignment.slot_of[v]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(&mut top, (w, v));
+            }
+        }
+        self.follow_cache = Some((now, top));
+        top
+    }
+
+    /// Replaces the assignment, keeping what is derived from it in step.
+    fn set_assignment(&mut self, a: Assignment) {
+        self.repair.occupant = occupant_bytes(&a);
+        self.repair.placed = present(&self.repair.occupant);
+        self.repair.assignment = a;
+        self.follow_cache = None;
     }
 
     /// Takes `occupant` (a peer's list, validated: same vehicles as ours) as our assignment.
@@ -670,7 +761,7 @@ impl Agent {
             }
         }
         self.repair.epoch = self.repair.epoch.max(peer_epoch);
-        self.repair.assignment = a;
+        self.set_assignment(a);
     }
 
     /// This vehicle's swarm status for its peers (None for formations larger than
@@ -693,17 +784,16 @@ impl Agent {
                 // relays an age only grows, so news of a silent vehicle dies out instead
                 // of circulating (rounded to nearest, it stayed a few seconds old for ever
                 // on real links). News older than 25 s is not relayed.
-                self.news[v].map_or(NO_NEWS, |t| {
-                    let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
-                    if age < f64::from(NO_NEWS) {
-                        age as u8
-                    } else {
-                        NO_NEWS
-                    }
-                })
+                let t = self.news[v].t;
+                let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
+                if age < f64::from(NO_NEWS) {
+                    age as u8
+                } else {
+                    NO_NEWS
+                }
             })
             .collect();
-        let occupant = occupant_bytes(&self.repair.assignment);
+        let occupant = self.repair.occupant.clone();
         Some(
             SwarmStatus {
                 started: self.started,
@@ -731,13 +821,12 @@ impl Agent {
         if !self.started || n > MAX_VEHICLES || baseline || arrived {
             return;
         }
-        let timeout = self.cfg.lost_timeout_s;
-        let alive: Vec<bool> = (0..n)
-            .map(|v| v == self.own_slot || self.news[v].is_some_and(|t| now - t <= timeout))
-            .collect();
-        if alive == self.repair.alive {
+        let is_alive =
+            |v: usize| v == self.own_slot || self.news_fresh(v, now, self.repair.alive[v]);
+        if (0..n).all(|v| is_alive(v) == self.repair.alive[v]) {
             return;
         }
+        let alive: Vec<bool> = (0..n).map(is_alive).collect();
         let own = self.own.map(|o| o.kin);
         let states: Vec<Option<Kin>> = (0..n)
             .map(|v| {
@@ -784,7 +873,7 @@ impl Agent {
             own_slot: a.slot_of[self.own_slot].unwrap_or(self.own_slot),
             digest: a.digest(),
         });
-        self.repair.assignment = a;
+        self.set_assignment(a);
     }
 
     /// Relay (Sec. 3.3): the repair UAV that took a problem vehicle's slot, and the one
@@ -806,7 +895,8 @@ impl Agent {
         }
         // The head of the chain filled the designed slot of problem vehicle p.
         let p = moves[i].to;
-        let (Some(last), Some(heard)) = (self.peers[p], self.news[p]) else {
+        let heard = self.news[p].t;
+        let Some(last) = self.peers[p].filter(|_| heard.is_finite()) else {
             return Ne::zeros();
         };
         let age = now - heard;
@@ -1024,8 +1114,11 @@ impl Agent {
         mask
     }
 
-    /// Opens the start gate when every slot is known ready (formations of up to 32), or
-    /// when we have waited `start_gate_timeout_s` since we became ready. Latched.
+    /// Opens the start gate when every slot is known ready, or when we have waited
+    /// `start_gate_timeout_s` since we became ready. Latched. Up to 32 vehicles, "known
+    /// ready" is the relayed ready mask; beyond, it is fresh news of every vehicle (before
+    /// the start, news comes only from vehicles that say they are ready: see
+    /// [`Agent::accept_peer`]), so a large formation does not sit out the timeout.
     fn update_start_gate(&mut self, now: f64) -> bool {
         if self.started {
             return true;
@@ -1055,7 +1148,11 @@ impl Agent {
         }
         let n = self.peer_ready.len();
         let full = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
-        let all = n <= 32 && self.ready_mask(now) & full == full;
+        let all = if n <= 32 {
+            self.ready_mask(now) & full == full
+        } else {
+            (0..n).all(|v| v == self.own_slot || self.news_fresh(v, now, true))
+        };
         if all || now - since >= self.cfg.start_gate_timeout_s {
             self.started = true;
         }
@@ -1097,6 +1194,58 @@ fn occupant_bytes(a: &Assignment) -> Vec<u8> {
         .iter()
         .map(|o| o.map_or(VACANT, |v| v as u8))
         .collect()
+}
+
+/// What an agent knows of one vehicle being alive (agent clock, s).
+///
+/// In a formation many radio hops across, gossip takes a peer period or two per hop, so
+/// news of the far end is seconds old on arrival although it is renewed every period.
+/// Judged by a fixed age, a 100-vehicle line took its far half for lost on nearly every
+/// status. So each vehicle's usual arrival age is learnt, and its timeout allows for it
+/// (see [`Agent::news_fresh`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct News {
+    /// As of when the latest news is; `-inf`: never heard of.
+    t: f64,
+    /// How old its news usually is when it arrives fresher than what we had (0 for
+    /// direct frames), s; NaN before the first. A moving average over arrivals, fed only
+    /// with arrivals within half a lost timeout of it: the last, stale news of a vehicle
+    /// that fell silent does not teach it.
+    usual: f64,
+}
+
+impl News {
+    const NONE: Self = Self {
+        t: f64::NEG_INFINITY,
+        usual: f64::NAN,
+    };
+
+    /// News as of `t`, heard at `now`; only fresher news counts.
+    fn hear(&mut self, t: f64, now: f64) {
+        if t > self.t {
+            self.t = t;
+            let age = (now - t).max(0.0);
+            if self.usual.is_nan() {
+                self.usual = age;
+            } else if age <= self.usual + 0.5 * LOST_TIMEOUT_S {
+                self.usual += USUAL_AGE_GAIN * (age - self.usual);
+            }
+        }
+    }
+}
+
+/// Inserts `(weight, vehicle)` into `top`, the two heaviest distinct vehicles, heaviest
+/// first (a vehicle already in it is not added again: its weight is its slot's).
+fn insert_top2(top: &mut [(f64, usize); 2], e: (f64, usize)) {
+    if top.iter().any(|&(_, v)| v == e.1) {
+        return;
+    }
+    if e.0 > top[0].0 {
+        top[1] = top[0];
+        top[0] = e;
+    } else if e.0 > top[1].0 {
+        top[1] = e;
+    }
 }
 
 /// Which vehicles an occupant list places (one pass; lists are at most
@@ -1557,6 +1706,51 @@ mod tests {
     }
 
     #[test]
+    fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
+        use crate::gossip::SwarmStatus;
+        // Vehicle 2 hears of vehicle 5 only through 3's status, 2.5 s old on arrival
+        // (a dozen radio hops), renewed every 0.1 s.
+        let mut a = agent5(2);
+        let status = |age5: u8| {
+            SwarmStatus {
+                started: false,
+                flying: true,
+                epoch: 0,
+                sigma: 0.0,
+                speed: 0.0,
+                scale: 1.0,
+                ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
+                occupant: vec![0, 1, 2, 3, 4],
+            }
+            .to_message()
+        };
+        for step in 1..=100 {
+            let t = f64::from(step) * 0.1;
+            a.handle_peer(t, &peer(3), &status(25));
+            // A fixed 1.5 s age limit would take it for lost on every status.
+            assert!(a.news_fresh(4, t, true), "lost at {t} s");
+        }
+        // It falls silent at 10 s (its last news is as of 7.5 s): 3's news of it only
+        // ages, though, rounded, now and then arrives a tenth younger than before. Lost
+        // once 1.5 s + (2.5 - 0.5) s have passed since its last news (by then as of
+        // 7.6 s), so at 11.2 s, and not back.
+        let mut lost_at = None;
+        for step in 101..=200 {
+            let t = f64::from(step) * 0.1;
+            let age = (25 + (step - 100) - (step % 7 == 0) as i32) as u8;
+            a.handle_peer(t, &peer(3), &status(age));
+            let alive = a.news_fresh(4, t, lost_at.is_none());
+            match lost_at {
+                None if !alive => lost_at = Some(t),
+                Some(_) => assert!(!alive, "back at {t} s"),
+                None => {}
+            }
+        }
+        let lost_at = lost_at.expect("lost");
+        assert!((11.1..=11.3).contains(&lost_at), "lost at {lost_at} s");
+    }
+
+    #[test]
     fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
         // Vehicles 2 and 3 relay each other's status every 0.1 s, 7 ms in flight; vehicle 1
         // was heard once, at t = 0, and never again.
@@ -1573,7 +1767,7 @@ mod tests {
         }
         // 40 s later both know it is at least 25 s old (the relay limit), not a few seconds.
         for ag in [&a, &b] {
-            let age = 40.0 - ag.news[0].unwrap_or(f64::NEG_INFINITY);
+            let age = 40.0 - ag.news[0].t;
             assert!(age >= 25.0, "news of vehicle 1 is only {age} s old");
         }
     }

@@ -26,11 +26,17 @@ pub const LAMBDA2_DENSE_MAX: usize = 64;
 /// per this long, seconds, so `min_lambda2` is the smallest sampled value.
 pub const LAMBDA2_PERIOD_S: f64 = 1.0;
 
+/// Formations at least this large tick their agents on all cores (rayon's pool: the
+/// `RAYON_NUM_THREADS` environment variable sets its size). Below it a tick is a few
+/// microseconds per agent and handing work to threads costs more than it saves; a sweep
+/// of small formations parallelises over runs instead.
+pub const PARALLEL_MIN_VEHICLES: usize = 24;
+
 use crate::faults::Faults;
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::vehicle::Vehicle;
-use cmufc_core::agent::{Agent, AgentConfig, TickResult};
+use cmufc_core::agent::{Agent, AgentConfig, RepairEvent, TickResult};
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
@@ -38,6 +44,7 @@ use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -94,6 +101,10 @@ pub struct Summary {
     pub max_reconnect_s: f64,
     /// Extra: vehicles lost to faults.
     pub lost_vehicles: usize,
+    /// Extra: assignment recomputations (a vehicle's set of problem vehicles changed),
+    /// summed over vehicles. A vehicle lost costs each survivor one or two; more means
+    /// vehicles were taken for lost and back.
+    pub reassignments: u64,
     /// Extra: peer assignments that disagreed with a vehicle's own (same problem vehicles,
     /// different slots), summed over vehicles.
     pub repair_disagreements: u64,
@@ -288,6 +299,7 @@ pub fn run_logged(
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
     let mut repairs_seen = 0u64;
+    let mut reassignments = 0u64;
     let mut disagreements_before = 0u64;
     let mut rejects_before = 0u64;
     let mut disconnected_since: Option<f64> = None;
@@ -485,13 +497,24 @@ pub fn run_logged(
                 }
             }
         }
-        // Control: every agent ticks; its setpoint crosses the FC link.
-        for k in 0..n {
-            if dead[k] || down[k] {
+        // Control: every agent ticks (independently: on all cores for large formations,
+        // with the same result), then its setpoint crosses the FC link, in slot order.
+        let tick_one = |(k, a): (usize, &mut Agent)| {
+            (!dead[k] && !down[k]).then(|| (a.tick(t), a.take_events()))
+        };
+        let ticks: Vec<_> = if n >= PARALLEL_MIN_VEHICLES {
+            agents.par_iter_mut().enumerate().map(tick_one).collect()
+        } else {
+            agents.iter_mut().enumerate().map(tick_one).collect()
+        };
+        for (k, tick) in ticks.into_iter().enumerate() {
+            let Some((tick, events)) = tick else {
                 continue;
-            }
-            let tick = agents[k].tick(t);
-            let events = agents[k].take_events();
+            };
+            reassignments += events
+                .iter()
+                .filter(|e| matches!(e, RepairEvent::Reassigned { .. }))
+                .count() as u64;
             if logging {
                 for e in &events {
                     log_decisions(
@@ -681,6 +704,7 @@ pub fn run_logged(
         },
         repairs,
         max_reconnect_s: max_reconnect,
+        reassignments,
         lost_vehicles: dead.iter().filter(|&&d| d).count(),
         repair_disagreements: disagreements,
         max_designed_link_ratio: max_ratio,
