@@ -531,6 +531,10 @@ impl FcSession {
             self.stats.foreign += 1;
             return;
         }
+        // Judge the gap before taking the message: an outage longer than the heartbeat
+        // timeout that ends between two polls must still count (it would be hidden by
+        // the heartbeat that ends it).
+        self.watch_fc(now);
         match msg {
             MavMessage::HEARTBEAT(d) => self.on_heartbeat(now, d),
             MavMessage::GLOBAL_POSITION_INT(d) => self.on_position(now, d),
@@ -1985,6 +1989,23 @@ mod tests {
         b.run(3.0);
         assert_eq!(*b.s.phase(), Phase::FcLost);
         assert!(!b.s.may_command(b.t));
+    }
+
+    #[test]
+    fn an_fc_outage_that_ends_between_two_polls_still_counts() {
+        // Given a PX4 flying in the formation
+        let mut b = Bench::new(px4_cfg(), SimFc::px4());
+        b.reach(Phase::Flying, 40.0);
+        b.run(0.1);
+        // When its next heartbeat comes 3.5 s after the last (longer than the 3 s
+        // timeout) and no poll ran in between
+        let t = b.t + 3.5;
+        let hb = b.fc.heartbeat();
+        b.s.handle(t, &hdr(SYS, COMP_AUTOPILOT), &hb);
+        let _ = b.s.poll(t);
+        // Then the session is FcLost, and stays so (the vehicle was armed)
+        assert_eq!(*b.s.phase(), Phase::FcLost);
+        assert!(!b.s.may_command(t));
     }
 
     #[test]
