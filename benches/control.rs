@@ -97,6 +97,7 @@ fn step_bench(label: &str, m: &Mission) {
                     hold_leader: false,
                     slot_bias: Ne::zeros(),
                     straggler: false,
+                    bystanders: &[],
                 },
             );
             std::hint::black_box(out);

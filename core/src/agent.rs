@@ -325,6 +325,8 @@ pub struct Agent {
     /// The most recent own GLOBAL_POSITION_INT as received (for re-publishing to peers).
     last_gpi: Option<GLOBAL_POSITION_INT_DATA>,
     swarm_buf: Vec<Option<Kin>>,
+    /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
+    bystander_buf: Vec<Kin>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
     ready_since: Option<f64>,
     /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
@@ -401,6 +403,7 @@ impl Agent {
             rejects: Rejects::default(),
             last_gpi: None,
             swarm_buf: vec![None; n],
+            bystander_buf: Vec::new(),
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
@@ -1035,6 +1038,18 @@ impl Agent {
                 None => None,
             };
         }
+        // A vehicle repaired around (lost to us, or no longer flying the formation) may
+        // still be in the air, held by its FC or flown by its pilot: while we hear it, the
+        // safety layer keeps clear of it.
+        self.bystander_buf.clear();
+        for v in 0..self.peers.len() {
+            if v != self.own_slot
+                && self.repair.assignment.slot_of[v].is_none()
+                && let Some(k) = self.peer_view(v, now)
+            {
+                self.bystander_buf.push(k);
+            }
+        }
         let slot = self.assigned_slot();
         let slot_bias = self.relay_bias(now, slot);
         let straggler = self.started && self.is_straggler();
@@ -1047,6 +1062,7 @@ impl Agent {
                 hold_leader,
                 slot_bias,
                 straggler,
+                bystanders: &self.bystander_buf,
             },
         );
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
@@ -1685,6 +1701,61 @@ mod tests {
             a.tick(t);
         }
         a.assignment().clone()
+    }
+
+    #[test]
+    fn a_vehicle_repaired_around_but_still_heard_is_kept_clear_of() {
+        // Vehicle 1's companion says STANDBY from 1 s on (its pilot took over) but its
+        // position is still heard: 6 m east of vehicle 2, hovering.
+        let mut a = agent5(2);
+        let ctx = a.context().clone();
+        let st = a.law_state().clone();
+        let slot = |k: usize| ctx.desired_slot(&st, k);
+        let hb = |active: bool| {
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: if active {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                },
+                mavlink_version: 3,
+            })
+        };
+        a.set_ready(0.0, true);
+        let me = slot(1);
+        let own_hdr = MavHeader {
+            system_id: 2,
+            component_id: COMP_AUTOPILOT,
+            sequence: 0,
+        };
+        let mut last = None;
+        for step in 0..80 {
+            let t = f64::from(step) * 0.05;
+            a.handle_fc(t, &own_hdr, &gpi_at(&a, me.x, me.y, (t * 1000.0) as u32));
+            if step % 2 == 0 {
+                for k in [0usize, 2, 3, 4] {
+                    let q = if k == 0 && t >= 1.0 {
+                        me + ne(0.0, 6.0)
+                    } else {
+                        slot(k)
+                    };
+                    let p = peer(k as u32 + 1);
+                    a.handle_peer(t, &p, &gpi_at(&a, q.x, q.y, (t * 1000.0) as u32));
+                    a.handle_peer(t, &p, &hb(k != 0 || t < 1.0));
+                }
+            }
+            last = Some(a.tick(t));
+        }
+        // Repaired around: it holds no slot, but the safety layer still sees it.
+        assert_eq!(a.assignment().slot_of[0], None);
+        let Some(TickResult::Setpoint(_, out)) = last else {
+            panic!("{last:?}")
+        };
+        assert!(out.safety_active, "{out:?}");
     }
 
     use proptest::prelude::*;

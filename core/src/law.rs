@@ -267,6 +267,10 @@ pub struct StepInput<'a> {
     /// keeps going (the others' copies do not wait for it), so that it catches up with
     /// them instead of holding its own copy back.
     pub straggler: bool,
+    /// Fresh states of vehicles that hold no slot (taken for lost, or no longer flying the
+    /// formation: a pilot or the FC has them) but are still heard: the safety layer keeps
+    /// l_min from them too. They take no part in the formation.
+    pub bystanders: &'a [Kin],
 }
 
 /// One step's output and the decisions behind it (for logs and metrics).
@@ -602,13 +606,17 @@ impl LawContext {
                 vel: Ne::zeros(),
             }; 24];
             let mut no = 0;
-            for (k, s) in inp.swarm.iter().enumerate() {
-                if k == inp.own_slot || no == others.len() {
-                    continue;
+            let members = inp
+                .swarm
+                .iter()
+                .enumerate()
+                .filter(|&(k, _)| k != inp.own_slot)
+                .filter_map(|(_, s)| *s);
+            for s in members.chain(inp.bystanders.iter().copied()) {
+                if no == others.len() {
+                    break;
                 }
-                if let Some(s) = s
-                    && (s.pos - me.pos).norm() < self.safety.horizon
-                {
+                if (s.pos - me.pos).norm() < self.safety.horizon {
                     others[no] = OtherUav {
                         pos: s.pos,
                         vel: s.vel,
@@ -709,12 +717,49 @@ mod tests {
                 hold_leader: false,
                 slot_bias: Ne::zeros(),
                 straggler: false,
+                bystanders: &[],
             },
         );
         // One step of at most a_formation from rest.
         assert!(out.vel_cmd.norm() <= 4.0 * 0.05 + 1e-9, "{out:?}");
         assert!(st.sigma > 0.0 && out.lag < 1e-6);
         assert_eq!(out.scale, 1.0);
+    }
+
+    #[test]
+    fn the_safety_layer_keeps_clear_of_a_bystander() {
+        // A vehicle that holds no slot (repaired around, held by its FC) hovers 6 m east
+        // of UAV 1, inside l_min: UAV 1 is steered away from it, as from a member.
+        let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+        let swarm = in_slots(&ctx, &LawState::new(&ctx));
+        let me = swarm[0].unwrap().pos;
+        let bystander = [Kin {
+            pos: me + ne(0.0, 6.0),
+            vel: Ne::zeros(),
+        }];
+        let step = |bystanders: &[Kin]| {
+            let mut st = LawState::new(&ctx);
+            ctx.step(
+                &mut st,
+                &StepInput {
+                    dt: 0.05,
+                    own_slot: 0,
+                    swarm: &swarm,
+                    hold_leader: true,
+                    slot_bias: Ne::zeros(),
+                    straggler: false,
+                    bystanders,
+                },
+            )
+        };
+        let (alone, near) = (step(&[]), step(&bystander));
+        assert!(!alone.safety_active, "{alone:?}");
+        assert!(near.safety_active, "{near:?}");
+        // Away from it: west.
+        assert!(
+            near.vel_cmd.y < alone.vel_cmd.y - 0.1,
+            "{near:?} vs {alone:?}"
+        );
     }
 
     #[test]
@@ -732,6 +777,7 @@ mod tests {
                 hold_leader: false,
                 slot_bias: Ne::zeros(),
                 straggler: false,
+                bystanders: &[],
             },
         );
         assert_eq!(out.vel_cmd, Ne::zeros());
@@ -758,6 +804,7 @@ mod tests {
                     hold_leader: false,
                     slot_bias: Ne::zeros(),
                     straggler: false,
+                    bystanders: &[],
                 },
             ));
         }
@@ -786,6 +833,7 @@ mod tests {
                 hold_leader: false,
                 slot_bias: Ne::zeros(),
                 straggler: false,
+                bystanders: &[],
             },
         );
         assert_eq!(out.scale, 1.0);
@@ -814,6 +862,7 @@ mod tests {
                 hold_leader: false,
                 slot_bias: Ne::zeros(),
                 straggler: false,
+                bystanders: &[],
             },
         );
         // Then the leader leaves the route, away from the source (which is to the north).
@@ -836,7 +885,7 @@ mod tests {
             let mut st = LawState::new(&ctx);
             let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
             let v0 = swarm[own].unwrap().vel;
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
             // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -846,7 +895,7 @@ mod tests {
 
             let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
             let mut st = LawState::new(&ctx);
-            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false });
+            let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
             prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
             prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
         }
