@@ -141,6 +141,27 @@ struct Part {
     span: Option<(u64, u64)>,
     fixes: usize,
     ticks: usize,
+    /// The daemon's input counters (`RJ_*`, `SIG_OK`) as last logged in this file: counts
+    /// since that daemon started.
+    counters: std::collections::BTreeMap<String, f64>,
+}
+
+impl Part {
+    /// The refused-input counters that are not zero, as "RJ_FLOOD 12, RJ_CRC 1"; our own
+    /// broadcast echo (`RJ_OWNID`) is left out, it counts all the time.
+    fn refused(&self) -> String {
+        let v: Vec<String> = self
+            .counters
+            .iter()
+            .filter(|(k, x)| k.starts_with("RJ_") && *k != "RJ_OWNID" && **x > 0.0)
+            .map(|(k, x)| format!("{k} {x}"))
+            .collect();
+        if v.is_empty() {
+            "-".into()
+        } else {
+            v.join(", ")
+        }
+    }
 }
 
 /// Everything the review takes from one vehicle's log files.
@@ -179,6 +200,11 @@ impl Vehicle {
             "SLOT_E" => self.tick_at(t_us).slot_e = Some(x),
             "ESCAPE" => self.tick_at(t_us).escape = x > 0.5,
             "SAFETY" => self.tick_at(t_us).safety = x > 0.5,
+            n if n.starts_with("RJ_") || n == "SIG_OK" => {
+                if let Some(p) = self.parts.last_mut() {
+                    p.counters.insert(n.to_string(), x);
+                }
+            }
             _ => {}
         }
     }
@@ -264,6 +290,7 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
             span,
             fixes: 0,
             ticks: 0,
+            counters: Default::default(),
         }],
         fixes: Vec::new(),
         ticks: Vec::new(),
@@ -2107,7 +2134,7 @@ fn report(rv: &Review, rows: &[Row], figs: &[Rendered], out: &Path) -> String {
             );
         }
     }
-    h.push_str("<h2>Inputs</h2>\n<table>\n<tr><th>log</th><th>UAV</th><th>size</th><th>frames</th><th>undecodable bytes</th><th>position fixes</th><th>control ticks</th><th>span (s)</th></tr>\n");
+    h.push_str("<h2>Inputs</h2>\n<table>\n<tr><th>log</th><th>UAV</th><th>size</th><th>frames</th><th>undecodable bytes</th><th>position fixes</th><th>control ticks</th><th>span (s)</th><th>inputs refused by the daemon (RJ_*, since it started)</th></tr>\n");
     for v in &rv.vehicles {
         for p in &v.parts {
             let span = p.span.map_or("-".into(), |(a, b)| {
@@ -2115,7 +2142,7 @@ fn report(rv: &Review, rows: &[Row], figs: &[Rendered], out: &Path) -> String {
             });
             let _ = writeln!(
                 h,
-                "<tr><td><code>{}</code></td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{span}</td></tr>",
+                "<tr><td><code>{}</code></td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{span}</td><td>{}</td></tr>",
                 esc(&p.path.display().to_string()),
                 v.id,
                 human_size(p.bytes),
@@ -2123,6 +2150,7 @@ fn report(rv: &Review, rows: &[Row], figs: &[Rendered], out: &Path) -> String {
                 p.stats.skipped_bytes,
                 p.fixes,
                 p.ticks,
+                esc(&p.refused()),
             );
         }
     }
@@ -2170,6 +2198,18 @@ pub fn run_cmd(a: ReviewArgs) -> Result<ExitCode> {
     std::fs::write(&html_path, report(&rv, &rows, &figs, &out))
         .with_context(|| format!("writing {}", html_path.display()))?;
     print_table(&rows);
+    for v in &rv.vehicles {
+        for p in v.parts.iter().filter(|p| p.refused() != "-") {
+            println!(
+                "  UAV {} refused inputs ({}): {}",
+                v.id,
+                p.path
+                    .file_name()
+                    .map_or_else(String::new, |f| f.to_string_lossy().into()),
+                p.refused()
+            );
+        }
+    }
     println!();
     println!("outputs in {}/", out.display());
     for f in ["summary.json", "report.html"] {

@@ -284,16 +284,17 @@ fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
     let Some((mut net, out, t0)) = start("netns-faults", "ck", &["--duration-s", "330"]) else {
         return;
     };
-    // 15 s into the flight, vehicle 5's companion loses its network for 3 s (both links:
+    // 15 s into the flight, vehicle 5's companion loses its network for 5 s (both links:
     // its FC and the radio). Its daemon stops commanding (own position stale), PX4's
     // offboard loss (1 s) holds the vehicle, and after 3 s without an FC HEARTBEAT the
     // session is FcLost, which is final once armed: when the link is back the daemon does
-    // not command again. Its companion HEARTBEAT says STANDBY, so the others repair around
-    // it and do not wait for it.
+    // not command again (a cut of exactly the 3 s timeout would make FcLost a race). Its
+    // companion HEARTBEAT says STANDBY, so the others repair around it and do not wait
+    // for it.
     after_airborne(&out, t0, 15.0);
     let a5 = format!("{}a5", net.tag);
     ip(&["-n", &net.ns(5), "link", "set", &a5, "down"]).unwrap();
-    std::thread::sleep(Duration::from_secs_f64(3.0 / 5.0));
+    std::thread::sleep(Duration::from_secs_f64(5.0 / 5.0));
     ip(&["-n", &net.ns(5), "link", "set", &a5, "up"]).unwrap();
     // 10 s later vehicle 4's daemon is killed (SIGKILL) and not restarted: PX4 holds the
     // vehicle after 1 s; the three left (a majority) repair again and fly on.

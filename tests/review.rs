@@ -345,6 +345,19 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
                 add(t, COMP_ONBOARD, cmufc_core::tlog::named(0, "SAFETY", 1.0));
             }
         }
+        // Vehicle 3's daemon refused some inputs: its counters, cumulative, as it logs
+        // them every few seconds when they change.
+        if id == 3 {
+            for (t, name, x) in [
+                (30.0, "RJ_FLOOD", 5.0),
+                (30.0, "RJ_OWNID", 40.0),
+                (60.0, "RJ_FLOOD", 12.0),
+                (60.0, "RJ_CRC", 1.0),
+                (60.0, "RJ_OWNID", 90.0),
+            ] {
+                add(at(t), COMP_ONBOARD, cmufc_core::tlog::named(0, name, x));
+            }
+        }
         std::fs::write(&p, log).unwrap();
     }
     let logs: Vec<PathBuf> = (1..=5)
@@ -352,12 +365,20 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
         .collect();
     let refs: Vec<&Path> = logs.iter().map(PathBuf::as_path).collect();
     let out = run.join("review");
-    let (_, r) = review(&refs, &out);
+    let (stdout, r) = review(&refs, &out);
+    // The latest counts, without our own broadcast echo (RJ_OWNID), on the terminal and in
+    // the report's inputs table; vehicles that refused nothing are not listed.
+    assert!(
+        stdout.contains("UAV 3 refused inputs (vehicle-3.tlog): RJ_CRC 1, RJ_FLOOD 12"),
+        "{stdout}"
+    );
+    assert_eq!(stdout.matches("refused inputs").count(), 1, "{stdout}");
     // Every companion said "target reached": the last of them is the time to target.
     assert_eq!(r["reached_target"], true);
     assert!((f(&r, "time_to_target_s") - 105.0).abs() < 1e-6, "{r}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("cmufc: target reached"));
+    assert!(html.contains("<td>RJ_CRC 1, RJ_FLOOD 12</td>"));
     assert!(html.contains("EKF3 IMU0 is using GPS"));
     assert!(html.contains("FC status"));
     assert!(html.contains("safety layer changed the command: 10 ticks over 0.5 s"));
