@@ -613,7 +613,7 @@ impl Agent {
     /// News of `vehicle` as of `t` (agent clock), heard at `now`.
     fn hear(&mut self, vehicle: usize, t: f64, now: f64) {
         if let Some(n) = self.news.get_mut(vehicle) {
-            n.hear(t, now);
+            n.hear(t, now, self.cfg.lost_timeout_s);
         }
     }
 
@@ -638,9 +638,10 @@ impl Agent {
         // ours. Both are put back after a branch-free merge over all vehicles (this loop
         // runs once per status received, over every vehicle: the gossip's O(N)).
         let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
+        let timeout = self.cfg.lost_timeout_s;
         for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
             if age != NO_NEWS {
-                n.hear(now - f64::from(age) * 0.1, now);
+                n.hear(now - f64::from(age) * 0.1, now, timeout);
             }
         }
         for (v, old) in keep {
@@ -1236,14 +1237,15 @@ impl News {
         usual: f64::NAN,
     };
 
-    /// News as of `t`, heard at `now`; only fresher news counts.
-    fn hear(&mut self, t: f64, now: f64) {
+    /// News as of `t`, heard at `now`, under lost timeout `timeout` (s); only fresher
+    /// news counts.
+    fn hear(&mut self, t: f64, now: f64, timeout: f64) {
         if t > self.t {
             self.t = t;
             let age = (now - t).max(0.0);
             if self.usual.is_nan() {
                 self.usual = age;
-            } else if age <= self.usual + 0.5 * LOST_TIMEOUT_S {
+            } else if age <= self.usual + 0.5 * timeout {
                 self.usual += USUAL_AGE_GAIN * (age - self.usual);
             }
         }
