@@ -850,13 +850,9 @@ mod tests {
     fn config_mutations_load_or_are_refused_never_panic() {
         // A bounded, fixed-seed run of what the cargo-fuzz target `config` does without a
         // bound (docs/security.md): mutated copies of the shipped configs.
-        let mut s = 0x5eed_c0f1_9000_0001u64;
-        let mut next = move || {
-            s ^= s >> 12;
-            s ^= s << 25;
-            s ^= s >> 27;
-            s.wrapping_mul(0x2545_f491_4f6c_dd1d)
-        };
+        use rand::{Rng as _, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed_c0f1_9000_0001);
+        let mut next = move || rng.next_u64();
         const TOKENS: [&str; 10] = [
             "0",
             "-1",

@@ -496,6 +496,11 @@ impl Agent {
         msg: &MavMessage,
     ) -> Result<(), Reject> {
         let r = self.fc_input(now, header, msg);
+        self.counted(r)
+    }
+
+    /// Counts a refusal, and passes the result on.
+    fn counted(&mut self, r: Result<(), Reject>) -> Result<(), Reject> {
         if let Err(e) = r {
             self.rejects.count(e);
         }
@@ -530,10 +535,7 @@ impl Agent {
         msg: &MavMessage,
     ) -> Result<(), Reject> {
         let r = self.peer_input(now, header, msg);
-        if let Err(e) = r {
-            self.rejects.count(e);
-        }
-        r
+        self.counted(r)
     }
 
     fn peer_input(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) -> Result<(), Reject> {
@@ -1286,16 +1288,17 @@ mod tests {
     use crate::params::{ChannelParams, LawParams};
     use crate::proto::COMP_ONBOARD;
 
-    fn agent() -> Agent {
+    /// A V of `uavs` at `spacing_m`, flying `target_m` east over open ground.
+    fn open_v(uavs: usize, spacing_m: f64, target_m: f64) -> Arc<LawContext> {
         let m = Mission {
             origin: GeoOrigin::default(),
             altitude_m: 100.0,
             start: ne(0.0, 0.0),
-            target: ne(0.0, 500.0),
-            uavs: 3,
+            target: ne(0.0, target_m),
+            uavs,
             shape: Shape::V,
             topology: Topology::Tree,
-            spacing_m: 40.0,
+            spacing_m,
             min_spacing_m: 20.0,
             obstacles: vec![],
             interferers: vec![],
@@ -1304,8 +1307,11 @@ mod tests {
             law: LawParams::default(),
             channel: ChannelParams::default(),
         };
-        let ctx = Arc::new(LawContext::new(&m).unwrap());
-        Agent::new(ctx, AgentConfig::new(2, vec![1, 2, 3])).unwrap()
+        Arc::new(LawContext::new(&m).unwrap())
+    }
+
+    fn agent() -> Agent {
+        Agent::new(open_v(3, 40.0, 500.0), AgentConfig::new(2, vec![1, 2, 3])).unwrap()
     }
 
     fn gpi(a: &Agent, n: f64, e: f64, vx: i16) -> MavMessage {
@@ -1641,24 +1647,7 @@ mod tests {
     }
 
     fn agent5(sysid: u8) -> Agent {
-        let m = Mission {
-            origin: GeoOrigin::default(),
-            altitude_m: 100.0,
-            start: ne(0.0, 0.0),
-            target: ne(0.0, 1000.0),
-            uavs: 5,
-            shape: Shape::V,
-            topology: Topology::Tree,
-            spacing_m: 60.0,
-            min_spacing_m: 20.0,
-            obstacles: vec![],
-            interferers: vec![],
-            arrival_radius_m: 10.0,
-            controller: Controller::Cmufc,
-            law: LawParams::default(),
-            channel: ChannelParams::default(),
-        };
-        let ctx = Arc::new(LawContext::new(&m).unwrap());
+        let ctx = open_v(5, 60.0, 1000.0);
         Agent::new(ctx, AgentConfig::new(sysid, vec![1, 2, 3, 4, 5])).unwrap()
     }
 

@@ -305,14 +305,15 @@ pub mod fuzzing {
 mod tests {
     use super::*;
 
-    /// A fixed-seed xorshift64*: the property test is the same on every run.
-    struct Rng(u64);
+    /// A fixed-seed ChaCha8 stream: the property test is the same on every run.
+    struct Rng(rand_chacha::ChaCha8Rng);
     impl Rng {
+        fn new(seed: u64) -> Self {
+            use rand::SeedableRng;
+            Self(rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+        }
         fn next(&mut self) -> u64 {
-            self.0 ^= self.0 >> 12;
-            self.0 ^= self.0 << 25;
-            self.0 ^= self.0 >> 27;
-            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+            rand::Rng::next_u64(&mut self.0)
         }
         fn bytes(&mut self, n: usize) -> Vec<u8> {
             (0..n).map(|_| self.next() as u8).collect()
@@ -373,7 +374,7 @@ mod tests {
     fn ingest_survives_random_and_mutated_input() {
         // Bounded (a few seconds in the test profile) with a fixed seed; the cargo-fuzz
         // target `ingest` runs the same harness without a bound (docs/security.md).
-        let mut rng = Rng(0x5eed_cafe_f00d_0001);
+        let mut rng = Rng::new(0x5eed_cafe_f00d_0001);
         let mut setpoints = 0;
         for i in 0..3000 {
             let len = 1 + (rng.next() % 512) as usize;

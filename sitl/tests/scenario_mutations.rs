@@ -4,18 +4,12 @@
 
 use cmufc_core::mission::Controller;
 use cmufc_sitl::scenario::Scenario;
+use rand::{Rng as _, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
-/// A fixed-seed xorshift64*.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-}
+/// A fixed-seed ChaCha8 stream: the run is the same every time.
+type Rng = ChaCha8Rng;
 
 /// Byte and token mutations that keep much of the TOML intact.
 fn mutate(rng: &mut Rng, text: &str) -> String {
@@ -34,14 +28,14 @@ fn mutate(rng: &mut Rng, text: &str) -> String {
         "=",
     ];
     let mut b = text.as_bytes().to_vec();
-    for _ in 0..1 + rng.next() % 4 {
-        let at = (rng.next() as usize) % b.len().max(1);
-        match rng.next() % 4 {
+    for _ in 0..1 + rng.next_u64() % 4 {
+        let at = (rng.next_u64() as usize) % b.len().max(1);
+        match rng.next_u64() % 4 {
             0 => {
                 b.truncate(at);
             }
             1 => {
-                let t = TOKENS[(rng.next() as usize) % TOKENS.len()];
+                let t = TOKENS[(rng.next_u64() as usize) % TOKENS.len()];
                 b.splice(at..at, t.bytes());
             }
             2 => {
@@ -49,12 +43,12 @@ fn mutate(rng: &mut Rng, text: &str) -> String {
                 let end = (at..b.len())
                     .find(|&i| !b[i].is_ascii_digit() && b[i] != b'.')
                     .unwrap_or(b.len());
-                let t = TOKENS[(rng.next() as usize) % TOKENS.len()];
+                let t = TOKENS[(rng.next_u64() as usize) % TOKENS.len()];
                 b.splice(at..end, t.bytes());
             }
             _ => {
                 if at < b.len() {
-                    b[at] ^= 1 << (rng.next() % 7);
+                    b[at] ^= 1 << (rng.next_u64() % 7);
                 }
             }
         }
@@ -73,7 +67,7 @@ fn mutated_scenarios_load_or_are_refused_never_panic() {
         .collect();
     files.sort();
     assert!(!files.is_empty());
-    let mut rng = Rng(0x5eed_0005_ce4a_4105);
+    let mut rng = Rng::seed_from_u64(0x5eed_0005_ce4a_4105);
     let (mut loaded, mut resolved) = (0, 0);
     for i in 0..600 {
         let text = std::fs::read_to_string(&files[i % files.len()]).unwrap();
