@@ -467,6 +467,29 @@ impl DaemonConfig {
         s
     }
 
+    /// The whole companion's configuration: agent, session and supervisor.
+    pub fn companion_config(&self) -> cmufc_core::companion::CompanionConfig {
+        use cmufc_core::fc_session::EndAction;
+        let mut c = cmufc_core::companion::CompanionConfig::new(
+            self.sysid,
+            self.mission.vehicles.clone(),
+            self.mission.altitude_m,
+        );
+        c.agent.own_timeout_s = self.timeouts.own_position_s;
+        c.agent.extrapolate_max_s = self.timeouts.peer_extrapolate_s;
+        c.session = self.session_config();
+        c.control_hz = self.rates.control_hz;
+        c.peer_hz = self.rates.peer_hz;
+        c.heartbeat_hz = self.rates.heartbeat_hz;
+        c.peer_lost_s = self.timeouts.peer_lost_s;
+        c.all_peers_lost = match self.failsafe.all_peers_lost {
+            Action::Hold => EndAction::Hold,
+            Action::Land => EndAction::Land,
+        };
+        c.arrival_radius_m = self.mission.arrival_radius_m;
+        c
+    }
+
     /// The law's mission.
     pub fn mission(&self) -> Mission {
         let m = &self.mission;

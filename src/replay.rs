@@ -1,15 +1,26 @@
-//! `cmufc replay LOG`: feed one vehicle's logged inputs back through the agent and the law,
-//! and report the largest difference between the recomputed and the logged setpoints.
+//! `cmufc replay LOG`: run one vehicle's whole [`Companion`] again on its logged inputs, at
+//! their logged times, and compare everything it produces with what the log says it
+//! produced: every setpoint, command, broadcast and decision, pass by pass.
 //!
-//! Inputs, in log order: frames from the vehicle's own FC (system = ours, component 1),
-//! frames from peers (other systems), `READY` decisions, and `TICK` decisions (one per
-//! control tick). The agent's clock is `(t_us - base_us) / 1e6` from the sidecar JSON.
+//! A log (format [`LOG_FORMAT`]) holds, in the order the companion saw them: frames from
+//! the vehicle's own FC (our system id, any component but ours), frames from peers (other
+//! system ids), a `BOOT` decision where the companion started, a `PASS` decision where each
+//! pass ran, and after it everything that pass
+//! produced (our system id, component `COMP_ONBOARD`). The companion's clock is
+//! `(t_us - base_us) / 1e6`, and its configuration is the sidecar's, whole.
+//!
+//! Two inputs are not in the log, and the records built from them are not compared: the
+//! peer link's signature and CRC counters (`RJ_UNSIGND`, `RJ_BADSIG`, `RJ_REPLAY`,
+//! `RJ_CRC`, `SIG_OK`, and the other `RJ_*` of the same record set, since floods are
+//! counted but not logged).
 
-use crate::simlog::Sidecar;
-use anyhow::Context;
-use cmufc_core::agent::{Agent, AgentConfig, TickResult};
+use crate::simlog::{LOG_FORMAT, Sidecar, code_version};
+use anyhow::{Context, bail};
+use cmufc_core::companion::Companion;
+use cmufc_core::companion::Link;
 use cmufc_core::law::LawContext;
-use cmufc_core::proto::{COMP_AUTOPILOT, DecodeStats, MavMessage};
+use cmufc_core::proto::{COMP_ONBOARD, DecodeStats, MavMessage};
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -24,98 +35,228 @@ pub struct ReplayArgs {
 /// What a replay found.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct ReplayReport {
-    /// Control ticks replayed.
+    /// Companion starts (`BOOT` records): more than one where the daemon restarted.
+    pub boots: u64,
+    /// Passes replayed.
+    pub passes: u64,
+    /// Control ticks (`TICK` records) replayed.
     pub ticks: u64,
     /// Setpoints compared.
     pub compared: u64,
-    /// Largest |recomputed - logged| over vx, vy, vz, m/s.
+    /// Largest |recomputed - logged| over vx, vy, vz of the setpoints compared, m/s.
     pub max_diff: f64,
-    /// Ticks where one side produced a setpoint and the other did not.
-    pub mismatched_ticks: u64,
-    /// Agent time of the first tick that differed, s.
+    /// Setpoints present on one side only, or in another place of the pass.
+    pub mismatched_setpoints: u64,
+    /// Other frames (commands, broadcasts, decisions) that differ, or are present on one
+    /// side only.
+    pub mismatched_frames: u64,
+    /// Companion time of the first difference, s.
     pub first_diff_at: Option<f64>,
+    /// The code that wrote the log, when it is not this one.
+    pub written_by_other_code: Option<String>,
 }
 
-fn name_of(d: &mavlink::dialects::ardupilotmega::NAMED_VALUE_FLOAT_DATA) -> String {
-    d.name
-        .to_str()
-        .unwrap_or("")
-        .trim_end_matches('\0')
-        .to_string()
+impl ReplayReport {
+    /// Nothing differed.
+    pub fn exact(&self) -> bool {
+        self.max_diff == 0.0 && self.mismatched_setpoints == 0 && self.mismatched_frames == 0
+    }
+}
+
+fn name_of(msg: &MavMessage) -> Option<String> {
+    match msg {
+        MavMessage::NAMED_VALUE_FLOAT(d) => Some(
+            d.name
+                .to_str()
+                .unwrap_or("")
+                .trim_end_matches('\0')
+                .to_string(),
+        ),
+        _ => None,
+    }
+}
+
+/// The records made from inputs the log does not hold (see the module documentation).
+fn uncomparable(msg: &MavMessage) -> bool {
+    name_of(msg).is_some_and(|n| n.starts_with("RJ_") || n == "SIG_OK")
+}
+
+/// Reads and checks the sidecar of `log`: a log this code cannot replay is refused with
+/// the reason.
+pub fn read_sidecar(log: &Path) -> anyhow::Result<Sidecar> {
+    let side_path = log.with_extension("json");
+    let text = std::fs::read_to_string(&side_path)
+        .with_context(|| format!("reading the sidecar {}", side_path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", side_path.display()))?;
+    let format = v
+        .get("format")
+        .and_then(serde_json::Value::as_u64)
+        .unwrap_or(1);
+    if format != u64::from(LOG_FORMAT) {
+        bail!(
+            "{} is log format {format}; this cmufc replays format {LOG_FORMAT} only. {}",
+            side_path.display(),
+            if format < u64::from(LOG_FORMAT) {
+                "Format 1 logs carry 2 of the companion's configuration fields and no pass \
+                 markers, so the flight cannot be reproduced: fly it again with this version"
+            } else {
+                "It was written by a newer cmufc"
+            }
+        );
+    }
+    serde_json::from_value(v).with_context(|| {
+        format!(
+            "{}: the configuration it records is not one this cmufc can rebuild",
+            side_path.display()
+        )
+    })
+}
+
+/// Pass-by-pass comparison of what the replayed companion sends with what was logged.
+struct Compare {
+    rep: ReplayReport,
+    expected: VecDeque<MavMessage>,
+}
+
+impl Compare {
+    fn differ(&mut self, now: f64, setpoint: bool) {
+        if setpoint {
+            self.rep.mismatched_setpoints += 1;
+        } else {
+            self.rep.mismatched_frames += 1;
+        }
+        self.rep.first_diff_at.get_or_insert(now);
+    }
+
+    /// The replayed pass made frames the log does not have.
+    fn close_pass(&mut self, now: f64) {
+        while let Some(m) = self.expected.pop_front() {
+            if !uncomparable(&m) {
+                let sp = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
+                self.differ(now, sp);
+            }
+        }
+    }
+
+    /// One frame the log says the companion produced.
+    fn logged(&mut self, now: f64, got: &MavMessage) {
+        let want = self.expected.pop_front();
+        if uncomparable(got) && want.as_ref().is_some_and(uncomparable) {
+            return;
+        }
+        match (want, got) {
+            (
+                Some(MavMessage::SET_POSITION_TARGET_LOCAL_NED(a)),
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(b),
+            ) => {
+                self.rep.compared += 1;
+                let diff = [a.vx - b.vx, a.vy - b.vy, a.vz - b.vz]
+                    .iter()
+                    .fold(0.0f64, |m, x| m.max(f64::from(x.abs())));
+                self.rep.max_diff = self.rep.max_diff.max(diff);
+                if a != *b {
+                    self.rep.first_diff_at.get_or_insert(now);
+                    if diff == 0.0 {
+                        self.rep.mismatched_setpoints += 1;
+                    }
+                }
+            }
+            (Some(w), g) if w == *g => {}
+            (w, g) => {
+                let sp = matches!(g, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))
+                    || matches!(w, Some(MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)));
+                self.differ(now, sp);
+            }
+        }
+    }
 }
 
 /// Replays `log`.
 pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
-    let side_path = log.with_extension("json");
-    let side: Sidecar = serde_json::from_str(
-        &std::fs::read_to_string(&side_path)
-            .with_context(|| format!("reading the sidecar {}", side_path.display()))?,
-    )
-    .with_context(|| format!("parsing {}", side_path.display()))?;
+    let side = read_sidecar(log)?;
     let bytes = std::fs::read(log).with_context(|| format!("reading {}", log.display()))?;
     let mut stats = DecodeStats::default();
     let records = cmufc_core::tlog::read(&bytes, &mut stats);
     let ctx = Arc::new(LawContext::new(&side.mission)?);
-    let mut cfg = AgentConfig::new(side.sysid, side.slots.clone());
-    cfg.extrapolate_max_s = side.extrapolate_max_s;
-    cfg.own_timeout_s = side.own_timeout_s;
-    let mut agent = Agent::new(ctx, cfg)?;
+    let mut comp = Companion::new(ctx, side.companion.clone())?;
     let own = u32::from(side.sysid);
-    let mut rep = ReplayReport::default();
-    let mut last_sp: Option<(u64, [f32; 3])> = None;
+    let mut cmp = Compare {
+        rep: ReplayReport {
+            written_by_other_code: (side.version != code_version()).then(|| side.version.clone()),
+            ..ReplayReport::default()
+        },
+        expected: VecDeque::new(),
+    };
+    let mut now = 0.0;
     for r in &records {
-        let now = r.t_us.saturating_sub(side.base_us) as f64 / 1e6;
-        let h = &r.frame.header;
-        if h.system_id == own && h.component_id == COMP_AUTOPILOT {
-            agent.handle_fc(now, h, &r.frame.msg);
-        } else if h.system_id != own {
-            agent.handle_peer(now, h, &r.frame.msg);
-        } else {
-            match &r.frame.msg {
-                MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
-                    last_sp = Some((r.t_us, [sp.vx, sp.vy, sp.vz]));
+        now = r.t_us.saturating_sub(side.base_us) as f64 / 1e6;
+        let (h, msg) = (&r.frame.header, &r.frame.msg);
+        let ours = h.system_id == own && h.component_id == COMP_ONBOARD;
+        if !ours {
+            cmp.close_pass(now);
+            let link = if h.system_id == own {
+                Link::Fc
+            } else {
+                Link::Peers
+            };
+            let _ = comp.handle(now, link, h, msg);
+            continue;
+        }
+        match name_of(msg).as_deref() {
+            Some("BOOT") => {
+                // The companion (re)started here: a restarted daemon, in the simulator's
+                // log of that vehicle.
+                cmp.close_pass(now);
+                cmp.rep.boots += 1;
+                if cmp.rep.boots > 1 {
+                    comp = Companion::new(
+                        Arc::new(LawContext::new(&side.mission)?),
+                        side.companion.clone(),
+                    )?;
                 }
-                MavMessage::NAMED_VALUE_FLOAT(d) => match name_of(d).as_str() {
-                    "READY" => agent.set_ready(now, d.value > 0.5),
-                    "TICK" => {
-                        rep.ticks += 1;
-                        let logged = last_sp.filter(|(t, _)| *t == r.t_us && d.value > 0.5);
-                        match (agent.tick(now), logged) {
-                            (TickResult::Setpoint(sp, _), Some((_, v))) => {
-                                rep.compared += 1;
-                                let diff = [sp.vx - v[0], sp.vy - v[1], sp.vz - v[2]]
-                                    .iter()
-                                    .fold(0.0f64, |m, x| m.max(f64::from(x.abs())));
-                                if diff > 0.0 && rep.first_diff_at.is_none() {
-                                    rep.first_diff_at = Some(now);
-                                }
-                                rep.max_diff = rep.max_diff.max(diff);
-                            }
-                            (TickResult::NoOwnState, None) => {}
-                            _ => rep.mismatched_ticks += 1,
-                        }
-                    }
-                    _ => {}
-                },
-                _ => {}
             }
+            Some("PASS") => {
+                cmp.close_pass(now);
+                cmp.rep.passes += 1;
+                comp.poll(now);
+                while let Some(t) = comp.poll_transmit() {
+                    cmp.expected.push_back(t.msg);
+                }
+                // The pass marker itself is the first frame of the pass.
+                cmp.logged(now, msg);
+            }
+            Some("TICK") => {
+                cmp.rep.ticks += 1;
+                cmp.logged(now, msg);
+            }
+            _ => cmp.logged(now, msg),
         }
     }
-    Ok(rep)
+    cmp.close_pass(now);
+    Ok(cmp.rep)
 }
 
 /// Runs `cmufc replay`.
 pub fn run_cmd(a: ReplayArgs) -> anyhow::Result<ExitCode> {
     let rep = replay(&a.log)?;
     println!("replayed {}", a.log.display());
+    if let Some(v) = &rep.written_by_other_code {
+        println!(
+            "  note: written by cmufc {v}, replayed by {}",
+            code_version()
+        );
+    }
+    println!("  passes                 {}", rep.passes);
     println!("  control ticks          {}", rep.ticks);
     println!("  setpoints compared     {}", rep.compared);
-    println!("  mismatched ticks       {}", rep.mismatched_ticks);
+    println!("  mismatched setpoints   {}", rep.mismatched_setpoints);
+    println!("  mismatched frames      {}", rep.mismatched_frames);
     println!("  max |setpoint diff|    {:e} m/s", rep.max_diff);
     if let Some(t) = rep.first_diff_at {
         println!("  first difference at    {t:.3} s");
     }
-    Ok(if rep.max_diff == 0.0 && rep.mismatched_ticks == 0 {
+    Ok(if rep.exact() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)

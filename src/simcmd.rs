@@ -61,7 +61,12 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}", sc.name, controller.name())));
     write_outputs(&sc, &res, &out, !a.no_plots)?;
-    logs.write(&out, &res.resolved.sysids, &res.resolved.mission)?;
+    logs.write(
+        &out,
+        &res.resolved.sysids,
+        &res.companions,
+        &res.resolved.mission,
+    )?;
     print_table(&res.summary);
     println!();
     println!("outputs in {}/", out.display());

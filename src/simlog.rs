@@ -2,6 +2,7 @@
 //! `cmufc replay` rebuild a vehicle's agent.
 
 use anyhow::Context;
+use cmufc_core::companion::CompanionConfig;
 use cmufc_core::mission::Mission;
 use cmufc_sitl::sim::{FrameLog, LogLink};
 use serde::{Deserialize, Serialize};
@@ -11,21 +12,51 @@ use std::path::Path;
 /// deterministic and still carry plausible absolute times for pymavlink and MAVExplorer.
 pub const SIM_EPOCH_US: u64 = 1_767_225_600_000_000;
 
-/// What `cmufc replay` needs besides the frames: identity, clock base and the mission.
+/// The sidecar's format. 2: the whole companion configuration, the code version and pass
+/// markers in the log (1, before: the agent's two timeouts only, no passes).
+pub const LOG_FORMAT: u32 = 2;
+
+/// The code that wrote a log: the package version and the git revision it was built from.
+pub fn code_version() -> String {
+    format!("{} ({})", env!("CARGO_PKG_VERSION"), env!("CMUFC_GIT_REV"))
+}
+
+/// What `cmufc replay` needs besides the frames: the format, the code, the clock base,
+/// and the complete configuration of the companion that flew.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Sidecar {
+    /// [`LOG_FORMAT`] of the writer.
+    pub format: u32,
+    /// [`code_version`] of the writer.
+    pub version: String,
     /// The vehicle's system id.
     pub sysid: u8,
     /// System ids of the formation, in slot order.
     pub slots: Vec<u8>,
-    /// Unix time of the agent clock's zero, microseconds: agent time = (t_us - base_us) / 1e6.
+    /// Unix time of the companion clock's zero, microseconds: companion time =
+    /// (t_us - base_us) / 1e6.
     pub base_us: u64,
-    /// Agent bound on peer extrapolation, s.
-    pub extrapolate_max_s: f64,
-    /// Agent own-state timeout, s.
-    pub own_timeout_s: f64,
+    /// The companion's whole configuration (agent, FC session, supervisor).
+    pub companion: CompanionConfig,
     /// The mission.
     pub mission: Mission,
+}
+
+impl Sidecar {
+    /// The sidecar of a companion configured by `companion`, flying `mission`, whose clock
+    /// starts at `base_us`.
+    pub fn new(base_us: u64, companion: CompanionConfig, mission: Mission) -> Self {
+        Self {
+            format: LOG_FORMAT,
+            version: code_version(),
+            sysid: companion.sysid(),
+            slots: companion.agent.slots.clone(),
+            base_us,
+            companion,
+            mission,
+        }
+    }
 }
 
 /// Collects every vehicle's log in memory (deterministic), written at the end.
@@ -54,21 +85,18 @@ impl MemLogs {
     }
 
     /// Writes `vehicle-<id>.tlog` and `vehicle-<id>.json` for every vehicle into `dir`.
-    pub fn write(&self, dir: &Path, sysids: &[u8], mission: &Mission) -> anyhow::Result<()> {
+    pub fn write(
+        &self,
+        dir: &Path,
+        sysids: &[u8],
+        configs: &[CompanionConfig],
+        mission: &Mission,
+    ) -> anyhow::Result<()> {
         for (k, log) in self.logs.iter().enumerate() {
             let id = sysids[k];
             let p = dir.join(format!("vehicle-{id}.tlog"));
             std::fs::write(&p, log).with_context(|| format!("writing {}", p.display()))?;
-            let side = Sidecar {
-                sysid: id,
-                slots: sysids.to_vec(),
-                base_us: SIM_EPOCH_US,
-                extrapolate_max_s: cmufc_core::agent::AgentConfig::new(id, sysids.to_vec())
-                    .extrapolate_max_s,
-                own_timeout_s: cmufc_core::agent::AgentConfig::new(id, sysids.to_vec())
-                    .own_timeout_s,
-                mission: mission.clone(),
-            };
+            let side = Sidecar::new(SIM_EPOCH_US, configs[k].clone(), mission.clone());
             let p = dir.join(format!("vehicle-{id}.json"));
             std::fs::write(&p, serde_json::to_string_pretty(&side)? + "\n")
                 .with_context(|| format!("writing {}", p.display()))?;

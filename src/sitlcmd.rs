@@ -672,6 +672,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             resolved,
             route: ctx.route.points.clone(),
             links,
+            // The daemons' configurations are in their own logs' sidecars.
+            companions: Vec::new(),
         };
         simcmd::write_outputs(&sc, &res, out, true)?;
         println!("outputs in {}/", out.display());

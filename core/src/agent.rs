@@ -51,7 +51,8 @@ const FOLLOW_GAIN: f64 = 0.1;
 const STATUS_FRESH_S: f64 = 1.0;
 
 /// Timing and identity of one agent.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AgentConfig {
     /// This vehicle's MAVLink system id (shared by its FC and its companion).
     pub sysid: u8,

@@ -71,7 +71,7 @@ pub enum Autopilot {
 }
 
 /// What the vehicle does when the mission is complete.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EndAction {
     /// Hover in place: PX4 AUTO.LOITER, ArduPilot LOITER.
     #[default]
@@ -81,7 +81,8 @@ pub enum EndAction {
 }
 
 /// Session parameters, with units, defaults and valid ranges ([`SessionConfig::validate`]).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SessionConfig {
     /// System id of this vehicle (its FC and its companion share it).
     pub sysid: u8,

@@ -19,10 +19,12 @@
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
 //! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
-//! - [`fc_session`]: the companion's session with its flight controller (modes, arming).
+//! - [`fc_session`]: the companion's session with its flight controller (modes, arming);
+//! - [`companion`]: the whole vehicle, sans IO: session, agent and the supervisor policy.
 
 pub mod agent;
 pub mod channel;
+pub mod companion;
 pub mod consensus;
 pub mod fc_session;
 pub mod formation;

@@ -50,10 +50,12 @@ const IGNORE_POS_ACC: u16 = 0x01C7;
 /// `type_mask` velocity bits, which must be clear.
 const VELOCITY_BITS: u16 = 0x0038;
 
-/// Which autopilot to imitate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which autopilot to imitate (`"px4"`, `"ardupilot"` in scenario files).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Autopilot {
     /// PX4: offboard control.
+    #[default]
     Px4,
     /// ArduCopter: GUIDED control.
     ArduPilot,

@@ -216,6 +216,8 @@ pub struct SimSpec {
     /// SINR margin over the threshold above which the radio loses nothing, dB. Below it the
     /// frame loss grows linearly to 50% at the threshold; beyond R_c every frame is lost.
     pub radio_fade_margin_db: f64,
+    /// The FC personality every vehicle flies: `"px4"` (default) or `"ardupilot"`.
+    pub autopilot: crate::personality::Autopilot,
 }
 impl Default for SimSpec {
     fn default() -> Self {
@@ -226,6 +228,7 @@ impl Default for SimSpec {
             duration_s: 600.0,
             trace_hz: 10.0,
             radio_fade_margin_db: 3.0,
+            autopilot: crate::personality::Autopilot::Px4,
         }
     }
 }

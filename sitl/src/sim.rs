@@ -1,11 +1,16 @@
-//! The lockstep simulator: N agents and N vehicles on a virtual clock, exchanging encoded
-//! MAVLink 2 frames (bytes, as on a real link) through the FC links and the simulated radio.
+//! The lockstep simulator: N vehicles on a virtual clock, each a vehicle model, its FC
+//! personality ([`crate::personality`]) and one [`Companion`] (the same code the daemon
+//! runs), exchanging encoded MAVLink 2 frames (bytes, as on a real link) through the FC
+//! links and the simulated radio.
 //!
-//! Per physics step (`physics_dt_s`): every vehicle integrates its dynamics and streams
-//! `GLOBAL_POSITION_INT` to its agent. Every control period: R_c of every vehicle is
-//! evaluated from the true positions, the peer frames due this period cross the radio
-//! (dropped beyond min(R_c,i, R_c,j), lossy as the SINR margin shrinks), every agent ticks
-//! and its setpoint crosses the FC link back, and the metrics are sampled.
+//! Per physics step (`physics_dt_s`): every vehicle integrates its dynamics toward what its
+//! FC demands, and the FC's streams (heartbeat, position, acks) cross to its companion.
+//! Every companion whose pass is due runs it (on all cores for large formations); what the
+//! passes produced is logged, then delivered in slot order: setpoints and commands to the
+//! FC, peer frames across the radio (dropped beyond min(R_c,i, R_c,j), lossy as the SINR
+//! margin shrinks, with R_c of every vehicle evaluated from the true positions once per
+//! control period). News therefore crosses one radio hop per pass, as between daemons.
+//! The metrics are sampled once per control period.
 //!
 //! Deterministic: one seed drives the layout and another, derived one, the radio.
 //!
@@ -33,10 +38,11 @@ pub const LAMBDA2_PERIOD_S: f64 = 1.0;
 pub const PARALLEL_MIN_VEHICLES: usize = 24;
 
 use crate::faults::Faults;
+use crate::personality::{Autopilot, FcConfig, FlightController};
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::vehicle::Vehicle;
-use cmufc_core::agent::{Agent, AgentConfig, RepairEvent, TickResult};
+use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, Transmit};
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
@@ -158,6 +164,8 @@ pub struct SimResult {
     pub route: Vec<Ne>,
     /// Designed links (slot pairs).
     pub links: Vec<(usize, usize)>,
+    /// Every vehicle's companion configuration, in slot order.
+    pub companions: Vec<CompanionConfig>,
 }
 
 /// Which link a logged frame crossed, seen from the vehicle whose log it goes into.
@@ -201,7 +209,7 @@ pub enum SimError {
     Law(#[from] cmufc_core::law::LawError),
     /// An agent could not be built.
     #[error(transparent)]
-    Agent(#[from] cmufc_core::agent::AgentError),
+    Companion(#[from] cmufc_core::companion::CompanionError),
 }
 
 /// Runs one scenario with one controller. `resolved` comes from [`Scenario::resolve`].
@@ -209,8 +217,14 @@ pub fn run(sc: &Scenario, resolved: Resolved) -> Result<SimResult, SimError> {
     run_logged(sc, resolved, &mut NoLog)
 }
 
-/// [`run`], sending every frame in and out of every agent to `log`. The agents' clock is
-/// `t_us / 1e6` exactly, so a replay from the log reproduces it bit for bit.
+/// [`run`], sending every frame in and out of every companion to `log`. The companions'
+/// clock is `t_us / 1e6` exactly, so a replay from the log reproduces it bit for bit.
+///
+/// Every vehicle starts on the ground at its spawn point, disarmed, its FC personality
+/// ([`crate::personality`], `[sim] autopilot`) beside one [`Companion`]: the same session,
+/// supervisor and law as the daemon, over encoded MAVLink, through streams, mode, arming,
+/// take-off and the start gate. Faults are timed from the moment every vehicle is at
+/// altitude, as in the UDP SITL.
 pub fn run_logged(
     sc: &Scenario,
     resolved: Resolved,
@@ -225,7 +239,6 @@ pub fn run_logged(
     let dt = dt_us as f64 / 1e6;
     let logging = log.enabled();
     let control_every = (1.0 / (dt * spec.control_hz)).round().max(1.0) as u64;
-    let peer_every = (1.0 / (dt * spec.peer_hz)).round().max(1.0) as u64;
     let trace_every = (1.0 / (dt * spec.trace_hz)).round().max(1.0) as u64;
     let l_min = m.law.l_min;
     let alt = m.altitude_m;
@@ -233,39 +246,36 @@ pub fn run_logged(
     // Fault noise has its own stream, so a run without faults draws the same radio.
     let mut fault_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x0FA0_17ED);
     let faults = Faults(sc.faults.clone());
-    let new_agent = |k: usize, t: f64| -> Result<Agent, SimError> {
-        let mut a = Agent::new(
-            ctx.clone(),
-            AgentConfig::new(resolved.sysids[k], resolved.sysids.clone()),
-        )?;
-        // The simulated vehicles start in the air at H: ready at once.
-        a.set_ready(t, true);
-        Ok(a)
-    };
-
-    let mut vehicles: Vec<Vehicle> = (0..n)
-        .map(|k| {
-            let p = resolved.spawn[k];
-            Vehicle::new(resolved.sysids[k], [p.x, p.y, -alt], sc.vehicle.clone())
-        })
+    let companions: Vec<CompanionConfig> = (0..n)
+        .map(|k| companion_config(sc, &resolved, k, logging))
         .collect();
-    let mut agents = Vec::with_capacity(n);
-    for k in 0..n {
-        let a = new_agent(k, 0.0)?;
-        if logging {
-            let mut b = Vec::new();
-            let mut seq = 0u8;
-            let ready = cmufc_core::tlog::named(0, "READY", 1.0);
-            encode_into(&mut b, resolved.sysids[k], COMP_ONBOARD, &mut seq, &ready);
-            log.record(k, 0, LogLink::Decision, &b);
-        }
-        agents.push(a);
-    }
-    let mut seq_fc = vec![0u8; n];
-    let mut seq_peer = vec![0u8; n];
-    let mut seq_sp = vec![0u8; n];
+    let new_companion = |k: usize| Companion::new(ctx.clone(), companions[k].clone());
+
+    let mut vehicles: Vec<Vehicle> = Vec::with_capacity(n);
+    let mut fcs: Vec<FlightController> = Vec::with_capacity(n);
+    let mut comps: Vec<Companion> = Vec::with_capacity(n);
+    let mut seq = vec![Seqs::default(); n];
     let mut buf = Vec::with_capacity(512);
+    for k in 0..n {
+        let p = resolved.spawn[k];
+        vehicles.push(Vehicle::new(
+            resolved.sysids[k],
+            [p.x, p.y, 0.0],
+            sc.vehicle.clone(),
+        ));
+        let mut fc = match spec.autopilot {
+            Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
+            Autopilot::ArduPilot => FcConfig::ardupilot(resolved.sysids[k]),
+        };
+        fc.home = [p.x, p.y, 0.0];
+        fcs.push(FlightController::new(fc));
+        comps.push(new_companion(k)?);
+        if logging {
+            log_boot(log, &mut buf, resolved.sysids[k], k, 0);
+        }
+    }
     let mut rc = vec![f64::INFINITY; n];
+    let mut pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
     let links = ctx.formation.links().to_vec();
     let fade = spec.radio_fade_margin_db;
     let alpha = m.channel.alpha_uav;
@@ -281,9 +291,6 @@ pub fn run_logged(
     let mut min_scale: f64 = 1.0;
     let (mut sent, mut delivered) = (0u64, 0u64);
     let mut trace = Vec::new();
-    let mut slot_pos = vec![Ne::zeros(); n];
-    let mut scales = vec![1.0; n];
-    let mut done = vec![false; n];
     let mut reached_at = None;
     let mut edges: Vec<(usize, usize)> = Vec::new();
     // Spatial hashes: one per physics step for the l_min metric, one per control step for
@@ -294,16 +301,19 @@ pub fn run_logged(
     let mut dense_of = vec![usize::MAX; n];
     let mut lambda2_due = 0.0f64;
     let mut bad_frames = 0u64;
-    // Faults: vehicles lost for good, daemons down, and the repair counters of agents that
-    // a restart replaced.
+    // Faults: vehicles lost for good, daemons down, and the counters of companions that a
+    // restart replaced.
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
     let mut repairs_seen = 0u64;
-    let mut reassignments = 0u64;
+    let mut reassignments_before = 0u64;
     let mut disagreements_before = 0u64;
     let mut rejects_before = 0u64;
     let mut disconnected_since: Option<f64> = None;
     let mut max_reconnect: f64 = 0.0;
+    // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
+    let mut airborne_at: Option<f64> = None;
+    let mut out: Vec<Vec<Transmit>> = vec![Vec::new(); n];
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -312,74 +322,71 @@ pub fn run_logged(
         step += 1;
         let t_us = step * dt_us;
         t = t_us as f64 / 1e6;
+        if airborne_at.is_none() && (0..n).all(|k| dead[k] || -vehicles[k].pos[2] > 0.8 * alt) {
+            airborne_at = Some(t);
+        }
+        let ft = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         // Faults that change who flies and who talks.
         for k in 0..n {
             let id = resolved.sysids[k];
-            if !dead[k] && faults.lost(id, t) {
+            if !dead[k] && faults.lost(id, ft) {
                 dead[k] = true;
             }
-            vehicles[k].push = faults.push(id, t);
-            let is_down = faults.daemon_down(id, t);
+            let is_down = faults.daemon_down(id, ft);
             if down[k] && !is_down {
-                // The daemon starts afresh.
-                let old = std::mem::replace(&mut agents[k], new_agent(k, t)?);
-                repairs_seen = repairs_seen.max(old.repairs());
-                disagreements_before += old.disagreements();
-                rejects_before += rejects_of(&old);
+                // The daemon starts afresh; its FC flew on meanwhile.
+                let old = std::mem::replace(&mut comps[k], new_companion(k)?);
+                repairs_seen = repairs_seen.max(old.agent().repairs());
+                reassignments_before += old.stats().reassignments;
+                disagreements_before += old.agent().disagreements();
+                rejects_before += old.agent().rejects.total();
+                if logging {
+                    log_boot(log, &mut buf, id, k, t_us);
+                }
             }
             down[k] = is_down;
         }
-        // Physics, then the FC's position stream to its agent.
+        // Physics, then the FC's streams to its companion.
         for k in 0..n {
             if dead[k] {
                 continue;
             }
-            vehicles[k].step(t, dt);
             let id = resolved.sysids[k];
-            if down[k] || faults.fc_down(id, t) {
+            let demand = match faults.push(id, ft) {
+                Some([pn, pe]) => [pn, pe, 0.0],
+                None => fcs[k].velocity_demand(t).unwrap_or([0.0; 3]),
+            };
+            vehicles[k].track(demand, dt);
+            let sigma = faults.gps_sigma(id, ft);
+            let mut reported = vehicles[k].pos;
+            if sigma > 0.0 {
+                reported[0] += crate::faults::standard_normal(&mut fault_rng) * sigma;
+                reported[1] += crate::faults::standard_normal(&mut fault_rng) * sigma;
+            }
+            let msgs = fcs[k].poll(t, reported, vehicles[k].vel, &m.origin);
+            if down[k] || faults.fc_down(id, ft) {
                 continue;
             }
-            let sigma = faults.gps_sigma(id, t);
-            let error = if sigma > 0.0 {
-                [
-                    crate::faults::standard_normal(&mut fault_rng) * sigma,
-                    crate::faults::standard_normal(&mut fault_rng) * sigma,
-                ]
-            } else {
-                [0.0, 0.0]
-            };
-            let gpi = vehicles[k].global_position_offset(t, &m.origin, error);
-            encode_into(
-                &mut buf,
-                vehicles[k].sysid,
-                COMP_AUTOPILOT,
-                &mut seq_fc[k],
-                &gpi,
-            );
-            log.record(k, t_us, LogLink::FcIn, &buf);
-            match proto::decode(&buf) {
-                Ok((f, _)) => agents[k].handle_fc(t, &f.header, &f.msg),
-                Err(_) => bad_frames += 1,
+            for msg in msgs {
+                fc_to_companion(&mut comps[k], &mut seq[k], log, &mut buf, k, t_us, &msg);
             }
+        }
+        for k in 0..n {
+            pos[k] = ne(vehicles[k].pos[0], vehicles[k].pos[1]);
         }
         // Safety metrics on every physics step, over the vehicles not lost. Only pairs
         // closer than max(l_min, the smallest distance so far) can change them; before the
         // first step that is every pair.
         let reach = l_min.max(min_uav);
-        near_grid.rebuild(
-            (0..n)
-                .filter(|&k| !dead[k])
-                .map(|k| (k, ne(vehicles[k].pos[0], vehicles[k].pos[1]))),
-            reach,
-        );
+        near_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), reach);
         for i in 0..n {
             if dead[i] {
                 continue;
             }
-            let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
+            let pi = pos[i];
             near_grid.for_each_near(pi, reach, |j| {
                 if j < i {
-                    let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
+                    let d = (pi - pos[j]).norm();
                     min_uav = min_uav.min(d);
                     if d < l_min {
                         uav_viol += 1;
@@ -394,185 +401,143 @@ pub fn run_logged(
                 }
             }
         }
-        if !step.is_multiple_of(control_every) {
-            continue;
-        }
-        let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
-        for k in 0..n {
-            rc[k] = ctx.comm_range(pos[k]);
-        }
-        let rc_max = (0..n)
-            .filter(|&k| !dead[k])
-            .map(|k| rc[k])
-            .fold(0.0, f64::max);
-        radio_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), rc_max);
-        // Peer radio: frames due this period, from every agent to every other.
-        if step.is_multiple_of(peer_every) {
-            if logging {
-                for i in 0..n {
-                    if dead[i] || down[i] {
-                        continue;
-                    }
-                    let view = agents[i].network_view(t);
-                    log_decisions(
-                        log,
-                        &mut buf,
-                        agents[i].sysid(),
-                        &mut seq_sp[i],
-                        i,
-                        t_us,
-                        cmufc_core::tlog::network((t * 1000.0) as u32, &view, &resolved.sysids),
-                    );
-                }
+        let control_step = step.is_multiple_of(control_every);
+        if control_step || step == 1 {
+            for k in 0..n {
+                rc[k] = ctx.comm_range(pos[k]);
             }
-            let loss = faults.packet_loss(t);
-            for i in 0..n {
-                if dead[i] || down[i] {
-                    continue;
-                }
-                let mut frames = Vec::new();
-                if let Some(msg) = agents[i].peer_position(t) {
-                    frames.push(msg);
-                }
-                // Heartbeats go to the peers at the peer rate: they carry readiness.
-                frames.push(agents[i].heartbeat(t));
-                // The swarm status carries news of everyone, the assignment and the leader.
-                if let Some(msg) = agents[i].swarm_status(t) {
-                    frames.push(msg);
-                }
-                for msg in frames {
-                    encode_into(
-                        &mut buf,
-                        agents[i].sysid(),
-                        COMP_ONBOARD,
-                        &mut seq_peer[i],
-                        &msg,
-                    );
-                    log.record(i, t_us, LogLink::PeerOut, &buf);
-                    // Decoded once; every receiver gets the same frame, as it would decode
-                    // the same bytes.
-                    let frame = proto::decode(&buf).map(|(f, _)| f).ok();
-                    sent += (n - 1) as u64;
-                    // Receivers in slot order. With packet loss every other vehicle draws
-                    // its loss first, as before; without it only those within R_c,i can
-                    // receive.
-                    near.clear();
-                    if loss > 0.0 {
-                        near.extend(0..n);
-                    } else {
-                        radio_grid.for_each_near(pos[i], rc[i], |j| near.push(j));
-                        near.sort_unstable();
-                    }
-                    for &j in &near {
-                        if j == i {
+            let rc_max = (0..n)
+                .filter(|&k| !dead[k])
+                .map(|k| rc[k])
+                .fold(0.0, f64::max);
+            radio_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), rc_max);
+        }
+        // The companions' passes (independent: on all cores for large formations), then
+        // what they produced is logged, then delivered, in slot order.
+        let due = |(k, c): (usize, &mut Companion)| {
+            if dead[k] || down[k] || !c.pass_due(t) {
+                return Vec::new();
+            }
+            c.poll(t);
+            std::iter::from_fn(|| c.poll_transmit()).collect()
+        };
+        if n >= PARALLEL_MIN_VEHICLES {
+            comps
+                .par_iter_mut()
+                .enumerate()
+                .map(due)
+                .collect_into_vec(&mut out);
+        } else {
+            out.clear();
+            out.extend(comps.iter_mut().enumerate().map(due));
+        }
+        let mut wire: Vec<Vec<Vec<u8>>> = vec![Vec::new(); n];
+        for k in 0..n {
+            for tx in &out[k] {
+                let (comp, s) = match tx.dest {
+                    Dest::Fc => (COMP_ONBOARD, &mut seq[k].to_fc),
+                    Dest::Peers => (COMP_ONBOARD, &mut seq[k].to_peers),
+                    Dest::Log => (COMP_ONBOARD, &mut seq[k].decisions),
+                };
+                encode_into(&mut buf, resolved.sysids[k], comp, s, &tx.msg);
+                let link = match tx.dest {
+                    Dest::Fc => LogLink::FcOut,
+                    Dest::Peers => LogLink::PeerOut,
+                    Dest::Log => LogLink::Decision,
+                };
+                log.record(k, t_us, link, &buf);
+                wire[k].push(if tx.dest == Dest::Log {
+                    Vec::new()
+                } else {
+                    buf.clone()
+                });
+            }
+        }
+        let loss = faults.packet_loss(ft);
+        for i in 0..n {
+            let id = resolved.sysids[i];
+            for (tx, bytes) in std::mem::take(&mut out[i]).into_iter().zip(&wire[i]) {
+                match tx.dest {
+                    Dest::Log => {}
+                    Dest::Fc => {
+                        if faults.fc_down(id, ft) {
                             continue;
                         }
-                        if dead[j]
-                            || down[j]
-                            || faults.cut(resolved.sysids[i], resolved.sysids[j], t)
-                            || (loss > 0.0 && fault_rng.random::<f64>() < loss)
-                        {
+                        let Ok((f, _)) = proto::decode(bytes) else {
+                            bad_frames += 1;
                             continue;
-                        }
-                        let d = (pos[i] - pos[j]).norm();
-                        let range = rc[i].min(rc[j]);
-                        if d > range {
-                            continue;
-                        }
-                        // SINR margin over the threshold, dB: 10 alpha log10(range / d).
-                        let margin = 10.0 * alpha * (range / d.max(1e-3)).log10();
-                        if margin < fade {
-                            let p_loss = 0.5 * (1.0 - margin / fade);
-                            if rng.random::<f64>() < p_loss {
-                                continue;
+                        };
+                        for reply in fcs[i].handle(t, &f.header, &f.msg) {
+                            if !down[i] {
+                                let c = &mut comps[i];
+                                fc_to_companion(c, &mut seq[i], log, &mut buf, i, t_us, &reply);
                             }
                         }
-                        delivered += 1;
-                        log.record(j, t_us, LogLink::PeerIn, &buf);
-                        match &frame {
-                            Some(f) => agents[j].handle_peer(t, &f.header, &f.msg),
-                            None => bad_frames += 1,
+                    }
+                    Dest::Peers => {
+                        // Decoded once; every receiver gets the same frame, as it would
+                        // decode the same bytes.
+                        let frame = proto::decode(bytes).map(|(f, _)| f).ok();
+                        sent += (n - 1) as u64;
+                        // Receivers in slot order. With packet loss every other vehicle
+                        // draws its loss first; without it only those within R_c,i can
+                        // receive.
+                        near.clear();
+                        if loss > 0.0 {
+                            near.extend(0..n);
+                        } else {
+                            radio_grid.for_each_near(pos[i], rc[i], |j| near.push(j));
+                            near.sort_unstable();
+                        }
+                        for &j in &near {
+                            if j == i {
+                                continue;
+                            }
+                            if dead[j]
+                                || down[j]
+                                || faults.cut(id, resolved.sysids[j], ft)
+                                || (loss > 0.0 && fault_rng.random::<f64>() < loss)
+                            {
+                                continue;
+                            }
+                            let d = (pos[i] - pos[j]).norm();
+                            let range = rc[i].min(rc[j]);
+                            if d > range {
+                                continue;
+                            }
+                            // SINR margin over the threshold, dB: 10 alpha log10(range / d).
+                            let margin = 10.0 * alpha * (range / d.max(1e-3)).log10();
+                            if margin < fade {
+                                let p_loss = 0.5 * (1.0 - margin / fade);
+                                if rng.random::<f64>() < p_loss {
+                                    continue;
+                                }
+                            }
+                            delivered += 1;
+                            log.record(j, t_us, LogLink::PeerIn, bytes);
+                            match &frame {
+                                Some(f) => {
+                                    let _ = comps[j].handle(t, Link::Peers, &f.header, &f.msg);
+                                }
+                                None => bad_frames += 1,
+                            }
                         }
                     }
                 }
             }
         }
-        // Control: every agent ticks (independently: on all cores for large formations,
-        // with the same result), then its setpoint crosses the FC link, in slot order.
-        let tick_one = |(k, a): (usize, &mut Agent)| {
-            (!dead[k] && !down[k]).then(|| (a.tick(t), a.take_events()))
-        };
-        let ticks: Vec<_> = if n >= PARALLEL_MIN_VEHICLES {
-            agents.par_iter_mut().enumerate().map(tick_one).collect()
-        } else {
-            agents.iter_mut().enumerate().map(tick_one).collect()
-        };
-        for (k, tick) in ticks.into_iter().enumerate() {
-            let Some((tick, events)) = tick else {
+        if !control_step {
+            continue;
+        }
+        // Formation metrics, from each companion's latest step.
+        for k in 0..n {
+            if dead[k] {
                 continue;
-            };
-            reassignments += events
-                .iter()
-                .filter(|e| matches!(e, RepairEvent::Reassigned { .. }))
-                .count() as u64;
-            if logging {
-                for e in &events {
-                    log_decisions(
-                        log,
-                        &mut buf,
-                        agents[k].sysid(),
-                        &mut seq_sp[k],
-                        k,
-                        t_us,
-                        repair_records((t * 1000.0) as u32, e),
-                    );
-                }
             }
-            let fc_up = !faults.fc_down(resolved.sysids[k], t);
-            if let TickResult::Setpoint(sp, out) = tick {
-                let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp);
-                encode_into(
-                    &mut buf,
-                    agents[k].sysid(),
-                    COMP_ONBOARD,
-                    &mut seq_sp[k],
-                    &msg,
-                );
-                if fc_up {
-                    log.record(k, t_us, LogLink::FcOut, &buf);
-                    match proto::decode(&buf) {
-                        Ok((f, _)) => vehicles[k].handle(t, &f.msg),
-                        Err(_) => bad_frames += 1,
-                    }
-                }
-                slot_pos[k] = out.slot_pos;
-                scales[k] = out.scale;
-                done[k] = out.leader_done;
-                min_scale = min_scale.min(out.scale);
-                let e = (pos[k] - out.slot_pos).norm_squared();
-                err_sq += e;
+            if let Some(o) = comps[k].last_output() {
+                min_scale = min_scale.min(o.scale);
+                err_sq += (pos[k] - o.slot_pos).norm_squared();
                 err_n += 1;
-                if logging {
-                    log_decisions(
-                        log,
-                        &mut buf,
-                        agents[k].sysid(),
-                        &mut seq_sp[k],
-                        k,
-                        t_us,
-                        cmufc_core::tlog::decisions((t * 1000.0) as u32, Some(&out)),
-                    );
-                }
-            } else if logging {
-                log_decisions(
-                    log,
-                    &mut buf,
-                    agents[k].sysid(),
-                    &mut seq_sp[k],
-                    k,
-                    t_us,
-                    cmufc_core::tlog::decisions((t * 1000.0) as u32, None),
-                );
             }
         }
         // Connectivity metrics, over the vehicles not lost (re-indexed densely).
@@ -610,7 +575,8 @@ pub fn run_logged(
         let mut all_designed = true;
         // Designed links between the slots' current occupants (as the first vehicle still
         // flying sees them) count; a vacant slot's links do not.
-        let occupant = &agents[live.first().copied().unwrap_or(0)]
+        let occupant = &comps[live.first().copied().unwrap_or(0)]
+            .agent()
             .assignment()
             .occupant;
         for &(a, b) in &links {
@@ -643,14 +609,18 @@ pub fn run_logged(
                     vn: v.vel[0],
                     ve: v.vel[1],
                     rc: rc[k],
-                    scale: scales[k],
-                    slot: agents[k].assigned_slot(),
+                    scale: comps[k].last_output().map_or(1.0, |o| o.scale),
+                    slot: comps[k].agent().assigned_slot(),
                 });
             }
         }
         // Arrival: every leader copy at the end, every UAV within the radius of its slot.
-        let arrived = (0..n)
-            .all(|k| dead[k] || (done[k] && (pos[k] - slot_pos[k]).norm() <= m.arrival_radius_m));
+        let arrived = (0..n).all(|k| {
+            dead[k]
+                || comps[k].last_output().is_some_and(|o| {
+                    o.leader_done && (pos[k] - o.slot_pos).norm() <= m.arrival_radius_m
+                })
+        });
         if arrived {
             reached_at = Some(t);
             break;
@@ -660,15 +630,17 @@ pub fn run_logged(
     if let Some(since) = disconnected_since {
         max_reconnect = max_reconnect.max(t - since);
     }
-    let repairs = agents
+    let repairs = comps
         .iter()
-        .map(|a| a.repairs())
+        .map(|c| c.agent().repairs())
         .fold(repairs_seen, u64::max);
+    let reassignments =
+        reassignments_before + comps.iter().map(|c| c.stats().reassignments).sum::<u64>();
     let disagreements =
-        disagreements_before + agents.iter().map(|a| a.disagreements()).sum::<u64>();
+        disagreements_before + comps.iter().map(|c| c.agent().disagreements()).sum::<u64>();
     let rejected: u64 = rejects_before
-        + agents.iter().map(rejects_of).sum::<u64>()
-        + vehicles.iter().map(|v| v.rejected_setpoints).sum::<u64>()
+        + comps.iter().map(|c| c.agent().rejects.total()).sum::<u64>()
+        + fcs.iter().map(|f| f.setpoints.rejected()).sum::<u64>()
         + bad_frames;
     let frac = |a: u64| {
         if ctrl_steps == 0 {
@@ -720,38 +692,56 @@ pub fn run_logged(
         route: ctx.route.points.clone(),
         links,
         resolved,
+        companions,
     })
 }
 
-fn rejects_of(a: &Agent) -> u64 {
-    let r = a.rejects;
-    r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc + r.bad_status
+/// The companion configuration of slot `k` in a lockstep run: the daemon's defaults, with
+/// the scenario's rates, H and arrival radius. The sim has no pilot: the companion arms.
+fn companion_config(sc: &Scenario, r: &Resolved, k: usize, logging: bool) -> CompanionConfig {
+    let m = &r.mission;
+    let mut c = CompanionConfig::new(r.sysids[k], r.sysids.clone(), m.altitude_m);
+    c.session.auto_arm = true;
+    c.control_hz = sc.sim.control_hz;
+    c.peer_hz = sc.sim.peer_hz;
+    c.arrival_radius_m = m.arrival_radius_m;
+    c.decisions = logging;
+    c
 }
 
-/// A repair event as log records: the values of [`cmufc_core::tlog::repair`] and the
-/// event as `STATUSTEXT`, as the daemon logs and announces it.
-fn repair_records(time_boot_ms: u32, e: &cmufc_core::agent::RepairEvent) -> Vec<MavMessage> {
-    let mut v = cmufc_core::tlog::repair(time_boot_ms, e);
-    v.extend(cmufc_core::tlog::texts(
-        mavlink::dialects::ardupilotmega::MavSeverity::MAV_SEVERITY_NOTICE,
-        &e.to_string(),
-    ));
-    v
+/// Sequence numbers of one companion's links (the daemon has one per link) and of its
+/// FC.
+#[derive(Debug, Clone, Copy, Default)]
+struct Seqs {
+    fc: u8,
+    to_fc: u8,
+    to_peers: u8,
+    decisions: u8,
 }
 
-/// Logs decision frames (`NAMED_VALUE_FLOAT`s, never sent) of vehicle `k` at `t_us`.
-fn log_decisions(
+/// Logs the `BOOT` decision of a companion (re)started at `t_us`: a replay starts a fresh
+/// companion there.
+fn log_boot(log: &mut dyn FrameLog, buf: &mut Vec<u8>, sysid: u8, k: usize, t_us: u64) {
+    let mut s = 0u8;
+    let boot = cmufc_core::tlog::named((t_us / 1000) as u32, "BOOT", 1.0);
+    encode_into(buf, sysid, COMP_ONBOARD, &mut s, &boot);
+    log.record(k, t_us, LogLink::Decision, buf);
+}
+
+/// One FC message to its companion, as bytes over the FC link (and into the log).
+fn fc_to_companion(
+    c: &mut Companion,
+    seq: &mut Seqs,
     log: &mut dyn FrameLog,
     buf: &mut Vec<u8>,
-    sysid: u8,
-    seq: &mut u8,
     k: usize,
     t_us: u64,
-    msgs: Vec<MavMessage>,
+    msg: &MavMessage,
 ) {
-    for d in msgs {
-        encode_into(buf, sysid, COMP_ONBOARD, seq, &d);
-        log.record(k, t_us, LogLink::Decision, buf);
+    encode_into(buf, c.sysid(), COMP_AUTOPILOT, &mut seq.fc, msg);
+    log.record(k, t_us, LogLink::FcIn, buf);
+    if let Ok((f, _)) = proto::decode(buf) {
+        let _ = c.handle(t_us as f64 / 1e6, Link::Fc, &f.header, &f.msg);
     }
 }
 

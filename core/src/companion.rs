@@ -1,0 +1,760 @@
+//! The whole vehicle's companion, sans IO: the FC session ([`crate::fc_session`]), the
+//! agent and its law ([`crate::agent`]), and the supervisor policy between them (climb,
+//! arrival, the stale-position brake, the all-peers-lost failsafe, mission end, and the
+//! pilot's override, which the session makes final).
+//!
+//! One state machine serves every driver: the daemon (`cmufc run`, a select loop over two
+//! sockets and the FC-paced clock), the lockstep simulator (one companion per vehicle, fed
+//! encoded MAVLink from the SITL's FC personality on a virtual clock) and `cmufc replay`
+//! (the logged inputs, at their logged times). Modelled on a sans-IO protocol machine:
+//!
+//! - [`Companion::handle`]: a decoded frame from a link, at `now`;
+//! - [`Companion::poll`]: one control pass at `now` (the session's commands and timeouts,
+//!   the control tick when due, the peer and heartbeat periods);
+//! - [`Companion::poll_transmit`]: what that produced, in order: frames for the FC, frames
+//!   for the peers, and decision records for the field log;
+//! - [`Companion::poll_timeout`]: when the next pass is due.
+//!
+//! Time is an input: `now` is the companion's monotonic clock, seconds. Nothing here reads
+//! a clock, a socket or a file.
+
+use crate::agent::{Agent, AgentConfig, AgentError, NetworkView, Reject, Rejects, TickResult};
+use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
+use crate::law::{LawContext, StepOutput};
+use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use crate::signing::AuthStats;
+use crate::tlog;
+use mavlink::dialects::ardupilotmega::{
+    DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+/// A control tick falls due when an own FC position arrives this early before its scheduled
+/// time, as a fraction of the control period. A position stream at the control rate lands on
+/// the tick grid give or take jitter and the rounding of the grid's running sum; a position
+/// a hair before its tick would otherwise leave that tick to the watchdog, with a position
+/// up to a watchdog period old. The schedule still advances by whole periods: the rate holds.
+pub const TICK_EARLY_FRACTION: f64 = 0.1;
+
+/// Without a triggering position (the watchdog), a control tick falls due this late
+/// after its scheduled time, as a fraction of the control period: a position due about now,
+/// even one delayed by a busy machine, gets to trigger it first; without positions the ticks
+/// keep their rate, half a period behind the grid.
+pub const WATCHDOG_LATE_FRACTION: f64 = 0.5;
+
+/// A pass is due at least this often, companion seconds: the FC session's timeouts and
+/// retries are judged then.
+pub const MAX_PASS_INTERVAL_S: f64 = 0.05;
+
+/// Refusal counters are logged (decisions, and a notice) at most this often, when they
+/// changed, s.
+pub const REJECTS_EVERY_S: f64 = 1.0;
+
+/// The climb law: vz = -clamp(gain (H - h), min, max), m/s per m and m/s.
+pub const CLIMB_GAIN: f64 = 0.8;
+/// Slowest climb setpoint, m/s.
+pub const CLIMB_MIN_MPS: f64 = 0.5;
+/// Fastest climb setpoint, m/s.
+pub const CLIMB_MAX_MPS: f64 = 2.5;
+
+/// True when the control tick scheduled at `next` is due at `now` (seconds), with ticks
+/// `period` apart; `position` says an own FC position arrived since the last pass.
+pub fn tick_due(now: f64, next: f64, period: f64, position: bool) -> bool {
+    if position {
+        now >= next - TICK_EARLY_FRACTION * period
+    } else {
+        now >= next + WATCHDOG_LATE_FRACTION * period
+    }
+}
+
+/// Everything that decides what one companion does: the agent's and the session's
+/// parameters and the supervisor's. Serialised whole into every field log, so a replay
+/// runs the configuration that flew.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompanionConfig {
+    /// The agent (identity, slots, timeouts of its inputs, repair).
+    pub agent: AgentConfig,
+    /// The FC session (modes, arming, climb target H, end action).
+    pub session: SessionConfig,
+    /// Control ticks per second, Hz.
+    pub control_hz: f64,
+    /// Peer broadcasts (position, heartbeat, swarm status, slot) per second, Hz.
+    pub peer_hz: f64,
+    /// Heartbeats to the FC per second, Hz.
+    pub heartbeat_hz: f64,
+    /// No frame from any formation peer for this long, while flying a started formation,
+    /// ends the mission with `all_peers_lost`, s.
+    pub peer_lost_s: f64,
+    /// What the all-peers-lost failsafe does.
+    pub all_peers_lost: EndAction,
+    /// The formation has arrived when the leader is done and the own vehicle is within
+    /// this of its slot, metres.
+    pub arrival_radius_m: f64,
+    /// ... for this long without a break, s; then the mission ends (`session.end_action`).
+    pub arrival_hold_s: f64,
+    /// After the own position goes stale, zero-velocity setpoints are sent this long
+    /// before the companion stops commanding and leaves the vehicle to the FC's own
+    /// setpoint timeout, s.
+    pub stale_hold_s: f64,
+    /// Build decision records (`TICK`, `SCALE`, `EPOCH`, `RJ_*`, ... and the pass markers
+    /// replay needs). Off in sweeps that log nothing: it saves their work only.
+    pub decisions: bool,
+}
+
+impl CompanionConfig {
+    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`, flying at
+    /// `altitude_m` above home.
+    pub fn new(sysid: u8, slots: Vec<u8>, altitude_m: f64) -> Self {
+        Self {
+            agent: AgentConfig::new(sysid, slots),
+            session: SessionConfig::new(sysid, altitude_m),
+            control_hz: 20.0,
+            peer_hz: 10.0,
+            heartbeat_hz: 1.0,
+            peer_lost_s: 3.0,
+            all_peers_lost: EndAction::Hold,
+            arrival_radius_m: 5.0,
+            arrival_hold_s: 3.0,
+            stale_hold_s: 1.0,
+            decisions: true,
+        }
+    }
+
+    /// This vehicle's system id.
+    pub fn sysid(&self) -> u8 {
+        self.agent.sysid
+    }
+}
+
+/// A companion that cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum CompanionError {
+    /// The agent refused its configuration.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// A rate is not a positive finite number.
+    #[error("companion config: {0} must be a positive rate, is {1}")]
+    Rate(&'static str, f64),
+}
+
+/// The link a frame came in on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Link {
+    /// The vehicle's own flight controller.
+    Fc,
+    /// The radio network shared with the other companions.
+    Peers,
+}
+
+/// Where a frame the companion produced goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dest {
+    /// To the FC.
+    Fc,
+    /// Broadcast to the peers.
+    Peers,
+    /// Nowhere: a decision record for the field log only.
+    Log,
+}
+
+/// One frame out, in the order the pass made it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transmit {
+    /// Where it goes.
+    pub dest: Dest,
+    /// The message (the driver's link assigns header and sequence).
+    pub msg: MavMessage,
+}
+
+/// A line for the operator's console (the daemon's `tracing`); the same words also went
+/// out as STATUSTEXT where the field needs them.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Notice {
+    /// Progress.
+    Info(String),
+    /// Refusals, failsafes, overrides.
+    Warn(String),
+}
+
+/// Counters of what the companion sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CompanionStats {
+    /// Formation setpoints sent.
+    pub setpoints: u64,
+    /// Hold, climb and stale-brake setpoints sent.
+    pub other_setpoints: u64,
+    /// Control ticks without a fresh own state (nothing sent).
+    pub stale_ticks: u64,
+    /// Passes run.
+    pub passes: u64,
+    /// Assignment recomputations (the set of problem vehicles changed).
+    pub reassignments: u64,
+}
+
+/// What the driver's peer link saw that the agent cannot: the signature checks and the
+/// decoder's CRC failures. Counted into the refusal records.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// Signature checks of the peer link.
+    pub auth: AuthStats,
+    /// Peer frames that failed their CRC.
+    pub crc_errors: u64,
+}
+
+/// Every refusal counter of the companion's inputs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Counters {
+    rejects: Rejects,
+    link: LinkCounters,
+}
+
+impl Counters {
+    /// (decision name in the field log, name in the notice, count).
+    fn named(&self) -> [(&'static str, &'static str, u64); 14] {
+        let (r, a) = (&self.rejects, &self.link.auth);
+        [
+            ("RJ_VALUE", "bad value", r.bad_value),
+            ("RJ_UNKPEER", "unknown peer", r.unknown_peer),
+            ("RJ_OWNID", "own id", r.spoofed_own_id),
+            ("RJ_STATUS", "bad status", r.bad_status),
+            ("RJ_FOREIGN", "foreign fc", r.foreign_fc),
+            ("RJ_ORDER", "out of order", r.out_of_order),
+            ("RJ_DUP", "duplicate", r.duplicate),
+            ("RJ_TIME", "bad time", r.bad_time),
+            ("RJ_FLOOD", "flood", r.flood),
+            ("RJ_UNSIGND", "unsigned", a.unsigned),
+            ("RJ_BADSIG", "bad signature", a.bad_signature),
+            ("RJ_REPLAY", "replayed", a.replayed),
+            ("RJ_CRC", "crc", self.link.crc_errors),
+            ("SIG_OK", "verified", a.verified),
+        ]
+    }
+
+    /// The non-zero refusal counters, for the notice.
+    fn describe(&self) -> String {
+        let parts: Vec<String> = self
+            .named()
+            .iter()
+            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK")
+            .map(|(_, h, v)| format!("{h} {v}"))
+            .collect();
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join(", ")
+        }
+    }
+
+    /// Whether a counter other than the always-moving ones (verified frames, and our own
+    /// broadcast echo counted as own-id frames) differs.
+    fn news_against(&self, before: &Self) -> bool {
+        let (mut a, mut b) = (*self, *before);
+        (a.link.auth.verified, b.link.auth.verified) = (0, 0);
+        (a.rejects.spoofed_own_id, b.rejects.spoofed_own_id) = (0, 0);
+        a != b
+    }
+}
+
+/// The supervisor's own state: the schedule and the policy's memory.
+#[derive(Debug, Clone, Default)]
+struct Supervisor {
+    next_control: f64,
+    next_peer: f64,
+    next_hb: f64,
+    next_rejects: f64,
+    /// An own FC position arrived since the last pass.
+    position_pending: bool,
+    last_pass: Option<f64>,
+    was_ready: bool,
+    arrived_since: Option<f64>,
+    arrival_announced: bool,
+    last_peer_heard: Option<f64>,
+    all_lost_reported: bool,
+    last_out: Option<StepOutput>,
+    last_fresh_tick: Option<f64>,
+    last_counters: Counters,
+    last_phase: Option<Phase>,
+}
+
+/// One vehicle's companion. See the module documentation.
+pub struct Companion {
+    cfg: CompanionConfig,
+    session: FcSession,
+    agent: Agent,
+    sup: Supervisor,
+    link: LinkCounters,
+    out: VecDeque<Transmit>,
+    notices: VecDeque<Notice>,
+    stats: CompanionStats,
+}
+
+fn positive(name: &'static str, v: f64) -> Result<f64, CompanionError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(CompanionError::Rate(name, v))
+    }
+}
+
+/// A velocity-only setpoint in the local NED frame, m/s.
+pub fn velocity_setpoint(sysid: u8, now: f64, v: [f64; 3]) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: ms(now),
+        vx: v[0] as f32,
+        vy: v[1] as f32,
+        vz: v[2] as f32,
+        type_mask: PositionTargetTypemask::from_bits_truncate(crate::agent::VELOCITY_ONLY_MASK),
+        target_system: sysid,
+        target_component: COMP_AUTOPILOT,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    })
+}
+
+/// Our slot (north, east, m) and scale (`z`), as `DEBUG_VECT` "SLOT": for GCS plots and
+/// the SITL's formation-error metric.
+fn slot_vect(now: f64, o: &StepOutput) -> MavMessage {
+    let mut name = [0u8; 10];
+    name[..4].copy_from_slice(b"SLOT");
+    MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
+        time_usec: (now * 1e6) as u64,
+        x: o.slot_pos.x as f32,
+        y: o.slot_pos.y as f32,
+        z: o.scale as f32,
+        name: name.into(),
+    })
+}
+
+/// `time_boot_ms` of companion time `now`, s.
+fn ms(now: f64) -> u32 {
+    (now * 1000.0) as u32
+}
+
+impl Companion {
+    /// A companion on the ground, waiting for its FC's first heartbeat.
+    pub fn new(ctx: Arc<LawContext>, cfg: CompanionConfig) -> Result<Self, CompanionError> {
+        positive("control_hz", cfg.control_hz)?;
+        positive("peer_hz", cfg.peer_hz)?;
+        positive("heartbeat_hz", cfg.heartbeat_hz)?;
+        let agent = Agent::new(ctx, cfg.agent.clone())?;
+        let session = FcSession::new(cfg.session.clone());
+        Ok(Self {
+            cfg,
+            session,
+            agent,
+            sup: Supervisor::default(),
+            link: LinkCounters::default(),
+            out: VecDeque::new(),
+            notices: VecDeque::new(),
+            stats: CompanionStats::default(),
+        })
+    }
+
+    /// A decoded frame from `link` at `now`. Peer frames the agent refuses return why (the
+    /// driver logs every frame but floods, which would fill the disk).
+    pub fn handle(
+        &mut self,
+        now: f64,
+        link: Link,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let own = u32::from(self.cfg.sysid());
+        match link {
+            Link::Fc => {
+                if matches!(msg, MavMessage::GLOBAL_POSITION_INT(_))
+                    && header.system_id == own
+                    && header.component_id == COMP_AUTOPILOT
+                {
+                    self.sup.position_pending = true;
+                }
+                self.session.handle(now, header, msg);
+                self.agent.accept_fc(now, header, msg)
+            }
+            Link::Peers => {
+                // Only the formation's own vehicles count as peers heard (not a GCS).
+                if header.system_id != own
+                    && self
+                        .cfg
+                        .agent
+                        .slots
+                        .iter()
+                        .any(|&v| u32::from(v) == header.system_id)
+                {
+                    self.sup.last_peer_heard = Some(now);
+                }
+                self.agent.accept_peer(now, header, msg)
+            }
+        }
+    }
+
+    /// The driver's peer-link counters, as of now (read into the refusal records).
+    pub fn set_link_counters(&mut self, c: LinkCounters) {
+        self.link = c;
+    }
+
+    /// When the next pass is due, companion seconds: at once after an own position, else
+    /// the control watchdog, the peer or heartbeat period, or [`MAX_PASS_INTERVAL_S`] after
+    /// the last pass, whichever is first. Before the first pass: 0.
+    pub fn poll_timeout(&self) -> f64 {
+        let Some(last) = self.sup.last_pass else {
+            return 0.0;
+        };
+        if self.sup.position_pending {
+            return last;
+        }
+        let dt = 1.0 / self.cfg.control_hz;
+        (self.sup.next_control + WATCHDOG_LATE_FRACTION * dt)
+            .min(self.sup.next_peer)
+            .min(self.sup.next_hb)
+            .min(last + MAX_PASS_INTERVAL_S)
+    }
+
+    /// Whether a pass is due at `now` (see [`Companion::poll_timeout`]).
+    pub fn pass_due(&self, now: f64) -> bool {
+        self.sup.position_pending || now >= self.poll_timeout()
+    }
+
+    /// One pass at `now`; its frames come out of [`Companion::poll_transmit`].
+    pub fn poll(&mut self, now: f64) {
+        if !now.is_finite() {
+            return;
+        }
+        self.stats.passes += 1;
+        if self.cfg.decisions {
+            // The pass marker: a replay runs its passes at these times.
+            self.decision(tlog::named(ms(now), "PASS", 1.0));
+        }
+        let position = std::mem::take(&mut self.sup.position_pending);
+        self.sup.last_pass = Some(now);
+        self.session_pass(now);
+        let dt = 1.0 / self.cfg.control_hz;
+        if tick_due(now, self.sup.next_control, dt, position) {
+            self.sup.next_control = (self.sup.next_control + dt).max(now);
+            self.control(now);
+        }
+        if now >= self.sup.next_peer {
+            self.sup.next_peer = (self.sup.next_peer + 1.0 / self.cfg.peer_hz).max(now);
+            self.peer_period(now);
+        }
+        if now >= self.sup.next_hb {
+            self.sup.next_hb = (self.sup.next_hb + 1.0 / self.cfg.heartbeat_hz).max(now);
+            let hb = self.agent.heartbeat(now);
+            self.send(Dest::Fc, hb);
+        }
+    }
+
+    /// The next frame the last passes produced, in order.
+    pub fn poll_transmit(&mut self) -> Option<Transmit> {
+        self.out.pop_front()
+    }
+
+    /// The next console line.
+    pub fn poll_notice(&mut self) -> Option<Notice> {
+        self.notices.pop_front()
+    }
+
+    /// The session's commands and events, the phase, and readiness.
+    fn session_pass(&mut self, now: f64) {
+        let (cmds, events) = self.session.poll(now);
+        for m in cmds {
+            self.send(Dest::Fc, m);
+        }
+        for e in events {
+            match e {
+                Event::Info(s) => self.event(MavSeverity::MAV_SEVERITY_INFO, s),
+                Event::Warn(s) => self.event(MavSeverity::MAV_SEVERITY_WARNING, s),
+            }
+        }
+        if self.sup.last_phase.as_ref() != Some(self.session.phase()) {
+            self.sup.last_phase = Some(self.session.phase().clone());
+        }
+        let flying = matches!(self.session.phase(), Phase::Flying);
+        self.agent.set_ready(now, flying);
+        if flying != self.sup.was_ready {
+            self.sup.was_ready = flying;
+            self.decision(tlog::named(
+                ms(now),
+                "READY",
+                if flying { 1.0 } else { 0.0 },
+            ));
+        }
+    }
+
+    /// A control tick: the setpoint the session's phase calls for, then the stale brake.
+    fn control(&mut self, now: f64) {
+        let sysid = self.cfg.sysid();
+        match self.session.setpoints(now) {
+            Setpoints::None => {}
+            Setpoints::Hold => {
+                self.send(Dest::Fc, velocity_setpoint(sysid, now, [0.0; 3]));
+                self.session.note_setpoint_sent(now);
+                self.stats.other_setpoints += 1;
+            }
+            Setpoints::Climb => self.climb(now),
+            Setpoints::Formation => {
+                if self.session.may_command(now) {
+                    self.formation(now);
+                }
+            }
+        }
+        // Own position stale (the session pauses commanding, or the agent finds no fresh
+        // state): brake with zero velocity, which is built from no data, for
+        // `stale_hold_s`; then stop, and the FC's own setpoint timeout takes over.
+        let fresh_now = self.sup.last_fresh_tick == Some(now);
+        if !fresh_now
+            && matches!(self.session.phase(), Phase::Flying)
+            && self
+                .sup
+                .last_fresh_tick
+                .is_some_and(|t| now - t <= self.cfg.stale_hold_s)
+        {
+            self.send(Dest::Fc, velocity_setpoint(sysid, now, [0.0; 3]));
+            self.stats.other_setpoints += 1;
+        }
+    }
+
+    /// The climb to H. Its rate comes from our altitude, never from a stale one: without a
+    /// fresh position nothing is sent, and the FC's own offboard/GUIDED timeout stops it.
+    fn climb(&mut self, now: f64) {
+        let fresh = self
+            .agent
+            .own_state()
+            .is_some_and(|s| now - s.t <= self.cfg.agent.own_timeout_s);
+        match (fresh, self.session.relative_alt_m()) {
+            (true, Some(h)) => {
+                let climb = (CLIMB_GAIN * (self.cfg.session.altitude_m - h))
+                    .clamp(CLIMB_MIN_MPS, CLIMB_MAX_MPS);
+                let sp = velocity_setpoint(self.cfg.sysid(), now, [0.0, 0.0, -climb]);
+                self.send(Dest::Fc, sp);
+                self.session.note_setpoint_sent(now);
+                self.stats.other_setpoints += 1;
+            }
+            _ => self.stats.stale_ticks += 1,
+        }
+    }
+
+    /// A formation tick: the law's setpoint, its decisions, arrival and the all-peers-lost
+    /// failsafe.
+    fn formation(&mut self, now: f64) {
+        let tick = self.agent.tick(now);
+        for e in self.agent.take_events() {
+            let s = e.to_string();
+            if matches!(e, crate::agent::RepairEvent::Reassigned { .. }) {
+                self.stats.reassignments += 1;
+            }
+            if self.cfg.decisions {
+                for d in tlog::repair(ms(now), &e) {
+                    self.decision(d);
+                }
+            }
+            self.event(MavSeverity::MAV_SEVERITY_NOTICE, s);
+        }
+        let out = match tick {
+            TickResult::Setpoint(sp, o) => {
+                self.send(Dest::Fc, MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp));
+                Some(o)
+            }
+            TickResult::NoOwnState => None,
+        };
+        if self.cfg.decisions {
+            for d in tlog::decisions(ms(now), out.as_ref()) {
+                self.decision(d);
+            }
+        }
+        let Some(out) = out else {
+            self.stats.stale_ticks += 1;
+            return;
+        };
+        self.session.note_setpoint_sent(now);
+        self.stats.setpoints += 1;
+        self.sup.last_out = Some(out);
+        self.sup.last_fresh_tick = Some(now);
+        self.arrival(now, &out);
+        // Every peer lost while flying a started formation.
+        let lost = self
+            .sup
+            .last_peer_heard
+            .is_none_or(|t| now - t > self.cfg.peer_lost_s);
+        if self.agent.started()
+            && lost
+            && self.cfg.agent.slots.len() > 1
+            && !self.sup.all_lost_reported
+        {
+            self.sup.all_lost_reported = true;
+            let action = self.cfg.all_peers_lost;
+            self.event(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                format!("all peers lost: {action:?}"),
+            );
+            self.session.end_with(now, action);
+        }
+    }
+
+    /// Arrival: the leader done and the own vehicle within the radius of its slot for
+    /// `arrival_hold_s` ends the mission.
+    fn arrival(&mut self, now: f64, out: &StepOutput) {
+        let own = self.agent.own_state().map(|s| s.kin.pos);
+        let arrived = out.leader_done
+            && own.is_some_and(|p| (p - out.slot_pos).norm() <= self.cfg.arrival_radius_m);
+        match (arrived, self.sup.arrived_since) {
+            (true, None) => self.sup.arrived_since = Some(now),
+            (true, Some(t))
+                if now - t >= self.cfg.arrival_hold_s && !self.sup.arrival_announced =>
+            {
+                self.sup.arrival_announced = true;
+                self.event(MavSeverity::MAV_SEVERITY_INFO, "target reached".into());
+                self.session.mission_complete(now);
+            }
+            (false, _) => self.sup.arrived_since = None,
+            _ => {}
+        }
+    }
+
+    /// The peer period: our position, readiness, swarm status and slot to the peers; the
+    /// network picture and the refusal counters to the log.
+    fn peer_period(&mut self, now: f64) {
+        if let Some(m) = self.agent.peer_position(now) {
+            self.send(Dest::Peers, m);
+        }
+        let hb = self.agent.heartbeat(now);
+        self.send(Dest::Peers, hb);
+        if let Some(m) = self.agent.swarm_status(now) {
+            self.send(Dest::Peers, m);
+        }
+        if let Some(o) = self.sup.last_out {
+            self.send(Dest::Peers, slot_vect(now, &o));
+        }
+        if !self.cfg.decisions {
+            return;
+        }
+        let view = self.agent.network_view(now);
+        for d in tlog::network(ms(now), &view, &self.cfg.agent.slots) {
+            self.decision(d);
+        }
+        if now >= self.sup.next_rejects {
+            self.sup.next_rejects = now + REJECTS_EVERY_S;
+            let seen = Counters {
+                rejects: self.agent.rejects,
+                link: self.link,
+            };
+            if seen != self.sup.last_counters {
+                for (n, _, v) in seen.named() {
+                    self.decision(tlog::named(ms(now), n, v as f64));
+                }
+                if seen.news_against(&self.sup.last_counters) {
+                    self.notices.push_back(Notice::Warn(format!(
+                        "inputs refused so far: {}",
+                        seen.describe()
+                    )));
+                }
+                self.sup.last_counters = seen;
+            }
+        }
+    }
+
+    fn send(&mut self, dest: Dest, msg: MavMessage) {
+        self.out.push_back(Transmit { dest, msg });
+    }
+
+    fn decision(&mut self, msg: MavMessage) {
+        self.send(Dest::Log, msg);
+    }
+
+    /// An event: a console line, and STATUSTEXT to the FC (a GCS shows it) and the peers.
+    fn event(&mut self, severity: MavSeverity, s: String) {
+        for t in tlog::texts(severity, &s) {
+            self.send(Dest::Fc, t.clone());
+            self.send(Dest::Peers, t);
+        }
+        let warn = (severity as u32) <= (MavSeverity::MAV_SEVERITY_WARNING as u32);
+        self.notices.push_back(if warn {
+            Notice::Warn(s)
+        } else {
+            Notice::Info(s)
+        });
+    }
+
+    // ---- views for drivers, metrics and tests ----
+
+    /// The configuration.
+    pub fn config(&self) -> &CompanionConfig {
+        &self.cfg
+    }
+    /// The FC session.
+    pub fn session(&self) -> &FcSession {
+        &self.session
+    }
+    /// The agent.
+    pub fn agent(&self) -> &Agent {
+        &self.agent
+    }
+    /// The session's phase.
+    pub fn phase(&self) -> &Phase {
+        self.session.phase()
+    }
+    /// What was sent.
+    pub fn stats(&self) -> CompanionStats {
+        self.stats
+    }
+    /// The latest formation step's output (slot, scale, ...).
+    pub fn last_output(&self) -> Option<&StepOutput> {
+        self.sup.last_out.as_ref()
+    }
+    /// The agent's picture of the network at `now`.
+    pub fn network_view(&self, now: f64) -> NetworkView {
+        self.agent.network_view(now)
+    }
+    /// This vehicle's system id.
+    pub fn sysid(&self) -> u8 {
+        self.cfg.sysid()
+    }
+}
+
+impl std::fmt::Debug for Companion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Companion")
+            .field("sysid", &self.cfg.sysid())
+            .field("phase", self.session.phase())
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_position_makes_its_tick_due_a_hair_early_and_the_watchdog_waits_for_it() {
+        // Given ticks every 20 ms and positions at exactly 50 Hz, on whole microseconds.
+        let dt = 1.0 / 50.0;
+        let mut next = 0.0;
+        let mut ticks = 0;
+        for k in 0..5_000u32 {
+            let now = f64::from(k) * 0.02;
+            let now = (now * 1e6).round() / 1e6;
+            // When each position arrives, its tick is due, even where the running sum of
+            // the schedule has drifted above the position's time.
+            assert!(
+                tick_due(now, next, dt, true),
+                "position {k} at {now} s, tick at {next} s"
+            );
+            // And the watchdog, a few ms before or after, leaves it to the position.
+            assert!(!tick_due(now - 0.004, next, dt, false));
+            assert!(!tick_due(now + 0.004, next, dt, false));
+            next = (next + dt).max(now);
+            ticks += 1;
+        }
+        assert_eq!(ticks, 5_000);
+        // And a position half a period early is not: no extra ticks, the rate holds.
+        assert!(!tick_due(0.01, 0.02, dt, true));
+        // And without positions the watchdog ticks half a period late.
+        assert!(!tick_due(0.029, 0.02, dt, false));
+        assert!(tick_due(0.03, 0.02, dt, false));
+    }
+}
