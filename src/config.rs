@@ -224,7 +224,7 @@ impl Default for Timeouts {
             fc_heartbeat_s: 3.0,
             own_position_s: 0.3,
             peer_extrapolate_s: 0.5,
-            peer_lost_s: 3.0,
+            peer_lost_s: 20.0,
             command_s: 1.0,
             command_retries: 5,
             arm_retry_window_s: 90.0,

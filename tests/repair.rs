@@ -128,9 +128,15 @@ fn a_cut_off_but_alive_uav_is_brought_back() {
 
 #[test]
 fn link_cut_packet_loss_fc_drop_and_gps_noise_are_survived() {
+    // ArduPilot: a 2 s FC link drop is shorter than GUID_TIMEOUT (3 s) and the FC heartbeat
+    // timeout (3 s), so the companion resumes. On PX4 it is longer than COM_OF_LOSS_T
+    // (1 s): the FC leaves OFFBOARD, and the companion leaves the vehicle to its pilot.
     let (sc, p) = scenario(
         "paper-complex",
         r#"
+[sim]
+autopilot = "ardupilot"
+
 [[faults]]
 kind = "link_cut"
 between = [1, 2]
@@ -167,6 +173,8 @@ struct Watch {
     k: usize,
     setpoints: Vec<(u64, [f32; 2])>,
     velocity: Vec<(u64, [f32; 2])>,
+    /// When the companion (re)started (`BOOT` records), µs.
+    boots: Vec<u64>,
 }
 impl FrameLog for Watch {
     fn enabled(&self) -> bool {
@@ -186,6 +194,11 @@ impl FrameLog for Watch {
             (LogLink::FcIn, MavMessage::GLOBAL_POSITION_INT(d)) => self
                 .velocity
                 .push((t_us, [f32::from(d.vx) * 0.01, f32::from(d.vy) * 0.01])),
+            (LogLink::Decision, MavMessage::NAMED_VALUE_FLOAT(d))
+                if d.name.to_str().unwrap_or("").starts_with("BOOT") =>
+            {
+                self.boots.push(t_us)
+            }
             _ => {}
         }
     }
@@ -193,21 +206,28 @@ impl FrameLog for Watch {
 
 #[test]
 fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
+    // ArduPilot: GUIDED holds the vehicle while its daemon is down, and the new daemon
+    // resumes. (PX4 leaves OFFBOARD after COM_OF_LOSS_T = 1 s, and the restarted daemon then
+    // leaves the vehicle to its pilot: docs/deploy.md.)
     let (sc, p) = scenario(
         "paper-complex",
-        "\n[[faults]]\nkind = \"daemon_restart\"\nvehicle = 4\nat_s = 70.0\nduration_s = 1.0\n",
+        "\n[sim]\nautopilot = \"ardupilot\"\n[[faults]]\nkind = \"daemon_restart\"\nvehicle = 4\nat_s = 70.0\nduration_s = 1.0\n",
     );
     let r = sc.resolve(sc.seed, Controller::Cmufc, &p).unwrap();
     let mut w = Watch {
         k: 3,
         setpoints: Vec::new(),
         velocity: Vec::new(),
+        boots: Vec::new(),
     };
     let res = run_logged(&sc, r, &mut w).unwrap();
     assert_repaired(&res);
     // The first setpoint after the restart is within one step of a_formation (4 m/s^2,
     // 20 Hz) of the velocity the vehicle reports; so is every later change.
-    let restart_us = 71_000_000u64;
+    // Faults count from the moment every vehicle is at altitude: the second BOOT is the
+    // restart, 1 s after the daemon went down.
+    assert_eq!(w.boots.len(), 2, "{:?}", w.boots);
+    let restart_us = w.boots[1];
     let after: Vec<_> = w.setpoints.iter().filter(|s| s.0 >= restart_us).collect();
     assert!(!after.is_empty());
     let (t0, sp0) = after[0];
@@ -222,7 +242,7 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
     assert!(
         !w.setpoints
             .iter()
-            .any(|s| (70_000_000..71_000_000).contains(&s.0))
+            .any(|s| (restart_us - 1_000_000..restart_us).contains(&s.0))
     );
 }
 
@@ -231,7 +251,8 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
 fn long_line(lost: Option<(u8, f64)>) -> SimResult {
     let (mut sc, p) = scenario("scale-100-line", "");
     sc.swarm.uavs = 60;
-    sc.sim.duration_s = 70.0;
+    // 70 s of formation flight after the 40 s take-off to H = 100 m.
+    sc.sim.duration_s = 115.0;
     sc.faults = lost
         .map(|(vehicle, at_s)| cmufc_sitl::faults::FaultSpec::Lost { vehicle, at_s })
         .into_iter()

@@ -87,7 +87,9 @@ pub struct CompanionConfig {
     /// Heartbeats to the FC per second, Hz.
     pub heartbeat_hz: f64,
     /// No frame from any formation peer for this long, while flying a started formation,
-    /// ends the mission with `all_peers_lost`, s.
+    /// ends the mission with `all_peers_lost`, s (default 20: the repair's reconnect
+    /// bound, docs/algorithm.md §3.19, so that a vehicle cut off during a repair keeps
+    /// following its leader copy while the relay comes back for it).
     pub peer_lost_s: f64,
     /// What the all-peers-lost failsafe does.
     pub all_peers_lost: EndAction,
@@ -115,7 +117,7 @@ impl CompanionConfig {
             control_hz: 20.0,
             peer_hz: 10.0,
             heartbeat_hz: 1.0,
-            peer_lost_s: 3.0,
+            peer_lost_s: 20.0,
             all_peers_lost: EndAction::Hold,
             arrival_radius_m: 5.0,
             arrival_hold_s: 3.0,

@@ -270,9 +270,7 @@ pub fn run_logged(
         fc.home = [p.x, p.y, 0.0];
         fcs.push(FlightController::new(fc));
         comps.push(new_companion(k)?);
-        if logging {
-            log_boot(log, &mut buf, resolved.sysids[k], k, 0);
-        }
+        log_boot(log, &mut buf, resolved.sysids[k], k, 0);
     }
     let mut rc = vec![f64::INFINITY; n];
     let mut pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -340,9 +338,7 @@ pub fn run_logged(
                 reassignments_before += old.stats().reassignments;
                 disagreements_before += old.agent().disagreements();
                 rejects_before += old.agent().rejects.total();
-                if logging {
-                    log_boot(log, &mut buf, id, k, t_us);
-                }
+                log_boot(log, &mut buf, id, k, t_us);
             }
             down[k] = is_down;
         }

@@ -1,0 +1,371 @@
+//! The companion's failsafes on virtual time: one [`Companion`] (the code the daemon runs)
+//! beside the SITL's FC personality and vehicle model, over encoded MAVLink, stepped at
+//! 100 Hz. Each test breaks one link (FC silent, positions stale or absurd, the pilot
+//! takes over, every peer silent) and watches what the companion sends its FC.
+//!
+//! These were process tests over loopback UDP in real time (tests/failsafe.rs keeps the
+//! FC-link and kill -9 cases end to end); here each runs in milliseconds and exactly.
+
+use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, Notice};
+use cmufc_core::fc_session::Phase;
+use cmufc_core::formation::{Shape, Topology};
+use cmufc_core::geo::{GeoOrigin, ne};
+use cmufc_core::law::LawContext;
+use cmufc_core::mission::{Controller, Mission};
+use cmufc_core::params::{ChannelParams, LawParams};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_sitl::personality::{ApMode, FcConfig, FlightController, Mode, Px4Mode};
+use cmufc_sitl::scenario::VehicleSpec;
+use cmufc_sitl::vehicle::Vehicle;
+use mavlink::dialects::ardupilotmega::{
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavModeFlag, MavState, MavType,
+};
+use std::sync::Arc;
+
+const DT: f64 = 0.01;
+
+/// What the FC link does in a phase of a test.
+#[derive(Clone, Copy, Default)]
+struct Faults {
+    /// Nothing crosses the FC link, either way (FC link dead).
+    silent: bool,
+    /// Heartbeats cross, positions do not.
+    no_position: bool,
+    /// Positions replaced by absurd ones (null island).
+    bad_position: bool,
+}
+
+/// What the companion sent its FC during a phase.
+#[derive(Default, Debug)]
+struct Seen {
+    setpoints: u32,
+    /// Setpoints with a non-zero velocity.
+    moving_setpoints: u32,
+    /// DO_SET_MODE (param2, param3).
+    set_mode: Vec<(f32, f32)>,
+}
+
+/// A vehicle: FC personality, vehicle model and companion, on one virtual clock.
+struct Bench {
+    t: f64,
+    fc: FlightController,
+    veh: Vehicle,
+    comp: Companion,
+    origin: GeoOrigin,
+    seq: u8,
+    /// Every console line the companion printed.
+    log: String,
+}
+
+fn mission(uavs: usize) -> Mission {
+    Mission {
+        origin: GeoOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        },
+        altitude_m: 4.0,
+        start: ne(0.0, 0.0),
+        target: ne(0.0, 2000.0),
+        uavs,
+        shape: Shape::V,
+        topology: Topology::Tree,
+        spacing_m: 30.0,
+        min_spacing_m: 20.0,
+        obstacles: vec![],
+        interferers: vec![],
+        arrival_radius_m: 5.0,
+        controller: Controller::Cmufc,
+        law: LawParams::default(),
+        channel: ChannelParams::default(),
+    }
+}
+
+impl Bench {
+    /// Vehicle 1 of `slots`, as the daemon configures it with `auto_arm = true` and
+    /// `timeouts.peer_lost_s = 2`.
+    fn new(fc: FcConfig, slots: Vec<u8>) -> Self {
+        let m = mission(slots.len());
+        let ctx = Arc::new(LawContext::new(&m).unwrap());
+        let mut cfg = CompanionConfig::new(1, slots, m.altitude_m);
+        cfg.session.auto_arm = true;
+        cfg.session.position_timeout_s = cfg.agent.own_timeout_s;
+        cfg.peer_lost_s = 2.0;
+        Self {
+            t: 0.0,
+            fc: FlightController::new(fc),
+            veh: Vehicle::new(1, [0.0; 3], VehicleSpec::default()),
+            comp: Companion::new(ctx, cfg).unwrap(),
+            origin: m.origin,
+            seq: 0,
+            log: String::new(),
+        }
+    }
+
+    /// One FC message across the FC link, as bytes.
+    fn to_companion(&mut self, msg: &MavMessage) {
+        let mut b = Vec::new();
+        let h = MavHeader {
+            system_id: 1,
+            component_id: COMP_AUTOPILOT,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        proto::encode(h, msg, &mut b);
+        let (f, _) = proto::decode(&b).unwrap();
+        let _ = self.comp.handle(self.t, Link::Fc, &f.header, &f.msg);
+    }
+
+    /// A peer frame from (`sysid`, onboard).
+    fn from_peer(&mut self, sysid: u8, seq: u8, msg: &MavMessage) {
+        let h = MavHeader {
+            system_id: u32::from(sysid),
+            component_id: COMP_ONBOARD,
+            sequence: seq,
+        };
+        let _ = self.comp.handle(self.t, Link::Peers, &h, msg);
+    }
+
+    /// Runs `secs` of virtual time with `faults`, calling `peers` every step; stops early
+    /// when `until` holds.
+    fn run(
+        &mut self,
+        secs: f64,
+        faults: Faults,
+        mut peers: impl FnMut(&mut Self),
+        until: impl Fn(&Self) -> bool,
+    ) -> Seen {
+        let mut seen = Seen::default();
+        let end = self.t + secs;
+        while self.t < end && !until(self) {
+            self.t += DT;
+            let d = self.fc.velocity_demand(self.t).unwrap_or([0.0; 3]);
+            self.veh.track(d, DT);
+            for m in self.fc.poll(self.t, self.veh.pos, self.veh.vel, &self.origin) {
+                let is_pos = matches!(
+                    m,
+                    MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::LOCAL_POSITION_NED(_)
+                );
+                if faults.silent || (is_pos && faults.no_position) {
+                    continue;
+                }
+                match (faults.bad_position, m) {
+                    (true, MavMessage::GLOBAL_POSITION_INT(mut d)) => {
+                        (d.lat, d.lon) = (0, 0);
+                        self.to_companion(&MavMessage::GLOBAL_POSITION_INT(d));
+                    }
+                    (_, m) => self.to_companion(&m),
+                }
+            }
+            peers(self);
+            if self.comp.pass_due(self.t) {
+                self.comp.poll(self.t);
+            }
+            while let Some(n) = self.comp.poll_notice() {
+                let (Notice::Info(s) | Notice::Warn(s)) = n;
+                self.log.push_str(&s);
+                self.log.push('\n');
+            }
+            while let Some(tx) = self.comp.poll_transmit() {
+                if tx.dest != Dest::Fc {
+                    continue;
+                }
+                match &tx.msg {
+                    MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
+                        seen.setpoints += 1;
+                        if sp.vx != 0.0 || sp.vy != 0.0 || sp.vz != 0.0 {
+                            seen.moving_setpoints += 1;
+                        }
+                    }
+                    MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                        seen.set_mode.push((c.param2, c.param3))
+                    }
+                    _ => {}
+                }
+                if faults.silent {
+                    continue;
+                }
+                let h = MavHeader {
+                    system_id: 1,
+                    component_id: COMP_ONBOARD,
+                    sequence: 0,
+                };
+                for r in self.fc.handle(self.t, &h, &tx.msg) {
+                    self.to_companion(&r);
+                }
+            }
+        }
+        seen
+    }
+
+    /// Brings the companion to formation flight: its mode, armed, at 4 m, streaming.
+    fn fly_formation(&mut self, peers: impl FnMut(&mut Self) + Copy) {
+        self.run(60.0, Faults::default(), peers, |b| {
+            b.fc.armed() && b.fc.in_offboard_or_guided() && -b.veh.pos[2] > 3.5
+        });
+        assert!(
+            self.fc.armed() && self.fc.in_offboard_or_guided(),
+            "never flew: mode {}\n{}",
+            self.fc.mode_name(),
+            self.log
+        );
+        // A few seconds of formation flight.
+        let s = self.run(2.0, Faults::default(), peers, |_| false);
+        assert!(s.setpoints >= 30, "setpoints while flying: {s:?}\n{}", self.log);
+        assert_eq!(*self.comp.phase(), Phase::Flying);
+    }
+}
+
+fn alone(_: &mut Bench) {}
+fn never(_: &Bench) -> bool {
+    false
+}
+
+#[test]
+fn fc_link_lost_stops_commanding_and_never_takes_over_again() {
+    for fc in [FcConfig::px4(1), FcConfig::ardupilot(1)] {
+        let mut b = Bench::new(fc, vec![1]);
+        b.fly_formation(alone);
+        // When the FC goes silent for longer than the FC heartbeat timeout (3 s)
+        let silent = Faults {
+            silent: true,
+            ..Default::default()
+        };
+        b.run(4.0, silent, alone, never);
+        // Then, once it is back, the companion commands nothing and does not re-enter its
+        // mode.
+        let after = b.run(3.0, Faults::default(), alone, never);
+        assert_eq!(after.setpoints, 0, "{after:?}\n{}", b.log);
+        assert!(after.set_mode.is_empty(), "{after:?}");
+        assert_eq!(*b.comp.phase(), Phase::FcLost);
+        assert!(b.log.contains("no FC HEARTBEAT"), "{}", b.log);
+    }
+}
+
+#[test]
+fn stale_or_absurd_own_position_gives_no_setpoint() {
+    let mut b = Bench::new(FcConfig::px4(1), vec![1]);
+    b.fly_formation(alone);
+    // Heartbeats continue, positions stop: after the position timeout (0.3 s) only
+    // zero-velocity holds go out, for `stale_hold_s` (1 s); then nothing.
+    let no_position = Faults {
+        no_position: true,
+        ..Default::default()
+    };
+    let s = b.run(1.5, no_position, alone, never);
+    // At 20 Hz, 0.3 s of formation setpoints from the last fresh position at most.
+    assert!(
+        s.moving_setpoints <= 7,
+        "moving setpoints from stale data: {s:?}\n{}",
+        b.log
+    );
+    assert!(s.setpoints > s.moving_setpoints, "no zero-velocity hold: {s:?}");
+    let s = b.run(2.0, no_position, alone, never);
+    assert_eq!(s.setpoints, 0, "{s:?}\n{}", b.log);
+    // Positions at (0, 0) lat/lon are refused at the boundary: still nothing.
+    let bad = Faults {
+        bad_position: true,
+        ..Default::default()
+    };
+    let s = b.run(2.0, bad, alone, never);
+    assert_eq!(s.setpoints, 0, "{s:?}");
+    // Good positions again: the companion must not re-enter OFFBOARD on its own (PX4 left
+    // it after 1 s without setpoints; that is the pilot's or the FC's decision now).
+    let s = b.run(2.0, Faults::default(), alone, never);
+    assert!(
+        s.set_mode.iter().all(|&(m, _)| m != 6.0),
+        "re-entered OFFBOARD on its own: {s:?}"
+    );
+    assert!(b.log.contains("formation setpoints paused"), "{}", b.log);
+}
+
+#[test]
+fn pilot_switching_out_of_offboard_or_guided_ends_commanding_for_good() {
+    for (fc, pilot, name, ours) in [
+        (FcConfig::px4(1), Mode::Px4(Px4Mode::Posctl), "POSCTL", "OFFBOARD"),
+        (FcConfig::ardupilot(1), Mode::Ap(ApMode::Loiter), "LOITER", "GUIDED"),
+    ] {
+        let mut b = Bench::new(fc, vec![1]);
+        b.fly_formation(alone);
+        // When the pilot takes over
+        let now = b.t;
+        assert!(b.fc.pilot_set_mode(now, pilot));
+        b.run(1.0, Faults::default(), alone, never);
+        // Then the companion stops commanding and never asks for its mode again.
+        let s = b.run(3.0, Faults::default(), alone, never);
+        assert_eq!(s.setpoints, 0, "{name}: {s:?}\n{}", b.log);
+        assert!(s.set_mode.is_empty(), "{s:?}");
+        assert_eq!(b.fc.mode_name(), name);
+        assert_eq!(*b.comp.phase(), Phase::PilotOverride);
+        assert!(
+            b.log.contains(&format!("left {ours} for {name}"))
+                && b.log.contains("will not take control back"),
+            "{}",
+            b.log
+        );
+    }
+}
+
+/// Vehicle 2 on the peer network: a position 30 m behind and a heartbeat saying its
+/// companion flies the formation, at 10 Hz.
+fn peer_two(b: &mut Bench) {
+    let k = (b.t / DT).round() as u64;
+    if k % 10 != 0 {
+        return;
+    }
+    let (lat, lon, alt) = b.origin.to_mavlink_int([-21.0, -21.0, -4.0]);
+    let seq = (k / 5) as u8;
+    b.from_peer(
+        2,
+        seq,
+        &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: (b.t * 1000.0) as u32,
+            lat,
+            lon,
+            alt,
+            relative_alt: 4000,
+            ..Default::default()
+        }),
+    );
+    b.from_peer(
+        2,
+        seq.wrapping_add(1),
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0b10,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }),
+    );
+}
+
+#[test]
+fn all_peers_lost_runs_the_configured_failsafe() {
+    // Vehicle 1 of [1, 2]; vehicle 2 talks on the peer network, then goes silent.
+    let mut b = Bench::new(FcConfig::px4(1), vec![1, 2]);
+    b.fly_formation(peer_two);
+    let s = b.run(2.0, Faults::default(), peer_two, never);
+    assert!(s.setpoints > 20, "{s:?}");
+    assert!(!b.log.contains("all peers lost"), "{}", b.log);
+    // When the only peer goes silent for longer than peer_lost_s (2 s)
+    let s = b.run(5.0, Faults::default(), alone, never);
+    // Then the companion runs failsafe.all_peers_lost (hold: PX4 AUTO.LOITER = 4, 3).
+    assert!(s.set_mode.contains(&(4.0, 3.0)), "{s:?}\n{}", b.log);
+    assert!(b.log.contains("all peers lost"), "{}", b.log);
+    assert_eq!(b.fc.mode_name(), "AUTO.LOITER");
+}
+
+#[test]
+fn a_companion_takes_off_from_the_ground_through_streams_mode_and_arming() {
+    for fc in [FcConfig::px4(1), FcConfig::ardupilot(1)] {
+        let mut b = Bench::new(fc, vec![1]);
+        assert_eq!(*b.comp.phase(), Phase::WaitHeartbeat);
+        assert!(!b.fc.armed());
+        b.fly_formation(alone);
+        assert!(b.t < 30.0, "take-off took {} s\n{}", b.t, b.log);
+        // The climb ends within the tolerance of H = 4 m.
+        assert!((-b.veh.pos[2] - 4.0).abs() < 1.5, "{:?}", b.veh.pos);
+    }
+}
