@@ -1,15 +1,17 @@
 //! Failsafes of the real daemon binary over real UDP sockets on loopback: a fake PX4 FC
 //! (the SITL personality and vehicle model) and, where needed, a fake peer drive
 //! `cmufc run`; the test breaks one link at a time and watches what the daemon sends.
+//!
+//! The companion's other failsafes (stale and absurd positions, the pilot's override on
+//! both autopilots, every peer lost) are checked in process on virtual time, on the same
+//! `Companion` the daemon runs: sitl/tests/companion.rs.
 
 use cmufc_core::geo::GeoOrigin;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
-use cmufc_sitl::personality::{FcConfig, FlightController, Mode, Px4Mode};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, DecodeStats, MavHeader, MavMessage};
+use cmufc_sitl::personality::{FcConfig, FlightController};
 use cmufc_sitl::scenario::VehicleSpec;
 use cmufc_sitl::vehicle::Vehicle;
-use mavlink::dialects::ardupilotmega::{
-    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavModeFlag, MavState, MavType,
-};
+use mavlink::dialects::ardupilotmega::MavCmd;
 use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -248,149 +250,6 @@ fn fc_link_lost_stops_commanding_and_never_takes_over_again() {
         "{}",
         d.log()
     );
-}
-
-#[test]
-fn stale_or_absurd_own_position_gives_no_setpoint() {
-    let d = daemon("stale", 24541, 25001, 25009, "[1]");
-    let mut fc = FakeFc::new(24541);
-    fc.fly_formation();
-    // Heartbeats continue, positions stop: after own_position_s (0.3 s) only zero-velocity
-    // holds go out, for STALE_HOLD_S (1 s); then nothing.
-    let s = fc.run(
-        1.5,
-        Faults {
-            no_position: true,
-            ..Default::default()
-        },
-        |_, _| false,
-    );
-    assert!(
-        s.moving_setpoints <= 8,
-        "moving setpoints from stale data: {s:?}\n{}",
-        d.log()
-    );
-    assert!(
-        s.setpoints > s.moving_setpoints,
-        "no zero-velocity hold: {s:?}"
-    );
-    let s = fc.run(
-        2.0,
-        Faults {
-            no_position: true,
-            ..Default::default()
-        },
-        |_, _| false,
-    );
-    assert_eq!(s.setpoints, 0, "{s:?}\n{}", d.log());
-    // Positions at (0, 0) lat/lon are rejected at the boundary: still nothing.
-    let s = fc.run(
-        2.0,
-        Faults {
-            bad_position: true,
-            ..Default::default()
-        },
-        |_, _| false,
-    );
-    assert_eq!(s.setpoints, 0, "{s:?}");
-    // Good positions again: the daemon must not re-enter OFFBOARD on its own (PX4 left it
-    // after 1 s without setpoints; that is the pilot's or the FC's decision now).
-    let s = fc.run(2.0, Faults::default(), |_, _| false);
-    assert!(
-        s.set_mode.iter().all(|&(m, _)| m != 6.0),
-        "re-entered OFFBOARD on its own: {s:?}"
-    );
-    assert!(
-        d.log().contains("formation setpoints paused"),
-        "{}",
-        d.log()
-    );
-}
-
-#[test]
-fn pilot_switching_out_of_offboard_ends_commanding_for_good() {
-    let d = daemon("pilot", 24542, 25002, 25009, "[1]");
-    let mut fc = FakeFc::new(24542);
-    fc.fly_formation();
-    // When the pilot takes over in POSCTL
-    let now = fc.now();
-    assert!(fc.fc.pilot_set_mode(now, Mode::Px4(Px4Mode::Posctl)));
-    fc.run(1.0, Faults::default(), |_, _| false);
-    // Then the daemon stops commanding and never asks for OFFBOARD again.
-    let s = fc.run(3.0, Faults::default(), |_, _| false);
-    assert_eq!(s.setpoints, 0, "{s:?}\n{}", d.log());
-    assert!(s.set_mode.is_empty(), "{s:?}");
-    assert_eq!(fc.fc.mode_name(), "POSCTL");
-    assert!(
-        d.log().contains("left OFFBOARD for POSCTL")
-            && d.log().contains("will not take control back"),
-        "{}",
-        d.log()
-    );
-}
-
-#[test]
-fn all_peers_lost_runs_the_configured_failsafe() {
-    // Vehicle 1 of [1, 2]; a fake vehicle 2 talks on the peer network, then goes silent.
-    let d = daemon("peers", 24543, 25003, 25013, "[1, 2]");
-    let peer = UdpSocket::bind("127.0.0.1:25013").unwrap();
-    let mut fc = FakeFc::new(24543);
-    let origin = GeoOrigin::default();
-    let send_peer = move |seq: u8, t: f64| {
-        let (lat, lon, alt) = origin.to_mavlink_int([-21.0, -21.0, -4.0]);
-        for (i, m) in [
-            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                time_boot_ms: (t * 1000.0) as u32,
-                lat,
-                lon,
-                alt,
-                relative_alt: 4000,
-                ..Default::default()
-            }),
-            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: 0b10,
-                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                base_mode: MavModeFlag::empty(),
-                system_status: MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-            }),
-        ]
-        .iter()
-        .enumerate()
-        {
-            let mut b = Vec::new();
-            let h = MavHeader {
-                system_id: 2,
-                component_id: COMP_ONBOARD,
-                sequence: seq.wrapping_add(i as u8),
-            };
-            proto::encode(h, m, &mut b);
-            let _ = peer.send_to(&b, "127.0.0.1:25003");
-        }
-    };
-    // Fly with the peer alive (it talks at 10 Hz from a helper thread).
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let t0 = Instant::now();
-    let talker = std::thread::spawn(move || {
-        let mut seq = 0u8;
-        while !stop2.load(std::sync::atomic::Ordering::Relaxed) {
-            send_peer(seq, t0.elapsed().as_secs_f64());
-            seq = seq.wrapping_add(2);
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    });
-    fc.fly_formation();
-    let s = fc.run(2.0, Faults::default(), |_, _| false);
-    assert!(s.setpoints > 20);
-    // When the only peer goes silent for longer than peer_lost_s (2 s)
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    talker.join().unwrap();
-    let s = fc.run(5.0, Faults::default(), |_, _| false);
-    // Then the daemon runs failsafe.all_peers_lost (hold: PX4 AUTO.LOITER = main 4, sub 3).
-    assert!(s.set_mode.contains(&(4.0, 3.0)), "{s:?}\n{}", d.log());
-    assert!(d.log().contains("all peers lost"), "{}", d.log());
 }
 
 #[test]

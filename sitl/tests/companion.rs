@@ -141,7 +141,10 @@ impl Bench {
             self.t += DT;
             let d = self.fc.velocity_demand(self.t).unwrap_or([0.0; 3]);
             self.veh.track(d, DT);
-            for m in self.fc.poll(self.t, self.veh.pos, self.veh.vel, &self.origin) {
+            for m in self
+                .fc
+                .poll(self.t, self.veh.pos, self.veh.vel, &self.origin)
+            {
                 let is_pos = matches!(
                     m,
                     MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::LOCAL_POSITION_NED(_)
@@ -211,7 +214,11 @@ impl Bench {
         );
         // A few seconds of formation flight.
         let s = self.run(2.0, Faults::default(), peers, |_| false);
-        assert!(s.setpoints >= 30, "setpoints while flying: {s:?}\n{}", self.log);
+        assert!(
+            s.setpoints >= 30,
+            "setpoints while flying: {s:?}\n{}",
+            self.log
+        );
         assert_eq!(*self.comp.phase(), Phase::Flying);
     }
 }
@@ -259,7 +266,10 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
         "moving setpoints from stale data: {s:?}\n{}",
         b.log
     );
-    assert!(s.setpoints > s.moving_setpoints, "no zero-velocity hold: {s:?}");
+    assert!(
+        s.setpoints > s.moving_setpoints,
+        "no zero-velocity hold: {s:?}"
+    );
     let s = b.run(2.0, no_position, alone, never);
     assert_eq!(s.setpoints, 0, "{s:?}\n{}", b.log);
     // Positions at (0, 0) lat/lon are refused at the boundary: still nothing.
@@ -282,8 +292,18 @@ fn stale_or_absurd_own_position_gives_no_setpoint() {
 #[test]
 fn pilot_switching_out_of_offboard_or_guided_ends_commanding_for_good() {
     for (fc, pilot, name, ours) in [
-        (FcConfig::px4(1), Mode::Px4(Px4Mode::Posctl), "POSCTL", "OFFBOARD"),
-        (FcConfig::ardupilot(1), Mode::Ap(ApMode::Loiter), "LOITER", "GUIDED"),
+        (
+            FcConfig::px4(1),
+            Mode::Px4(Px4Mode::Posctl),
+            "POSCTL",
+            "OFFBOARD",
+        ),
+        (
+            FcConfig::ardupilot(1),
+            Mode::Ap(ApMode::Loiter),
+            "LOITER",
+            "GUIDED",
+        ),
     ] {
         let mut b = Bench::new(fc, vec![1]);
         b.fly_formation(alone);

@@ -1,4 +1,4 @@
-//! The lockstep sim ticks the agents of large formations on all cores
+//! The lockstep sim runs the companion passes of large formations on all cores
 //! (`sim::PARALLEL_MIN_VEHICLES`). That must not change a result: a 30-vehicle grid with a
 //! vehicle lost mid-flight (so the repair runs too) gives the same trace and summary on one
 //! thread as on four.
@@ -14,7 +14,8 @@ fn run_on(threads: usize) -> SimResult {
     let mut sc = Scenario::load(&p).expect("scenario");
     sc.swarm.uavs = 30;
     sc.swarm.shape = Shape::Grid;
-    sc.sim.duration_s = 40.0;
+    // 40 s of formation flight after the 40 s take-off to H = 100 m.
+    sc.sim.duration_s = 85.0;
     sc.faults = toml::from_str::<Faults>("[[faults]]\nkind = \"lost\"\nvehicle = 3\nat_s = 20.0\n")
         .expect("fault")
         .faults;
