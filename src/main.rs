@@ -1,25 +1,12 @@
 //! `cmufc`: connectivity-maintenance UAV formation control.
 //!
-//! The binary is thin: it parses the command line and hands over to a subcommand module.
-
-mod check;
-mod config;
-mod daemon;
-mod fleet;
-mod keys;
-mod latency;
-mod launch;
-mod link;
-mod logfile;
-mod plot;
-mod replay;
-mod review;
-mod simcmd;
-mod simlog;
-mod sitlcmd;
-mod sweep;
+//! The binary is thin: it parses the command line and hands over to a subcommand module of
+//! the `cmufc` library (src/lib.rs).
 
 use clap::{Parser, Subcommand};
+use cmufc::{
+    check, config, daemon, init_tracing, keys, launch, link, replay, review, simcmd, sitlcmd, sweep,
+};
 use std::process::ExitCode;
 
 /// `cmufc --version`: the crate version and the git revision it was built from (build.rs).
@@ -113,16 +100,6 @@ struct RunArgs {
     /// Per-vehicle configuration file (TOML, see docs/config.md).
     #[arg(long)]
     config: std::path::PathBuf,
-}
-
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
 }
 
 fn run_daemon(a: RunArgs) -> anyhow::Result<ExitCode> {

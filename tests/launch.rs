@@ -63,8 +63,25 @@ fn launch_px4_flies_paper_interference() {
     assert_flew(&s, &out);
     let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
     assert!(log.contains("OFFBOARD"), "{log}");
-    // Every daemon's field log replays through the law to the same setpoints, bit for bit.
-    let tlogs: Vec<_> = std::fs::read_dir(&out)
+    replays_exactly(&out);
+}
+
+#[test]
+fn launch_ardupilot_flies_paper_interference() {
+    let (s, out) = launch("ardupilot", 1000);
+    assert_flew(&s, &out);
+    let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
+    // ArduPilot refuses to arm until its EKF has a position; the daemon retried.
+    assert!(log.contains("Need Position Estimate"), "{log}");
+    assert!(log.contains("GUIDED"), "{log}");
+    replays_exactly(&out);
+}
+
+/// Every daemon's field log replays through the whole companion (session, agent and
+/// supervisor) to the same frames, pass by pass: every setpoint bit for bit, every command,
+/// broadcast and decision.
+fn replays_exactly(out: &Path) {
+    let tlogs: Vec<_> = std::fs::read_dir(out)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "tlog"))
@@ -77,20 +94,18 @@ fn launch_px4_flies_paper_interference() {
             .output()
             .unwrap();
         let text = String::from_utf8_lossy(&o.stdout);
-        assert!(
-            o.status.success() && text.contains("max |setpoint diff|    0e0 m/s"),
-            "{}: {text}",
-            t.display()
-        );
+        let field = |name: &str| -> u64 {
+            text.lines()
+                .find(|l| l.trim_start().starts_with(name))
+                .and_then(|l| l.split_whitespace().last())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no {name} in {text}"))
+        };
+        assert!(o.status.success(), "{}: {text}", t.display());
+        assert!(text.contains("max |setpoint diff|    0e0 m/s"), "{text}");
+        assert_eq!(field("mismatched setpoints"), 0, "{text}");
+        assert_eq!(field("mismatched frames"), 0, "{text}");
+        // The whole flight: take-off and about 200 s of formation at 20 Hz.
+        assert!(field("setpoints compared") > 3000, "{text}");
     }
-}
-
-#[test]
-fn launch_ardupilot_flies_paper_interference() {
-    let (s, out) = launch("ardupilot", 1000);
-    assert_flew(&s, &out);
-    let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
-    // ArduPilot refuses to arm until its EKF has a position; the daemon retried.
-    assert!(log.contains("Need Position Estimate"), "{log}");
-    assert!(log.contains("GUIDED"), "{log}");
 }
