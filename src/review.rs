@@ -22,15 +22,18 @@
 //! at 40 Hz). R_c is recomputed from the positions with the mission's channel model.
 
 use crate::plot::{register_embedded_font, series_colour, tick_label};
+use crate::simcmd::known;
 use crate::simlog::Sidecar;
 use anyhow::{Context, Result, anyhow, bail};
 use cmufc_core::geo::{Ne, ne};
-use cmufc_core::graph::{algebraic_connectivity, is_connected};
+use cmufc_core::graph::algebraic_connectivity;
 use cmufc_core::law::LawContext;
 use cmufc_core::mavlink::dialects::ardupilotmega::STATUSTEXT_DATA;
 use cmufc_core::mission::Mission;
 use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavMessage};
-use cmufc_sitl::sim::Summary;
+use cmufc_sitl::metrics::{
+    Announcement, FlightMetrics, OWN_ID_COUNTER, Reassembler, RepairTally, RunFacts, Summary,
+};
 use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
@@ -144,6 +147,8 @@ struct Part {
     /// The daemon's input counters (`RJ_*`, `SIG_OK`) as last logged in this file: counts
     /// since that daemon started.
     counters: std::collections::BTreeMap<String, f64>,
+    /// The daemon run this file belongs to: its sidecar's `base_us`.
+    base_us: u64,
 }
 
 impl Part {
@@ -153,7 +158,7 @@ impl Part {
         let v: Vec<String> = self
             .counters
             .iter()
-            .filter(|(k, x)| k.starts_with("RJ_") && *k != "RJ_OWNID" && **x > 0.0)
+            .filter(|(k, x)| k.starts_with("RJ_") && *k != OWN_ID_COUNTER && **x > 0.0)
             .map(|(k, x)| format!("{k} {x}"))
             .collect();
         if v.is_empty() {
@@ -173,6 +178,10 @@ struct Vehicle {
     ticks: Vec<Tick>,
     /// The daemon's `DEBUG_VECT` "SLOT" (slot and scale), used when no tick logs a slot.
     slot_vects: Vec<Tick>,
+    /// Times of the `EPOCH` decisions: each one assignment recomputation.
+    epochs: Vec<u64>,
+    /// `DISAGREE` decisions: a peer's assignment disagreed with ours.
+    disagreements: u64,
     ready: Vec<(u64, bool)>,
     texts: Vec<Status>,
     peer_out: u64,
@@ -200,6 +209,8 @@ impl Vehicle {
             "SLOT_E" => self.tick_at(t_us).slot_e = Some(x),
             "ESCAPE" => self.tick_at(t_us).escape = x > 0.5,
             "SAFETY" => self.tick_at(t_us).safety = x > 0.5,
+            "EPOCH" => self.epochs.push(t_us),
+            "DISAGREE" => self.disagreements += 1,
             n if n.starts_with("RJ_") || n == "SIG_OK" => {
                 if let Some(p) = self.parts.last_mut() {
                     p.counters.insert(n.to_string(), x);
@@ -247,18 +258,63 @@ impl Vehicle {
         }
         self.ticks.extend(ticks);
         self.slot_vects.extend(next.slot_vects);
+        self.epochs.extend(next.epochs);
+        self.disagreements += next.disagreements;
         self.ready.extend(next.ready);
         self.texts.extend(next.texts);
         self.peer_out += next.peer_out;
         self.peer_in += next.peer_in;
     }
 
-    /// Repair announcements of the companion: a STATUSTEXT "repair epoch ..." that moves a
-    /// vehicle ("<id> slot <from>-><to>"), as `Agent::repairs` counts them.
-    fn repairs(&self) -> impl Iterator<Item = &Status> {
-        (self.texts.iter()).filter(|s| {
-            !s.from_fc && s.text.starts_with("repair epoch") && s.text.contains(" slot ")
-        })
+    /// The companion's repair decisions: each `EPOCH` decision is one reassignment, and
+    /// it moved a vehicle when the announcement logged with it (the STATUSTEXT "repair
+    /// epoch ...", its chunks joined) lists a refill ("<id> slot <from>-><to>"), as
+    /// `Agent::repairs` counts them. The decision records do not say whether a vehicle
+    /// moved; the announcement does.
+    fn tally_repairs(&self, k: usize, tally: &mut RepairTally) {
+        let mut joined = Reassembler::default();
+        let mut moved_at = Vec::new();
+        let mut last_t = 0;
+        let mut take = |text: Option<String>, t: u64| {
+            if let Some(Announcement::Reassigned { moved: true }) =
+                text.as_deref().and_then(Announcement::parse)
+            {
+                moved_at.push(t);
+            }
+        };
+        for s in self.texts.iter().filter(|s| !s.from_fc) {
+            take(joined.push(&s.text), last_t);
+            if !s.text.starts_with("..") {
+                last_t = s.t_us;
+            }
+        }
+        take(joined.flush(), last_t);
+        for t in &self.epochs {
+            tally.reassigned(k, moved_at.contains(t));
+        }
+        for _ in 0..self.disagreements {
+            tally.disagreed(k);
+        }
+    }
+
+    /// Inputs this vehicle's daemons refused ([`Summary::rejected_inputs`]): the last
+    /// logged `RJ_*` counters of each daemon run (they count since it started), summed,
+    /// without the own-id echo; None when no file logged a counter.
+    fn refused_inputs(&self) -> Option<u64> {
+        let mut runs: std::collections::BTreeMap<u64, &Part> = Default::default();
+        for p in self.parts.iter().filter(|p| !p.counters.is_empty()) {
+            runs.insert(p.base_us, p);
+        }
+        if runs.is_empty() {
+            return None;
+        }
+        let refused = |p: &Part| -> u64 {
+            (p.counters.iter())
+                .filter(|(k, _)| k.starts_with("RJ_") && *k != OWN_ID_COUNTER)
+                .map(|(_, &x)| x.max(0.0) as u64)
+                .sum()
+        };
+        Some(runs.values().map(|p| refused(p)).sum())
     }
 }
 
@@ -277,6 +333,7 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
     let mut stats = DecodeStats::default();
     let records = cmufc_core::tlog::read(bytes, &mut stats);
     let own = u32::from(side.sysid);
+    let base_us = side.base_us;
     let formation: Vec<u32> = side.slots.iter().map(|&s| u32::from(s)).collect();
     let origin = side.mission.origin;
     let span = span_of(records.iter().map(|r| r.t_us));
@@ -291,10 +348,13 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
             fixes: 0,
             ticks: 0,
             counters: Default::default(),
+            base_us,
         }],
         fixes: Vec::new(),
         ticks: Vec::new(),
         slot_vects: Vec::new(),
+        epochs: Vec::new(),
+        disagreements: 0,
         ready: Vec::new(),
         texts: Vec::new(),
         peer_out: 0,
@@ -419,6 +479,17 @@ fn join_parts(mut files: Vec<Vehicle>, from_dir: bool) -> Result<Vec<Vehicle>> {
         v.ticks.sort_by_key(|t| t.t_us);
     }
     Ok(out)
+}
+
+/// The seed a log's sidecar records under the key `seed`, if any (the simulator's sidecars,
+/// `crate::simlog::Sidecar`, do not carry one yet).
+fn logged_seed(log: &Path) -> Option<u64> {
+    #[derive(serde::Deserialize)]
+    struct Seed {
+        seed: Option<u64>,
+    }
+    let text = std::fs::read_to_string(log.with_extension("json")).ok()?;
+    serde_json::from_str::<Seed>(&text).ok()?.seed
 }
 
 fn read_sidecar(log: &Path) -> Result<Sidecar> {
@@ -766,87 +837,50 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         }
     }
 
-    // Per grid step: the usable-link graph, designed links, distances.
-    let l_min = mission.law.l_min;
-    let mut min_uav = f64::INFINITY;
-    let mut min_obs = f64::INFINITY;
-    let (mut uav_viol, mut obs_viol) = (0u64, 0u64);
-    let (mut connected, mut designed) = (0u64, 0u64);
-    let mut broken_since: Option<f64> = None;
-    let mut max_reconnect: f64 = 0.0;
-    let mut max_ratio: f64 = 0.0;
+    // Per grid step: the usable-link graph, designed links, distances
+    // (cmufc_sitl::metrics, as the simulator computes them).
+    let mut metrics = FlightMetrics::new(&mission, ctx.route.length());
+    let flying = vec![false; n];
     let mut lambda2 = Vec::with_capacity(steps);
     let mut max_speed = Vec::with_capacity(steps);
     let mut link_len = vec![Vec::with_capacity(steps); links.len()];
     let mut link_range = vec![Vec::with_capacity(steps); links.len()];
-    let mut edges = Vec::new();
     let mut min_rc = (f64::INFINITY, 0usize);
     for s in 0..steps {
-        let p = |k: usize| grid.pos[grid.at(s, k)];
-        let rc = |k: usize| grid.rc[grid.at(s, k)];
-        edges.clear();
-        for i in 0..n {
-            for j in 0..i {
-                let d = (p(i) - p(j)).norm();
-                min_uav = min_uav.min(d);
-                if d < l_min {
-                    uav_viol += 1;
-                }
-                if d <= rc(i).min(rc(j)) {
-                    edges.push((j, i));
-                }
-            }
-            for o in &mission.obstacles {
-                let c = o.edge_distance(p(i));
-                min_obs = min_obs.min(c);
-                if c < l_min {
-                    obs_viol += 1;
-                }
-            }
-            if rc(i) < min_rc.0 {
-                min_rc = (rc(i), s);
+        let at = grid.at(s, 0)..grid.at(s, 0) + n;
+        let (pos, rc) = (&grid.pos[at.clone()], &grid.rc[at.clone()]);
+        metrics.safety(pos, &flying);
+        let c = metrics.connectivity(grid.t[s], pos, rc, &flying, links.iter().copied());
+        lambda2.push(
+            c.lambda2.unwrap_or_else(|| {
+                algebraic_connectivity(n, metrics.usable_links().iter().copied())
+            }),
+        );
+        for &r in rc {
+            if r < min_rc.0 {
+                min_rc = (r, s);
             }
         }
-        if is_connected(n, edges.iter().copied()) {
-            connected += 1;
-            if let Some(since) = broken_since.take() {
-                max_reconnect = max_reconnect.max(grid.t[s] - since);
-            }
-        } else if broken_since.is_none() {
-            broken_since = Some(grid.t[s]);
-        }
-        lambda2.push(algebraic_connectivity(n, edges.iter().copied()));
-        let mut all = true;
         for (l, &(a, b)) in links.iter().enumerate() {
-            let (len, range) = ((p(a) - p(b)).norm(), rc(a).min(rc(b)));
-            max_ratio = max_ratio.max(len / range);
-            all &= len <= range;
-            link_len[l].push(len);
-            link_range[l].push(range);
+            link_len[l].push((pos[a] - pos[b]).norm());
+            link_range[l].push(rc[a].min(rc[b]));
         }
-        if all {
-            designed += 1;
-        }
-        let speeds = &grid.speed[grid.at(s, 0)..grid.at(s, 0) + n];
-        max_speed.push(speeds.iter().copied().fold(0.0, f64::max));
+        max_speed.push(grid.speed[at].iter().copied().fold(0.0, f64::max));
     }
 
     // Formation error: each tick's slot against the latest own fix at or before it.
-    let (mut err_sq, mut err_n) = (0.0f64, 0u64);
-    let mut min_scale: f64 = 1.0;
     for v in &vehicles {
         let mut i = 0usize;
         for t in &v.ticks {
             if let Some(s) = t.scale {
-                min_scale = min_scale.min(s);
+                metrics.scale(s);
             }
             let Some(slot) = t.slot() else { continue };
             while i + 1 < v.fixes.len() && v.fixes[i + 1].t_us <= t.t_us {
                 i += 1;
             }
             if v.fixes[i].t_us <= t.t_us {
-                err_sq += (v.fixes[i].pos - slot).norm_squared();
-                err_n += 1;
+                metrics.slot_error(v.fixes[i].pos, slot);
             }
         }
     }
@@ -886,67 +920,40 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
             .then(a.kind.cmp(&b.kind))
             .then(a.id.cmp(&b.id))
     });
-    // A repair is announced by every vehicle: count the most any one vehicle announced.
-    let repairs = vehicles
-        .iter()
-        .map(|v| v.repairs().count() as u64)
-        .max()
-        .unwrap_or(0);
-    if let Some(since) = broken_since {
-        max_reconnect = max_reconnect.max(grid.t[steps - 1] - since);
+    let mut tally = RepairTally::new(n);
+    for (k, v) in vehicles.iter().enumerate() {
+        v.tally_repairs(k, &mut tally);
     }
-    let frac = |a: u64| a as f64 / steps as f64;
-    let summary = Summary {
-        scenario: name.clone(),
-        controller: mission.controller.name().to_string(),
-        seed: 0,
-        uavs: n,
-        sim_time_s: grid.t[steps - 1],
-        wall_time_s: started.elapsed().as_secs_f64(),
-        reached_target: time_to_target.is_some(),
-        time_to_target_s: time_to_target,
-        min_uav_distance_m: min_uav,
-        min_obstacle_clearance_m: (!mission.obstacles.is_empty()).then_some(min_obs),
-        uav_distance_violations: uav_viol,
-        obstacle_clearance_violations: obs_viol,
-        connected_fraction: frac(connected),
-        designed_links_usable_fraction: frac(designed),
-        min_lambda2: lambda2.iter().copied().fold(f64::INFINITY, f64::min),
-        formation_rms_error_m: if err_n == 0 {
-            0.0
-        } else {
-            (err_sq / err_n as f64).sqrt()
+    // Refused inputs: known when some vehicle's log carries the counters.
+    let refused: Vec<Option<u64>> = vehicles.iter().map(Vehicle::refused_inputs).collect();
+    let rejected_inputs = refused
+        .iter()
+        .any(Option::is_some)
+        .then(|| refused.iter().flatten().sum());
+    // The seed, when every sidecar records the same one.
+    let seeds: Vec<Option<u64>> = vehicles
+        .iter()
+        .map(|v| logged_seed(&v.parts[0].path))
+        .collect();
+    let seed = seeds[0].filter(|_| seeds.iter().all(|s| *s == seeds[0]));
+    let summary = metrics.summary(
+        RunFacts {
+            scenario: name.clone(),
+            seed,
+            uavs: n,
+            sim_time_s: grid.t[steps - 1],
+            wall_time_s: started.elapsed().as_secs_f64(),
+            time_to_target_s: time_to_target,
+            // A log that ends does not say whether its vehicle was lost.
+            lost_vehicles: None,
+            radio_frames: (
+                vehicles.iter().map(|v| v.peer_out).sum::<u64>() * (n.saturating_sub(1) as u64),
+                vehicles.iter().map(|v| v.peer_in).sum(),
+            ),
+            rejected_inputs,
         },
-        repairs,
-        max_reconnect_s: max_reconnect,
-        lost_vehicles: 0,
-        reassignments: vehicles
-            .iter()
-            .map(|v| {
-                v.texts
-                    .iter()
-                    .filter(|s| !s.from_fc && s.text.starts_with("repair epoch"))
-                    .count() as u64
-            })
-            .sum(),
-        repair_disagreements: vehicles
-            .iter()
-            .map(|v| {
-                v.texts
-                    .iter()
-                    .filter(|s| !s.from_fc && s.text.contains("disagreement"))
-                    .count() as u64
-            })
-            .sum(),
-        max_designed_link_ratio: max_ratio,
-        min_scale,
-        route_length_m: ctx.route.length(),
-        radio_frames_sent: vehicles.iter().map(|v| v.peer_out).sum::<u64>()
-            * (n.saturating_sub(1) as u64),
-        radio_frames_delivered: vehicles.iter().map(|v| v.peer_in).sum(),
-        // Rejections happen inside the agents and vehicles; the logs do not carry them.
-        rejected_inputs: 0,
-    };
+        &tally,
+    );
     Ok(Review {
         name,
         mission,
@@ -996,7 +1003,11 @@ fn table(rv: &Review) -> Vec<Row> {
             s.controller.clone(),
             "from the mission in the sidecars",
         ),
-        row("seed", s.seed.to_string(), "not in the logs (0)"),
+        row(
+            "seed",
+            known(s.seed),
+            "the sidecars' seed key (\"-\", null: the logs do not record it)",
+        ),
         row("uavs", s.uavs.to_string(), "vehicle logs reviewed"),
         row(
             "flight time",
@@ -1062,8 +1073,8 @@ fn table(rv: &Review) -> Vec<Row> {
         ),
         row(
             "min formation scale",
-            format!("{:.3}", s.min_scale),
-            "smallest logged SCALE",
+            s.min_scale.map_or("-".into(), |x| format!("{x:.3}")),
+            "smallest logged SCALE (or SLOT vector scale)",
         ),
         row(
             "formation RMS error",
@@ -1073,12 +1084,22 @@ fn table(rv: &Review) -> Vec<Row> {
         row(
             "repairs",
             s.repairs.to_string(),
-            "repair events in the logs",
+            "EPOCH decisions whose announcement lists a refill, the most any vehicle logged",
         ),
         row(
             "reassignments",
             s.reassignments.to_string(),
-            "\"repair epoch\" decisions in the logs, summed over vehicles",
+            "EPOCH decisions in the logs, summed over vehicles",
+        ),
+        row(
+            "repair disagreements",
+            s.repair_disagreements.to_string(),
+            "DISAGREE decisions in the logs, summed over vehicles",
+        ),
+        row(
+            "rejected inputs",
+            known(s.rejected_inputs),
+            "the last logged RJ_* counters of each daemon run without RJ_OWNID (our own echo), summed (\"-\": none logged)",
         ),
         row(
             "route length",

@@ -152,7 +152,7 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
         "{} - {} (seed {})",
         sc.name,
         m.controller.name().to_uppercase(),
-        res.summary.seed
+        known(res.summary.seed)
     );
     draw_map(
         &MapFigure {
@@ -215,12 +215,17 @@ fn opt(v: Option<f64>, unit: &str) -> String {
     v.map_or("-".to_string(), |x| format!("{x:.2}{unit}"))
 }
 
+/// A figure the source may not know (`null` in summary.json), "-" when it does not.
+pub fn known<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or("-".to_string(), |x| x.to_string())
+}
+
 /// Prints the metrics table.
 pub fn print_table(s: &Summary) {
     let rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
         ("controller", s.controller.clone()),
-        ("seed", s.seed.to_string()),
+        ("seed", known(s.seed)),
         ("uavs", s.uavs.to_string()),
         ("sim time", format!("{:.1} s", s.sim_time_s)),
         (
@@ -256,7 +261,10 @@ pub fn print_table(s: &Summary) {
             "max link / range",
             format!("{:.2}", s.max_designed_link_ratio),
         ),
-        ("min formation scale", format!("{:.3}", s.min_scale)),
+        (
+            "min formation scale",
+            s.min_scale.map_or("-".into(), |x| format!("{x:.3}")),
+        ),
         (
             "formation RMS error",
             format!("{:.2} m", s.formation_rms_error_m),

@@ -19,14 +19,14 @@
 use crate::simcmd;
 use anyhow::Context;
 use cmufc_core::geo::{Ne, ne};
-use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
+use cmufc_sitl::metrics::{Announcement, FlightMetrics, Reassembler, RepairTally, RunFacts};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
 use cmufc_sitl::pilot::{Pilot, PilotConfig};
 use cmufc_sitl::scenario::{Resolved, Scenario};
-use cmufc_sitl::sim::{SimResult, Summary, TraceRow};
+use cmufc_sitl::sim::{SimResult, TraceRow};
 use cmufc_sitl::vehicle::Vehicle;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -414,10 +414,17 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut peer_addr: BTreeMap<u8, SocketAddr> = BTreeMap::new();
     let mut slots: Vec<Option<Ne>> = vec![None; n];
     let mut scales: Vec<f64> = vec![f64::NAN; n];
-    let mut min_scale: f64 = 1.0;
     let mut arrived: Vec<Option<f64>> = vec![None; n];
     let mut stats = DecodeStats::default();
-    let mut metrics = Metrics::new(n);
+    // The metrics (cmufc_sitl::metrics), from what the SITL observes: the true positions,
+    // the companions' SLOT vectors (slot target and scale) and their repair announcements
+    // (STATUSTEXT), which cross the radio hub. Connectivity counts from the moment every
+    // vehicle is at altitude.
+    let mut metrics = FlightMetrics::new(&m, ctx.route.length());
+    let mut tally = RepairTally::new(n);
+    let mut texts = vec![Reassembler::default(); n];
+    let mut sampling = false;
+    let (mut sent, mut delivered) = (0u64, 0u64);
     let mut trace = Vec::new();
     let links = ctx.formation.links().to_vec();
     let index_of = |sys: u8| resolved.sysids.iter().position(|&s| s == sys);
@@ -502,15 +509,18 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                             {
                                 slots[i] = Some(ne(f64::from(d.x), f64::from(d.y)));
                                 scales[i] = f64::from(d.z);
-                                min_scale = min_scale.min(f64::from(d.z));
+                                metrics.scale(f64::from(d.z));
                             }
-                            MavMessage::STATUSTEXT(s)
-                                if arrived[i].is_none()
-                                    && s.text
-                                        .to_str()
-                                        .is_ok_and(|s| s.contains("target reached")) =>
-                            {
-                                arrived[i] = Some(t);
+                            MavMessage::STATUSTEXT(s) if f.header.component_id == COMP_ONBOARD => {
+                                let text = s.text.to_str().unwrap_or("");
+                                if arrived[i].is_none() && text.contains("target reached") {
+                                    arrived[i] = Some(t);
+                                }
+                                if let Some(a) =
+                                    texts[i].push(text).and_then(|t| Announcement::parse(&t))
+                                {
+                                    tally.announced(i, a);
+                                }
                             }
                             _ => {}
                         }
@@ -522,7 +532,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                             continue;
                         }
                         let Some(j) = index_of(sj) else { continue };
-                        metrics.sent += 1;
+                        sent += 1;
                         if dead[j]
                             || faults.cut(sys, sj, ft_in)
                             || fault_rng.random::<f64>() < faults.packet_loss(ft_in)
@@ -542,7 +552,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         if a.radio_loss > 0.0 && fault_rng.random::<f64>() < a.radio_loss {
                             continue;
                         }
-                        metrics.delivered += 1;
+                        delivered += 1;
                         let hold = (a.radio_delay_ms
                             + a.radio_jitter_ms * fault_rng.random::<f64>())
                             * 1e-3;
@@ -601,22 +611,29 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         }
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
-        metrics.safety(&pos, &m, &dead);
+        metrics.safety(&pos, &dead);
         if step.is_multiple_of(5) {
             for k in 0..n {
                 rc[k] = ctx.comm_range(pos[k]);
             }
             // Metrics count from the moment every vehicle is at altitude.
             let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);
-            if airborne || metrics.started {
-                metrics.started = true;
+            if airborne || sampling {
+                sampling = true;
                 if airborne_at.is_none() {
                     airborne_at = Some(t);
                     // `cmufc launch` times the daemon_restart faults from this line.
                     println!("airborne at {t:.2} s: fault times count from here");
                     let _ = std::io::stdout().flush();
                 }
-                metrics.connectivity(t, &pos, &rc, &links, &slots, &dead);
+                // The SITL does not know the repaired assignment: designed links count
+                // between the vehicles of the designed slots, while both fly.
+                metrics.connectivity(t, &pos, &rc, &dead, links.iter().copied());
+                for k in (0..n).filter(|&k| !dead[k]) {
+                    if let Some(s) = slots[k] {
+                        metrics.slot_error(pos[k], s);
+                    }
+                }
             }
             if step.is_multiple_of(10) {
                 for k in 0..n {
@@ -652,17 +669,27 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     } else {
         None
     };
-    let mut summary = metrics.summary(
-        &sc,
-        seed,
-        t,
-        wall0.elapsed().as_secs_f64(),
-        reached_at,
-        &m,
-        ctx.route.length(),
+    for (k, r) in texts.iter_mut().enumerate() {
+        if let Some(a) = r.flush().and_then(|t| Announcement::parse(&t)) {
+            tally.announced(k, a);
+        }
+    }
+    let summary = metrics.summary(
+        RunFacts {
+            scenario: sc.name.clone(),
+            seed: Some(seed),
+            uavs: n,
+            sim_time_s: t,
+            wall_time_s: wall0.elapsed().as_secs_f64(),
+            time_to_target_s: reached_at,
+            lost_vehicles: Some(dead.iter().filter(|&&d| d).count()),
+            radio_frames: (sent, delivered),
+            // The daemons refuse inputs inside them; their field logs carry the counters
+            // (`cmufc review` reads them).
+            rejected_inputs: None,
+        },
+        &tally,
     );
-    summary.min_scale = min_scale;
-    summary.lost_vehicles = dead.iter().filter(|&&d| d).count();
     simcmd::print_table(&summary);
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)?;
@@ -807,193 +834,6 @@ fn spawn_tcp_server(
             }
         }
     });
-}
-
-/// The same metrics as the lockstep simulator, from what the SITL observes.
-struct Metrics {
-    n: usize,
-    started: bool,
-    min_uav: f64,
-    min_obs: f64,
-    uav_viol: u64,
-    obs_viol: u64,
-    steps: u64,
-    connected: u64,
-    designed: u64,
-    min_l2: f64,
-    max_ratio: f64,
-    err_sq: f64,
-    err_n: u64,
-    sent: u64,
-    delivered: u64,
-    broken_since: Option<f64>,
-    max_reconnect: f64,
-}
-
-impl Metrics {
-    fn new(n: usize) -> Self {
-        Self {
-            n,
-            started: false,
-            min_uav: f64::INFINITY,
-            min_obs: f64::INFINITY,
-            uav_viol: 0,
-            obs_viol: 0,
-            steps: 0,
-            connected: 0,
-            designed: 0,
-            min_l2: f64::INFINITY,
-            max_ratio: 0.0,
-            err_sq: 0.0,
-            err_n: 0,
-            sent: 0,
-            delivered: 0,
-            broken_since: None,
-            max_reconnect: 0.0,
-        }
-    }
-
-    fn safety(&mut self, pos: &[Ne], m: &cmufc_core::mission::Mission, dead: &[bool]) {
-        for i in 0..self.n {
-            if dead[i] {
-                continue;
-            }
-            for j in 0..i {
-                if dead[j] {
-                    continue;
-                }
-                let d = (pos[i] - pos[j]).norm();
-                self.min_uav = self.min_uav.min(d);
-                if d < m.law.l_min {
-                    self.uav_viol += 1;
-                }
-            }
-            for o in &m.obstacles {
-                let c = o.edge_distance(pos[i]);
-                self.min_obs = self.min_obs.min(c);
-                if c < m.law.l_min {
-                    self.obs_viol += 1;
-                }
-            }
-        }
-    }
-
-    fn connectivity(
-        &mut self,
-        t: f64,
-        pos: &[Ne],
-        rc: &[f64],
-        links: &[(usize, usize)],
-        slots: &[Option<Ne>],
-        dead: &[bool],
-    ) {
-        // Over the vehicles not lost, re-indexed densely.
-        let live: Vec<usize> = (0..self.n).filter(|&k| !dead[k]).collect();
-        let n = live.len();
-        let mut edges = Vec::new();
-        for (ii, &i) in live.iter().enumerate() {
-            for (jj, &j) in live.iter().enumerate().take(ii) {
-                if (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
-                    edges.push((jj, ii));
-                }
-            }
-        }
-        self.steps += 1;
-        if is_connected(n, edges.iter().copied()) {
-            self.connected += 1;
-            if let Some(since) = self.broken_since.take() {
-                self.max_reconnect = self.max_reconnect.max(t - since);
-            }
-        } else if self.broken_since.is_none() {
-            self.broken_since = Some(t);
-        }
-        self.min_l2 = self
-            .min_l2
-            .min(algebraic_connectivity(n, edges.iter().copied()));
-        let mut all = true;
-        for &(a, b) in links {
-            // The SITL does not know the repaired assignment: designed links count between
-            // the vehicles of the designed slots, while both fly.
-            if dead[a] || dead[b] {
-                continue;
-            }
-            let r = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
-            self.max_ratio = self.max_ratio.max(r);
-            all &= r <= 1.0;
-        }
-        if all {
-            self.designed += 1;
-        }
-        for &k in &live {
-            if let Some(s) = slots[k] {
-                self.err_sq += (pos[k] - s).norm_squared();
-                self.err_n += 1;
-            }
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn summary(
-        &self,
-        sc: &Scenario,
-        seed: u64,
-        t: f64,
-        wall: f64,
-        reached_at: Option<f64>,
-        m: &cmufc_core::mission::Mission,
-        route_len: f64,
-    ) -> Summary {
-        let frac = |x: u64| {
-            if self.steps == 0 {
-                0.0
-            } else {
-                x as f64 / self.steps as f64
-            }
-        };
-        Summary {
-            scenario: sc.name.clone(),
-            controller: m.controller.name().into(),
-            seed,
-            uavs: self.n,
-            sim_time_s: t,
-            wall_time_s: wall,
-            reached_target: reached_at.is_some(),
-            time_to_target_s: reached_at,
-            min_uav_distance_m: self.min_uav,
-            min_obstacle_clearance_m: if m.obstacles.is_empty() {
-                None
-            } else {
-                Some(self.min_obs)
-            },
-            uav_distance_violations: self.uav_viol,
-            obstacle_clearance_violations: self.obs_viol,
-            connected_fraction: frac(self.connected),
-            designed_links_usable_fraction: frac(self.designed),
-            min_lambda2: if self.min_l2.is_finite() {
-                self.min_l2
-            } else {
-                0.0
-            },
-            formation_rms_error_m: if self.err_n == 0 {
-                0.0
-            } else {
-                (self.err_sq / self.err_n as f64).sqrt()
-            },
-            repairs: 0,
-            max_reconnect_s: self
-                .broken_since
-                .map_or(self.max_reconnect, |s| self.max_reconnect.max(t - s)),
-            lost_vehicles: 0,
-            reassignments: 0,
-            repair_disagreements: 0,
-            max_designed_link_ratio: self.max_ratio,
-            min_scale: f64::NAN,
-            route_length_m: route_len,
-            radio_frames_sent: self.sent,
-            radio_frames_delivered: self.delivered,
-            rejected_inputs: 0,
-        }
-    }
 }
 
 #[cfg(test)]

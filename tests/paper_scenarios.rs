@@ -37,7 +37,11 @@ fn cmufc_paper_interference_stays_connected_and_arrives() {
     let r = sim("paper-interference", Controller::Cmufc, None);
     assert_cmufc_ok(&r);
     // The scenario does test connectivity: the formation had to shrink.
-    assert!(r.summary.min_scale < 0.9, "{:#?}", r.summary);
+    assert!(
+        r.summary.min_scale.is_some_and(|s| s < 0.9),
+        "{:#?}",
+        r.summary
+    );
     // The radio really did drop frames at some point or not; either way it carried most.
     assert!(r.summary.radio_frames_delivered > 0);
 }

@@ -59,7 +59,7 @@ fn one_of_five_lost_the_four_reconnect_keep_l_min_and_arrive() {
         }];
         let r = sim(&sc, &p);
         assert_repaired(&r);
-        assert_eq!(r.summary.lost_vehicles, 1);
+        assert_eq!(r.summary.lost_vehicles, Some(1));
         // Losing a vehicle with a child in the tree moves that child up.
         if id <= 3 {
             assert!(r.summary.repairs >= 1, "lost {id}: {:#?}", r.summary);
@@ -103,7 +103,7 @@ fn two_lost() {
     );
     let r = sim(&sc, &p);
     assert_repaired(&r);
-    assert_eq!(r.summary.lost_vehicles, 2);
+    assert_eq!(r.summary.lost_vehicles, Some(2));
     assert!(r.summary.repairs >= 2, "{:#?}", r.summary);
 }
 
@@ -118,7 +118,7 @@ fn a_cut_off_but_alive_uav_is_brought_back() {
         r.summary.max_reconnect_s > 0.0,
         "the push must break connectivity"
     );
-    assert_eq!(r.summary.lost_vehicles, 0);
+    assert_eq!(r.summary.lost_vehicles, Some(0));
     // At the end every vehicle is back in its designed slot.
     for id in 1..=5u8 {
         let t = r.trace.iter().rev().find(|t| t.id == id).unwrap();
@@ -251,7 +251,7 @@ fn many_hops_across_nobody_is_taken_for_lost_and_a_real_loss_is_seen_by_all() {
     // nobody is taken for lost besides it.
     let r = long_line(Some((60, 40.0)));
     let s = &r.summary;
-    assert_eq!(s.lost_vehicles, 1);
+    assert_eq!(s.lost_vehicles, Some(1));
     assert!(
         (59..=2 * 59).contains(&s.reassignments),
         "{} reassignments: {s:#?}",

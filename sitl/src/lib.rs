@@ -6,7 +6,9 @@
 //! - [`faults`]: fault injection (`[[faults]]`: lost vehicles, pushes, cut links, ...);
 //! - [`pilot`]: a simulated safety pilot that arms (and selects the mode) when the daemon
 //!   asks, as the pilot of a real vehicle does with `fc.auto_arm = false`;
-//! - [`sim`]: the fast lockstep simulator with the radio channel and the metrics;
+//! - [`sim`]: the fast lockstep simulator with the radio channel;
+//! - [`metrics`]: the flight metrics of `summary.json`, one accumulator for the simulator,
+//!   the UDP SITL and the log review;
 //! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
 //!   to nearby vehicles.
 
@@ -14,6 +16,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod faults;
+pub mod metrics;
 pub mod personality;
 pub mod pilot;
 pub mod scenario;

@@ -20,11 +20,7 @@
 //! is computed on every control step up to [`LAMBDA2_DENSE_MAX`] live vehicles, above that
 //! once per [`LAMBDA2_PERIOD_S`]; a disconnected graph's lambda_2 is 0 without it.
 
-/// Up to this many live vehicles lambda_2 is computed on every control step.
-pub const LAMBDA2_DENSE_MAX: usize = 64;
-/// Above [`LAMBDA2_DENSE_MAX`] live vehicles lambda_2 of a connected graph is sampled once
-/// per this long, seconds, so `min_lambda2` is the smallest sampled value.
-pub const LAMBDA2_PERIOD_S: f64 = 1.0;
+pub use crate::metrics::{LAMBDA2_DENSE_MAX, LAMBDA2_PERIOD_S, Summary};
 
 /// Formations at least this large tick their agents on all cores (rayon's pool: the
 /// `RAYON_NUM_THREADS` environment variable sets its size). Below it a tick is a few
@@ -33,12 +29,12 @@ pub const LAMBDA2_PERIOD_S: f64 = 1.0;
 pub const PARALLEL_MIN_VEHICLES: usize = 24;
 
 use crate::faults::Faults;
+use crate::metrics::{FlightMetrics, RepairTally, RunFacts};
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::vehicle::Vehicle;
 use cmufc_core::agent::{Agent, AgentConfig, RepairEvent, TickResult};
 use cmufc_core::geo::{Ne, ne};
-use cmufc_core::graph::{algebraic_connectivity, is_connected};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
@@ -56,71 +52,6 @@ use std::sync::Arc;
 /// 1.5 + 0.5 + 14.1 = 16.1 s, rounded up to 20 s for the leader's and the scale's settling.
 /// A vehicle pushed away (a `forced_away` fault) adds the time it is held away.
 pub const RECONNECT_BOUND_S: f64 = 20.0;
-
-/// `summary.json`: the required keys first, then extras.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Summary {
-    /// Scenario name.
-    pub scenario: String,
-    /// "cmufc" or "apf".
-    pub controller: String,
-    /// Seed of the layout and radio.
-    pub seed: u64,
-    /// Number of UAVs.
-    pub uavs: usize,
-    /// Simulated time, seconds.
-    pub sim_time_s: f64,
-    /// Wall time of the simulation (planning and loop, with the in-memory field logs when
-    /// they are recorded), without writing outputs or plots, seconds.
-    pub wall_time_s: f64,
-    /// True when every UAV arrived in its final slot at the target.
-    pub reached_target: bool,
-    /// When that happened, seconds.
-    pub time_to_target_s: Option<f64>,
-    /// Smallest UAV-UAV distance over the run, metres.
-    pub min_uav_distance_m: f64,
-    /// Smallest distance of a UAV to an obstacle edge, metres (None without obstacles).
-    pub min_obstacle_clearance_m: Option<f64>,
-    /// Physics-step UAV pairs closer than l_min.
-    pub uav_distance_violations: u64,
-    /// Physics-step UAV-obstacle pairs closer than l_min to the edge.
-    pub obstacle_clearance_violations: u64,
-    /// Fraction of control steps in which the usable-link graph of the UAVs is connected.
-    pub connected_fraction: f64,
-    /// Fraction of control steps in which every designed link is usable.
-    pub designed_links_usable_fraction: f64,
-    /// Smallest lambda_2 of the usable-link graph over the run.
-    pub min_lambda2: f64,
-    /// RMS distance of the UAVs from their assigned slots over the run, metres.
-    pub formation_rms_error_m: f64,
-    /// Formation repairs performed: reassignments that moved at least one vehicle, as the
-    /// vehicle that saw the most of them counted.
-    pub repairs: u64,
-    /// The longest time from losing connectivity (of the vehicles not lost) to regaining
-    /// it, seconds; 0 if it never broke. A break still open at the end counts to the end.
-    pub max_reconnect_s: f64,
-    /// Extra: vehicles lost to faults.
-    pub lost_vehicles: usize,
-    /// Extra: assignment recomputations (a vehicle's set of problem vehicles changed),
-    /// summed over vehicles. A vehicle lost costs each survivor one or two; more means
-    /// vehicles were taken for lost and back.
-    pub reassignments: u64,
-    /// Extra: peer assignments that disagreed with a vehicle's own (same problem vehicles,
-    /// different slots), summed over vehicles.
-    pub repair_disagreements: u64,
-    /// Extra: largest (designed link length / usable range) over the run.
-    pub max_designed_link_ratio: f64,
-    /// Extra: smallest formation scale reached.
-    pub min_scale: f64,
-    /// Extra: length of the planned route, metres.
-    pub route_length_m: f64,
-    /// Extra: peer frames sent, delivered, and lost to the radio.
-    pub radio_frames_sent: u64,
-    /// Frames delivered.
-    pub radio_frames_delivered: u64,
-    /// Extra: frames rejected at any boundary (agents and vehicles).
-    pub rejected_inputs: u64,
-}
 
 /// One row of `trace.csv`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -227,7 +158,6 @@ pub fn run_logged(
     let control_every = (1.0 / (dt * spec.control_hz)).round().max(1.0) as u64;
     let peer_every = (1.0 / (dt * spec.peer_hz)).round().max(1.0) as u64;
     let trace_every = (1.0 / (dt * spec.trace_hz)).round().max(1.0) as u64;
-    let l_min = m.law.l_min;
     let alt = m.altitude_m;
     let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x005E_ED0F_7AD1);
     // Fault noise has its own stream, so a run without faults draws the same radio.
@@ -270,40 +200,26 @@ pub fn run_logged(
     let fade = spec.radio_fade_margin_db;
     let alpha = m.channel.alpha_uav;
 
-    // Metrics.
-    let mut min_uav = f64::INFINITY;
-    let mut min_obs = f64::INFINITY;
-    let (mut uav_viol, mut obs_viol) = (0u64, 0u64);
-    let (mut ctrl_steps, mut connected_steps, mut designed_steps) = (0u64, 0u64, 0u64);
-    let mut min_l2 = f64::INFINITY;
-    let (mut err_sq, mut err_n) = (0.0f64, 0u64);
-    let mut max_ratio: f64 = 0.0;
-    let mut min_scale: f64 = 1.0;
+    // Metrics (crate::metrics). Every agent starts at scale 1.
+    let mut metrics = FlightMetrics::new(m, ctx.route.length());
+    metrics.scale(1.0);
+    let mut tally = RepairTally::new(n);
+    let mut phys_pos = vec![Ne::zeros(); n];
     let (mut sent, mut delivered) = (0u64, 0u64);
     let mut trace = Vec::new();
     let mut slot_pos = vec![Ne::zeros(); n];
     let mut scales = vec![1.0; n];
     let mut done = vec![false; n];
     let mut reached_at = None;
-    let mut edges: Vec<(usize, usize)> = Vec::new();
-    // Spatial hashes: one per physics step for the l_min metric, one per control step for
-    // the radio and the usable-link graph.
-    let mut near_grid = Grid::new();
+    // The radio's spatial hash, rebuilt every control step.
     let mut radio_grid = Grid::new();
     let mut near: Vec<usize> = Vec::new();
-    let mut dense_of = vec![usize::MAX; n];
-    let mut lambda2_due = 0.0f64;
     let mut bad_frames = 0u64;
-    // Faults: vehicles lost for good, daemons down, and the repair counters of agents that
-    // a restart replaced.
+    // Faults: vehicles lost for good, daemons down, and the refusals of agents that a
+    // restart replaced.
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
-    let mut repairs_seen = 0u64;
-    let mut reassignments = 0u64;
-    let mut disagreements_before = 0u64;
     let mut rejects_before = 0u64;
-    let mut disconnected_since: Option<f64> = None;
-    let mut max_reconnect: f64 = 0.0;
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -323,8 +239,6 @@ pub fn run_logged(
             if down[k] && !is_down {
                 // The daemon starts afresh.
                 let old = std::mem::replace(&mut agents[k], new_agent(k, t)?);
-                repairs_seen = repairs_seen.max(old.repairs());
-                disagreements_before += old.disagreements();
                 rejects_before += rejects_of(&old);
             }
             down[k] = is_down;
@@ -362,38 +276,11 @@ pub fn run_logged(
                 Err(_) => bad_frames += 1,
             }
         }
-        // Safety metrics on every physics step, over the vehicles not lost. Only pairs
-        // closer than max(l_min, the smallest distance so far) can change them; before the
-        // first step that is every pair.
-        let reach = l_min.max(min_uav);
-        near_grid.rebuild(
-            (0..n)
-                .filter(|&k| !dead[k])
-                .map(|k| (k, ne(vehicles[k].pos[0], vehicles[k].pos[1]))),
-            reach,
-        );
-        for i in 0..n {
-            if dead[i] {
-                continue;
-            }
-            let pi = ne(vehicles[i].pos[0], vehicles[i].pos[1]);
-            near_grid.for_each_near(pi, reach, |j| {
-                if j < i {
-                    let d = (pi - ne(vehicles[j].pos[0], vehicles[j].pos[1])).norm();
-                    min_uav = min_uav.min(d);
-                    if d < l_min {
-                        uav_viol += 1;
-                    }
-                }
-            });
-            for o in &m.obstacles {
-                let c = o.edge_distance(pi);
-                min_obs = min_obs.min(c);
-                if c < l_min {
-                    obs_viol += 1;
-                }
-            }
+        // Safety metrics on every physics step, over the vehicles not lost.
+        for (p, v) in phys_pos.iter_mut().zip(&vehicles) {
+            *p = ne(v.pos[0], v.pos[1]);
         }
+        metrics.safety(&phys_pos, &dead);
         if !step.is_multiple_of(control_every) {
             continue;
         }
@@ -511,10 +398,12 @@ pub fn run_logged(
             let Some((tick, events)) = tick else {
                 continue;
             };
-            reassignments += events
-                .iter()
-                .filter(|e| matches!(e, RepairEvent::Reassigned { .. }))
-                .count() as u64;
+            for e in &events {
+                match e {
+                    RepairEvent::Reassigned { moves, .. } => tally.reassigned(k, !moves.is_empty()),
+                    RepairEvent::Disagreement { .. } => tally.disagreed(k),
+                }
+            }
             if logging {
                 for e in &events {
                     log_decisions(
@@ -548,10 +437,8 @@ pub fn run_logged(
                 slot_pos[k] = out.slot_pos;
                 scales[k] = out.scale;
                 done[k] = out.leader_done;
-                min_scale = min_scale.min(out.scale);
-                let e = (pos[k] - out.slot_pos).norm_squared();
-                err_sq += e;
-                err_n += 1;
+                metrics.scale(out.scale);
+                metrics.slot_error(pos[k], out.slot_pos);
                 if logging {
                     log_decisions(
                         log,
@@ -575,60 +462,20 @@ pub fn run_logged(
                 );
             }
         }
-        // Connectivity metrics, over the vehicles not lost (re-indexed densely).
-        ctrl_steps += 1;
-        edges.clear();
-        let live: Vec<usize> = (0..n).filter(|&k| !dead[k]).collect();
-        for (ii, &i) in live.iter().enumerate() {
-            dense_of[i] = ii;
-        }
-        for (ii, &i) in live.iter().enumerate() {
-            radio_grid.for_each_near(pos[i], rc[i], |j| {
-                let jj = dense_of[j];
-                if jj < ii && (pos[i] - pos[j]).norm() <= rc[i].min(rc[j]) {
-                    edges.push((jj, ii));
-                }
-            });
-        }
-        let connected = is_connected(live.len(), edges.iter().copied());
-        if connected {
-            connected_steps += 1;
-            if let Some(since) = disconnected_since.take() {
-                max_reconnect = max_reconnect.max(t - since);
-            }
-        } else if disconnected_since.is_none() {
-            disconnected_since = Some(t);
-        }
-        if live.len() <= LAMBDA2_DENSE_MAX {
-            min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
-        } else if !connected {
-            min_l2 = 0.0;
-        } else if t >= lambda2_due {
-            lambda2_due = t + LAMBDA2_PERIOD_S;
-            min_l2 = min_l2.min(algebraic_connectivity(live.len(), edges.iter().copied()));
-        }
-        let mut all_designed = true;
-        // Designed links between the slots' current occupants (as the first vehicle still
-        // flying sees them) count; a vacant slot's links do not.
-        let occupant = &agents[live.first().copied().unwrap_or(0)]
-            .assignment()
-            .occupant;
-        for &(a, b) in &links {
-            let (Some(a), Some(b)) = (occupant[a], occupant[b]) else {
-                continue;
-            };
-            if dead[a] || dead[b] {
-                continue;
-            }
-            let ratio = (pos[a] - pos[b]).norm() / rc[a].min(rc[b]);
-            max_ratio = max_ratio.max(ratio);
-            if ratio > 1.0 {
-                all_designed = false;
-            }
-        }
-        if all_designed {
-            designed_steps += 1;
-        }
+        // Connectivity metrics, over the vehicles not lost. Designed links between the
+        // slots' current occupants (as the first vehicle still flying sees them) count; a
+        // vacant slot's links do not.
+        let first_live = (0..n).find(|&k| !dead[k]).unwrap_or(0);
+        let occupant = &agents[first_live].assignment().occupant;
+        metrics.connectivity(
+            t,
+            &pos,
+            &rc,
+            &dead,
+            links
+                .iter()
+                .filter_map(|&(a, b)| Some((occupant[a]?, occupant[b]?))),
+        );
         if step.is_multiple_of(trace_every) {
             for k in 0..n {
                 if dead[k] {
@@ -657,63 +504,24 @@ pub fn run_logged(
         }
     }
     let wall_time_s = wall.elapsed().as_secs_f64();
-    if let Some(since) = disconnected_since {
-        max_reconnect = max_reconnect.max(t - since);
-    }
-    let repairs = agents
-        .iter()
-        .map(|a| a.repairs())
-        .fold(repairs_seen, u64::max);
-    let disagreements =
-        disagreements_before + agents.iter().map(|a| a.disagreements()).sum::<u64>();
     let rejected: u64 = rejects_before
         + agents.iter().map(rejects_of).sum::<u64>()
         + vehicles.iter().map(|v| v.rejected_setpoints).sum::<u64>()
         + bad_frames;
-    let frac = |a: u64| {
-        if ctrl_steps == 0 {
-            0.0
-        } else {
-            a as f64 / ctrl_steps as f64
-        }
-    };
-    let summary = Summary {
-        scenario: sc.name.clone(),
-        controller: m.controller.name().to_string(),
-        seed: resolved.seed,
-        uavs: n,
-        sim_time_s: t,
-        wall_time_s,
-        reached_target: reached_at.is_some(),
-        time_to_target_s: reached_at,
-        min_uav_distance_m: if n > 1 { min_uav } else { f64::INFINITY },
-        min_obstacle_clearance_m: if m.obstacles.is_empty() {
-            None
-        } else {
-            Some(min_obs)
+    let summary = metrics.summary(
+        RunFacts {
+            scenario: sc.name.clone(),
+            seed: Some(resolved.seed),
+            uavs: n,
+            sim_time_s: t,
+            wall_time_s,
+            time_to_target_s: reached_at,
+            lost_vehicles: Some(dead.iter().filter(|&&d| d).count()),
+            radio_frames: (sent, delivered),
+            rejected_inputs: Some(rejected),
         },
-        uav_distance_violations: uav_viol,
-        obstacle_clearance_violations: obs_viol,
-        connected_fraction: frac(connected_steps),
-        designed_links_usable_fraction: frac(designed_steps),
-        min_lambda2: if min_l2.is_finite() { min_l2 } else { 0.0 },
-        formation_rms_error_m: if err_n == 0 {
-            0.0
-        } else {
-            (err_sq / err_n as f64).sqrt()
-        },
-        repairs,
-        max_reconnect_s: max_reconnect,
-        reassignments,
-        lost_vehicles: dead.iter().filter(|&&d| d).count(),
-        repair_disagreements: disagreements,
-        max_designed_link_ratio: max_ratio,
-        min_scale,
-        route_length_m: ctx.route.length(),
-        radio_frames_sent: sent,
-        radio_frames_delivered: delivered,
-        rejected_inputs: rejected,
-    };
+        &tally,
+    );
     Ok(SimResult {
         summary,
         trace,
@@ -723,9 +531,10 @@ pub fn run_logged(
     })
 }
 
+/// The agent's refusals that count in `rejected_inputs`: every reason but the own-id
+/// echo ([`crate::metrics::refused_inputs`]).
 fn rejects_of(a: &Agent) -> u64 {
-    let r = a.rejects;
-    r.bad_value + r.unknown_peer + r.spoofed_own_id + r.foreign_fc + r.bad_status
+    crate::metrics::refused_inputs(&a.rejects)
 }
 
 /// A repair event as log records: the values of [`cmufc_core::tlog::repair`] and the
