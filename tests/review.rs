@@ -161,6 +161,13 @@ fn review_of_the_cmufc_run_agrees_with_the_simulator_and_writes_every_output() {
     assert_eq!(r["radio_frames_sent"], s["radio_frames_sent"]);
     assert_eq!(r["radio_frames_delivered"], s["radio_frames_delivered"]);
     assert_eq!(r["repairs"], 0);
+    // What the logs do not carry is null, not a made-up 0: the simulator's sidecars record
+    // no seed, its logs no refusal counters, and a log that ends does not say its vehicle
+    // was lost.
+    assert!(s["seed"].is_u64(), "{s}");
+    for k in ["seed", "rejected_inputs", "lost_vehicles"] {
+        assert!(r[k].is_null(), "{k}: {r}");
+    }
 
     // Every figure, as PNG and SVG.
     for fig in FIGURES {
@@ -373,6 +380,9 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
         "{stdout}"
     );
     assert_eq!(stdout.matches("refused inputs").count(), 1, "{stdout}");
+    // summary.json sums them the same way: RJ_FLOOD 12 + RJ_CRC 1, the echo left out.
+    assert_eq!(r["rejected_inputs"], 13, "{r}");
+    assert!(r["seed"].is_null(), "{r}");
     // Every companion said "target reached": the last of them is the time to target.
     assert_eq!(r["reached_target"], true);
     assert!((f(&r, "time_to_target_s") - 105.0).abs() < 1e-6, "{r}");
@@ -400,6 +410,38 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
     let (_, two) = review(&refs[..2], &run.join("review-two"));
     assert_eq!(two["uavs"], 2);
     assert_eq!(f(&two, "connected_fraction"), 1.0);
+    // No RJ_* counter in those two logs: not known, not 0.
+    assert!(two["rejected_inputs"].is_null(), "{two}");
+
+    // A sidecar that records the run's seed: the review reports it.
+    for id in 1..=5u8 {
+        let p = run.join(format!("vehicle-{id}.json"));
+        let mut side = json(&p);
+        side["seed"] = 42.into();
+        std::fs::write(&p, side.to_string()).unwrap();
+    }
+    let (_, seeded) = review(&refs, &run.join("review-seeded"));
+    assert_eq!(seeded["seed"], 42, "{seeded}");
+}
+
+#[test]
+fn review_counts_the_repairs_of_a_vehicle_loss_as_the_simulator_does() {
+    // vehicle-loss: the apex is lost at 60 s and vehicle 2 refills its slot. The review
+    // reads the EPOCH / DISAGREE decisions and the announcements from the logs.
+    let run = fresh("review-loss");
+    ok(&cmufc(&[
+        "sim",
+        "config/scenarios/vehicle-loss.toml",
+        "--no-plots",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let s = json(&run.join("summary.json"));
+    let (_, r) = review(&[&run], &run.join("review"));
+    assert_eq!(s["repairs"], 1, "{s}");
+    for k in ["repairs", "reassignments", "repair_disagreements"] {
+        assert_eq!(r[k], s[k], "{k}: sim {s}, review {r}");
+    }
 }
 
 #[test]
