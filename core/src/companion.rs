@@ -195,6 +195,10 @@ pub struct CompanionStats {
     pub passes: u64,
     /// Assignment recomputations (the set of problem vehicles changed).
     pub reassignments: u64,
+    /// ... of which refilled at least one slot (a repair).
+    pub repairs: u64,
+    /// Peer assignments that disagreed with ours.
+    pub disagreements: u64,
 }
 
 /// What the driver's peer link saw that the agent cannot: the signature checks and the
@@ -546,8 +550,12 @@ impl Companion {
         let tick = self.agent.tick(now);
         for e in self.agent.take_events() {
             let s = e.to_string();
-            if matches!(e, crate::agent::RepairEvent::Reassigned { .. }) {
-                self.stats.reassignments += 1;
+            match &e {
+                crate::agent::RepairEvent::Reassigned { moves, .. } => {
+                    self.stats.reassignments += 1;
+                    self.stats.repairs += u64::from(!moves.is_empty());
+                }
+                crate::agent::RepairEvent::Disagreement { .. } => self.stats.disagreements += 1,
             }
             if self.cfg.decisions {
                 for d in tlog::repair(ms(now), &e) {
