@@ -323,6 +323,12 @@ fn char_str(b: &[u8]) -> String {
     String::from_utf8_lossy(&b[..end]).trim().to_string()
 }
 
+/// A companion's `BOOT` or `PASS` marker (logged only).
+fn is_marker(msg: &MavMessage) -> bool {
+    matches!(msg, MavMessage::NAMED_VALUE_FLOAT(d)
+        if matches!(char_str(&d.name[..]).as_str(), "PASS" | "BOOT"))
+}
+
 fn severity_name(s: &impl std::fmt::Debug) -> String {
     let d = format!("{s:?}");
     d.trim_start_matches("MAV_SEVERITY_").to_lowercase()
@@ -360,6 +366,14 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         peer_out: 0,
         peer_in: 0,
     };
+    // Frames the companion sent to its peers. The log does not say which link a frame of
+    // ours left on, but the companion's order does: position, swarm status and slot go to
+    // the peers only; every status text goes to both links (counted once); of the
+    // heartbeats, the one to the FC is the last frame of its pass (the next frame of ours
+    // is the next pass marker), the one to the peers is followed by the rest of the peer
+    // period. (Logs without pass markers count every heartbeat.)
+    let mut hb_pending = false;
+    let mut own_texts = 0u64;
     for r in &records {
         let h = &r.frame.header;
         let t_us = r.t_us;
@@ -381,40 +395,40 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                 _ => {}
             }
         } else if h.system_id == own {
+            if std::mem::take(&mut hb_pending) && !is_marker(&r.frame.msg) {
+                v.peer_out += 1;
+            }
             match &r.frame.msg {
                 MavMessage::NAMED_VALUE_FLOAT(d) => {
                     v.decision(t_us, &char_str(&d.name[..]), f64::from(d.value))
                 }
                 // The daemon's slot vector: x, y = slot north, east; z = scale.
                 MavMessage::DEBUG_VECT(d) if char_str(&d.name[..]) == "SLOT" => {
+                    v.peer_out += 1;
                     let mut t = Tick::new(t_us, true);
                     t.slot_n = Some(f64::from(d.x));
                     t.slot_e = Some(f64::from(d.y));
                     t.scale = Some(f64::from(d.z));
                     v.slot_vects.push(t);
                 }
-                MavMessage::STATUSTEXT(d) => v.text(t_us, false, d),
-                MavMessage::GLOBAL_POSITION_INT(_)
-                | MavMessage::HEARTBEAT(_)
-                | MavMessage::V2_EXTENSION(_)
+                MavMessage::STATUSTEXT(d) => {
+                    own_texts += u64::from(h.component_id == COMP_ONBOARD);
+                    v.text(t_us, false, d)
+                }
+                MavMessage::HEARTBEAT(_) if h.component_id == COMP_ONBOARD => hb_pending = true,
+                MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::V2_EXTENSION(_)
                     if h.component_id == COMP_ONBOARD =>
                 {
                     v.peer_out += 1
                 }
                 _ => {}
             }
-        } else if formation.contains(&h.system_id)
-            && h.component_id == COMP_ONBOARD
-            && matches!(
-                r.frame.msg,
-                MavMessage::GLOBAL_POSITION_INT(_)
-                    | MavMessage::HEARTBEAT(_)
-                    | MavMessage::V2_EXTENSION(_)
-            )
-        {
+        } else if formation.contains(&h.system_id) && h.component_id == COMP_ONBOARD {
+            // Everything a formation peer's companion broadcast that reached us.
             v.peer_in += 1;
         }
     }
+    v.peer_out += own_texts / 2;
     v.parts[0].fixes = v.fixes.len();
     v.parts[0].ticks = v.ticks.len();
     v
@@ -885,9 +899,16 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         }
     }
 
-    // Arrival: a "target reached" from every companion, or else every vehicle within the
-    // arrival radius of its last slot and slower than ARRIVAL_SPEED from some grid step on.
+    // Arrival: a "target reached" from every companion, or else (logs of companions that
+    // announce nothing) every vehicle within the arrival radius of its last slot and slower
+    // than ARRIVAL_SPEED from some grid step on. A companion that ended its mission in a
+    // failsafe ("all peers lost") holds wherever it was: that is not an arrival.
     let secs = |t_us: u64| rel(t_us) as f64 / 1e6;
+    let failsafe_end = vehicles.iter().any(|v| {
+        v.texts
+            .iter()
+            .any(|s| !s.from_fc && s.text.starts_with("all peers lost"))
+    });
     let said: Vec<Option<u64>> = (vehicles.iter())
         .map(|v| {
             let mut r = v.texts.iter().filter(|s| !s.from_fc);
@@ -897,6 +918,8 @@ fn analyse(mut vehicles: Vec<Vehicle>, name: String, started: Instant) -> Result
         .collect();
     let time_to_target = if said.iter().all(Option::is_some) {
         said.iter().flatten().max().map(|&t| secs(t))
+    } else if failsafe_end {
+        None
     } else {
         let finals: Option<Vec<Ne>> = (vehicles.iter())
             .map(|v| v.ticks.iter().rev().find_map(Tick::slot))

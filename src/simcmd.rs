@@ -66,6 +66,7 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         &res.resolved.sysids,
         &res.companions,
         &res.resolved.mission,
+        res.resolved.seed,
     )?;
     print_table(&res.summary);
     println!();

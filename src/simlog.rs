@@ -41,6 +41,9 @@ pub struct Sidecar {
     pub companion: CompanionConfig,
     /// The mission.
     pub mission: Mission,
+    /// The scenario seed of a simulated run (absent in a daemon's log).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
 }
 
 impl Sidecar {
@@ -55,6 +58,7 @@ impl Sidecar {
             base_us,
             companion,
             mission,
+            seed: None,
         }
     }
 }
@@ -91,12 +95,14 @@ impl MemLogs {
         sysids: &[u8],
         configs: &[CompanionConfig],
         mission: &Mission,
+        seed: u64,
     ) -> anyhow::Result<()> {
         for (k, log) in self.logs.iter().enumerate() {
             let id = sysids[k];
             let p = dir.join(format!("vehicle-{id}.tlog"));
             std::fs::write(&p, log).with_context(|| format!("writing {}", p.display()))?;
-            let side = Sidecar::new(SIM_EPOCH_US, configs[k].clone(), mission.clone());
+            let mut side = Sidecar::new(SIM_EPOCH_US, configs[k].clone(), mission.clone());
+            side.seed = Some(seed);
             let p = dir.join(format!("vehicle-{id}.json"));
             std::fs::write(&p, serde_json::to_string_pretty(&side)? + "\n")
                 .with_context(|| format!("writing {}", p.display()))?;

@@ -161,11 +161,12 @@ fn review_of_the_cmufc_run_agrees_with_the_simulator_and_writes_every_output() {
     assert_eq!(r["radio_frames_sent"], s["radio_frames_sent"]);
     assert_eq!(r["radio_frames_delivered"], s["radio_frames_delivered"]);
     assert_eq!(r["repairs"], 0);
-    // What the logs do not carry is null, not a made-up 0: the simulator's sidecars record
-    // no seed, its logs no refusal counters, and a log that ends does not say its vehicle
-    // was lost.
+    // The simulator's sidecars record the seed. What the logs do not carry is null, not a
+    // made-up 0: these logs carry no refusal counters (nothing was refused), and a log that
+    // ends does not say its vehicle was lost.
     assert!(s["seed"].is_u64(), "{s}");
-    for k in ["seed", "rejected_inputs", "lost_vehicles"] {
+    assert_eq!(r["seed"], s["seed"]);
+    for k in ["rejected_inputs", "lost_vehicles"] {
         assert!(r[k].is_null(), "{k}: {r}");
     }
 
@@ -327,6 +328,22 @@ fn status(text: &str) -> MavMessage {
 fn review_lists_the_logged_events_and_takes_explicit_logs() {
     let run = fresh("review-events");
     sim(&run, &[]);
+    // What the simulated companions logged themselves (ready, take-off, arrival, ...).
+    review(&[&run], &run.join("review-base"));
+    let base_html = std::fs::read_to_string(run.join("review-base/report.html")).unwrap();
+    let count_of = |html: &str| -> usize {
+        let i = html.find("<h2>Events (").unwrap() + "<h2>Events (".len();
+        html[i..].split(')').next().unwrap().parse().unwrap()
+    };
+    let base_events = count_of(&base_html);
+    let base_timeline =
+        series(&std::fs::read_to_string(run.join("review-base/timeline.svg")).unwrap());
+    let instants_of = |items: &[String]| -> usize {
+        items
+            .iter()
+            .find_map(|s| s.strip_prefix("event instants ("))
+            .map_or(0, |s| s.trim_end_matches(')').parse().unwrap())
+    };
     let base: u64 = json(&run.join("vehicle-1.json"))["base_us"]
         .as_u64()
         .unwrap();
@@ -382,7 +399,7 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
     assert_eq!(stdout.matches("refused inputs").count(), 1, "{stdout}");
     // summary.json sums them the same way: RJ_FLOOD 12 + RJ_CRC 1, the echo left out.
     assert_eq!(r["rejected_inputs"], 13, "{r}");
-    assert!(r["seed"].is_null(), "{r}");
+    assert_eq!(r["seed"], 1, "the simulator's seed: {r}");
     // Every companion said "target reached": the last of them is the time to target.
     assert_eq!(r["reached_target"], true);
     assert!((f(&r, "time_to_target_s") - 105.0).abs() < 1e-6, "{r}");
@@ -392,17 +409,16 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
     assert!(html.contains("EKF3 IMU0 is using GPS"));
     assert!(html.contains("FC status"));
     assert!(html.contains("safety layer changed the command: 10 ticks over 0.5 s"));
-    assert!(
-        html.contains("<h2>Events (16)</h2>"),
-        "5 ready, 5 + 5 texts, 1 safety"
-    );
+    // The companions' own events, and the 5 + 5 texts and 1 safety interval added.
+    assert_eq!(count_of(&html), base_events + 11, "{base_events} before");
     let timeline = series(&std::fs::read_to_string(out.join("timeline.svg")).unwrap());
     assert!(
         timeline.contains(&"event intervals (1)".to_string()),
         "{timeline:?}"
     );
-    assert!(
-        timeline.contains(&"event instants (15)".to_string()),
+    assert_eq!(
+        instants_of(&timeline),
+        instants_of(&base_timeline) + 10,
         "{timeline:?}"
     );
 
