@@ -2,6 +2,8 @@
 //! the SITL, which injects the scenario's `[[faults]]`, and one `cmufc run` per vehicle; the
 //! daemons detect the fault from what their radios carry and repair the formation.
 //!
+//! (paper-repair flies in the lockstep simulator on both personalities: tests/repair.rs.)
+//!
 //! Port offsets 1500, 1550 and 1700: every port family (FC 14540+, SITL 14580+, radio
 //! 14600, peers 15000+, GCS 18570+) stays clear of the other tests' offsets; two offsets
 //! 400, 420 or 460 apart would put one run's radio or FC ports on another's peer ports.
@@ -82,20 +84,32 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
         log2.contains("lost [1], 2 slot 1->0, 4 slot 3->1"),
         "{log2}"
     );
-}
-
-#[test]
-fn launch_paper_repair_reconnects_and_returns_to_the_design() {
-    let (s, out) = launch("paper-repair", "ardupilot", 1700);
-    assert_repaired(&s, &out);
-    assert!(
-        s["max_reconnect_s"].as_f64().unwrap() > 0.0,
-        "the push must break connectivity: {s:#}"
-    );
-    // Every daemon ends on the designed assignment (nobody lost), the same digest.
-    let d = last_digests(&out);
-    assert!(d.iter().all(|x| x.is_some() && *x == d[0]), "{d:?}");
-    assert!(logs(&out)[0].contains("lost []"), "{}", logs(&out)[0]);
+    // The lockstep simulator runs the same companions on the same PX4 personality: its
+    // summary.json agrees with the UDP SITL's on the repair.
+    let sim_out = out.join("sim");
+    let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "sim",
+            "config/scenarios/vehicle-loss.toml",
+            "--no-plots",
+            "--out",
+        ])
+        .arg(&sim_out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sim: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sim_out.join("summary.json")).unwrap())
+            .unwrap();
+    for k in [
+        "repairs",
+        "reassignments",
+        "lost_vehicles",
+        "reached_target",
+    ] {
+        assert_eq!(s[k], sim[k], "{k}: sitl {s:#}\nsim {sim:#}");
+    }
 }
 
 #[test]

@@ -3,6 +3,7 @@
 
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, MavMessage};
+use cmufc_sitl::personality::Autopilot;
 use cmufc_sitl::scenario::Scenario;
 use cmufc_sitl::sim::{FrameLog, LogLink, RECONNECT_BOUND_S, SimResult, run, run_logged};
 use std::path::{Path, PathBuf};
@@ -109,20 +110,20 @@ fn two_lost() {
 
 #[test]
 fn a_cut_off_but_alive_uav_is_brought_back() {
-    // paper-repair: UAV 3 is pushed ~100 m out beside the 36 dBm interferer, where R_c is
-    // 60-90 m, and loses its links; it comes back and the network reconnects.
-    let (sc, p) = scenario("paper-repair", "");
-    let r = sim(&sc, &p);
-    assert_repaired(&r);
-    assert!(
-        r.summary.max_reconnect_s > 0.0,
-        "the push must break connectivity"
-    );
-    assert_eq!(r.summary.lost_vehicles, Some(0));
-    // At the end every vehicle is back in its designed slot.
-    for id in 1..=5u8 {
-        let t = r.trace.iter().rev().find(|t| t.id == id).unwrap();
-        assert_eq!(t.slot, usize::from(id - 1), "{t:?}");
+    for autopilot in [Autopilot::Px4, Autopilot::ArduPilot] {
+        let (mut sc, p) = scenario("paper-repair", "");
+        sc.sim.autopilot = autopilot;
+        let r = sim(&sc, &p);
+        assert_repaired(&r);
+        assert!(
+            r.summary.max_reconnect_s > 0.0,
+            "the push must break connectivity"
+        );
+        assert_eq!(r.summary.lost_vehicles, Some(0));
+        for id in 1..=5u8 {
+            let t = r.trace.iter().rev().find(|t| t.id == id).unwrap();
+            assert_eq!(t.slot, usize::from(id - 1), "{autopilot:?}: {t:?}");
+        }
     }
 }
 

@@ -103,7 +103,7 @@ impl Bench {
     }
 
     /// One FC message across the FC link, as bytes.
-    fn to_companion(&mut self, msg: &MavMessage) {
+    fn fc_frame(&mut self, msg: &MavMessage) {
         let mut b = Vec::new();
         let h = MavHeader {
             system_id: 1,
@@ -117,7 +117,7 @@ impl Bench {
     }
 
     /// A peer frame from (`sysid`, onboard).
-    fn from_peer(&mut self, sysid: u8, seq: u8, msg: &MavMessage) {
+    fn peer_frame(&mut self, sysid: u8, seq: u8, msg: &MavMessage) {
         let h = MavHeader {
             system_id: u32::from(sysid),
             component_id: COMP_ONBOARD,
@@ -155,9 +155,9 @@ impl Bench {
                 match (faults.bad_position, m) {
                     (true, MavMessage::GLOBAL_POSITION_INT(mut d)) => {
                         (d.lat, d.lon) = (0, 0);
-                        self.to_companion(&MavMessage::GLOBAL_POSITION_INT(d));
+                        self.fc_frame(&MavMessage::GLOBAL_POSITION_INT(d));
                     }
-                    (_, m) => self.to_companion(&m),
+                    (_, m) => self.fc_frame(&m),
                 }
             }
             peers(self);
@@ -194,7 +194,7 @@ impl Bench {
                     sequence: 0,
                 };
                 for r in self.fc.handle(self.t, &h, &tx.msg) {
-                    self.to_companion(&r);
+                    self.fc_frame(&r);
                 }
             }
         }
@@ -330,12 +330,12 @@ fn pilot_switching_out_of_offboard_or_guided_ends_commanding_for_good() {
 /// companion flies the formation, at 10 Hz.
 fn peer_two(b: &mut Bench) {
     let k = (b.t / DT).round() as u64;
-    if k % 10 != 0 {
+    if !k.is_multiple_of(10) {
         return;
     }
     let (lat, lon, alt) = b.origin.to_mavlink_int([-21.0, -21.0, -4.0]);
     let seq = (k / 5) as u8;
-    b.from_peer(
+    b.peer_frame(
         2,
         seq,
         &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
@@ -347,7 +347,7 @@ fn peer_two(b: &mut Bench) {
             ..Default::default()
         }),
     );
-    b.from_peer(
+    b.peer_frame(
         2,
         seq.wrapping_add(1),
         &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
