@@ -12,7 +12,7 @@
 //! What this module adds is the bookkeeping the spec asks for: timestamps that rise across
 //! restarts (the caller persists [`Signer::last_timestamp`]), per-stream replay
 //! protection, and counters by reason. Tests check both ways against the crate's
-//! `SigningData` and (tests/interop.rs) against pymavlink.
+//! `SigningData` and (tests/e2e/interop.rs) against pymavlink.
 
 use crate::proto::{MavHeader, MavMessage};
 use mavlink::MAVLinkV2MessageRaw;

@@ -3,7 +3,7 @@
 //! 100 Hz. Each test breaks one link (FC silent, positions stale or absurd, the pilot
 //! takes over, every peer silent) and watches what the companion sends its FC.
 //!
-//! These were process tests over loopback UDP in real time (tests/failsafe.rs keeps the
+//! These were process tests over loopback UDP in real time (tests/e2e/failsafe.rs keeps the
 //! FC-link and kill -9 cases end to end); here each runs in milliseconds and exactly.
 
 use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, Notice};

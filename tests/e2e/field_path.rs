@@ -5,8 +5,8 @@
 //!
 //! Ports: `--port-offset 5000` (PX4) and `5100` (ArduPilot) move every port of the copies
 //! and the SITL: vehicles 19540+ and 19640+, radio hubs 19600 and 19700, peers 20000+ and
-//! 20100+, GCS 23570+ and 23670+. That keeps clear of tests/launch.rs (0, 1000),
-//! tests/interop.rs (2000-3100), tests/check.rs (4000, 4100) and tests/failsafe.rs (24540+).
+//! 20100+, GCS 23570+ and 23670+. That keeps clear of tests/e2e/launch.rs (0, 1000),
+//! tests/e2e/interop.rs (2000-3100), tests/e2e/check.rs (4000, 4100) and tests/e2e/failsafe.rs (24540+).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -5,8 +5,8 @@
 //! Ports: the PX4 SITL runs with `--port-offset 4000 --radio-port 18600` (vehicle k sends
 //! from 18580+k to 18540+k), the ArduPilot SITL with `--port-offset 4100 --radio-port
 //! 18700` (TCP 9860+10k); the check's peer sockets bind 19000-19050. That keeps clear of
-//! tests/launch.rs (offsets 0 and 1000), tests/interop.rs (2000-3100) and
-//! tests/failsafe.rs (24540+).
+//! tests/e2e/launch.rs (offsets 0 and 1000), tests/e2e/interop.rs (2000-3100) and
+//! tests/e2e/failsafe.rs (24540+).
 
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{

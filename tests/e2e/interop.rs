@@ -10,7 +10,7 @@
 //!
 //! Python with pymavlink comes from `CMUFC_PYTHON` (.ci/run creates .venv and sets it), or
 //! `.venv/bin/python` here. Without either the tests print SKIPPED and pass.
-//! Port offsets 2000, 2500, 3000 and 3100 keep clear of tests/launch.rs (0 and 1000).
+//! Port offsets 2000, 2500, 3000 and 3100 keep clear of tests/e2e/launch.rs (0 and 1000).
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Write};
