@@ -34,6 +34,7 @@ fn sim_logs_replay_to_zero_difference_and_a_damaged_log_does_not() {
             String::from_utf8_lossy(&o.stderr)
         );
         assert!(text.contains("max |setpoint diff|    0e0 m/s"), "{text}");
+        assert!(text.contains("mismatched frames      0"), "{text}");
         let ticks: u64 = text
             .lines()
             .find(|l| l.contains("setpoints compared"))
@@ -64,6 +65,34 @@ fn sim_logs_replay_to_zero_difference_and_a_damaged_log_does_not() {
     let bad = out.join("damaged.tlog");
     std::fs::write(&bad, &b).unwrap();
     std::fs::copy(out.join("vehicle-1.json"), out.join("damaged.json")).unwrap();
+    // A log of the old format (the agent's two timeouts, no pass markers) is refused with
+    // the reason, and so is a configuration this code cannot rebuild.
+    let old = out.join("old.tlog");
+    std::fs::copy(out.join("vehicle-1.tlog"), &old).unwrap();
+    let mut side: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("vehicle-1.json")).unwrap())
+            .unwrap();
+    let fields = side.as_object_mut().unwrap();
+    fields.remove("format");
+    fields.remove("companion");
+    fields.insert("own_timeout_s".into(), 0.3.into());
+    std::fs::write(out.join("old.json"), side.to_string()).unwrap();
+    let o = cmufc(&["replay", old.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("log format 1") && err.contains("cannot be reproduced"),
+        "{err}"
+    );
+    let mut side: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("vehicle-1.json")).unwrap())
+            .unwrap();
+    side["companion"]["control_hz"] = "fast".into();
+    std::fs::write(out.join("old.json"), side.to_string()).unwrap();
+    let o = cmufc(&["replay", old.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("not one this cmufc can rebuild"), "{err}");
     let o = cmufc(&["replay", bad.to_str().unwrap()]);
     assert!(
         !o.status.success(),

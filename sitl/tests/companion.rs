@@ -389,3 +389,38 @@ fn a_companion_takes_off_from_the_ground_through_streams_mode_and_arming() {
         assert!((-b.veh.pos[2] - 4.0).abs() < 1.5, "{:?}", b.veh.pos);
     }
 }
+
+#[test]
+fn passes_fall_due_on_an_own_position_or_the_schedule_and_a_bad_rate_is_refused() {
+    let mut b = Bench::new(FcConfig::px4(1), vec![1]);
+    // Before the first pass: due at once.
+    assert_eq!(b.comp.poll_timeout(), 0.0);
+    b.comp.poll(0.0);
+    while b.comp.poll_transmit().is_some() {}
+    // Then at the latest MAX_PASS_INTERVAL_S later, and not before.
+    let next = b.comp.poll_timeout();
+    assert!(
+        next > 0.0 && next <= cmufc_core::companion::MAX_PASS_INTERVAL_S,
+        "{next}"
+    );
+    assert!(!b.comp.pass_due(next / 2.0));
+    // An own FC position makes a pass due at once.
+    let (lat, lon, alt) = b.origin.to_mavlink_int([0.0, 0.0, 0.0]);
+    b.t = 0.01;
+    b.fc_frame(&MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        time_boot_ms: 10,
+        lat,
+        lon,
+        alt,
+        ..Default::default()
+    }));
+    assert!(b.comp.pass_due(0.01));
+    // A configuration with a non-finite or zero rate is refused.
+    let m = mission(1);
+    let ctx = Arc::new(LawContext::new(&m).unwrap());
+    for bad in [0.0, f64::NAN, -5.0] {
+        let mut cfg = CompanionConfig::new(1, vec![1], 4.0);
+        cfg.control_hz = bad;
+        assert!(Companion::new(ctx.clone(), cfg).is_err(), "{bad}");
+    }
+}

@@ -1,6 +1,8 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
-//! process per vehicle; the daemons arm, take off and fly paper-interference at 5x.
+//! process per vehicle; the daemons arm, take off and fly paper-interference at 5x on the
+//! ArduPilot personality. (PX4 flies end to end in launch_repair.rs, field_path.rs and
+//! netns.rs; every daemon log of both replays exactly through the companion.)
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -58,15 +60,6 @@ fn assert_flew(s: &serde_json::Value, out: &Path) {
 }
 
 #[test]
-fn launch_px4_flies_paper_interference() {
-    let (s, out) = launch("px4", 0);
-    assert_flew(&s, &out);
-    let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
-    assert!(log.contains("OFFBOARD"), "{log}");
-    replays_exactly(&out);
-}
-
-#[test]
 fn launch_ardupilot_flies_paper_interference() {
     let (s, out) = launch("ardupilot", 1000);
     assert_flew(&s, &out);
@@ -80,7 +73,7 @@ fn launch_ardupilot_flies_paper_interference() {
 /// Every daemon's field log replays through the whole companion (session, agent and
 /// supervisor) to the same frames, pass by pass: every setpoint bit for bit, every command,
 /// broadcast and decision.
-fn replays_exactly(out: &Path) {
+pub(crate) fn replays_exactly(out: &Path) {
     let tlogs: Vec<_> = std::fs::read_dir(out)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))

@@ -84,6 +84,14 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
         log2.contains("lost [1], 2 slot 1->0, 4 slot 3->1"),
         "{log2}"
     );
+    // PX4's start-up, the formation shrinking through the obstacles, the arrival, and
+    // every daemon's field log replaying exactly through the companion.
+    assert!(
+        log2.contains("OFFBOARD") && log2.contains("target reached"),
+        "{log2}"
+    );
+    assert!(s["min_scale"].as_f64().unwrap() < 0.9, "{s:#}");
+    crate::launch::replays_exactly(&out);
     // The lockstep simulator runs the same companions on the same PX4 personality: its
     // summary.json agrees with the UDP SITL's on the repair.
     let sim_out = out.join("sim");
