@@ -98,7 +98,8 @@ pub(crate) fn replays_exactly(out: &Path) {
         assert!(text.contains("max |setpoint diff|    0e0 m/s"), "{text}");
         assert_eq!(field("mismatched setpoints"), 0, "{text}");
         assert_eq!(field("mismatched frames"), 0, "{text}");
-        // The whole flight: take-off and about 200 s of formation at 20 Hz.
-        assert!(field("setpoints compared") > 3000, "{text}");
+        // The whole flight: take-off and formation at 20 Hz (a vehicle lost at 60 s still
+        // has about 2000).
+        assert!(field("setpoints compared") > 1500, "{text}");
     }
 }
