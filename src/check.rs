@@ -393,33 +393,15 @@ fn list(ids: impl IntoIterator<Item = u8>) -> String {
         .join(", ")
 }
 
-/// A readable name of HEARTBEAT.custom_mode (PX4 px4_custom_mode.h; Copter mode numbers).
+/// A readable name of HEARTBEAT.custom_mode ([`cmufc_core::modes`]).
 pub fn mode_name(ap: MavAutopilot, custom_mode: u32) -> String {
-    const PX4_MAIN: &str = "- MANUAL ALTCTL POSCTL AUTO ACRO OFFBOARD STABILIZED RATTITUDE";
-    const PX4_AUTO: &str = "- READY TAKEOFF LOITER MISSION RTL LAND - FOLLOW_TARGET PRECLAND";
-    const COPTER: &str = "STABILIZE ACRO ALT_HOLD AUTO GUIDED LOITER RTL CIRCLE - LAND - DRIFT \
-                          - SPORT FLIP AUTOTUNE POSHOLD BRAKE THROW AVOID_ADSB GUIDED_NOGPS \
-                          SMART_RTL FLOWHOLD FOLLOW ZIGZAG SYSTEMID AUTOROTATE AUTO_RTL";
-    let word = |table: &str, i: u32| {
-        table
-            .split_whitespace()
-            .nth(i as usize)
-            .filter(|w| *w != "-")
-            .map(str::to_string)
+    use cmufc_core::modes::Autopilot;
+    let ap = match ap {
+        MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Autopilot::Px4),
+        MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Autopilot::ArduPilot),
+        _ => None,
     };
-    let (main, sub) = ((custom_mode >> 16) & 0xFF, custom_mode >> 24);
-    match ap {
-        MavAutopilot::MAV_AUTOPILOT_PX4 if main == 4 => {
-            word(PX4_AUTO, sub).map_or_else(|| format!("AUTO.{sub}"), |s| format!("AUTO.{s}"))
-        }
-        MavAutopilot::MAV_AUTOPILOT_PX4 => {
-            word(PX4_MAIN, main).unwrap_or_else(|| format!("PX4 mode {main}"))
-        }
-        MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => {
-            word(COPTER, custom_mode).unwrap_or_else(|| format!("mode {custom_mode}"))
-        }
-        _ => format!("custom_mode {custom_mode:#x}"),
-    }
+    cmufc_core::modes::mode_name(ap, custom_mode)
 }
 
 fn autopilot_name(ap: MavAutopilot) -> &'static str {

@@ -245,7 +245,7 @@ pub async fn run(
     };
     let mut clock = FcClock::new(Instant::now());
     // A replay starts its companion here.
-    io.decision(0.0, &cmufc_core::tlog::named(0, "BOOT", 1.0));
+    io.decision(0.0, &cmufc_core::tlog::Decision::Boot.to_msg(0));
     let mut report = Report::default();
     let mut last_phase = comp.phase().clone();
     // Rescheduled after every pass and every wake-up (see `watchdog_wait`).

@@ -20,6 +20,7 @@ use cmufc_core::companion::Companion;
 use cmufc_core::companion::Link;
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{COMP_ONBOARD, DecodeStats, MavMessage};
+use cmufc_core::tlog::Decision;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -63,22 +64,9 @@ impl ReplayReport {
     }
 }
 
-fn name_of(msg: &MavMessage) -> Option<String> {
-    match msg {
-        MavMessage::NAMED_VALUE_FLOAT(d) => Some(
-            d.name
-                .to_str()
-                .unwrap_or("")
-                .trim_end_matches('\0')
-                .to_string(),
-        ),
-        _ => None,
-    }
-}
-
 /// The records made from inputs the log does not hold (see the module documentation).
 fn uncomparable(msg: &MavMessage) -> bool {
-    name_of(msg).is_some_and(|n| n.starts_with("RJ_") || n == "SIG_OK")
+    matches!(Decision::from_msg(msg), Some(Decision::Counter(..)))
 }
 
 /// Reads and checks the sidecar of `log`: a log this code cannot replay is refused with
@@ -203,8 +191,8 @@ pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
             let _ = comp.handle(now, link, h, msg);
             continue;
         }
-        match name_of(msg).as_deref() {
-            Some("BOOT") => {
+        match Decision::from_msg(msg) {
+            Some(Decision::Boot) => {
                 // The companion (re)started here: a restarted daemon, in the simulator's
                 // log of that vehicle.
                 cmp.close_pass(now);
@@ -216,7 +204,7 @@ pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
                     )?;
                 }
             }
-            Some("PASS") => {
+            Some(Decision::Pass) => {
                 cmp.close_pass(now);
                 cmp.rep.passes += 1;
                 comp.poll(now);
@@ -226,7 +214,7 @@ pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
                 // The pass marker itself is the first frame of the pass.
                 cmp.logged(now, msg);
             }
-            Some("TICK") => {
+            Some(Decision::Tick(_)) => {
                 cmp.rep.ticks += 1;
                 cmp.logged(now, msg);
             }

@@ -31,6 +31,7 @@ use cmufc_core::law::LawContext;
 use cmufc_core::mavlink::dialects::ardupilotmega::STATUSTEXT_DATA;
 use cmufc_core::mission::Mission;
 use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavMessage};
+use cmufc_core::tlog::Decision;
 use cmufc_sitl::metrics::{
     Announcement, FlightMetrics, OWN_ID_COUNTER, Reassembler, RepairTally, RunFacts, Summary,
 };
@@ -197,23 +198,24 @@ impl Vehicle {
         &mut self.ticks[n - 1]
     }
 
-    fn decision(&mut self, t_us: u64, name: &str, x: f64) {
-        match name {
-            "TICK" => self.ticks.push(Tick {
+    fn decision(&mut self, t_us: u64, d: Decision) {
+        match d {
+            Decision::Tick(computed) => self.ticks.push(Tick {
                 opened: true,
-                ..Tick::new(t_us, x > 0.5)
+                ..Tick::new(t_us, computed)
             }),
-            "READY" => self.ready.push((t_us, x > 0.5)),
-            "SCALE" => self.tick_at(t_us).scale = Some(x),
-            "SLOT_N" => self.tick_at(t_us).slot_n = Some(x),
-            "SLOT_E" => self.tick_at(t_us).slot_e = Some(x),
-            "ESCAPE" => self.tick_at(t_us).escape = x > 0.5,
-            "SAFETY" => self.tick_at(t_us).safety = x > 0.5,
-            "EPOCH" => self.epochs.push(t_us),
-            "DISAGREE" => self.disagreements += 1,
-            n if n.starts_with("RJ_") || n == "SIG_OK" => {
+            Decision::Ready(r) => self.ready.push((t_us, r)),
+            Decision::Scale(x) => self.tick_at(t_us).scale = Some(x),
+            Decision::SlotN(x) => self.tick_at(t_us).slot_n = Some(x),
+            Decision::SlotE(x) => self.tick_at(t_us).slot_e = Some(x),
+            Decision::Escape(b) => self.tick_at(t_us).escape = b,
+            Decision::Safety(b) => self.tick_at(t_us).safety = b,
+            Decision::Epoch(_) => self.epochs.push(t_us),
+            Decision::Disagree(_) => self.disagreements += 1,
+            Decision::Counter(i, n) => {
                 if let Some(p) = self.parts.last_mut() {
-                    p.counters.insert(n.to_string(), x);
+                    p.counters
+                        .insert(cmufc_core::tlog::COUNTERS[i].to_string(), n as f64);
                 }
             }
             _ => {}
@@ -323,12 +325,6 @@ fn char_str(b: &[u8]) -> String {
     String::from_utf8_lossy(&b[..end]).trim().to_string()
 }
 
-/// A companion's `BOOT` or `PASS` marker (logged only).
-fn is_marker(msg: &MavMessage) -> bool {
-    matches!(msg, MavMessage::NAMED_VALUE_FLOAT(d)
-        if matches!(char_str(&d.name[..]).as_str(), "PASS" | "BOOT"))
-}
-
 fn severity_name(s: &impl std::fmt::Debug) -> String {
     let d = format!("{s:?}");
     d.trim_start_matches("MAV_SEVERITY_").to_lowercase()
@@ -395,12 +391,16 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                 _ => {}
             }
         } else if h.system_id == own {
-            if std::mem::take(&mut hb_pending) && !is_marker(&r.frame.msg) {
+            if std::mem::take(&mut hb_pending)
+                && !Decision::from_msg(&r.frame.msg).is_some_and(|d| d.is_marker())
+            {
                 v.peer_out += 1;
             }
             match &r.frame.msg {
-                MavMessage::NAMED_VALUE_FLOAT(d) => {
-                    v.decision(t_us, &char_str(&d.name[..]), f64::from(d.value))
+                MavMessage::NAMED_VALUE_FLOAT(_) => {
+                    if let Some(d) = Decision::from_msg(&r.frame.msg) {
+                        v.decision(t_us, d);
+                    }
                 }
                 // The daemon's slot vector: x, y = slot north, east; z = scale.
                 MavMessage::DEBUG_VECT(d) if char_str(&d.name[..]) == "SLOT" => {

@@ -23,7 +23,7 @@ use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpo
 use crate::law::{LawContext, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use crate::signing::AuthStats;
-use crate::tlog;
+use crate::tlog::{self, Decision};
 use mavlink::dialects::ardupilotmega::{
     DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
@@ -219,7 +219,8 @@ struct Counters {
 }
 
 impl Counters {
-    /// (decision name in the field log, name in the notice, count).
+    /// (decision name in the field log, name in the notice, count), in the order of
+    /// [`tlog::COUNTERS`] (tested).
     fn named(&self) -> [(&'static str, &'static str, u64); 14] {
         let (r, a) = (&self.rejects, &self.link.auth);
         [
@@ -433,7 +434,7 @@ impl Companion {
         self.stats.passes += 1;
         if self.cfg.decisions {
             // The pass marker: a replay runs its passes at these times.
-            self.decision(tlog::named(ms(now), "PASS", 1.0));
+            self.decision(Decision::Pass.to_msg(ms(now)));
         }
         let position = std::mem::take(&mut self.sup.position_pending);
         self.sup.last_pass = Some(now);
@@ -483,11 +484,7 @@ impl Companion {
         self.agent.set_ready(now, flying);
         if flying != self.sup.was_ready {
             self.sup.was_ready = flying;
-            self.decision(tlog::named(
-                ms(now),
-                "READY",
-                if flying { 1.0 } else { 0.0 },
-            ));
+            self.decision(Decision::Ready(flying).to_msg(ms(now)));
         }
     }
 
@@ -653,8 +650,8 @@ impl Companion {
                 link: self.link,
             };
             if seen != self.sup.last_counters {
-                for (n, _, v) in seen.named() {
-                    self.decision(tlog::named(ms(now), n, v as f64));
+                for (i, (_, _, v)) in seen.named().into_iter().enumerate() {
+                    self.decision(Decision::Counter(i, v).to_msg(ms(now)));
                 }
                 if seen.news_against(&self.sup.last_counters) {
                     self.notices.push_back(Notice::Warn(format!(
@@ -738,6 +735,12 @@ impl std::fmt::Debug for Companion {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_counters_are_logged_under_the_schema_names() {
+        let names: Vec<&str> = Counters::default().named().iter().map(|c| c.0).collect();
+        assert_eq!(names, tlog::COUNTERS);
+    }
 
     #[test]
     fn a_position_makes_its_tick_due_a_hair_early_and_the_watchdog_waits_for_it() {

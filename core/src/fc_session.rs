@@ -61,14 +61,8 @@ pub const PILOT_ARM_NOTICE: &str = "waiting for the pilot to arm";
 /// Words of the notice that the session waits for the pilot to select OFFBOARD/GUIDED.
 pub const PILOT_MODE_NOTICE: &str = "waiting for the pilot to select";
 
-/// The flight stack on the other end, from HEARTBEAT.autopilot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Autopilot {
-    /// MAV_AUTOPILOT_PX4: OFFBOARD mode, caller-flown climb.
-    Px4,
-    /// MAV_AUTOPILOT_ARDUPILOTMEGA: GUIDED mode, NAV_TAKEOFF climb.
-    ArduPilot,
-}
+pub use crate::modes::Autopilot;
+use crate::modes::mode_name;
 
 /// What the vehicle does when the mission is complete.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -288,31 +282,6 @@ impl Mode {
     fn params(self) -> [f32; 7] {
         let (m, s) = (self.main as f32, self.sub as f32);
         [CUSTOM_MODE_ENABLED, m, s, 0.0, 0.0, 0.0, 0.0]
-    }
-}
-
-/// A readable name of HEARTBEAT.custom_mode, for events (PX4 px4_custom_mode.h; Copter
-/// mode numbers, "-" where unused).
-fn mode_name(ap: Option<Autopilot>, custom_mode: u32) -> String {
-    const PX4_MAIN: &str = "- MANUAL ALTCTL POSCTL AUTO ACRO OFFBOARD STABILIZED";
-    const PX4_AUTO: &str = "- READY TAKEOFF LOITER MISSION RTL LAND";
-    const COPTER: &str = "STABILIZE ACRO ALT_HOLD AUTO GUIDED LOITER RTL CIRCLE - LAND - DRIFT \
-                          - SPORT FLIP AUTOTUNE POSHOLD BRAKE THROW AVOID_ADSB GUIDED_NOGPS \
-                          SMART_RTL FLOWHOLD FOLLOW";
-    let word = |table: &str, i: u32| {
-        let w = table.split_whitespace().nth(i as usize);
-        w.filter(|w| *w != "-").map(str::to_string)
-    };
-    let (main, sub) = ((custom_mode >> 16) & 0xFF, custom_mode >> 24);
-    match ap {
-        Some(Autopilot::Px4) if main == 4 => {
-            word(PX4_AUTO, sub).map_or_else(|| format!("AUTO.{sub}"), |s| format!("AUTO.{s}"))
-        }
-        Some(Autopilot::Px4) => word(PX4_MAIN, main).unwrap_or_else(|| format!("PX4 mode {main}")),
-        Some(Autopilot::ArduPilot) => {
-            word(COPTER, custom_mode).unwrap_or_else(|| format!("mode {custom_mode}"))
-        }
-        None => format!("custom_mode {custom_mode:#x}"),
     }
 }
 

@@ -19,6 +19,7 @@
 //! - [`agent`]: one vehicle's agent over decoded MAVLink;
 //! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
+//! - [`modes`]: PX4 and ArduPilot flight modes, the one table of names and numbers;
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming);
 //! - [`companion`]: the whole vehicle, sans IO: session, agent and the supervisor policy.
 
@@ -34,6 +35,7 @@ pub mod graph;
 pub mod ingest;
 pub mod law;
 pub mod mission;
+pub mod modes;
 pub mod params;
 pub mod planner;
 pub mod proto;

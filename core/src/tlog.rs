@@ -19,50 +19,196 @@ pub fn named(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
     })
 }
 
-/// A vehicle's picture of the network, logged at the peer rate: `RC_<id>` (R_c it computes
-/// for each known vehicle, m), `LINKS` (usable links it sees), `KNOWN` (vehicles it knows,
-/// itself included) and `LAMBDA2`.
+/// The refusal counters a companion logs (`RJ_*`, and `SIG_OK`, the frames whose signature
+/// verified), in this order.
+pub const COUNTERS: [&str; 14] = [
+    "RJ_VALUE",
+    "RJ_UNKPEER",
+    "RJ_OWNID",
+    "RJ_STATUS",
+    "RJ_FOREIGN",
+    "RJ_ORDER",
+    "RJ_DUP",
+    "RJ_TIME",
+    "RJ_FLOOD",
+    "RJ_UNSIGND",
+    "RJ_BADSIG",
+    "RJ_REPLAY",
+    "RJ_CRC",
+    "SIG_OK",
+];
+
+/// One decision record of a companion's field log: the log schema, written
+/// ([`Decision::to_msg`]) and read ([`Decision::from_msg`]) here only. Each is a
+/// `NAMED_VALUE_FLOAT` from the companion (component 191) that is logged, never sent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Decision {
+    /// `BOOT`: the companion started here.
+    Boot,
+    /// `PASS`: one pass ran here; what it produced follows.
+    Pass,
+    /// `READY` (0/1): the session flies the formation.
+    Ready(bool),
+    /// `TICK` (0/1): a control tick; 1 = a setpoint was computed, 0 = no fresh own state.
+    Tick(bool),
+    /// `SCALE`: the formation scale s.
+    Scale(f64),
+    /// `SCALE_T`: the target scale.
+    ScaleTarget(f64),
+    /// `RC`: own R_c, m.
+    Rc(f64),
+    /// `LAG`: the leader's lag, m.
+    Lag(f64),
+    /// `SLOT_N`: own slot north, m.
+    SlotN(f64),
+    /// `SLOT_E`: own slot east, m.
+    SlotE(f64),
+    /// `HEADING`: the formation heading, rad.
+    Heading(f64),
+    /// `ESCAPE` (0/1): the escape mode of the SAPF.
+    Escape(bool),
+    /// `SAFETY` (0/1): the safety layer changed the command.
+    Safety(bool),
+    /// `RC_<id>`: R_c this vehicle computes for vehicle `id`, m.
+    RcOf(u8, f64),
+    /// `LINKS`: usable links this vehicle sees.
+    Links(f64),
+    /// `KNOWN`: vehicles it knows, itself included.
+    Known(f64),
+    /// `LAMBDA2`: lambda_2 of its picture.
+    Lambda2(f64),
+    /// `EPOCH`: a reassignment, the new epoch.
+    Epoch(u16),
+    /// `ASSIGNED`: own slot after it.
+    Assigned(usize),
+    /// `DISAGREE`: a peer (system id) published a different assignment.
+    Disagree(u8),
+    /// One of [`COUNTERS`] (its index) and its count so far.
+    Counter(usize, u64),
+}
+
+fn flag(b: bool) -> f64 {
+    if b { 1.0 } else { 0.0 }
+}
+
+impl Decision {
+    /// The record as a `NAMED_VALUE_FLOAT` at `time_boot_ms`.
+    pub fn to_msg(&self, time_boot_ms: u32) -> MavMessage {
+        use Decision::*;
+        let (name, value): (std::borrow::Cow<'static, str>, f64) = match *self {
+            Boot => ("BOOT".into(), 1.0),
+            Pass => ("PASS".into(), 1.0),
+            Ready(b) => ("READY".into(), flag(b)),
+            Tick(b) => ("TICK".into(), flag(b)),
+            Scale(x) => ("SCALE".into(), x),
+            ScaleTarget(x) => ("SCALE_T".into(), x),
+            Rc(x) => ("RC".into(), x),
+            Lag(x) => ("LAG".into(), x),
+            SlotN(x) => ("SLOT_N".into(), x),
+            SlotE(x) => ("SLOT_E".into(), x),
+            Heading(x) => ("HEADING".into(), x),
+            Escape(b) => ("ESCAPE".into(), flag(b)),
+            Safety(b) => ("SAFETY".into(), flag(b)),
+            RcOf(id, x) => (format!("RC_{id}").into(), x),
+            Links(x) => ("LINKS".into(), x),
+            Known(x) => ("KNOWN".into(), x),
+            Lambda2(x) => ("LAMBDA2".into(), x),
+            Epoch(e) => ("EPOCH".into(), f64::from(e)),
+            Assigned(k) => ("ASSIGNED".into(), k as f64),
+            Disagree(id) => ("DISAGREE".into(), f64::from(id)),
+            Counter(i, n) => (COUNTERS.get(i).copied().unwrap_or("RJ_?").into(), n as f64),
+        };
+        named(time_boot_ms, &name, value)
+    }
+
+    /// The record `msg` is, if it is one (a `NAMED_VALUE_FLOAT` of a known name).
+    pub fn from_msg(msg: &MavMessage) -> Option<Self> {
+        let MavMessage::NAMED_VALUE_FLOAT(d) = msg else {
+            return None;
+        };
+        let name = d.name.to_str().unwrap_or("");
+        Self::parse(name.trim_end_matches('\0'), f64::from(d.value))
+    }
+
+    /// The record of `name` with `value`.
+    pub fn parse(name: &str, value: f64) -> Option<Self> {
+        use Decision::*;
+        let on = value > 0.5;
+        Some(match name {
+            "BOOT" => Boot,
+            "PASS" => Pass,
+            "READY" => Ready(on),
+            "TICK" => Tick(on),
+            "SCALE" => Scale(value),
+            "SCALE_T" => ScaleTarget(value),
+            "RC" => Rc(value),
+            "LAG" => Lag(value),
+            "SLOT_N" => SlotN(value),
+            "SLOT_E" => SlotE(value),
+            "HEADING" => Heading(value),
+            "ESCAPE" => Escape(on),
+            "SAFETY" => Safety(on),
+            "LINKS" => Links(value),
+            "KNOWN" => Known(value),
+            "LAMBDA2" => Lambda2(value),
+            "EPOCH" => Epoch(value as u16),
+            "ASSIGNED" => Assigned(value as usize),
+            "DISAGREE" => Disagree(value as u8),
+            n => {
+                if let Some(id) = n.strip_prefix("RC_") {
+                    RcOf(id.parse().ok()?, value)
+                } else {
+                    Counter(COUNTERS.iter().position(|c| *c == n)?, value as u64)
+                }
+            }
+        })
+    }
+
+    /// A pass or boot marker.
+    pub fn is_marker(&self) -> bool {
+        matches!(self, Decision::Boot | Decision::Pass)
+    }
+}
+
+/// A vehicle's picture of the network, logged at the peer rate: `RC_<id>`, `LINKS`,
+/// `KNOWN` and `LAMBDA2` ([`Decision`]).
 pub fn network(
     time_boot_ms: u32,
     view: &crate::agent::NetworkView,
     sysids: &[u8],
 ) -> Vec<MavMessage> {
-    let mut v: Vec<MavMessage> = view
+    let mut v: Vec<Decision> = view
         .rc
         .iter()
         .zip(sysids)
-        .filter_map(|(rc, id)| rc.map(|r| named(time_boot_ms, &format!("RC_{id}"), r)))
+        .filter_map(|(rc, id)| rc.map(|r| Decision::RcOf(*id, r)))
         .collect();
-    v.push(named(time_boot_ms, "LINKS", view.usable_links as f64));
-    v.push(named(time_boot_ms, "KNOWN", view.known as f64));
-    v.push(named(time_boot_ms, "LAMBDA2", view.lambda2));
-    v
+    v.push(Decision::Links(view.usable_links as f64));
+    v.push(Decision::Known(view.known as f64));
+    v.push(Decision::Lambda2(view.lambda2));
+    v.iter().map(|d| d.to_msg(time_boot_ms)).collect()
 }
 
-/// The decisions of one agent tick, as `NAMED_VALUE_FLOAT`s: `TICK` (1 = a setpoint was
-/// computed, 0 = no fresh own state), and with a setpoint `SCALE` (s), `SCALE_T` (target
-/// s), `RC` (own R_c, m), `LAG` (m), `SLOT_N`/`SLOT_E` (m), `HEADING` (rad), `ESCAPE`,
-/// `SAFETY` (0/1).
+/// The decisions of one agent tick ([`Decision`]): `TICK`, and with a setpoint `SCALE`,
+/// `SCALE_T`, `RC`, `LAG`, `SLOT_N`/`SLOT_E`, `HEADING`, `ESCAPE`, `SAFETY`.
 pub fn decisions(time_boot_ms: u32, out: Option<&StepOutput>) -> Vec<MavMessage> {
-    let Some(o) = out else {
-        return vec![named(time_boot_ms, "TICK", 0.0)];
+    use Decision::*;
+    let v = match out {
+        None => vec![Tick(false)],
+        Some(o) => vec![
+            Tick(true),
+            Scale(o.scale),
+            ScaleTarget(o.scale_target),
+            Rc(o.own_rc),
+            Lag(o.lag),
+            SlotN(o.slot_pos.x),
+            SlotE(o.slot_pos.y),
+            Heading(o.heading),
+            Escape(o.escaping),
+            Safety(o.safety_active),
+        ],
     };
-    vec![
-        named(time_boot_ms, "TICK", 1.0),
-        named(time_boot_ms, "SCALE", o.scale),
-        named(time_boot_ms, "SCALE_T", o.scale_target),
-        named(time_boot_ms, "RC", o.own_rc),
-        named(time_boot_ms, "LAG", o.lag),
-        named(time_boot_ms, "SLOT_N", o.slot_pos.x),
-        named(time_boot_ms, "SLOT_E", o.slot_pos.y),
-        named(time_boot_ms, "HEADING", o.heading),
-        named(time_boot_ms, "ESCAPE", if o.escaping { 1.0 } else { 0.0 }),
-        named(
-            time_boot_ms,
-            "SAFETY",
-            if o.safety_active { 1.0 } else { 0.0 },
-        ),
-    ]
+    v.iter().map(|d| d.to_msg(time_boot_ms)).collect()
 }
 
 /// `STATUSTEXT`s carrying `s`: one per 50 bytes, split at spaces (the sender is known by
@@ -107,21 +253,17 @@ pub fn texts(severity: MavSeverity, s: &str) -> Vec<MavMessage> {
     out
 }
 
-/// A repair decision as `NAMED_VALUE_FLOAT`s: `EPOCH` and `ASSIGNED` (own slot now) for
+/// A repair decision as records ([`Decision`]): `EPOCH` and `ASSIGNED` (own slot now) for
 /// a reassignment, `DISAGREE` (the peer's system id) for a disagreement.
 pub fn repair(time_boot_ms: u32, e: &crate::agent::RepairEvent) -> Vec<MavMessage> {
     use crate::agent::RepairEvent;
-    match e {
+    let v = match e {
         RepairEvent::Reassigned {
             epoch, own_slot, ..
-        } => vec![
-            named(time_boot_ms, "EPOCH", f64::from(*epoch)),
-            named(time_boot_ms, "ASSIGNED", *own_slot as f64),
-        ],
-        RepairEvent::Disagreement { peer, .. } => {
-            vec![named(time_boot_ms, "DISAGREE", f64::from(*peer))]
-        }
-    }
+        } => vec![Decision::Epoch(*epoch), Decision::Assigned(*own_slot)],
+        RepairEvent::Disagreement { peer, .. } => vec![Decision::Disagree(*peer)],
+    };
+    v.iter().map(|d| d.to_msg(time_boot_ms)).collect()
 }
 
 /// Appends one record (`t_us`, frame bytes) to `out`.
@@ -197,5 +339,44 @@ mod tests {
         assert_eq!(r.len(), 2);
         assert_eq!(r[1].t_us, 1_700_000_000_100_000);
         assert_eq!(st.skipped_bytes, 13);
+    }
+}
+
+#[cfg(test)]
+mod decision_tests {
+    use super::*;
+
+    #[test]
+    fn every_decision_reads_back_as_written() {
+        use Decision::*;
+        let all = [
+            Boot,
+            Pass,
+            Ready(true),
+            Tick(false),
+            Scale(0.5),
+            ScaleTarget(0.25),
+            Rc(120.0),
+            Lag(3.5),
+            SlotN(-10.0),
+            SlotE(20.0),
+            Heading(1.5),
+            Escape(true),
+            Safety(false),
+            RcOf(17, 88.0),
+            Links(4.0),
+            Known(5.0),
+            Lambda2(0.75),
+            Epoch(3),
+            Assigned(2),
+            Disagree(4),
+            Counter(8, 12),
+            Counter(13, 40),
+        ];
+        for d in all {
+            assert_eq!(Decision::from_msg(&d.to_msg(1234)), Some(d), "{d:?}");
+        }
+        assert_eq!(Decision::parse("NOPE", 1.0), None);
+        assert_eq!(Decision::parse("RC_x", 1.0), None);
     }
 }

@@ -81,20 +81,20 @@ pub enum Px4Mode {
     Land,
 }
 
-/// `(mode, main, sub, name)` in [`Px4Mode`] order. HEARTBEAT `custom_mode` carries the main
+/// `(mode, main, sub)` in [`Px4Mode`] order (names: [`cmufc_core::modes`]). HEARTBEAT `custom_mode` carries the main
 /// mode in byte 2 and the sub mode in byte 3 (`px4_custom_mode.h`).
-pub const PX4_MODES: [(Px4Mode, u8, u8, &str); 11] = [
-    (Px4Mode::Manual, 1, 0, "MANUAL"),
-    (Px4Mode::Altctl, 2, 0, "ALTCTL"),
-    (Px4Mode::Posctl, 3, 0, "POSCTL"),
-    (Px4Mode::Acro, 5, 0, "ACRO"),
-    (Px4Mode::Stabilized, 7, 0, "STABILIZED"),
-    (Px4Mode::Offboard, 6, 0, "OFFBOARD"),
-    (Px4Mode::Takeoff, 4, 2, "AUTO.TAKEOFF"),
-    (Px4Mode::Loiter, 4, 3, "AUTO.LOITER"),
-    (Px4Mode::Mission, 4, 4, "AUTO.MISSION"),
-    (Px4Mode::Rtl, 4, 5, "AUTO.RTL"),
-    (Px4Mode::Land, 4, 6, "AUTO.LAND"),
+pub const PX4_MODES: [(Px4Mode, u8, u8); 11] = [
+    (Px4Mode::Manual, 1, 0),
+    (Px4Mode::Altctl, 2, 0),
+    (Px4Mode::Posctl, 3, 0),
+    (Px4Mode::Acro, 5, 0),
+    (Px4Mode::Stabilized, 7, 0),
+    (Px4Mode::Offboard, 6, 0),
+    (Px4Mode::Takeoff, 4, 2),
+    (Px4Mode::Loiter, 4, 3),
+    (Px4Mode::Mission, 4, 4),
+    (Px4Mode::Rtl, 4, 5),
+    (Px4Mode::Land, 4, 6),
 ];
 
 /// An ArduCopter mode; numbers and names in [`AP_MODES`]. GUIDED takes off and tracks
@@ -112,16 +112,17 @@ pub enum ApMode {
     Brake,
 }
 
-/// `(mode, number, name)` in [`ApMode`] order; HEARTBEAT `custom_mode` is the number.
-pub const AP_MODES: [(ApMode, u32, &str); 8] = [
-    (ApMode::Stabilize, 0, "STABILIZE"),
-    (ApMode::AltHold, 2, "ALT_HOLD"),
-    (ApMode::Auto, 3, "AUTO"),
-    (ApMode::Guided, 4, "GUIDED"),
-    (ApMode::Loiter, 5, "LOITER"),
-    (ApMode::Rtl, 6, "RTL"),
-    (ApMode::Land, 9, "LAND"),
-    (ApMode::Brake, 17, "BRAKE"),
+/// `(mode, number)` in [`ApMode`] order; HEARTBEAT `custom_mode` is the number (names:
+/// [`cmufc_core::modes`]).
+pub const AP_MODES: [(ApMode, u32); 8] = [
+    (ApMode::Stabilize, 0),
+    (ApMode::AltHold, 2),
+    (ApMode::Auto, 3),
+    (ApMode::Guided, 4),
+    (ApMode::Loiter, 5),
+    (ApMode::Rtl, 6),
+    (ApMode::Land, 9),
+    (ApMode::Brake, 17),
 ];
 
 /// A flight mode of either autopilot.
@@ -138,8 +139,8 @@ impl Mode {
     pub fn custom_mode(self) -> u32 {
         match self {
             Self::Px4(m) => {
-                let (_, main, sub, _) = PX4_MODES[m as usize];
-                (u32::from(main) << 16) | (u32::from(sub) << 24)
+                let (_, main, sub) = PX4_MODES[m as usize];
+                cmufc_core::modes::px4_custom_mode(main, sub)
             }
             Self::Ap(m) => AP_MODES[m as usize].1,
         }
@@ -147,10 +148,12 @@ impl Mode {
 
     /// The name a GCS shows.
     pub fn name(self) -> &'static str {
-        match self {
-            Self::Px4(m) => PX4_MODES[m as usize].3,
-            Self::Ap(m) => AP_MODES[m as usize].2,
-        }
+        let ap = match self {
+            Self::Px4(_) => cmufc_core::modes::Autopilot::Px4,
+            Self::Ap(_) => cmufc_core::modes::Autopilot::ArduPilot,
+        };
+        // Every mode the personalities fly is in the shared table (tested).
+        cmufc_core::modes::known_name(ap, self.custom_mode()).unwrap_or("?")
     }
 
     /// What PX4's DO_SET_MODE handler selects for custom `(main, sub)`: `Ok(None)` for an
@@ -1121,9 +1124,11 @@ mod tests {
         // And the mode tables are in enum order (they are indexed by discriminant)
         for (i, r) in AP_MODES.iter().enumerate() {
             assert_eq!(r.0 as usize, i);
+            assert_ne!(Mode::Ap(r.0).name(), "?", "{r:?}");
         }
         for (i, r) in PX4_MODES.iter().enumerate() {
             assert_eq!(r.0 as usize, i);
+            assert_ne!(Mode::Px4(r.0).name(), "?", "{r:?}");
         }
         for (i, r) in STREAMS.iter().enumerate() {
             assert_eq!(r.0 as usize, i);

@@ -549,7 +549,7 @@ struct Seqs {
 /// companion there.
 fn log_boot(log: &mut dyn FrameLog, buf: &mut Vec<u8>, sysid: u8, k: usize, t_us: u64) {
     let mut s = 0u8;
-    let boot = cmufc_core::tlog::named((t_us / 1000) as u32, "BOOT", 1.0);
+    let boot = cmufc_core::tlog::Decision::Boot.to_msg((t_us / 1000) as u32);
     encode_into(buf, sysid, COMP_ONBOARD, &mut s, &boot);
     log.record(k, t_us, LogLink::Decision, buf);
 }

@@ -2,7 +2,7 @@
 //! the SITL, which injects the scenario's `[[faults]]`, and one `cmufc run` per vehicle; the
 //! daemons detect the fault from what their radios carry and repair the formation.
 //!
-//! (paper-repair flies in the lockstep simulator on both personalities: tests/repair.rs.)
+//! (paper-repair flies in the lockstep simulator on both personalities: tests/sim/repair.rs.)
 //!
 //! Port offsets 1500, 1550 and 1700: every port family (FC 14540+, SITL 14580+, radio
 //! 14600, peers 15000+, GCS 18570+) stays clear of the other tests' offsets; two offsets

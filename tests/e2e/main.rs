@@ -4,7 +4,7 @@
 //! One test binary, so that libtest runs these mostly-waiting tests side by side (one per
 //! core) instead of one binary after another. Each module keeps to its own ports (see its
 //! header); everything that can run on virtual time runs in process instead
-//! (sitl/tests/companion.rs, tests/repair.rs, tests/paper_scenarios.rs).
+//! (sitl/tests/companion.rs, tests/sim/repair.rs, tests/sim/paper_scenarios.rs).
 
 mod check;
 mod failsafe;
