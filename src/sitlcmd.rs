@@ -588,18 +588,16 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 continue;
             }
             out_links.fc_down[k] = faults.fc_down(id, ft);
-            let demand = match faults.push(id, ft) {
-                Some([pn, pe]) => [pn, pe, 0.0],
-                None => fcs[k].velocity_demand(t).unwrap_or([0.0; 3]),
-            };
-            vehicles[k].track(demand, dt);
-            let sigma = faults.gps_sigma(id, ft);
-            let mut reported = vehicles[k].pos;
-            if sigma > 0.0 {
-                reported[0] += cmufc_sitl::faults::standard_normal(&mut fault_rng) * sigma;
-                reported[1] += cmufc_sitl::faults::standard_normal(&mut fault_rng) * sigma;
-            }
-            let out = fcs[k].poll(t, reported, vehicles[k].vel, &m.origin);
+            let out = faults.step_vehicle(
+                id,
+                t,
+                ft,
+                dt,
+                &mut fcs[k],
+                &mut vehicles[k],
+                &m.origin,
+                &mut fault_rng,
+            );
             for r in out {
                 out_links.send(k, &r).await;
             }

@@ -236,6 +236,36 @@ impl FaultSpec {
 pub struct Faults(pub Vec<FaultSpec>);
 
 impl Faults {
+    /// One physics step of `dt` seconds of vehicle `id` at sim time `t` (fault time `ft`,
+    /// counted from the moment every vehicle is airborne): the vehicle flies its push, or
+    /// what its FC demands; then the FC reports its position, moved by the GPS error drawn
+    /// from `rng`, and returns what it streams now.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step_vehicle(
+        &self,
+        id: u8,
+        t: f64,
+        ft: f64,
+        dt: f64,
+        fc: &mut crate::personality::FlightController,
+        vehicle: &mut crate::vehicle::Vehicle,
+        origin: &cmufc_core::geo::GeoOrigin,
+        rng: &mut impl rand::RngExt,
+    ) -> Vec<cmufc_core::proto::MavMessage> {
+        let demand = match self.push(id, ft) {
+            Some([pn, pe]) => [pn, pe, 0.0],
+            None => fc.velocity_demand(t).unwrap_or([0.0; 3]),
+        };
+        vehicle.track(demand, dt);
+        let sigma = self.gps_sigma(id, ft);
+        let mut reported = vehicle.pos;
+        if sigma > 0.0 {
+            reported[0] += standard_normal(rng) * sigma;
+            reported[1] += standard_normal(rng) * sigma;
+        }
+        fc.poll(t, reported, vehicle.vel, origin)
+    }
+
     /// True once `v` is lost.
     pub fn lost(&self, v: u8, t: f64) -> bool {
         self.0

@@ -262,18 +262,16 @@ pub fn run_logged(
                 continue;
             }
             let id = resolved.sysids[k];
-            let demand = match faults.push(id, ft) {
-                Some([pn, pe]) => [pn, pe, 0.0],
-                None => fcs[k].velocity_demand(t).unwrap_or([0.0; 3]),
-            };
-            vehicles[k].track(demand, dt);
-            let sigma = faults.gps_sigma(id, ft);
-            let mut reported = vehicles[k].pos;
-            if sigma > 0.0 {
-                reported[0] += crate::faults::standard_normal(&mut fault_rng) * sigma;
-                reported[1] += crate::faults::standard_normal(&mut fault_rng) * sigma;
-            }
-            let msgs = fcs[k].poll(t, reported, vehicles[k].vel, &m.origin);
+            let msgs = faults.step_vehicle(
+                id,
+                t,
+                ft,
+                dt,
+                &mut fcs[k],
+                &mut vehicles[k],
+                &m.origin,
+                &mut fault_rng,
+            );
             if down[k] || faults.fc_down(id, ft) {
                 continue;
             }
