@@ -228,6 +228,8 @@ pub fn run_logged(
     // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
     let mut airborne_at: Option<f64> = None;
     let mut out: Vec<Vec<Transmit>> = vec![Vec::new(); n];
+    let mut wire: Vec<u8> = Vec::new();
+    let mut spans: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -314,32 +316,32 @@ pub fn run_logged(
             out.clear();
             out.extend(comps.iter_mut().enumerate().map(due));
         }
-        let mut wire: Vec<Vec<Vec<u8>>> = vec![Vec::new(); n];
+        // Every frame that leaves a vehicle this step, encoded once, end to end in `wire`;
+        // `spans[k]` holds the byte range of each of vehicle k's transmits (empty for log
+        // records).
+        wire.clear();
         for k in 0..n {
+            spans[k].clear();
             for tx in &out[k] {
-                let (comp, s) = match tx.dest {
-                    Dest::Fc => (COMP_ONBOARD, &mut seq[k].to_fc),
-                    Dest::Peers => (COMP_ONBOARD, &mut seq[k].to_peers),
-                    Dest::Log => (COMP_ONBOARD, &mut seq[k].decisions),
+                let (s, link) = match tx.dest {
+                    Dest::Fc => (&mut seq[k].to_fc, LogLink::FcOut),
+                    Dest::Peers => (&mut seq[k].to_peers, LogLink::PeerOut),
+                    Dest::Log => (&mut seq[k].decisions, LogLink::Decision),
                 };
-                encode_into(&mut buf, resolved.sysids[k], comp, s, &tx.msg);
-                let link = match tx.dest {
-                    Dest::Fc => LogLink::FcOut,
-                    Dest::Peers => LogLink::PeerOut,
-                    Dest::Log => LogLink::Decision,
-                };
+                encode_into(&mut buf, resolved.sysids[k], COMP_ONBOARD, s, &tx.msg);
                 log.record(k, t_us, link, &buf);
-                wire[k].push(if tx.dest == Dest::Log {
-                    Vec::new()
-                } else {
-                    buf.clone()
-                });
+                let start = wire.len();
+                if tx.dest != Dest::Log {
+                    wire.extend_from_slice(&buf);
+                }
+                spans[k].push((start, wire.len()));
             }
         }
         let loss = faults.packet_loss(ft);
         for i in 0..n {
             let id = resolved.sysids[i];
-            for (tx, bytes) in std::mem::take(&mut out[i]).into_iter().zip(&wire[i]) {
+            for (tx, &(a, b)) in std::mem::take(&mut out[i]).into_iter().zip(&spans[i]) {
+                let bytes = &wire[a..b];
                 match tx.dest {
                     Dest::Log => {}
                     Dest::Fc => {
