@@ -3,6 +3,9 @@
 //! - [`scenario`]: scenario files (world, formation, mission; fixed or sampled values);
 //! - [`vehicle`]: the vehicle model (velocity tracking under v_max, a_max, response lag)
 //!   and its minimal flight-controller behaviour;
+//! - [`dynamics`]: the horizontal velocity responses (`ideal`, and fitted to ArduCopter and
+//!   PX4), and [`calibration`]: replaying a real autopilot's recorded step responses
+//!   through them;
 //! - [`faults`]: fault injection (`[[faults]]`: lost vehicles, pushes, cut links, ...);
 //! - [`pilot`]: a simulated safety pilot that arms (and selects the mode) when the daemon
 //!   asks, as the pilot of a real vehicle does with `fc.auto_arm = false`;
@@ -15,6 +18,8 @@
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod calibration;
+pub mod dynamics;
 pub mod faults;
 pub mod metrics;
 pub mod personality;

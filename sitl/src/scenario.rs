@@ -178,7 +178,12 @@ fn one() -> usize {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VehicleSpec {
-    /// First-order velocity response time constant, seconds.
+    /// The horizontal response: `ideal` (the first-order lag below, Table 1), or fitted to
+    /// a real autopilot: `arducopter` or `px4` (`dynamics`, docs/algorithm.md §3.20).
+    /// Default `ideal`.
+    pub model: crate::dynamics::ModelKind,
+    /// First-order velocity response time constant, seconds (`ideal`'s horizontal
+    /// response, and the vertical one of every model).
     pub response_lag_s: f64,
     /// Largest speed the airframe can fly, m/s. Default 30 (Table 1's v_max); independent
     /// of `[law] v_max`, so a law can be tested against a slower airframe.
@@ -191,6 +196,7 @@ pub struct VehicleSpec {
 impl Default for VehicleSpec {
     fn default() -> Self {
         Self {
+            model: crate::dynamics::ModelKind::Ideal,
             response_lag_s: 0.3,
             v_max: 30.0,
             a_max: 30.0,

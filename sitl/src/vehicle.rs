@@ -2,6 +2,7 @@
 //! a_max with a first-order response lag, and the minimal flight-controller behaviour the
 //! lockstep simulator needs (position stream, setpoint validation, setpoint timeout).
 
+use crate::dynamics::{Horizontal, Model, ModelKind};
 use crate::scenario::VehicleSpec;
 use cmufc_core::geo::GeoOrigin;
 use cmufc_core::proto::MavMessage;
@@ -28,11 +29,19 @@ pub struct Vehicle {
     /// An outside push (fault injection): while set, the vehicle flies this NE velocity,
     /// m/s, whatever its setpoints say.
     pub push: Option<[f64; 2]>,
+    /// The horizontal response of a fitted model (None: `ideal`, integrated below).
+    horizontal: Option<(Model, Horizontal)>,
 }
 
 impl Vehicle {
     /// A vehicle hovering at `pos`.
     pub fn new(sysid: u8, pos: [f64; 3], spec: VehicleSpec) -> Self {
+        let horizontal = (spec.model != ModelKind::Ideal).then(|| {
+            (
+                Model::of(spec.model, spec.response_lag_s, spec.a_max),
+                Horizontal::settled([0.0; 2]),
+            )
+        });
         Self {
             sysid,
             pos,
@@ -41,6 +50,7 @@ impl Vehicle {
             spec,
             rejected_setpoints: 0,
             push: None,
+            horizontal,
         }
     }
 
@@ -81,6 +91,29 @@ impl Vehicle {
     /// Advances the dynamics by `dt` seconds toward the velocity `target` (NED, m/s), as
     /// the flight controller's personality demands it. The ground (down = 0) stops descent.
     pub fn track(&mut self, target: [f64; 3], dt: f64) {
+        if let Some((model, h)) = &mut self.horizontal {
+            // The fitted horizontal response, under the airframe's own v_max too; the
+            // vertical below.
+            let before = [self.pos[0], self.pos[1]];
+            let mean = h.step(model, [target[0], target[1]], dt);
+            let vh = h.vel[0].hypot(h.vel[1]);
+            if vh > self.spec.v_max {
+                h.vel = [h.vel[0] * self.spec.v_max / vh, h.vel[1] * self.spec.v_max / vh];
+            }
+            self.vel[0] = h.vel[0];
+            self.vel[1] = h.vel[1];
+            self.pos[0] = before[0] + mean[0] * dt;
+            self.pos[1] = before[1] + mean[1] * dt;
+            let tau = self.spec.response_lag_s.max(dt);
+            let a = ((target[2] - self.vel[2]) / tau).clamp(-self.spec.a_max, self.spec.a_max);
+            self.vel[2] += a * dt;
+            self.pos[2] += self.vel[2] * dt;
+            if self.pos[2] > 0.0 {
+                self.pos[2] = 0.0;
+                self.vel[2] = self.vel[2].min(0.0);
+            }
+            return;
+        }
         let tau = self.spec.response_lag_s.max(dt);
         let mut a = [0.0; 3];
         for k in 0..3 {
@@ -179,6 +212,27 @@ mod tests {
             assert!(v.vel[0] - prev <= 30.0 * 0.0025 + 1e-9);
             prev = v.vel[0];
             assert!(v.vel[0] <= 30.0 + 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_fitted_model_accelerates_at_its_own_rate_whatever_the_physics_step() {
+        for dt in [0.0025_f64, 0.025, 0.05] {
+            let spec = VehicleSpec {
+                model: ModelKind::Arducopter,
+                ..VehicleSpec::default()
+            };
+            let mut v = Vehicle::new(1, [0.0; 3], spec);
+            v.handle(0.0, &sp(10.0, MavFrame::MAV_FRAME_LOCAL_NED));
+            let steps = (2.0 / dt).round() as usize;
+            for k in 1..=steps {
+                v.handle(k as f64 * dt, &sp(10.0, MavFrame::MAV_FRAME_LOCAL_NED));
+                v.step(k as f64 * dt, dt);
+            }
+            // 2 s of a 2.56 m/s² limit after a 0.19 s delay and a jerk ramp: well under
+            // the ideal vehicle's 10 m/s, and the same for every step size.
+            assert!((3.0..4.5).contains(&v.vel[0]), "dt {dt}: {:?}", v.vel);
+            assert!(v.pos[0] > 2.0 && v.pos[0] < 4.5, "dt {dt}: {:?}", v.pos);
         }
     }
 
