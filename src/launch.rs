@@ -57,6 +57,10 @@ pub struct LaunchArgs {
     /// to every port of the configs' fc.connection and [peers] as well).
     #[arg(long, default_value_t = 0)]
     pub port_offset: u16,
+    /// ArduPilot's EKF delay before arming is allowed, simulated seconds (`cmufc sitl
+    /// --ekf-delay-s`).
+    #[arg(long, default_value_t = 5.0)]
+    pub ekf_delay_s: f64,
 }
 
 /// Per-vehicle daemon configs for the SITL, from the scenario.
@@ -189,6 +193,8 @@ fn common_sitl_args(a: &LaunchArgs, out: &Path) -> Vec<std::ffi::OsString> {
         a.speedup.to_string().into(),
         "--port-offset".into(),
         a.port_offset.to_string().into(),
+        "--ekf-delay-s".into(),
+        a.ekf_delay_s.to_string().into(),
         "--out".into(),
         out.into(),
     ];

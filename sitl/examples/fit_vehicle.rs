@@ -84,14 +84,19 @@ fn nelder_mead(f: impl Fn(&[f64]) -> f64, x0: &[f64], step: &[f64], iters: usize
             }
         }
     }
-    let best = (0..=n).min_by(|&a, &b| vals[a].total_cmp(&vals[b])).unwrap_or(0);
+    let best = (0..=n)
+        .min_by(|&a, &b| vals[a].total_cmp(&vals[b]))
+        .unwrap_or(0);
     pts[best].clone()
 }
 
 fn report(name: &str, r: &Recording, m: &Model) {
     let (rms, rel, pairs) = score(r, m);
     println!("{name}: {m:?}");
-    println!("  RMS velocity error {rms:.3} m/s, mean |t90 error| {:.1}%", rel * 100.0);
+    println!(
+        "  RMS velocity error {rms:.3} m/s, mean |t90 error| {:.1}%",
+        rel * 100.0
+    );
     for (a, b) in pairs {
         println!(
             "  t90 measured {a:5.2} s, model {b:5.2} s ({:+.0}%)",

@@ -75,10 +75,7 @@ impl Recording {
                     .filter(|v| v.is_finite())
                     .ok_or_else(|| format!("line {}: {f:?} is not a finite number", n + 1))?;
             }
-            if samples
-                .last()
-                .is_some_and(|s: &Sample| x[0] <= s.t_s)
-            {
+            if samples.last().is_some_and(|s: &Sample| x[0] <= s.t_s) {
                 return Err(format!("line {}: time does not increase", n + 1));
             }
             samples.push(Sample {

@@ -211,10 +211,7 @@ impl Horizontal {
                     [p.k_v * (sp[0] - self.vel[0]), p.k_v * (sp[1] - self.vel[1])],
                     p.a_max,
                 );
-                let da = limit(
-                    [want[0] - self.acc[0], want[1] - self.acc[1]],
-                    p.j_max * h,
-                );
+                let da = limit([want[0] - self.acc[0], want[1] - self.acc[1]], p.j_max * h);
                 for k in 0..2 {
                     self.acc[k] += da[k];
                     self.vel[k] += self.acc[k] * h;

@@ -98,7 +98,10 @@ impl Vehicle {
             let mean = h.step(model, [target[0], target[1]], dt);
             let vh = h.vel[0].hypot(h.vel[1]);
             if vh > self.spec.v_max {
-                h.vel = [h.vel[0] * self.spec.v_max / vh, h.vel[1] * self.spec.v_max / vh];
+                h.vel = [
+                    h.vel[0] * self.spec.v_max / vh,
+                    h.vel[1] * self.spec.v_max / vh,
+                ];
             }
             self.vel[0] = h.vel[0];
             self.vel[1] = h.vel[1];

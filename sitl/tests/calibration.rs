@@ -109,7 +109,13 @@ fn the_ideal_vehicle_fails_both_fits() {
             .steps()
             .iter()
             .filter_map(|s| Some(r.time_to(s, &v, 0.9)? / r.time_to(s, &meas, 0.9)?))
-            .fold(1.0_f64, |w, x| if (x - 1.0).abs() > (w - 1.0).abs() { x } else { w });
+            .fold(1.0_f64, |w, x| {
+                if (x - 1.0).abs() > (w - 1.0).abs() {
+                    x
+                } else {
+                    w
+                }
+            });
         assert!(
             r.rms_error(&v) > 0.4 || (worst - 1.0).abs() > 0.2,
             "{file}: the ideal model fits too"

@@ -196,7 +196,7 @@ fn assert_flew(
 
 #[test]
 fn field_configs_fly_in_the_px4_sitl_with_simulated_pilots() {
-    let (s, stdout, out, wall) = launch("px4", 5000, 5.0);
+    let (s, stdout, out, wall) = launch("px4", 5000, crate::SPEEDUP);
     assert_flew("px4", "OFFBOARD", &s, &stdout, &out, wall);
     let ran = parsed(&out.join("field-5/vehicle-1.toml"));
     assert_eq!(
@@ -208,7 +208,7 @@ fn field_configs_fly_in_the_px4_sitl_with_simulated_pilots() {
 
 #[test]
 fn field_configs_fly_in_the_ardupilot_sitl_with_simulated_pilots() {
-    let (s, stdout, out, wall) = launch("ardupilot", 5100, 5.0);
+    let (s, stdout, out, wall) = launch("ardupilot", 5100, crate::SPEEDUP);
     assert_flew("ardupilot", "GUIDED", &s, &stdout, &out, wall);
     // The daemon took off itself once the pilot had armed in GUIDED.
     let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();

@@ -750,27 +750,40 @@ fn pymavlink_reads_our_tlogs_with_the_same_counts_and_values() {
     let Some(py) = python_or_skip("pymavlink_reads_our_tlogs") else {
         return;
     };
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interop-tlog");
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let out = dir.join("interop-tlog");
     let _ = std::fs::remove_dir_all(&out);
+    // paper-interference's first 100 s (take-off, start gate, formation flight): pymavlink
+    // reads about 6,000 records a second, and the whole flight's logs would take it 80 s.
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-interference.toml"),
+    )
+    .unwrap()
+        + "\n[sim]\nduration_s = 100.0\n";
+    let sc = dir.join("interop-tlog.toml");
+    std::fs::write(&sc, text).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "sim",
-            "config/scenarios/paper-interference.toml",
-            "--no-plots",
-            "--out",
-        ])
+        .args(["sim", "--no-plots", "--out"])
         .arg(&out)
+        .arg(&sc)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for id in 1..=5 {
+    // The five readers side by side.
+    let readers: Vec<_> = (1..=5)
+        .map(|id| {
+            Command::new(&py)
+                .arg(script("tlog_read.py"))
+                .arg(out.join(format!("vehicle-{id}.tlog")))
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for (id, reader) in (1..=5).zip(readers) {
         let log = out.join(format!("vehicle-{id}.tlog"));
-        let o = Command::new(&py)
-            .arg(script("tlog_read.py"))
-            .arg(&log)
-            .output()
-            .unwrap();
+        let o = reader.wait_with_output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let r: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
         // Ours.

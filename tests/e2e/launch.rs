@@ -1,6 +1,6 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
-//! process per vehicle; the daemons arm, take off and fly paper-interference at 5x on the
+//! process per vehicle; the daemons arm, take off and fly paper-interference at 10x on the
 //! ArduPilot personality. (PX4 flies end to end in launch_repair.rs, field_path.rs and
 //! netns.rs; every daemon log of both replays exactly through the companion.)
 
@@ -20,9 +20,12 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
         ])
         .args([
             "--speedup",
-            "5",
+            &crate::SPEEDUP.to_string(),
             "--port-offset",
             &port_offset.to_string(),
+            // Long enough that a daemon started at 10x still meets ArduPilot's EKF refusal.
+            "--ekf-delay-s",
+            "20",
             "--out",
         ])
         .arg(&out)

@@ -21,7 +21,12 @@ fn launch(scenario: &str, autopilot: &str, port_offset: u16) -> (serde_json::Val
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .arg("launch")
         .arg(format!("config/scenarios/{scenario}.toml"))
-        .args(["--autopilot", autopilot, "--speedup", "5"])
+        .args([
+            "--autopilot",
+            autopilot,
+            "--speedup",
+            &crate::SPEEDUP.to_string(),
+        ])
         .args(["--port-offset", &port_offset.to_string(), "--out"])
         .arg(&out)
         .output()
@@ -142,7 +147,12 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .arg("launch")
         .arg(&sc)
-        .args(["--autopilot", "ardupilot", "--speedup", "5"])
+        .args([
+            "--autopilot",
+            "ardupilot",
+            "--speedup",
+            &crate::SPEEDUP.to_string(),
+        ])
         .args(["--port-offset", "1550", "--out"])
         .arg(&out)
         .output()

@@ -6,6 +6,10 @@
 //! header); everything that can run on virtual time runs in process instead
 //! (sitl/tests/companion.rs, tests/sim/repair.rs, tests/sim/paper_scenarios.rs).
 
+/// How much faster than real time the SITL flies in the launch-style tests. At 10x a launch of
+/// five daemons uses about 0.7 of a core here, so two side by side fit on two cores.
+pub(crate) const SPEEDUP: f64 = 10.0;
+
 mod check;
 mod failsafe;
 mod field_path;

@@ -180,7 +180,7 @@ fn start(name: &str, tag: &str, extra: &[&str]) -> Option<(Net, PathBuf, Instant
         cfg_dir.clone().into(),
         "--pilot".into(),
         "--speedup".into(),
-        "5".into(),
+        crate::SPEEDUP.to_string().into(),
         "--out".into(),
         out.clone().into(),
     ];
@@ -265,7 +265,7 @@ fn formation_flies_paper_interference_across_namespaces_with_20_percent_loss_and
     assert!(logs.matches("target reached").count() >= 5, "{logs}");
 }
 
-/// Waits for the SITL's "airborne" line, then `sim_s` simulated seconds more (5x).
+/// Waits for the SITL's "airborne" line, then `sim_s` simulated seconds more (at `SPEEDUP`).
 fn after_airborne(out: &Path, t0: Instant, sim_s: f64) {
     let stdout = out.join("sitl.out");
     while !std::fs::read_to_string(&stdout)
@@ -275,7 +275,7 @@ fn after_airborne(out: &Path, t0: Instant, sim_s: f64) {
         assert!(t0.elapsed() < Duration::from_secs(120), "never airborne");
         std::thread::sleep(Duration::from_millis(50));
     }
-    std::thread::sleep(Duration::from_secs_f64(sim_s / 5.0));
+    std::thread::sleep(Duration::from_secs_f64(sim_s / crate::SPEEDUP));
 }
 
 #[test]
@@ -294,11 +294,11 @@ fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
     after_airborne(&out, t0, 15.0);
     let a5 = format!("{}a5", net.tag);
     ip(&["-n", &net.ns(5), "link", "set", &a5, "down"]).unwrap();
-    std::thread::sleep(Duration::from_secs_f64(5.0 / 5.0));
+    std::thread::sleep(Duration::from_secs_f64(5.0 / crate::SPEEDUP));
     ip(&["-n", &net.ns(5), "link", "set", &a5, "up"]).unwrap();
     // 10 s later vehicle 4's daemon is killed (SIGKILL) and not restarted: PX4 holds the
     // vehicle after 1 s; the three left (a majority) repair again and fly on.
-    std::thread::sleep(Duration::from_secs_f64(10.0 / 5.0));
+    std::thread::sleep(Duration::from_secs_f64(10.0 / crate::SPEEDUP));
     let _ = net.procs[4].kill();
     let (s, logs) = finish(&mut net, &out, t0);
     eprintln!("netns faults: {s:#}");
