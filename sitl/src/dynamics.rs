@@ -164,7 +164,7 @@ impl Horizontal {
     /// Advances `dt` s toward the NE velocity setpoint `sp` (m/s); returns the mean
     /// velocity over the step (for integrating position).
     pub fn step(&mut self, model: &Model, sp: [f64; 2], dt: f64) -> [f64; 2] {
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return self.vel;
         }
         let delay = model.delay_s();

@@ -17,38 +17,49 @@ fn load(name: &str) -> Recording {
     Recording::parse(&text).unwrap_or_else(|e| panic!("{path}: {e}"))
 }
 
-/// (file, step from, step to, largest |t90 error|, why): the known misfits.
-const MISFITS: [(&str, [f64; 2], [f64; 2], f64, &str); 4] = [
-    (
-        "arducopter-4.7-velocity-steps.csv",
-        [0.0, 0.0],
-        [0.0, -5.0],
-        0.4,
-        "ArduCopter waits 1.5 s before it moves west (0.3 to 0.4 s on every other step)",
-    ),
-    (
-        "px4-1.16-sih-velocity-steps.csv",
-        [10.0, 0.0],
-        [0.0, 0.0],
-        0.25,
-        "PX4 brakes faster than it speeds up (t90 6.6 s from 10 m/s to 0, 10.1 s from 0 to 10); \
+/// A step the model's form cannot reproduce within 20%.
+struct Misfit {
+    file: &'static str,
+    from: [f64; 2],
+    to: [f64; 2],
+    /// Largest |t90 model / t90 recorded − 1| allowed.
+    bound: f64,
+    /// What the recording does that the model cannot.
+    why: &'static str,
+}
+
+/// The known misfits (docs/algorithm.md §3.20).
+const MISFITS: [Misfit; 4] = [
+    Misfit {
+        file: "arducopter-4.7-velocity-steps.csv",
+        from: [0.0, 0.0],
+        to: [0.0, -5.0],
+        bound: 0.4,
+        why: "ArduCopter waits 1.5 s before it moves west (0.3 to 0.4 s on every other step)",
+    },
+    Misfit {
+        file: "px4-1.16-sih-velocity-steps.csv",
+        from: [10.0, 0.0],
+        to: [0.0, 0.0],
+        bound: 0.25,
+        why: "PX4 brakes faster than it speeds up (t90 6.6 s from 10 m/s to 0, 10.1 s from 0 to 10); \
          a linear model splits the difference",
-    ),
-    (
-        "px4-1.16-sih-velocity-steps.csv",
-        [0.0, -5.0],
-        [0.0, 0.0],
-        0.25,
-        "the same asymmetry: from 5 m/s west to 0 in 6.1 s",
-    ),
-    (
-        "px4-1.16-sih-velocity-steps.csv",
-        [0.0, 0.0],
-        [3.0, 3.0],
-        0.35,
-        "PX4's slow tail is shorter after the small diagonal step (7.0 s) than after 0 to 5 m/s \
+    },
+    Misfit {
+        file: "px4-1.16-sih-velocity-steps.csv",
+        from: [0.0, -5.0],
+        to: [0.0, 0.0],
+        bound: 0.25,
+        why: "the same asymmetry: from 5 m/s west to 0 in 6.1 s",
+    },
+    Misfit {
+        file: "px4-1.16-sih-velocity-steps.csv",
+        from: [0.0, 0.0],
+        to: [3.0, 3.0],
+        bound: 0.35,
+        why: "PX4's slow tail is shorter after the small diagonal step (7.0 s) than after 0 to 5 m/s \
          west (9.2 s); linear modes cannot have both",
-    ),
+    },
 ];
 
 fn check_fit(file: &str, kind: ModelKind) {
@@ -72,13 +83,13 @@ fn check_fit(file: &str, kind: ModelKind) {
             "  {:?} -> {:?}: t90 recorded {want:.2} s, model {got:.2} s",
             s.from, s.to
         );
-        let bound = MISFITS
+        let misfit = MISFITS
             .iter()
-            .find(|m| m.0 == file && m.1 == s.from && m.2 == s.to)
-            .map_or(0.2, |m| m.3);
+            .find(|m| m.file == file && m.from == s.from && m.to == s.to);
+        let (bound, why) = misfit.map_or((0.2, "the issue's bound"), |m| (m.bound, m.why));
         assert!(
             (got / want - 1.0).abs() <= bound,
-            "{file}: step {:?} -> {:?}: t90 {got:.2} s vs recorded {want:.2} s (bound {bound})",
+            "{file}: step {:?} -> {:?}: t90 {got:.2} s vs recorded {want:.2} s (bound {bound}: {why})",
             s.from,
             s.to
         );
