@@ -10,6 +10,7 @@
 //! - [`graph`]: connectivity and lambda_2;
 //! - [`planner`]: the virtual leader's route;
 //! - [`safety`]: the l_min safety layer;
+//! - [`fence`]: the mission geofence (route corridor or polygon, and a ceiling);
 //! - [`law`]: the combined law (Eq. 20, Algorithm 1), pure;
 //! - [`repair`]: layered recursive self-repair (Sec. 3.3), pure;
 //! - [`mission`]: the mission every daemon shares;
@@ -28,6 +29,7 @@ pub mod channel;
 pub mod companion;
 pub mod consensus;
 pub mod fc_session;
+pub mod fence;
 pub mod formation;
 pub mod geo;
 pub mod gossip;
