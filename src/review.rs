@@ -82,6 +82,7 @@ const SAFETY_C: RGBColor = RGBColor(240, 140, 30);
 const STATUS_C: RGBColor = RGBColor(40, 40, 40);
 const READY_C: RGBColor = RGBColor(0, 130, 60);
 const STALE_C: RGBColor = RGBColor(214, 39, 40);
+const FENCE_C: RGBColor = RGBColor(120, 60, 20);
 
 // ---------------------------------------------------------------------------------------
 // Reading the logs
@@ -107,6 +108,8 @@ struct Tick {
     slot_e: Option<f64>,
     escape: bool,
     safety: bool,
+    /// The mission fence changed the setpoint (`FENCE_CUT`).
+    fence: bool,
 }
 
 impl Tick {
@@ -120,6 +123,7 @@ impl Tick {
             slot_e: None,
             escape: false,
             safety: false,
+            fence: false,
         }
     }
     fn slot(&self) -> Option<Ne> {
@@ -183,6 +187,10 @@ struct Vehicle {
     epochs: Vec<u64>,
     /// `DISAGREE` decisions: a peer's assignment disagreed with ours.
     disagreements: u64,
+    /// `FENCE` decisions: a breach of the mission fence began (true) or ended (false).
+    fence: Vec<(u64, bool)>,
+    /// `FENCE_CUT` decisions outside a formation tick (the climb).
+    fence_cuts_outside_ticks: u64,
     ready: Vec<(u64, bool)>,
     texts: Vec<Status>,
     peer_out: u64,
@@ -212,6 +220,12 @@ impl Vehicle {
             Decision::Safety(b) => self.tick_at(t_us).safety = b,
             Decision::Epoch(_) => self.epochs.push(t_us),
             Decision::Disagree(_) => self.disagreements += 1,
+            Decision::Fence(b) => self.fence.push((t_us, b)),
+            // After its tick's TICK record, or in the climb (no tick): never opens a tick.
+            Decision::FenceCut(_) => match self.ticks.last_mut() {
+                Some(t) if t.t_us == t_us => t.fence = true,
+                _ => self.fence_cuts_outside_ticks += 1,
+            },
             Decision::Counter(i, n) => {
                 if let Some(p) = self.parts.last_mut() {
                     p.counters
@@ -256,12 +270,15 @@ impl Vehicle {
             last.slot_e = last.slot_e.or(first.slot_e);
             last.escape |= first.escape;
             last.safety |= first.safety;
+            last.fence |= first.fence;
             ticks.next();
         }
         self.ticks.extend(ticks);
         self.slot_vects.extend(next.slot_vects);
         self.epochs.extend(next.epochs);
         self.disagreements += next.disagreements;
+        self.fence.extend(next.fence);
+        self.fence_cuts_outside_ticks += next.fence_cuts_outside_ticks;
         self.ready.extend(next.ready);
         self.texts.extend(next.texts);
         self.peer_out += next.peer_out;
@@ -357,6 +374,8 @@ fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         slot_vects: Vec::new(),
         epochs: Vec::new(),
         disagreements: 0,
+        fence: Vec::new(),
+        fence_cuts_outside_ticks: 0,
         ready: Vec::new(),
         texts: Vec::new(),
         peer_out: 0,
@@ -627,6 +646,7 @@ enum Kind {
     Escape,
     Safety,
     Stale,
+    Fence,
 }
 
 impl Kind {
@@ -639,6 +659,7 @@ impl Kind {
             Kind::Escape => "escape",
             Kind::Safety => "safety layer",
             Kind::Stale => "no own state",
+            Kind::Fence => "mission fence",
         }
     }
 }
@@ -725,8 +746,37 @@ fn events_of(v: &Vehicle, secs: impl Fn(u64) -> f64) -> Vec<Event> {
             what: format!("[{}] {}", s.severity, s.text),
         });
     }
+    // Breaches: from each FENCE 1 to the next FENCE 0 (or the end of the log).
+    let mut since = None;
+    for &(t, on) in &v.fence {
+        match (on, since) {
+            (true, None) => since = Some(t),
+            (false, Some(a)) => {
+                let (ta, tb) = (secs(a), secs(t));
+                ev.push(Event {
+                    t: ta,
+                    end: Some(tb),
+                    id: v.id,
+                    kind: Kind::Fence,
+                    what: format!("outside the mission fence for {:.1} s", tb - ta),
+                });
+                since = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(a) = since {
+        let end = v.ticks.last().map_or(a, |t| t.t_us.max(a));
+        ev.push(Event {
+            t: secs(a),
+            end: Some(secs(end)),
+            id: v.id,
+            kind: Kind::Fence,
+            what: "outside the mission fence to the end of the log".into(),
+        });
+    }
     type On = fn(&Tick) -> bool;
-    let kinds: [(Kind, On, &str); 3] = [
+    let kinds: [(Kind, On, &str); 4] = [
         (Kind::Escape, |t| t.escape, "escaping interference"),
         (
             Kind::Safety,
@@ -734,6 +784,11 @@ fn events_of(v: &Vehicle, secs: impl Fn(u64) -> f64) -> Vec<Event> {
             "safety layer changed the command",
         ),
         (Kind::Stale, |t| !t.ok, "no fresh own position, no setpoint"),
+        (
+            Kind::Fence,
+            |t| t.fence,
+            "the mission fence changed the command",
+        ),
     ];
     for (kind, on, what) in kinds {
         for (a, b, n) in runs(&v.ticks, on) {
@@ -1118,6 +1173,45 @@ fn table(rv: &Review) -> Vec<Row> {
             "repair disagreements",
             s.repair_disagreements.to_string(),
             "DISAGREE decisions in the logs, summed over vehicles",
+        ),
+        row(
+            "mission fence",
+            {
+                let breaches: usize = (rv.vehicles.iter())
+                    .map(|v| v.fence.iter().filter(|f| f.1).count())
+                    .sum();
+                let cuts: u64 = (rv.vehicles.iter())
+                    .map(|v| {
+                        v.ticks.iter().filter(|t| t.fence).count() as u64
+                            + v.fence_cuts_outside_ticks
+                    })
+                    .sum();
+                let closest = (rv.vehicles.iter())
+                    .filter_map(|v| {
+                        let f = cmufc_core::fence::Fence::new(
+                            &v.side.companion.fence,
+                            cmufc_core::fence::MissionShape {
+                                route: &rv.ctx.route.points,
+                                extent_m: rv.ctx.formation.radius(),
+                                altitude_m: rv.mission.altitude_m,
+                            },
+                        )
+                        .ok()??;
+                        let d = (v.fixes.iter())
+                            .map(|x| f.signed_distance(x.pos))
+                            .fold(f64::INFINITY, f64::min);
+                        Some((d, v.id))
+                    })
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                let closest = match closest {
+                    Some((d, id)) if d.is_finite() => {
+                        format!("; closest to its edge {d:.1} m (vehicle {id})")
+                    }
+                    _ => "; no fence".into(),
+                };
+                format!("{breaches} breaches, {cuts} setpoints changed{closest}")
+            },
+            "FENCE 1 and FENCE_CUT decisions in the logs, summed over vehicles; the least horizontal distance of a logged position inside the edge of the vehicle's fence (negative: outside)",
         ),
         row(
             "rejected inputs",
@@ -1803,6 +1897,7 @@ fn draw_events<DB: DrawingBackend>(
         Kind::Escape => ESCAPE_C,
         Kind::Safety => SAFETY_C,
         Kind::Stale => STALE_C,
+        Kind::Fence => FENCE_C,
         Kind::Ready => READY_C,
         Kind::Repair => RGBColor(0, 90, 200),
         Kind::Status | Kind::FcStatus => STATUS_C,
@@ -2000,6 +2095,11 @@ fn draw_timeline<DB: DrawingBackend>(
             "safety layer active",
         ),
         (Kind::Stale, Key::Band(light(STALE_C, 0.25)), "no own state"),
+        (
+            Kind::Fence,
+            Key::Band(light(FENCE_C, 0.25)),
+            "mission fence",
+        ),
         (Kind::Repair, Key::Dashed(RGBColor(0, 90, 200)), "repair"),
     ];
     for (kind, key, label) in kinds {

@@ -20,6 +20,7 @@
 
 use crate::agent::{Agent, AgentConfig, AgentError, NetworkView, Reject, Rejects, TickResult};
 use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
+use crate::fence::{Fence, FenceConfig, FenceError, Limited, MissionShape};
 use crate::law::{LawContext, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use crate::signing::AuthStats;
@@ -105,6 +106,10 @@ pub struct CompanionConfig {
     /// Build decision records (`TICK`, `SCALE`, `EPOCH`, `RJ_*`, ... and the pass markers
     /// replay needs). Off in sweeps that log nothing: it saves their work only.
     pub decisions: bool,
+    /// The mission geofence ([`crate::fence`]): no setpoint leaves it. A log written
+    /// before the fence existed has none here, and replays without one, as it flew.
+    #[serde(default = "FenceConfig::absent")]
+    pub fence: FenceConfig,
 }
 
 impl CompanionConfig {
@@ -123,6 +128,7 @@ impl CompanionConfig {
             arrival_hold_s: 3.0,
             stale_hold_s: 1.0,
             decisions: true,
+            fence: FenceConfig::default(),
         }
     }
 
@@ -141,6 +147,9 @@ pub enum CompanionError {
     /// A rate is not a positive finite number.
     #[error("companion config: {0} must be a positive rate, is {1}")]
     Rate(&'static str, f64),
+    /// The fence cannot be built.
+    #[error(transparent)]
+    Fence(#[from] FenceError),
 }
 
 /// The link a frame came in on.
@@ -199,6 +208,10 @@ pub struct CompanionStats {
     pub repairs: u64,
     /// Peer assignments that disagreed with ours.
     pub disagreements: u64,
+    /// Setpoints the mission fence changed (cut toward the edge, or held in a breach).
+    pub fence_cut: u64,
+    /// Breaches of the mission fence begun: the own position outside it.
+    pub fence_breaches: u64,
 }
 
 /// What the driver's peer link saw that the agent cannot: the signature checks and the
@@ -285,6 +298,12 @@ struct Supervisor {
     last_fresh_tick: Option<f64>,
     last_counters: Counters,
     last_phase: Option<Phase>,
+    /// The own position is outside the fence (since the last setpoint checked).
+    breached: bool,
+    /// The last breach announcement, s.
+    last_breach_alarm: Option<f64>,
+    /// The last announcement of a command the fence cut, s.
+    last_cut_alarm: Option<f64>,
 }
 
 /// One vehicle's companion. See the module documentation.
@@ -292,6 +311,7 @@ pub struct Companion {
     cfg: CompanionConfig,
     session: FcSession,
     agent: Agent,
+    fence: Option<Fence>,
     sup: Supervisor,
     link: LinkCounters,
     out: VecDeque<Transmit>,
@@ -347,12 +367,21 @@ impl Companion {
         positive("control_hz", cfg.control_hz)?;
         positive("peer_hz", cfg.peer_hz)?;
         positive("heartbeat_hz", cfg.heartbeat_hz)?;
+        let fence = Fence::new(
+            &cfg.fence,
+            MissionShape {
+                route: &ctx.route.points,
+                extent_m: ctx.formation.radius(),
+                altitude_m: ctx.mission.altitude_m,
+            },
+        )?;
         let agent = Agent::new(ctx, cfg.agent.clone())?;
         let session = FcSession::new(cfg.session.clone());
         Ok(Self {
             cfg,
             session,
             agent,
+            fence,
             sup: Supervisor::default(),
             link: LinkCounters::default(),
             out: VecDeque::new(),
@@ -532,10 +561,16 @@ impl Companion {
             (true, Some(h)) => {
                 let climb = (CLIMB_GAIN * (self.cfg.session.altitude_m - h))
                     .clamp(CLIMB_MIN_MPS, CLIMB_MAX_MPS);
-                let sp = velocity_setpoint(self.cfg.sysid(), now, [0.0, 0.0, -climb]);
+                let fenced = self.fenced([0.0, 0.0, -climb]);
+                let sp = velocity_setpoint(
+                    self.cfg.sysid(),
+                    now,
+                    fenced.as_ref().map_or([0.0, 0.0, -climb], |l| l.v),
+                );
                 self.send(Dest::Fc, sp);
                 self.session.note_setpoint_sent(now);
                 self.stats.other_setpoints += 1;
+                self.fence_report(now, fenced.as_ref());
             }
             _ => self.stats.stale_ticks += 1,
         }
@@ -561,18 +596,23 @@ impl Companion {
             }
             self.event(MavSeverity::MAV_SEVERITY_NOTICE, s);
         }
-        let out = match tick {
-            TickResult::Setpoint(sp, o) => {
+        let (out, fenced) = match tick {
+            TickResult::Setpoint(mut sp, o) => {
+                let fenced = self.fenced([f64::from(sp.vx), f64::from(sp.vy), f64::from(sp.vz)]);
+                if let Some(l) = fenced.as_ref().filter(|l| l.cut_mps > 0.0) {
+                    (sp.vx, sp.vy, sp.vz) = (l.v[0] as f32, l.v[1] as f32, l.v[2] as f32);
+                }
                 self.send(Dest::Fc, MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp));
-                Some(o)
+                (Some(o), fenced)
             }
-            TickResult::NoOwnState => None,
+            TickResult::NoOwnState => (None, None),
         };
         if self.cfg.decisions {
             for d in tlog::decisions(ms(now), out.as_ref()) {
                 self.decision(d);
             }
         }
+        self.fence_report(now, fenced.as_ref());
         let Some(out) = out else {
             self.stats.stale_ticks += 1;
             return;
@@ -599,6 +639,77 @@ impl Companion {
                 format!("all peers lost: {action:?}"),
             );
             self.session.end_with(now, action);
+        }
+    }
+
+    /// The velocity command `v` (local NED, m/s) bounded by the fence, from the own state;
+    /// None without a fence or an own state (then `v` goes out as it is: nothing moves the
+    /// vehicle without a fresh own state anyway).
+    fn fenced(&self, v: [f64; 3]) -> Option<Limited> {
+        let fence = self.fence.as_ref()?;
+        let own = self.agent.own_state()?;
+        Some(fence.limit(own.kin.pos, -own.down, v))
+    }
+
+    /// What the fence did to a setpoint just sent: the counters, the `FENCE` and
+    /// `FENCE_CUT` decisions, and the announcements, at most every `fence.alarm_every_s`.
+    fn fence_report(&mut self, now: f64, l: Option<&Limited>) {
+        let Some(l) = l else { return };
+        let every = self.cfg.fence.alarm_every_s;
+        let due = |t: Option<f64>| t.is_none_or(|t| now - t >= every);
+        if l.cut_mps > 0.0 {
+            self.stats.fence_cut += 1;
+            if self.cfg.decisions {
+                self.decision(Decision::FenceCut(l.cut_mps).to_msg(ms(now)));
+            }
+        }
+        match (l.breach, self.sup.breached) {
+            (Some(b), was) => {
+                if !was {
+                    self.sup.breached = true;
+                    self.stats.fence_breaches += 1;
+                    if self.cfg.decisions {
+                        self.decision(Decision::Fence(true).to_msg(ms(now)));
+                    }
+                }
+                if due(self.sup.last_breach_alarm) {
+                    self.sup.last_breach_alarm = Some(now);
+                    let mut s = String::from("FENCE BREACH: ");
+                    if b.outside_m > 0.0 {
+                        s.push_str(&format!("{:.0} m outside the mission fence", b.outside_m));
+                    }
+                    if b.above_m > 0.0 {
+                        if b.outside_m > 0.0 {
+                            s.push_str(", ");
+                        }
+                        s.push_str(&format!("{:.0} m above its ceiling", b.above_m));
+                    }
+                    s.push_str("; holding, flying back in only");
+                    self.event(MavSeverity::MAV_SEVERITY_CRITICAL, s);
+                }
+            }
+            (None, true) => {
+                self.sup.breached = false;
+                if self.cfg.decisions {
+                    self.decision(Decision::Fence(false).to_msg(ms(now)));
+                }
+                self.event(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "back inside the mission fence".into(),
+                );
+            }
+            (None, false) => {
+                if l.cut_mps > 0.0 && due(self.sup.last_cut_alarm) {
+                    self.sup.last_cut_alarm = Some(now);
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        format!(
+                            "mission fence: command cut by {:.1} m/s to stop inside",
+                            l.cut_mps
+                        ),
+                    );
+                }
+            }
         }
     }
 
@@ -707,6 +818,10 @@ impl Companion {
     /// What was sent.
     pub fn stats(&self) -> CompanionStats {
         self.stats
+    }
+    /// The mission fence, when there is one.
+    pub fn fence(&self) -> Option<&Fence> {
+        self.fence.as_ref()
     }
     /// The latest formation step's output (slot, scale, ...).
     pub fn last_output(&self) -> Option<&StepOutput> {

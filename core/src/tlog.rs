@@ -85,6 +85,10 @@ pub enum Decision {
     Disagree(u8),
     /// One of [`COUNTERS`] (its index) and its count so far.
     Counter(usize, u64),
+    /// `FENCE` (0/1): a breach of the mission fence began (1) or ended (0).
+    Fence(bool),
+    /// `FENCE_CUT`: the mission fence changed this setpoint by this much, m/s.
+    FenceCut(f64),
 }
 
 fn flag(b: bool) -> f64 {
@@ -117,6 +121,8 @@ impl Decision {
             Assigned(k) => ("ASSIGNED".into(), k as f64),
             Disagree(id) => ("DISAGREE".into(), f64::from(id)),
             Counter(i, n) => (COUNTERS.get(i).copied().unwrap_or("RJ_?").into(), n as f64),
+            Fence(b) => ("FENCE".into(), flag(b)),
+            FenceCut(x) => ("FENCE_CUT".into(), x),
         };
         named(time_boot_ms, &name, value)
     }
@@ -154,6 +160,8 @@ impl Decision {
             "EPOCH" => Epoch(value as u16),
             "ASSIGNED" => Assigned(value as usize),
             "DISAGREE" => Disagree(value as u8),
+            "FENCE" => Fence(on),
+            "FENCE_CUT" => FenceCut(value),
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)
@@ -372,6 +380,9 @@ mod decision_tests {
             Disagree(4),
             Counter(8, 12),
             Counter(13, 40),
+            Fence(true),
+            Fence(false),
+            FenceCut(2.5),
         ];
         for d in all {
             assert_eq!(Decision::from_msg(&d.to_msg(1234)), Some(d), "{d:?}");

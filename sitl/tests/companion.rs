@@ -8,12 +8,14 @@
 
 use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, Notice};
 use cmufc_core::fc_session::Phase;
+use cmufc_core::fence::FenceConfig;
 use cmufc_core::formation::{Shape, Topology};
 use cmufc_core::geo::{GeoOrigin, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::{Controller, Mission};
 use cmufc_core::params::{ChannelParams, LawParams};
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::tlog::Decision;
 use cmufc_sitl::personality::{ApMode, FcConfig, FlightController, Mode, Px4Mode};
 use cmufc_sitl::scenario::VehicleSpec;
 use cmufc_sitl::vehicle::Vehicle;
@@ -43,6 +45,11 @@ struct Seen {
     moving_setpoints: u32,
     /// DO_SET_MODE (param2, param3).
     set_mode: Vec<(f32, f32)>,
+    /// Every setpoint: the vehicle's true position (NED, m) when it was sent, and its
+    /// velocity (NED, m/s).
+    sent: Vec<([f64; 3], [f64; 3])>,
+    /// `FENCE` decisions logged (1: a breach began, 0: it ended).
+    fence_decisions: Vec<bool>,
 }
 
 /// A vehicle: FC personality, vehicle model and companion, on one virtual clock.
@@ -85,12 +92,18 @@ impl Bench {
     /// Vehicle 1 of `slots`, as the daemon configures it with `auto_arm = true` and
     /// `timeouts.peer_lost_s = 2`.
     fn new(fc: FcConfig, slots: Vec<u8>) -> Self {
+        Self::with_fence(fc, slots, FenceConfig::default())
+    }
+
+    /// [`Bench::new`] with `fence`.
+    fn with_fence(fc: FcConfig, slots: Vec<u8>, fence: FenceConfig) -> Self {
         let m = mission(slots.len());
         let ctx = Arc::new(LawContext::new(&m).unwrap());
         let mut cfg = CompanionConfig::new(1, slots, m.altitude_m);
         cfg.session.auto_arm = true;
         cfg.session.position_timeout_s = cfg.agent.own_timeout_s;
         cfg.peer_lost_s = 2.0;
+        cfg.fence = fence;
         Self {
             t: 0.0,
             fc: FlightController::new(fc),
@@ -170,12 +183,19 @@ impl Bench {
                 self.log.push('\n');
             }
             while let Some(tx) = self.comp.poll_transmit() {
+                if tx.dest == Dest::Log
+                    && let Some(Decision::Fence(b)) = Decision::from_msg(&tx.msg)
+                {
+                    seen.fence_decisions.push(b);
+                }
                 if tx.dest != Dest::Fc {
                     continue;
                 }
                 match &tx.msg {
                     MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                         seen.setpoints += 1;
+                        let v = [f64::from(sp.vx), f64::from(sp.vy), f64::from(sp.vz)];
+                        seen.sent.push((self.veh.pos, v));
                         if sp.vx != 0.0 || sp.vy != 0.0 || sp.vz != 0.0 {
                             seen.moving_setpoints += 1;
                         }
@@ -423,4 +443,156 @@ fn passes_fall_due_on_an_own_position_or_the_schedule_and_a_bad_rate_is_refused(
         cfg.control_hz = bad;
         assert!(Companion::new(ctx.clone(), cfg).is_err(), "{bad}");
     }
+}
+
+/// A phantom "vehicle 2" on the peer network, always `offset` (north, east, m) from where
+/// vehicle 1 really is, at 10 Hz: the spoofer of issue 19.
+fn phantom(b: &mut Bench, offset: [f64; 2]) {
+    let k = (b.t / DT).round() as u64;
+    if !k.is_multiple_of(10) {
+        return;
+    }
+    let p = b.veh.pos;
+    let (lat, lon, alt) = b
+        .origin
+        .to_mavlink_int([p[0] + offset[0], p[1] + offset[1], p[2]]);
+    let seq = (k / 5) as u8;
+    b.peer_frame(
+        2,
+        seq,
+        &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: (b.t * 1000.0) as u32,
+            lat,
+            lon,
+            alt,
+            relative_alt: 4000,
+            ..Default::default()
+        }),
+    );
+    b.peer_frame(
+        2,
+        seq.wrapping_add(1),
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0b10,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }),
+    );
+}
+
+/// The corridor of the bench mission for a fence with `margin_m`: the route east 2000 m.
+fn narrow_fence(margin_m: f64) -> FenceConfig {
+    FenceConfig {
+        margin_m,
+        ..FenceConfig::default()
+    }
+}
+
+/// Flies vehicle 1 of [1, 2] with a phantom vehicle 2 always 8 m north of it for `secs`;
+/// returns what the companion sent and the bench.
+fn chased(fence: FenceConfig, secs: f64) -> (Seen, Bench) {
+    let mut b = Bench::with_fence(FcConfig::px4(1), vec![1, 2], fence);
+    b.fly_formation(peer_two);
+    let chase = |b: &mut Bench| phantom(b, [8.0, 0.0]);
+    let s = b.run(secs, Faults::default(), chase, never);
+    (s, b)
+}
+
+#[test]
+fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
+    // Given vehicle 1 of two, a corridor 50 m beyond the formation's extent on each side of
+    // the route, and a phantom vehicle 2 that stays 8 m north of vehicle 1 wherever it goes
+    // (the issue's spoofer): the safety layer flees it, south, for as long as it follows.
+    let margin = 50.0;
+    // Without the fence the vehicle is chased out of the corridor: the test can fail.
+    let (_, free) = chased(FenceConfig::absent(), 40.0);
+    let fence = cmufc_core::fence::Fence::new(
+        &narrow_fence(margin),
+        cmufc_core::fence::MissionShape {
+            route: &[ne(0.0, 0.0), ne(0.0, 2000.0)],
+            extent_m: 0.0,
+            altitude_m: 4.0,
+        },
+    )
+    .unwrap()
+    .unwrap();
+    let p = free.veh.pos;
+    assert!(
+        fence.signed_distance(ne(p[0], p[1])) < -100.0,
+        "the phantom did not push the unfenced vehicle out: {p:?}"
+    );
+    // When the companion flies the fence
+    let (s, b) = chased(narrow_fence(margin), 40.0);
+    let f = b.comp.fence().expect("a fence").clone();
+    // Then every setpoint's stopping point, from where the vehicle was, is inside the fence
+    let mut closest = f64::INFINITY;
+    for (pos, v) in &s.sent {
+        let at = ne(pos[0], pos[1]);
+        let stop = f.stopping_point(at, ne(v[0], v[1]));
+        assert!(
+            f.signed_distance(stop) >= -0.5,
+            "setpoint {v:?} at {pos:?} stops at {stop}, outside\n{}",
+            b.log
+        );
+        closest = closest.min(f.signed_distance(at));
+    }
+    // and the vehicle itself never left it, though it was pushed to its edge
+    assert!(
+        closest >= -0.5 && closest < 5.0,
+        "closest to the edge: {closest} m"
+    );
+    let p = b.veh.pos;
+    assert!(f.signed_distance(ne(p[0], p[1])) >= -0.5, "{p:?}");
+    // and the fence's work is counted and announced, and no breach happened.
+    assert!(b.comp.stats().fence_cut > 100, "{:?}", b.comp.stats());
+    assert_eq!(b.comp.stats().fence_breaches, 0);
+    assert!(b.log.contains("mission fence: command cut by"), "{}", b.log);
+}
+
+#[test]
+fn outside_the_fence_the_companion_holds_flies_back_in_only_and_alarms() {
+    // Given vehicle 1 flying the formation inside a corridor 50 m beyond its extent, with
+    // the phantom chasing it south
+    let mut b = Bench::with_fence(FcConfig::px4(1), vec![1, 2], narrow_fence(50.0));
+    b.fly_formation(peer_two);
+    let f = b.comp.fence().unwrap().clone();
+    let chase = |b: &mut Bench| phantom(b, [8.0, 0.0]);
+    b.run(2.0, Faults::default(), chase, never);
+    // When it is pushed 40 m outside the corridor (a gust, a pilot handing back)
+    let hw = match &f.area {
+        cmufc_core::fence::Area::Corridor { half_width_m, .. } => *half_width_m,
+        a => panic!("{a:?}"),
+    };
+    b.veh.pos[0] = -(hw + 40.0);
+    let s = b.run(3.0, Faults::default(), chase, never);
+    // Then it holds: no setpoint moves it further out, none is faster than return_mps
+    // (2 m/s), and those that move it point back in (north, toward the route).
+    let outside: Vec<_> = s
+        .sent
+        .iter()
+        .filter(|(p, _)| f.signed_distance(ne(p[0], p[1])) < -1.0)
+        .collect();
+    assert!(outside.len() > 20, "{}", outside.len());
+    for (p, v) in &outside {
+        let speed = v[0].hypot(v[1]);
+        assert!(speed <= 2.0 + 1e-6 && v[0] >= -1e-6, "{v:?} at {p:?}");
+    }
+    // And the breach is counted, logged and announced (rate-limited: once in 3 s).
+    assert_eq!(b.comp.stats().fence_breaches, 1, "{:?}", b.comp.stats());
+    assert_eq!(s.fence_decisions, [true]);
+    assert_eq!(b.log.matches("FENCE BREACH: ").count(), 1, "{}", b.log);
+    assert!(
+        b.log.contains("m outside the mission fence; holding"),
+        "{}",
+        b.log
+    );
+    // And the pilot's override stays final: the companion stops commanding at once.
+    let now = b.t;
+    assert!(b.fc.pilot_set_mode(now, Mode::Px4(Px4Mode::Posctl)));
+    b.run(1.0, Faults::default(), chase, never);
+    let s = b.run(2.0, Faults::default(), chase, never);
+    assert_eq!(s.setpoints, 0, "{s:?}");
 }
