@@ -340,6 +340,8 @@ pub struct SigningObs {
     pub link_id: u8,
     /// `[signing] fc`: the FC link is signed too.
     pub fc: bool,
+    /// `[signing] required`: an unsigned peer link fails the check.
+    pub required: bool,
     /// The timestamp file, the timestamp stored in it, and whether its folder is writable.
     pub timestamp: Option<(PathBuf, u64, Result<(), String>)>,
     /// The peer link's signature checks.
@@ -364,6 +366,8 @@ pub struct Observed<'a> {
     pub cfg: &'a DaemonConfig,
     /// Route length and whether it is the straight-line fallback, from the law context.
     pub route: (f64, bool),
+    /// The mission fence the companion builds (None: off; Err: why not).
+    pub fence: Result<Option<cmufc_core::fence::Fence>, String>,
     /// The command line.
     pub args: &'a CheckArgs,
     /// FC link.
@@ -447,6 +451,7 @@ pub fn evaluate(o: &Observed) -> Vec<Item> {
     items.extend(fc_items(o));
     items.extend(peer_items(o));
     items.push(signing_item(o));
+    items.push(fence_item(o));
     items.push(time_item(o));
     items.push(log_item(o));
     items
@@ -809,9 +814,21 @@ fn peer_items(o: &Observed) -> Vec<Item> {
 fn signing_item(o: &Observed) -> Item {
     let s = o.signing;
     let Some(key_file) = &s.key_file else {
-        let mut d = format!(
-            "off ([signing] key_file not set): frames are neither signed nor verified; \
-             signed frames seen: FC {} of {}, peers {} of {}",
+        let mut d = if s.required {
+            // The same words as `cmufc run` refusing to start.
+            let why = crate::config::SigningSection::default()
+                .refusal()
+                .unwrap_or_default();
+            format!("off: {why}; signed frames seen")
+        } else {
+            "off ([signing] key_file not set; accepted by signing.required = false): frames \
+             are neither signed nor verified, and any node on the radio network can forge a \
+             formation member's frames; signed frames seen"
+                .to_string()
+        };
+        let _ = write!(
+            d,
+            ": FC {} of {}, peers {} of {}",
             o.fc.signed, o.fc.frames, o.peers.signed, o.peers.frames
         );
         if o.peers.signed > 0 {
@@ -822,7 +839,12 @@ fn signing_item(o: &Observed) -> Item {
                 "; the FC signs: if it also requires signed input it ignores the daemon's commands",
             );
         }
-        return item("signing", Status::Off, d);
+        let status = if s.required {
+            Status::Fail
+        } else {
+            Status::Warn
+        };
+        return item("signing", status, d);
     };
     let key_id = match &s.key {
         Some(Ok(id)) => id.clone(),
@@ -876,6 +898,30 @@ fn signing_item(o: &Observed) -> Item {
         }
     }
     item("signing", status, d)
+}
+
+fn fence_item(o: &Observed) -> Item {
+    match &o.fence {
+        Ok(Some(f)) => item(
+            "fence",
+            Status::Ok,
+            format!(
+                "{}; look-ahead {:.1} s at {:.0} m/s (fence.brake_mps2 = {}, reaction_s = {})",
+                f.describe(),
+                f.lookahead_s(o.cfg.law.cruise_speed),
+                o.cfg.law.cruise_speed,
+                o.cfg.fence.brake_mps2,
+                o.cfg.fence.reaction_s
+            ),
+        ),
+        Ok(None) => item(
+            "fence",
+            Status::Warn,
+            "off (fence.enabled = false): nothing keeps the vehicle near its mission but the \
+             FC's own geofence",
+        ),
+        Err(e) => item("fence", Status::Fail, e.clone()),
+    }
 }
 
 fn time_item(o: &Observed) -> Item {
@@ -1422,6 +1468,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 "peer link",
                 "peers",
                 "signing",
+                "fence",
                 "time sync",
                 "log folder",
             ] {
@@ -1431,6 +1478,16 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
+    // The fence exactly as the companion builds it, on the planned route.
+    let fence = cmufc_core::fence::Fence::new(
+        &cfg.fence,
+        cmufc_core::fence::MissionShape {
+            route: &ctx.route.points,
+            extent_m: ctx.formation.radius(),
+            altitude_m: ctx.mission.altitude_m,
+        },
+    )
+    .map_err(|e| e.to_string());
     println!(
         "cmufc check: {} (sysid {}): watching the FC and peer links for up to {} s",
         a.config.display(),
@@ -1472,6 +1529,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
         key_file: cfg.signing.key_file.clone(),
         link_id: cfg.signing_link_id(),
         fc: cfg.signing.fc,
+        required: cfg.signing.required,
         ..SigningObs::default()
     };
     let peer_signing = match crate::keys::peer_signing(&cfg) {
@@ -1598,6 +1656,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
             let items = evaluate(&Observed {
                 cfg: &cfg,
                 route: (ctx.route.length(), ctx.route_fallback),
+                fence: fence.clone(),
                 args: &a,
                 fc: &fcw.obs,
                 peers: &pw.obs,
@@ -1711,11 +1770,12 @@ mod tests {
         evaluate(&Observed {
             cfg,
             route: (1800.0, false),
+            fence: Ok(fence_of(cfg)),
             args: a,
             fc,
             peers,
             log,
-            signing: &SigningObs::default(),
+            signing: &signed(),
             clock: ClockObs {
                 unix_s: 1.8e9,
                 kernel_synced: Some(true),
@@ -1723,6 +1783,35 @@ mod tests {
             now,
             watched_s: 10.0,
         })
+    }
+
+    /// The signing of a vehicle whose formation key loaded and verifies its peers.
+    fn signed() -> SigningObs {
+        let mut s = SigningObs {
+            key_file: Some("/etc/cmufc/formation.key".into()),
+            key: Some(Ok("1a2b3c4d".into())),
+            link_id: 1,
+            required: true,
+            timestamp: Some(("/var/lib/cmufc/ts".into(), 42, Ok(()))),
+            ..SigningObs::default()
+        };
+        s.auth.verified = 120;
+        s
+    }
+
+    /// The fence the companion builds for `cfg`, on the straight route.
+    fn fence_of(cfg: &DaemonConfig) -> Option<cmufc_core::fence::Fence> {
+        let m = cfg.mission();
+        let f = cmufc_core::formation::Formation::new(m.shape, m.topology, m.uavs, m.spacing_m);
+        cmufc_core::fence::Fence::new(
+            &cfg.fence,
+            cmufc_core::fence::MissionShape {
+                route: &[m.start, m.target],
+                extent_m: f.radius(),
+                altitude_m: m.altitude_m,
+            },
+        )
+        .unwrap()
     }
 
     fn status(items: &[Item], name: &str) -> Status {
@@ -1735,9 +1824,16 @@ mod tests {
         let (fc, peers, log) = healthy(&c, now);
         let items = eval(&c, &a, &fc, &peers, &log, now);
         assert!(ready(&items), "{}", render(&items));
-        assert_eq!(status(&items, "signing"), Status::Off);
+        assert_eq!(status(&items, "signing"), Status::Ok);
+        assert_eq!(status(&items, "fence"), Status::Ok);
         assert_eq!(status(&items, "time sync"), Status::Warn);
         let text = render(&items);
+        // The example's fence: the 1800 m route, the V's extent and 150 m each side.
+        assert!(
+            text.contains("route corridor 1800 m long (1 segment)")
+                && text.contains("ceiling 130 m"),
+            "{text}"
+        );
         assert!(
             text.contains("PX4 (QUADROTOR), mode POSCTL, disarmed"),
             "{text}"
@@ -1844,6 +1940,7 @@ mod tests {
         let items = evaluate(&Observed {
             cfg: &c,
             route: (1.0, false),
+            fence: Ok(None),
             args: &a,
             fc: &fc,
             peers: &p,
@@ -1867,6 +1964,7 @@ mod tests {
             let items = evaluate(&Observed {
                 cfg: &c,
                 route: (1.0, false),
+                fence: Ok(None),
                 args: &a,
                 fc: &fc,
                 peers: &p,
@@ -1881,14 +1979,29 @@ mod tests {
             });
             items.into_iter().find(|i| i.name == "signing").unwrap()
         };
-        // Off: says so, not "not implemented".
+        // Off and accepted (signing.required = false): a warning that says so.
         let off = row(&SigningObs::default());
-        assert_eq!(off.status, Status::Off);
+        assert_eq!(off.status, Status::Warn);
         assert!(
-            off.detail.starts_with("off ([signing] key_file not set)"),
+            off.detail.starts_with(
+                "off ([signing] key_file not set; accepted by signing.required = false)"
+            ),
             "{}",
             off.detail
         );
+        // Off and required (the default): not ready, and the fix is named.
+        let refused = row(&SigningObs {
+            required: true,
+            ..SigningObs::default()
+        });
+        assert_eq!(refused.status, Status::Fail);
+        for fix in [
+            "cmufc keygen --out /etc/cmufc/formation.key",
+            "key_file",
+            "required = false",
+        ] {
+            assert!(refused.detail.contains(fix), "{fix}: {}", refused.detail);
+        }
         // On, all verified.
         let mut on = SigningObs {
             key_file: Some("/etc/cmufc/formation.key".into()),

@@ -5,6 +5,7 @@
 //! the document lists every key these types accept.
 
 use cmufc_core::channel::Interferer;
+use cmufc_core::fence::{Fence, FenceConfig, MissionShape};
 use cmufc_core::formation::{Shape, Topology};
 use cmufc_core::geo::{GeoOrigin, ne};
 use cmufc_core::mission::{Controller, Mission};
@@ -44,13 +45,17 @@ pub struct DaemonConfig {
     /// Channel parameters.
     #[serde(default)]
     pub channel: ChannelParams,
-    /// MAVLink 2 signing (docs/security.md). Off unless `key_file` is set.
+    /// The mission geofence (docs/security.md): derived from the mission unless given.
+    #[serde(default, skip_serializing_if = "FenceConfig::is_default")]
+    pub fence: FenceConfig,
+    /// MAVLink 2 signing (docs/security.md). Off unless `key_file` is set; then
+    /// `required = false` must say that an unsigned peer link is accepted.
     #[serde(default, skip_serializing_if = "SigningSection::is_off")]
     pub signing: SigningSection,
 }
 
 /// `[signing]`: MAVLink 2 signing of the peer link, and optionally the FC link.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SigningSection {
     /// The formation's key file (`cmufc keygen`, mode 0600). Without it signing is off.
@@ -63,12 +68,42 @@ pub struct SigningSection {
     /// Sign the FC link too, and drop FC frames without a valid signature (the FC must
     /// hold the same key). Default false.
     pub fc: bool,
+    /// The peer link must be signed: without `key_file`, `cmufc check` fails and `cmufc
+    /// run` refuses to start. Default true; `false` accepts an unsigned peer link, with a
+    /// warning at every start (docs/security.md).
+    pub required: bool,
+}
+
+impl Default for SigningSection {
+    fn default() -> Self {
+        Self {
+            key_file: None,
+            link_id: None,
+            timestamp_file: None,
+            fc: false,
+            required: true,
+        }
+    }
 }
 
 impl SigningSection {
-    /// Nothing set: signing off (the section is then left out when written).
+    /// Nothing set: the defaults (the section is then left out when written). Signing is
+    /// off then, and required: such a config does not fly.
     pub fn is_off(&self) -> bool {
         *self == Self::default()
+    }
+
+    /// A peer link without signing, accepted by `required = false`.
+    pub fn unsigned_accepted(&self) -> bool {
+        self.key_file.is_none() && !self.required
+    }
+
+    /// A peer link without signing that the config does not accept: why, and the fix.
+    pub fn refusal(&self) -> Option<String> {
+        (self.key_file.is_none() && self.required).then(|| {
+            "the peer link is not signed ([signing] key_file not set), and signing.required              is true (the default): anyone on the radio network can forge a formation              member's frames. Make a formation key (`cmufc keygen --out              /etc/cmufc/formation.key`), copy it to every vehicle and set [signing]              key_file = \"/etc/cmufc/formation.key\"; or accept the risk with [signing]              required = false (docs/security.md)"
+                .to_string()
+        })
     }
 }
 
@@ -96,6 +131,14 @@ pub struct PeerConfig {
     /// Allow sending to broadcast addresses (SO_BROADCAST). Default false.
     #[serde(default)]
     pub broadcast: bool,
+}
+
+impl PeerConfig {
+    /// The peer link stays on this machine: it binds a loopback address and sends to
+    /// loopback addresses only (a SITL and its daemons on one machine).
+    pub fn loopback_only(&self) -> bool {
+        self.bind.ip().is_loopback() && self.send_to.iter().all(|a| a.ip().is_loopback())
+    }
 }
 
 /// `[mission]`: the formation and the route, the same on every vehicle.
@@ -446,7 +489,27 @@ impl DaemonConfig {
                 k => format!("mission.{k}"),
             };
             format!("{key}: {}", e.reason)
-        })
+        })?;
+        // The fence on the straight route (the companion builds it on the planned one;
+        // both start at the start and end at the target).
+        let mission = self.mission();
+        let extent = cmufc_core::formation::Formation::new(
+            mission.shape,
+            mission.topology,
+            mission.uavs,
+            mission.spacing_m,
+        )
+        .radius();
+        Fence::new(
+            &self.fence,
+            MissionShape {
+                route: &[mission.start, mission.target],
+                extent_m: extent,
+                altitude_m: mission.altitude_m,
+            },
+        )
+        .map(|_| ())
+        .map_err(|e| e.to_string())
     }
 
     /// The FC session's configuration.
@@ -487,6 +550,7 @@ impl DaemonConfig {
             Action::Land => EndAction::Land,
         };
         c.arrival_radius_m = self.mission.arrival_radius_m;
+        c.fence = self.fence.clone();
         c
     }
 
@@ -573,14 +637,23 @@ mod tests {
                 power_dbm: 20.0,
             });
         }
-        if c.signing.is_off() {
+        if c.signing.key_file.is_none() {
             c.signing = SigningSection {
                 key_file: Some("/etc/cmufc/formation.key".into()),
                 link_id: Some(1),
                 timestamp_file: Some("/var/lib/cmufc/signing-timestamp".into()),
                 fc: false,
+                required: true,
             };
         }
+        // An explicit polygon and ceiling, so that every [fence] key is written.
+        c.fence.polygon = vec![
+            [-500.0, -500.0],
+            [-500.0, 2300.0],
+            [500.0, 2300.0],
+            [500.0, -500.0],
+        ];
+        c.fence.ceiling_m = Some(150.0);
         c
     }
 

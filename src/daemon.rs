@@ -15,9 +15,14 @@ use cmufc_core::agent::Reject;
 use cmufc_core::companion::{Companion, Dest, Link, LinkCounters, Notice};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use mavlink::dialects::ardupilotmega::MavSeverity;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
+
+/// Told at every start of a daemon whose peer link is not signed (tracing and STATUSTEXT).
+pub const UNSIGNED_WARNING: &str =
+    "peer link UNSIGNED: any node on the radio network can forge formation frames";
 
 /// The watchdog wakes the loop at least this often, wall seconds, whatever the companion's
 /// timeout: a clock rate measured wrong must not starve the session's timeouts.
@@ -252,6 +257,13 @@ pub async fn run(
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
+    // An unsigned peer link: said at every start, here and to the GCS (through the FC,
+    // once it is heard: before that a reply has nowhere to go on a `udpin` link).
+    let mut unsigned_notice = cfg.signing.key_file.is_none().then(|| {
+        let s = UNSIGNED_WARNING;
+        tracing::warn!("{s} ([signing] key_file not set; docs/security.md)");
+        cmufc_core::tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, s)
+    });
 
     loop {
         let mut woke = false;
@@ -271,6 +283,11 @@ pub async fn run(
                 let now = clock.now(at);
                 io.log(now, f.header, &f.msg);
                 let _ = comp.handle(now, Link::Fc, &f.header, &f.msg);
+                if let Some(texts) = unsigned_notice.take_if(|_| matches!(f.msg, MavMessage::HEARTBEAT(_))) {
+                    for t in &texts {
+                        io.send_fc(now, t);
+                    }
+                }
             }
             Some((f, at)) = peer_rx.recv() => {
                 let now = clock.now(at);
@@ -347,7 +364,6 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::ardupilotmega::MavSeverity;
 
     #[test]
     fn an_absurd_fc_time_jump_does_not_move_the_clock() {

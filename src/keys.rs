@@ -318,15 +318,21 @@ mod tests {
         let key = write_new_key(&key_path, false).unwrap();
         let hex = std::fs::read_to_string(&key_path).unwrap();
         let hex = hex.lines().last().unwrap().to_string();
-        let text = std::fs::read_to_string(
+        let example = std::fs::read_to_string(
             Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vehicle.example.toml"),
         )
-        .unwrap()
-            + &format!(
-                "\n[signing]\nkey_file = {:?}\ntimestamp_file = {:?}\n",
+        .unwrap();
+        let line = "key_file = \"/etc/cmufc/formation.key\"";
+        assert!(example.contains(line));
+        let text = example.replacen(
+            line,
+            &format!(
+                "key_file = {:?}\ntimestamp_file = {:?}",
                 key_path,
                 d.join("ts")
-            );
+            ),
+            1,
+        );
         let cfg = DaemonConfig::parse(&text, Path::new("v.toml")).unwrap();
         // When the daemon loads it (and logs that signing is on), and prints the config
         // and the link state as Debug.

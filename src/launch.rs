@@ -9,10 +9,16 @@
 //! from the files only in the log folder (OUT) and, with `--port-offset`, every port of
 //! `fc.connection` and `[peers]`. `--pilot` gives every vehicle a simulated safety pilot,
 //! who arms when its daemon asks (the field files have `fc.auto_arm = false`).
+//!
+//! Signing: the generated configs leave the loopback peer link unsigned (with
+//! `signing.required = false`). `--sign` signs every peer link instead: launch makes a
+//! formation key (`OUT/formation.key`, as `cmufc keygen` does) and points every daemon's
+//! `[signing] key_file` at it. With `--configs`, a copy whose file signs (`key_file` set,
+//! like the field files) gets that run key too, so the field files fly as they are.
 
 use crate::config::{
     Action, DaemonConfig, Failsafe, FcConfig, InterfererConfig, MissionConfig, ObstacleConfig,
-    PeerConfig, Rates, Timeouts,
+    PeerConfig, Rates, SigningSection, Timeouts,
 };
 use crate::fleet::{Fleet, launch_copy};
 use crate::sitlcmd::{AutopilotArg, fc_connection};
@@ -57,6 +63,23 @@ pub struct LaunchArgs {
     /// to every port of the configs' fc.connection and [peers] as well).
     #[arg(long, default_value_t = 0)]
     pub port_offset: u16,
+    /// Sign every peer link (MAVLink 2 signing): launch makes a formation key in the
+    /// output folder (formation.key) and gives it to every daemon.
+    #[arg(long)]
+    pub sign: bool,
+}
+
+/// The run's formation key: a new one at `OUT/formation.key` (mode 0600), replacing the
+/// key of an earlier run there. Returns its absolute path.
+fn run_key(out: &Path) -> anyhow::Result<PathBuf> {
+    let path = std::path::absolute(out.join("formation.key"))?;
+    let key = crate::keys::write_new_key(&path, true)?;
+    println!(
+        "  signing: formation key {} (id {})",
+        path.display(),
+        key.key_id()
+    );
+    Ok(path)
 }
 
 /// Per-vehicle daemon configs for the SITL, from the scenario.
@@ -126,7 +149,12 @@ pub fn sitl_configs(
                 dir: log_dir.to_path_buf(),
                 max_file_mb: 64.0,
             },
-            signing: Default::default(),
+            fence: Default::default(),
+            // Loopback: unsigned unless `--sign`, and said so.
+            signing: SigningSection {
+                required: false,
+                ..SigningSection::default()
+            },
             law: m.law.clone(),
             channel: m.channel.clone(),
         })
@@ -206,7 +234,16 @@ fn scenario_plan(a: &LaunchArgs, path: &Path) -> anyhow::Result<Plan> {
         PathBuf::from(format!("runs/{}-launch-{}", sc.name, apname(a.autopilot)))
     });
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let cfgs = sitl_configs(&sc, path, seed, a.autopilot, a.port_offset, &out)?;
+    let mut cfgs = sitl_configs(&sc, path, seed, a.autopilot, a.port_offset, &out)?;
+    if a.sign {
+        let key = run_key(&out)?;
+        for c in &mut cfgs {
+            c.signing = SigningSection {
+                key_file: Some(key.clone()),
+                ..SigningSection::default()
+            };
+        }
+    }
     let mut sitl: Vec<std::ffi::OsString> = vec![path.into()];
     sitl.extend(common_sitl_args(a, &out));
     sitl.extend([
@@ -260,9 +297,31 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
         }
     }
     let log_dir = std::path::absolute(&out)?;
+    // A run key when asked for, or when a file signs (the field files point at
+    // /etc/cmufc/formation.key, which a SITL machine does not have).
+    let signs = fleet
+        .members
+        .iter()
+        .any(|m| m.cfg.signing.key_file.is_some());
+    let key = if a.sign || signs {
+        Some(run_key(&out)?)
+    } else {
+        None
+    };
     let mut daemons = Vec::new();
     for m in &fleet.members {
-        let c = launch_copy(m, a.port_offset, &log_dir)?;
+        let mut c = launch_copy(m, a.port_offset, &log_dir)?;
+        if let Some(k) = &key
+            && (a.sign || c.signing.key_file.is_some())
+        {
+            c.signing.key_file = Some(k.clone());
+        }
+        if let Some(why) = c.signing.refusal() {
+            anyhow::bail!(
+                "{}: {why}; or launch with --sign, which signs with a key of its own",
+                m.path.display()
+            );
+        }
         if !c.fc.auto_arm && !a.pilot {
             println!(
                 "warning: {} has fc.auto_arm = false and there is no --pilot: nobody will arm vehicle {} (arm it from a GCS)",
@@ -276,11 +335,20 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
         );
         let cpath = copies.join(file);
         let head = format!(
-            "# {}, as `cmufc launch --configs` ran it: [log] dir is the run folder{}.\n",
+            "# {}, as `cmufc launch --configs` ran it: [log] dir is the run folder{}{}.\n",
             m.path.display(),
             match a.port_offset {
                 0 => String::new(),
                 n => format!(", and every port of fc.connection and [peers] is {n} higher"),
+            },
+            match &key {
+                Some(k) if c.signing.key_file.as_ref() == Some(k) => {
+                    format!(
+                        ", and [signing] key_file is this run's key, {}",
+                        k.display()
+                    )
+                }
+                _ => String::new(),
             }
         );
         std::fs::write(&cpath, head + &toml::to_string_pretty(&c)?)?;

@@ -105,6 +105,18 @@ struct RunArgs {
 fn run_daemon(a: RunArgs) -> anyhow::Result<ExitCode> {
     init_tracing();
     let cfg = config::DaemonConfig::load(&a.config)?;
+    // An unsigned peer link the config does not accept (docs/security.md): refused, the
+    // words of `cmufc check`; on a loopback-only link (a SITL on this machine) a warning.
+    if let Some(why) = cfg.signing.refusal() {
+        if cfg.peers.loopback_only() {
+            tracing::warn!(
+                "{}: {why}. Starting anyway: the peer link is loopback only (a SITL on this machine)",
+                a.config.display()
+            );
+        } else {
+            anyhow::bail!("{}: refusing to start: {why}", a.config.display());
+        }
+    }
     let peer_signing = keys::peer_signing(&cfg)?;
     let fc = link::FcLink::open_signed(
         &cfg.fc.connection,

@@ -232,11 +232,20 @@ fn check_against_the_px4_sitl() {
             || row(&text, "streams").1.starts_with("GLOBAL_POSITION_INT 5"),
         "{text}"
     );
-    assert_eq!(row(&text, "signing").0, "off", "{text}");
+    // The SITL config accepts its unsigned loopback link (signing.required = false): a
+    // warning that says so, not a failure.
+    assert_eq!(row(&text, "signing").0, "warn", "{text}");
     assert!(
         row(&text, "signing")
             .1
-            .starts_with("off ([signing] key_file not set)"),
+            .starts_with("off ([signing] key_file not set; accepted by signing.required = false)"),
+        "{text}"
+    );
+    // The mission fence is shown: the route corridor and the ceiling.
+    assert_eq!(row(&text, "fence").0, "ok", "{text}");
+    assert!(
+        row(&text, "fence").1.starts_with("route corridor ")
+            && row(&text, "fence").1.contains("ceiling 130 m"),
         "{text}"
     );
     let (t_status, t_detail) = row(&text, "time sync");
@@ -286,13 +295,19 @@ fn check_against_the_px4_sitl() {
         "heard an autopilot at system 1 component 1",
     );
 
-    // The field config, with only the connection strings and the log folder changed,
-    // checks ready against the SITL too: the same files fly both.
+    // The field config, with only the connection strings, the log folder and the key's
+    // path changed, checks ready against the SITL too: the same files fly both.
     let logs = tmp("field-logs");
-    let field = config(
-        "field-1",
-        "config/field/vehicle-1.toml",
-        &[
+    let key = tmp("field-formation.key");
+    let _ = std::fs::remove_file(&key);
+    let k = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .args(["keygen", "--out"])
+        .arg(&key)
+        .output()
+        .unwrap();
+    assert!(k.status.success(), "{k:?}");
+    let field_edits = |key_file: Option<&Path>| {
+        let mut e = vec![
             ("fc.connection", s("udpin:127.0.0.1:18540")),
             ("peers.bind", s("127.0.0.1:19003")),
             (
@@ -301,10 +316,34 @@ fn check_against_the_px4_sitl() {
             ),
             ("peers.broadcast", toml::Value::Boolean(false)),
             ("log.dir", s(logs.to_str().unwrap())),
-        ],
+        ];
+        if let Some(k) = key_file {
+            e.push(("signing.key_file", s(k.to_str().unwrap())));
+        }
+        e
+    };
+    let field = config(
+        "field-1",
+        "config/field/vehicle-1.toml",
+        &field_edits(Some(&key)),
     );
     let (o, text) = check(&field, &["--timeout", "4", "--allow-missing-peers"]);
     assert_ready(&o, &text);
+    assert_eq!(row(&text, "signing").0, "ok", "{text}");
+    // Without its key_file, the field config is not ready: an unsigned peer link is
+    // refused unless the file says signing.required = false.
+    let unsigned = config(
+        "field-1-unsigned",
+        "config/field/vehicle-1.toml",
+        &field_edits(None),
+    );
+    let text = std::fs::read_to_string(&unsigned).unwrap();
+    let mut t: toml::Table = toml::from_str(&text).unwrap();
+    t.remove("signing");
+    std::fs::write(&unsigned, toml::to_string(&t).unwrap()).unwrap();
+    let (o, text) = check(&unsigned, &["--timeout", "3", "--allow-missing-peers"]);
+    assert_not_ready(&o, &text, "signing", "cmufc keygen --out /etc/cmufc/formation.key");
+    assert!(text.contains("required = false"), "{text}");
 }
 
 #[test]

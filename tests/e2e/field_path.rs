@@ -16,12 +16,17 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The keys a SITL copy may change: the links and the log folder, as (table, key).
-const LINK_KEYS: [(&str, &str); 4] = [
+/// The keys a SITL copy may change: the links, the log folder and the signing key's path,
+/// as (table, key). The key is the peer link's credential: the field files point at
+/// /etc/cmufc/formation.key, which a SITL machine does not have, the copies at a key in the
+/// working folder, and `cmufc launch` at the key it makes for the run. Signing itself is
+/// the same: both sign.
+const LINK_KEYS: [(&str, &str); 5] = [
     ("fc", "connection"),
     ("peers", "bind"),
     ("peers", "send_to"),
     ("log", "dir"),
+    ("signing", "key_file"),
 ];
 
 /// The lines of a TOML file that say something, with their table: comments, blank lines
@@ -103,8 +108,14 @@ fn sitl_copies_differ_from_the_field_files_only_in_links_and_log_folder() {
         );
         // And as parsed values.
         let (pf, ps) = (parsed(&field), parsed(&sitl));
-        assert_eq!(without_links(pf), without_links(ps.clone()));
+        assert_eq!(without_links(pf.clone()), without_links(ps.clone()));
         assert_eq!(ps["fc"]["auto_arm"].as_bool(), Some(false));
+        // Both sign the peer link.
+        assert_eq!(
+            pf["signing"]["key_file"].as_str(),
+            Some("/etc/cmufc/formation.key")
+        );
+        assert_eq!(ps["signing"]["key_file"].as_str(), Some("formation.key"));
         let port = 14540 + k - 1;
         assert_eq!(
             ps["fc"]["connection"].as_str(),
@@ -191,6 +202,13 @@ fn assert_flew(
             Path::new(ran["log"]["dir"].as_str().unwrap()),
             std::path::absolute(out).unwrap()
         );
+        // Signed, with the key launch made for the run.
+        assert_eq!(
+            Path::new(ran["signing"]["key_file"].as_str().unwrap()),
+            std::path::absolute(out.join("formation.key")).unwrap()
+        );
+        let log = std::fs::read_to_string(out.join(format!("vehicle-{id}.log"))).unwrap();
+        assert!(log.contains("MAVLink 2 signing on the peer link"), "{log}");
     }
 }
 
