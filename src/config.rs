@@ -101,7 +101,12 @@ impl SigningSection {
     /// A peer link without signing that the config does not accept: why, and the fix.
     pub fn refusal(&self) -> Option<String> {
         (self.key_file.is_none() && self.required).then(|| {
-            "the peer link is not signed ([signing] key_file not set), and signing.required              is true (the default): anyone on the radio network can forge a formation              member's frames. Make a formation key (`cmufc keygen --out              /etc/cmufc/formation.key`), copy it to every vehicle and set [signing]              key_file = \"/etc/cmufc/formation.key\"; or accept the risk with [signing]              required = false (docs/security.md)"
+            "the peer link is not signed ([signing] key_file not set), and signing.required \
+             is true (the default): anyone on the radio network can forge a formation \
+             member's frames. Make a formation key (`cmufc keygen --out \
+             /etc/cmufc/formation.key`), copy it to every vehicle and set [signing] \
+             key_file = \"/etc/cmufc/formation.key\"; or accept the risk with [signing] \
+             required = false (docs/security.md)"
                 .to_string()
         })
     }
@@ -637,15 +642,14 @@ mod tests {
                 power_dbm: 20.0,
             });
         }
-        if c.signing.key_file.is_none() {
-            c.signing = SigningSection {
-                key_file: Some("/etc/cmufc/formation.key".into()),
-                link_id: Some(1),
-                timestamp_file: Some("/var/lib/cmufc/signing-timestamp".into()),
-                fc: false,
-                required: true,
-            };
-        }
+        // Every [signing] key, so that each is written.
+        c.signing = SigningSection {
+            key_file: Some("/etc/cmufc/formation.key".into()),
+            link_id: Some(1),
+            timestamp_file: Some("/var/lib/cmufc/signing-timestamp".into()),
+            fc: false,
+            required: true,
+        };
         // An explicit polygon and ceiling, so that every [fence] key is written.
         c.fence.polygon = vec![
             [-500.0, -500.0],

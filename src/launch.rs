@@ -316,9 +316,10 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
         {
             c.signing.key_file = Some(k.clone());
         }
+        // As the daemon does on a loopback peer link: said, not refused.
         if let Some(why) = c.signing.refusal() {
-            anyhow::bail!(
-                "{}: {why}; or launch with --sign, which signs with a key of its own",
+            println!(
+                "warning: {}: {why}; or launch with --sign, which signs with a key of its own",
                 m.path.display()
             );
         }

@@ -23,9 +23,15 @@
 use crate::geo::Ne;
 use serde::{Deserialize, Serialize};
 
-/// Distance kept between the stopping point and the fence edge, metres: rounding never
-/// puts the stopping point outside.
-pub const EDGE_EPS_M: f64 = 0.01;
+/// Distance kept between the stopping point and the fence edge, metres: a vehicle pushed
+/// to the edge stops this far inside, so that the quantisation of its reported position
+/// (1e-7 degree, about 1 cm) and small tracking errors do not put it outside.
+pub const EDGE_EPS_M: f64 = 0.5;
+
+/// A vehicle is in breach beyond this distance outside the fence (or above its ceiling),
+/// metres: closer to the edge its command is still held to the way back in, but it is not
+/// counted or announced (position noise on the edge is not an alarm).
+pub const BREACH_TOLERANCE_M: f64 = 0.5;
 
 /// Smallest ceiling above the mission altitude H, metres: the climb to H must fit under it.
 pub const MIN_CEILING_ABOVE_H_M: f64 = 5.0;
@@ -158,7 +164,8 @@ pub struct Limited {
     pub v: [f64; 3],
     /// |v_in - v|, m/s: how much the fence took away (0: unchanged).
     pub cut_mps: f64,
-    /// The vehicle is outside the fence (by its own position), or its state is not finite.
+    /// The vehicle is outside the fence by more than [`BREACH_TOLERANCE_M`] (by its own
+    /// position), or its state is not finite.
     pub breach: Option<Breach>,
 }
 
@@ -361,10 +368,6 @@ impl Fence {
             ));
         }
         let n = v.len();
-        let area2: f64 = (0..n).map(|i| cross(v[i], v[(i + 1) % n])).sum();
-        if area2.abs() < 1.0 {
-            return Err(err("polygon", "the polygon has no area"));
-        }
         for i in 0..n {
             for j in i + 1..n {
                 // Neighbouring edges share a vertex; the first and the last too.
@@ -378,6 +381,10 @@ impl Fence {
                     ));
                 }
             }
+        }
+        let area2: f64 = (0..n).map(|i| cross(v[i], v[(i + 1) % n])).sum();
+        if area2.abs() < 1.0 {
+            return Err(err("polygon", "the polygon has no area"));
         }
         Ok(())
     }
@@ -623,7 +630,7 @@ impl Fence {
         let out = [h.x, h.y, vz];
         let cut =
             ((out[0] - v[0]).powi(2) + (out[1] - v[1]).powi(2) + (out[2] - v[2]).powi(2)).sqrt();
-        let breach = (sd < 0.0 || above > 0.0).then_some(Breach {
+        let breach = (-sd > BREACH_TOLERANCE_M || above > BREACH_TOLERANCE_M).then_some(Breach {
             outside_m: (-sd).max(0.0),
             above_m: above.max(0.0),
         });

@@ -528,12 +528,14 @@ fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
     let (s, b) = chased(narrow_fence(margin), 40.0);
     let f = b.comp.fence().expect("a fence").clone();
     // Then every setpoint's stopping point, from where the vehicle was, is inside the fence
+    // (within 1 m: the companion's own position is up to one 50 Hz FC sample old, 0.6 m at
+    // 30 m/s)
     let mut closest = f64::INFINITY;
     for (pos, v) in &s.sent {
         let at = ne(pos[0], pos[1]);
         let stop = f.stopping_point(at, ne(v[0], v[1]));
         assert!(
-            f.signed_distance(stop) >= -0.5,
+            f.signed_distance(stop) >= -1.0,
             "setpoint {v:?} at {pos:?} stops at {stop}, outside\n{}",
             b.log
         );
@@ -546,6 +548,14 @@ fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
     );
     let p = b.veh.pos;
     assert!(f.signed_distance(ne(p[0], p[1])) >= -0.5, "{p:?}");
+    eprintln!(
+        "unfenced: ended at N {:.0} E {:.0} m; fenced: N {:.1} E {:.0} m, closest to the edge {closest:.2} m, {:?}",
+        free.veh.pos[0],
+        free.veh.pos[1],
+        p[0],
+        p[1],
+        b.comp.stats()
+    );
     // and the fence's work is counted and announced, and no breach happened.
     assert!(b.comp.stats().fence_cut > 100, "{:?}", b.comp.stats());
     assert_eq!(b.comp.stats().fence_breaches, 0);

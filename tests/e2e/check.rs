@@ -342,7 +342,12 @@ fn check_against_the_px4_sitl() {
     t.remove("signing");
     std::fs::write(&unsigned, toml::to_string(&t).unwrap()).unwrap();
     let (o, text) = check(&unsigned, &["--timeout", "3", "--allow-missing-peers"]);
-    assert_not_ready(&o, &text, "signing", "cmufc keygen --out /etc/cmufc/formation.key");
+    assert_not_ready(
+        &o,
+        &text,
+        "signing",
+        "cmufc keygen --out /etc/cmufc/formation.key",
+    );
     assert!(text.contains("required = false"), "{text}");
 }
 
