@@ -468,7 +468,7 @@ impl Fence {
     /// How far the vehicle at `p` (inside) can fly along the unit vector `u` before it
     /// leaves the area, metres (0 when `p` is outside).
     pub fn exit_distance(&self, p: Ne, u: Ne) -> f64 {
-        if !(finite(p) && finite(u)) || !self.contains(p) {
+        if !(finite(p) && finite(u) && self.contains(p)) {
             return 0.0;
         }
         match &self.area {

@@ -543,7 +543,7 @@ fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
     }
     // and the vehicle itself never left it, though it was pushed to its edge
     assert!(
-        closest >= -0.5 && closest < 5.0,
+        (-0.5..5.0).contains(&closest),
         "closest to the edge: {closest} m"
     );
     let p = b.veh.pos;
