@@ -31,6 +31,9 @@ use std::sync::Arc;
 pub struct ReplayArgs {
     /// A vehicle's `.tlog` (its `.json` sidecar must be beside it).
     pub log: PathBuf,
+    /// Print the first N differences (logged and replayed frame, companion time).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub show: usize,
 }
 
 /// What a replay found.
@@ -105,9 +108,18 @@ pub fn read_sidecar(log: &Path) -> anyhow::Result<Sidecar> {
 struct Compare {
     rep: ReplayReport,
     expected: VecDeque<MavMessage>,
+    /// Differences still to print (`--show`).
+    show: usize,
 }
 
 impl Compare {
+    fn print(&mut self, now: f64, logged: Option<&MavMessage>, replayed: Option<&MavMessage>) {
+        if self.show > 0 {
+            self.show -= 1;
+            println!("  at {now:.3} s: logged   {logged:?}\n               replayed {replayed:?}");
+        }
+    }
+
     fn differ(&mut self, now: f64, setpoint: bool) {
         if setpoint {
             self.rep.mismatched_setpoints += 1;
@@ -121,6 +133,7 @@ impl Compare {
     fn close_pass(&mut self, now: f64) {
         while let Some(m) = self.expected.pop_front() {
             if !uncomparable(&m) {
+                self.print(now, None, Some(&m));
                 let sp = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
                 self.differ(now, sp);
             }
@@ -129,10 +142,15 @@ impl Compare {
 
     /// One frame the log says the companion produced.
     fn logged(&mut self, now: f64, got: &MavMessage) {
-        let want = self.expected.pop_front();
-        if uncomparable(got) && want.as_ref().is_some_and(uncomparable) {
+        // Counter records are left out on both sides: a signed link's counters (`SIG_OK`,
+        // ...) reach the logged companion between passes, and the replayed one never.
+        if uncomparable(got) {
             return;
         }
+        while self.expected.front().is_some_and(uncomparable) {
+            self.expected.pop_front();
+        }
+        let want = self.expected.pop_front();
         match (want, got) {
             (
                 Some(MavMessage::SET_POSITION_TARGET_LOCAL_NED(a)),
@@ -144,6 +162,11 @@ impl Compare {
                     .fold(0.0f64, |m, x| m.max(f64::from(x.abs())));
                 self.rep.max_diff = self.rep.max_diff.max(diff);
                 if a != *b {
+                    self.print(
+                        now,
+                        Some(got),
+                        Some(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(a)),
+                    );
                     self.rep.first_diff_at.get_or_insert(now);
                     if diff == 0.0 {
                         self.rep.mismatched_setpoints += 1;
@@ -152,6 +175,7 @@ impl Compare {
             }
             (Some(w), g) if w == *g => {}
             (w, g) => {
+                self.print(now, Some(g), w.as_ref());
                 let sp = matches!(g, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))
                     || matches!(w, Some(MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)));
                 self.differ(now, sp);
@@ -162,6 +186,11 @@ impl Compare {
 
 /// Replays `log`.
 pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
+    replay_showing(log, 0)
+}
+
+/// Replays `log`, printing its first `show` differences.
+pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
     let side = read_sidecar(log)?;
     let bytes = std::fs::read(log).with_context(|| format!("reading {}", log.display()))?;
     let mut stats = DecodeStats::default();
@@ -175,6 +204,7 @@ pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
             ..ReplayReport::default()
         },
         expected: VecDeque::new(),
+        show,
     };
     let mut now = 0.0;
     for r in &records {
@@ -227,7 +257,7 @@ pub fn replay(log: &Path) -> anyhow::Result<ReplayReport> {
 
 /// Runs `cmufc replay`.
 pub fn run_cmd(a: ReplayArgs) -> anyhow::Result<ExitCode> {
-    let rep = replay(&a.log)?;
+    let rep = replay_showing(&a.log, a.show)?;
     println!("replayed {}", a.log.display());
     if let Some(v) = &rep.written_by_other_code {
         println!(

@@ -193,11 +193,19 @@ fn assert_flew(
         assert!(log.contains("waiting for the pilot to arm"), "{log}");
         assert!(log.contains("target reached"), "{log}");
     }
-    // The copies launch ran are the committed files with the ports moved and the log here.
+    // The copies launch ran are the committed files with the ports moved and the log here:
+    // the same configuration once read (launch writes every key out, defaults included).
+    let read = |p: &Path| {
+        let c = cmufc::config::DaemonConfig::load(p).unwrap_or_else(|e| panic!("{e}"));
+        toml::Table::try_from(&c).unwrap()
+    };
     for id in 1..=5 {
         let ran = parsed(&out.join(format!("field-5/vehicle-{id}.toml")));
-        let committed = parsed(&repo().join(format!("config/sitl/field-5/vehicle-{id}.toml")));
-        assert_eq!(without_links(ran.clone()), without_links(committed));
+        let committed = repo().join(format!("config/sitl/field-5/vehicle-{id}.toml"));
+        assert_eq!(
+            without_links(read(&out.join(format!("field-5/vehicle-{id}.toml")))),
+            without_links(read(&committed))
+        );
         assert_eq!(
             Path::new(ran["log"]["dir"].as_str().unwrap()),
             std::path::absolute(out).unwrap()

@@ -1,7 +1,7 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
 //! process per vehicle; the daemons arm, take off and fly paper-interference at 10x on the
-//! ArduPilot personality. (PX4 flies end to end in launch_repair.rs, field_path.rs and
+//! ArduPilot personality, every peer link signed (`launch --sign`). (PX4 flies end to end in launch_repair.rs, field_path.rs and
 //! netns.rs; every daemon log of both replays exactly through the companion.)
 
 use std::path::{Path, PathBuf};
@@ -26,6 +26,8 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
             // Long enough that a daemon started at 10x still meets ArduPilot's EKF refusal.
             "--ekf-delay-s",
             "20",
+            // Every peer link signed with a formation key launch makes (the field's way).
+            "--sign",
             "--out",
         ])
         .arg(&out)
@@ -70,6 +72,14 @@ fn launch_ardupilot_flies_paper_interference() {
     // ArduPilot refuses to arm until its EKF has a position; the daemon retried.
     assert!(log.contains("Need Position Estimate"), "{log}");
     assert!(log.contains("GUIDED"), "{log}");
+    // Signed: every daemon signed its peer link with the run's key, none warned of an
+    // unsigned one, and the formation flew as it does unsigned (the asserts above).
+    assert!(out.join("formation.key").exists());
+    for id in 1..=5 {
+        let log = std::fs::read_to_string(out.join(format!("vehicle-{id}.log"))).unwrap();
+        assert!(log.contains("signing: true"), "vehicle {id}: {log}");
+        assert!(!log.contains("peer link UNSIGNED"), "vehicle {id}: {log}");
+    }
     replays_exactly(&out);
 }
 

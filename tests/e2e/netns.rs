@@ -118,6 +118,14 @@ fn can_run(tag: &str) -> Result<(), String> {
 /// peer link unicast to the radio hub, the log in `out`.
 fn configs(dir: &Path, out: &Path) -> Vec<PathBuf> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sitl/field-5");
+    // The copies sign, as the field files do: one formation key, made as deploy.md says.
+    let key = dir.join("formation.key");
+    let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .args(["keygen", "--out"])
+        .arg(&key)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     (1..=5)
         .map(|k| {
             let t = std::fs::read_to_string(src.join(format!("vehicle-{k}.toml"))).unwrap();
@@ -138,9 +146,15 @@ fn configs(dir: &Path, out: &Path) -> Vec<PathBuf> {
                 .replace(
                     "dir = \"logs\"",
                     &format!("dir = {:?}", out.display().to_string()),
+                )
+                .replace(
+                    "key_file = \"formation.key\"",
+                    &format!("key_file = {:?}", key.display().to_string()),
                 );
             assert!(
-                t.contains("udpout:10.77.0.1") && t.contains("10.77.0.1:14600"),
+                t.contains("udpout:10.77.0.1")
+                    && t.contains("10.77.0.1:14600")
+                    && t.contains(&key.display().to_string()),
                 "{t}"
             );
             let p = dir.join(format!("vehicle-{k}.toml"));
