@@ -1,0 +1,285 @@
+//! The agent's boundary: every FC and peer frame is checked here (sender, order, rate,
+//! value ranges) and validated into domain types; a refusal is a [`Reject`] value and is
+//! counted in [`Rejects`].
+
+use super::{Agent, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
+use crate::geo::ne;
+use crate::gossip::SwarmStatus;
+use crate::law::Kin;
+use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavState, MavType};
+
+/// Why an input was dropped at the boundary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejects {
+    /// NaN, inf or out-of-range values (lat/lon, distance from origin, speed).
+    pub bad_value: u64,
+    /// Peer frames from a system id that is not in the formation.
+    pub unknown_peer: u64,
+    /// Peer frames claiming our own system id.
+    pub spoofed_own_id: u64,
+    /// Swarm status payloads that do not decode for this formation.
+    pub bad_status: u64,
+    /// FC frames from another system, or a component other than the autopilot.
+    pub foreign_fc: u64,
+    /// Positions older than the sender's latest (by `time_boot_ms`).
+    pub out_of_order: u64,
+    /// Positions with the same `time_boot_ms` as the sender's latest.
+    pub duplicate: u64,
+    /// Positions whose `time_boot_ms` jumps implausibly far ahead of the sender's latest.
+    pub bad_time: u64,
+    /// Peer frames beyond the per-sender rate limit (`peer_rate_hz`, `peer_burst`).
+    pub flood: u64,
+}
+
+/// Why one input was dropped (each adds one to its counter in [`Rejects`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reject {
+    /// See [`Rejects::bad_value`].
+    BadValue,
+    /// See [`Rejects::unknown_peer`].
+    UnknownPeer,
+    /// See [`Rejects::spoofed_own_id`].
+    SpoofedOwnId,
+    /// See [`Rejects::bad_status`].
+    BadStatus,
+    /// See [`Rejects::foreign_fc`].
+    ForeignFc,
+    /// See [`Rejects::out_of_order`].
+    OutOfOrder,
+    /// See [`Rejects::duplicate`].
+    Duplicate,
+    /// See [`Rejects::bad_time`].
+    BadTime,
+    /// See [`Rejects::flood`].
+    Flood,
+}
+
+impl Rejects {
+    pub(super) fn count(&mut self, r: Reject) {
+        let c = match r {
+            Reject::BadValue => &mut self.bad_value,
+            Reject::UnknownPeer => &mut self.unknown_peer,
+            Reject::SpoofedOwnId => &mut self.spoofed_own_id,
+            Reject::BadStatus => &mut self.bad_status,
+            Reject::ForeignFc => &mut self.foreign_fc,
+            Reject::OutOfOrder => &mut self.out_of_order,
+            Reject::Duplicate => &mut self.duplicate,
+            Reject::BadTime => &mut self.bad_time,
+            Reject::Flood => &mut self.flood,
+        };
+        *c += 1;
+    }
+
+    /// Inputs dropped, all reasons.
+    pub fn total(&self) -> u64 {
+        self.bad_value
+            + self.unknown_peer
+            + self.spoofed_own_id
+            + self.bad_status
+            + self.foreign_fc
+            + self.out_of_order
+            + self.duplicate
+            + self.bad_time
+            + self.flood
+    }
+}
+
+/// The ordering check of one sender's `time_boot_ms`: `prev` is the (time_boot_ms, agent
+/// time) of its latest accepted position.
+pub(super) fn check_order(
+    prev: Option<(u32, f64)>,
+    time_boot_ms: u32,
+    now: f64,
+) -> Result<(), Reject> {
+    let Some((last, t)) = prev else {
+        return Ok(());
+    };
+    let quiet = now - t;
+    if quiet > SENDER_RESTART_S {
+        // Silent long enough: a restarted sender starts its clock again.
+        return Ok(());
+    }
+    if time_boot_ms == last {
+        return Err(Reject::Duplicate);
+    }
+    if time_boot_ms < last {
+        return Err(Reject::OutOfOrder);
+    }
+    // Its clock may run at most twice as fast as ours, plus 10 s of slack.
+    if f64::from(time_boot_ms - last) > 1000.0 * (2.0 * quiet.max(0.0) + 10.0) {
+        return Err(Reject::BadTime);
+    }
+    Ok(())
+}
+
+impl Agent {
+    /// Validates a `GLOBAL_POSITION_INT` into the shared local frame.
+    pub(super) fn validate_gpi(&self, d: &GLOBAL_POSITION_INT_DATA, now: f64) -> Option<Stamped> {
+        if !(-900_000_000..=900_000_000).contains(&d.lat)
+            || !(-1_800_000_000..=1_800_000_000).contains(&d.lon)
+            || (d.lat == 0 && d.lon == 0)
+        {
+            return None;
+        }
+        let p = self.origin().from_mavlink_int(d.lat, d.lon, d.alt);
+        if !p.iter().all(|x| x.is_finite())
+            || ne(p[0], p[1]).norm() > self.cfg.max_range_m
+            || p[2].abs() > MAX_ALTITUDE_M
+        {
+            return None;
+        }
+        let v = ne(f64::from(d.vx) * 0.01, f64::from(d.vy) * 0.01);
+        if v.norm() > self.cfg.max_speed || f64::from(d.vz).abs() * 0.01 > self.cfg.max_speed {
+            return None;
+        }
+        Some(Stamped {
+            kin: Kin {
+                pos: ne(p[0], p[1]),
+                vel: v,
+            },
+            down: p[2],
+            t: now,
+        })
+    }
+
+    /// A message from our own flight controller (dropped and counted if it fails the
+    /// boundary checks; see [`Agent::accept_fc`]).
+    pub fn handle_fc(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
+        let _ = self.accept_fc(now, header, msg);
+    }
+
+    /// [`Agent::handle_fc`], saying why a message was dropped.
+    pub fn accept_fc(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let r = self.fc_input(now, header, msg);
+        self.counted(r)
+    }
+
+    /// Counts a refusal, and passes the result on.
+    pub(super) fn counted(&mut self, r: Result<(), Reject>) -> Result<(), Reject> {
+        if let Err(e) = r {
+            self.rejects.count(e);
+        }
+        r
+    }
+
+    pub(super) fn fc_input(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT {
+            return Err(Reject::ForeignFc);
+        }
+        if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+            let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+            check_order(self.own_seen, d.time_boot_ms, now)?;
+            self.own = Some(s);
+            self.own_seen = Some((d.time_boot_ms, now));
+            self.last_gpi = Some(d.clone());
+        }
+        Ok(())
+    }
+
+    /// A message from another vehicle's daemon on the peer network (dropped and counted if
+    /// it fails the boundary checks; see [`Agent::accept_peer`]).
+    pub fn handle_peer(&mut self, now: f64, header: &MavHeader, msg: &MavMessage) {
+        let _ = self.accept_peer(now, header, msg);
+    }
+
+    /// [`Agent::handle_peer`], saying why a message was dropped.
+    pub fn accept_peer(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let r = self.peer_input(now, header, msg);
+        self.counted(r)
+    }
+
+    pub(super) fn peer_input(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let sys = header.system_id;
+        if sys == u32::from(self.cfg.sysid) {
+            return Err(Reject::SpoofedOwnId);
+        }
+        let slot = u8::try_from(sys)
+            .ok()
+            .map(|id| self.slot_of_sysid[usize::from(id)])
+            .filter(|&s| s != u8::MAX)
+            .map(usize::from)
+            .ok_or(Reject::UnknownPeer)?;
+        // Per-sender token bucket on the agent's clock.
+        let (tokens, t) = self.peer_tokens[slot];
+        let refill = if now > t {
+            (now - t) * self.cfg.peer_rate_hz
+        } else {
+            0.0
+        };
+        let tokens = (tokens + refill).min(self.cfg.peer_burst);
+        let t = if now > t { now } else { t };
+        if tokens.is_nan() || tokens < 1.0 {
+            self.peer_tokens[slot] = (tokens, t);
+            return Err(Reject::Flood);
+        }
+        self.peer_tokens[slot] = (tokens - 1.0, t);
+        match msg {
+            MavMessage::GLOBAL_POSITION_INT(d) => {
+                let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+                check_order(self.peer_seen[slot], d.time_boot_ms, now)?;
+                self.peers[slot] = Some(s);
+                self.peer_seen[slot] = Some((d.time_boot_ms, now));
+                // News for the repair only from a vehicle that flies the formation:
+                // not from one whose companion last said STANDBY (its pilot took
+                // over, its FC link died, its mission ended), nor, before the start
+                // (when news opens the gate of a large formation), from one not heard
+                // saying ACTIVE yet.
+                let flying = self.peer_flying[slot];
+                if flying == Some(true) || (flying.is_none() && self.started) {
+                    self.hear(slot, now, now);
+                }
+            }
+            MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER => {
+                let mut mask = h.custom_mode;
+                if h.system_status == MavState::MAV_STATE_ACTIVE && slot < 32 {
+                    mask |= 1 << slot;
+                }
+                self.peer_ready[slot] = Some((mask, now));
+                let active = h.system_status == MavState::MAV_STATE_ACTIVE;
+                self.peer_flying[slot] = Some(active);
+                if active {
+                    self.hear(slot, now, now);
+                }
+            }
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {
+                let st = SwarmStatus::from_extension(d, self.peers.len())
+                    .map_err(|_| Reject::BadStatus)?;
+                // Finite is not enough: the leader copy must be one the law could hold
+                // (progress on the route, a speed below max_speed, a scale in (0, 1]),
+                // or one frame could send the virtual leader to the end of the route.
+                let len = self.ctx.route.length() as f32;
+                if !((0.0..=len * 1.001 + 1.0).contains(&st.sigma)
+                    && (0.0..=self.cfg.max_speed as f32).contains(&st.speed)
+                    && st.scale > 0.0
+                    && st.scale <= 1.0)
+                {
+                    return Err(Reject::BadStatus);
+                }
+                self.handle_status(now, slot, st);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,447 @@
+//! The per-vehicle agent: decoded MAVLink in, a `SET_POSITION_TARGET_LOCAL_NED` velocity
+//! setpoint out. Transport-free and clock-free: every entry point takes `now`, the agent's
+//! own monotonic time in seconds. The daemon (sockets, FC session) and the lockstep
+//! simulator both drive this same type.
+//!
+//! Boundary rules (STYLE.md, "IO at the edges"):
+//! - every value from a link is validated here, into domain types, and rejects are counted;
+//! - peer states are used only while fresh; short gaps are bridged by extrapolation with a
+//!   bound (`extrapolate_max_s`), after which the peer's links are not used;
+//! - no setpoint is ever computed from a stale own state.
+
+use crate::geo::{GeoOrigin, Ne};
+use crate::gossip::SwarmStatus;
+use crate::law::{Kin, LawContext, LawState, StepInput, StepOutput};
+use crate::proto::{COMP_AUTOPILOT, MavMessage};
+use crate::repair::Assignment;
+use mavlink::dialects::ardupilotmega::{
+    GLOBAL_POSITION_INT_DATA, MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use std::sync::Arc;
+
+mod boundary;
+mod news;
+mod reassign;
+mod start_gate;
+
+pub use boundary::{Reject, Rejects};
+use news::News;
+pub use reassign::RepairEvent;
+use reassign::{RepairState, occupant_bytes, present};
+
+/// A sender whose `time_boot_ms` went backwards is believed (it restarted) once nothing
+/// from it was accepted for this long, s. Before that, older and repeated times are
+/// refused as out of order and duplicates.
+pub const SENDER_RESTART_S: f64 = 1.0;
+
+/// Largest believable distance below or above the mission origin, metres.
+pub const MAX_ALTITUDE_M: f64 = 20_000.0;
+
+/// `SET_POSITION_TARGET_LOCAL_NED.type_mask` for velocity only (0x0DC7: ignore position,
+/// acceleration, yaw and yaw rate).
+pub const VELOCITY_ONLY_MASK: u16 = 0x0DC7;
+
+/// Default [`AgentConfig::lost_timeout_s`], s: fifteen peer periods at 10 Hz, three
+/// times the extrapolation bound, so a few lost frames never start a repair.
+pub const LOST_TIMEOUT_S: f64 = 1.5;
+
+/// News of a vehicle that usually arrives up to this old (a direct link, or a hop or two
+/// of relays: five peer periods) gets the plain lost timeout, s. A vehicle whose news
+/// usually arrives older, many radio hops away in a large formation, has the excess added.
+pub const RELAY_ALLOWANCE_S: f64 = 0.5;
+
+/// A vehicle taken for lost is back when its news is this much younger than the age at
+/// which it was lost, s: the relays' 0.1 s rounding lets stale news of a silent vehicle
+/// creep fresher by a tenth of a second per hop now and then.
+const BACK_MARGIN_S: f64 = 0.5;
+
+/// Weight of one arrival in a vehicle's usual news age.
+const USUAL_AGE_GAIN: f64 = 0.05;
+
+/// Gain with which a copy of the virtual leader follows the one nearer the root, per status
+/// received (10 Hz: a time constant of about 1 s).
+const FOLLOW_GAIN: f64 = 0.1;
+
+/// A peer's status counts for joining a started formation while younger than this, s.
+const STATUS_FRESH_S: f64 = 1.0;
+
+/// Timing and identity of one agent.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    /// This vehicle's MAVLink system id (shared by its FC and its companion).
+    pub sysid: u8,
+    /// System id of the vehicle in each formation slot, in slot order.
+    pub slots: Vec<u8>,
+    /// A peer state older than this is extrapolated no more and its links are unused, s.
+    pub extrapolate_max_s: f64,
+    /// Own position older than this is stale: no setpoint is computed from it, s.
+    pub own_timeout_s: f64,
+    /// Largest believable distance from the mission origin, metres.
+    pub max_range_m: f64,
+    /// Largest believable horizontal speed, m/s.
+    pub max_speed: f64,
+    /// The virtual leader starts once this vehicle and every peer report ready (HEARTBEAT
+    /// `system_status` ACTIVE); if a peer never does, it starts this long after we are
+    /// ready, without it, s.
+    pub start_gate_timeout_s: f64,
+    /// A vehicle whose news (direct or relayed) has not advanced for longer than this is a
+    /// problem vehicle, and the formation repairs around it (Sec. 3.3), s.
+    pub lost_timeout_s: f64,
+    /// For this long after its last news, the repair UAV and its child reach toward a
+    /// problem vehicle as a relay, s.
+    pub relay_window_s: f64,
+    /// Frames per second accepted from one peer, on the agent's clock (a daemon sends
+    /// about 40: position, heartbeat, swarm status and slot at 10 Hz, plus status texts);
+    /// more is a flood and is dropped. The margin covers a SITL at 5x speed during the
+    /// first second, before the daemon's clock has measured the FC's rate.
+    pub peer_rate_hz: f64,
+    /// Frames a peer may send at once above `peer_rate_hz` (the token bucket's depth).
+    pub peer_burst: f64,
+}
+
+impl AgentConfig {
+    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`.
+    pub fn new(sysid: u8, slots: Vec<u8>) -> Self {
+        Self {
+            sysid,
+            slots,
+            extrapolate_max_s: 0.5,
+            own_timeout_s: 0.3,
+            max_range_m: 50_000.0,
+            max_speed: 100.0,
+            start_gate_timeout_s: 120.0,
+            lost_timeout_s: LOST_TIMEOUT_S,
+            relay_window_s: 20.0,
+            peer_rate_hz: 250.0,
+            peer_burst: 100.0,
+        }
+    }
+}
+
+/// A validated state with its time of arrival (agent clock, s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped {
+    /// Position and velocity, shared local NED.
+    pub kin: Kin,
+    /// Down coordinate, metres (negative above the origin).
+    pub down: f64,
+    /// Arrival time, seconds (agent clock).
+    pub t: f64,
+}
+
+/// One vehicle's picture of the network (see [`Agent::network_view`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkView {
+    /// R_c of each slot it knows, metres.
+    pub rc: Vec<Option<f64>>,
+    /// Usable links among the known slots.
+    pub usable_links: usize,
+    /// Slots known (own included).
+    pub known: usize,
+    /// lambda_2 of the usable-link graph of the known slots.
+    pub lambda2: f64,
+}
+
+/// What a control tick produced.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TickResult {
+    /// A velocity setpoint for the FC, and the law's decisions behind it.
+    Setpoint(SET_POSITION_TARGET_LOCAL_NED_DATA, StepOutput),
+    /// No fresh own state: nothing is sent (the FC's own setpoint timeout takes over).
+    NoOwnState,
+}
+
+/// One vehicle's agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    cfg: AgentConfig,
+    ctx: Arc<LawContext>,
+    law: LawState,
+    own_slot: usize,
+    own: Option<Stamped>,
+    peers: Vec<Option<Stamped>>,
+    last_tick: Option<f64>,
+    /// Counters of rejected inputs.
+    pub rejects: Rejects,
+    /// The most recent own GLOBAL_POSITION_INT as received (for re-publishing to peers).
+    last_gpi: Option<GLOBAL_POSITION_INT_DATA>,
+    swarm_buf: Vec<Option<Kin>>,
+    /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
+    bystander_buf: Vec<Kin>,
+    /// This vehicle is ready to fly the formation (in the air at H, commanding).
+    ready_since: Option<f64>,
+    /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
+    /// 0-31), with the time each peer's mask was last heard (agent clock, s), by slot.
+    peer_ready: Vec<Option<(u32, f64)>>,
+    /// The start gate has opened: the leader moves.
+    started: bool,
+    /// Whether each peer's own latest companion HEARTBEAT said ACTIVE (it flies the
+    /// formation), by slot; None before its first.
+    peer_flying: Vec<Option<bool>>,
+    /// News of each vehicle: direct frames, or the ages relayed in the peers' swarm
+    /// status. Indexed by vehicle (its designed slot).
+    news: Vec<News>,
+    /// Latest swarm status of each peer, with its arrival time.
+    peer_status: Vec<Option<(SwarmStatus, f64)>>,
+    /// The two heaviest peers with a fresh started status at one agent time, for the
+    /// leader follow (see [`Agent::heaviest_fresh`]).
+    follow_cache: Option<(f64, [(f64, usize); 2])>,
+    /// Slot of each system id (`u8::MAX`: not in the formation).
+    slot_of_sysid: [u8; 256],
+    repair: RepairState,
+    /// (time_boot_ms, agent time) of the latest accepted own position.
+    own_seen: Option<(u32, f64)>,
+    /// (time_boot_ms, agent time) of each peer's latest accepted position, by slot.
+    peer_seen: Vec<Option<(u32, f64)>>,
+    /// Each peer's rate-limit bucket (tokens, agent time of the last refill), by slot.
+    peer_tokens: Vec<(f64, f64)>,
+}
+
+/// Errors constructing an agent.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Our system id is not in the slot list.
+    #[error("system id {0} is not one of the formation's vehicles")]
+    NotInFormation(u8),
+    /// The slot list does not match the mission's UAV count.
+    #[error("formation has {slots} vehicles but the mission has {uavs} UAVs")]
+    SlotCount {
+        /// Slots listed.
+        slots: usize,
+        /// UAVs in the mission.
+        uavs: usize,
+    },
+}
+
+impl Agent {
+    /// Builds the agent for `cfg.sysid` over a shared law context.
+    pub fn new(ctx: Arc<LawContext>, cfg: AgentConfig) -> Result<Self, AgentError> {
+        if cfg.slots.len() != ctx.formation.len() {
+            return Err(AgentError::SlotCount {
+                slots: cfg.slots.len(),
+                uavs: ctx.formation.len(),
+            });
+        }
+        let own_slot = cfg
+            .slots
+            .iter()
+            .position(|&s| s == cfg.sysid)
+            .ok_or(AgentError::NotInFormation(cfg.sysid))?;
+        let n = cfg.slots.len();
+        let mut slot_of_sysid = [u8::MAX; 256];
+        for (slot, &id) in cfg.slots.iter().enumerate() {
+            // At most 255 vehicles (one per system id), so a slot fits below u8::MAX.
+            slot_of_sysid[usize::from(id)] = slot as u8;
+        }
+        let identity = Assignment::identity(n);
+        Ok(Self {
+            law: LawState::new(&ctx),
+            ctx,
+            own_slot,
+            own: None,
+            peers: vec![None; n],
+            last_tick: None,
+            rejects: Rejects::default(),
+            last_gpi: None,
+            swarm_buf: vec![None; n],
+            bystander_buf: Vec::new(),
+            ready_since: None,
+            peer_ready: vec![None; n],
+            started: false,
+            peer_flying: vec![None; n],
+            news: vec![News::NONE; n],
+            peer_status: vec![None; n],
+            follow_cache: None,
+            slot_of_sysid,
+            repair: RepairState {
+                alive: vec![true; n],
+                occupant: occupant_bytes(&identity),
+                placed: present(&occupant_bytes(&identity)),
+                assignment: identity,
+                epoch: 0,
+                repairs: 0,
+                disagreements: 0,
+                events: Vec::new(),
+            },
+            own_seen: None,
+            peer_seen: vec![None; n],
+            peer_tokens: vec![(cfg.peer_burst, f64::NEG_INFINITY); n],
+            cfg,
+        })
+    }
+
+    /// This agent's slot.
+    pub fn own_slot(&self) -> usize {
+        self.own_slot
+    }
+
+    /// The shared law context.
+    pub fn context(&self) -> &Arc<LawContext> {
+        &self.ctx
+    }
+
+    /// The law's state (leader progress, scale, ...).
+    pub fn law_state(&self) -> &LawState {
+        &self.law
+    }
+
+    /// Latest validated own state.
+    pub fn own_state(&self) -> Option<Stamped> {
+        self.own
+    }
+
+    fn origin(&self) -> &GeoOrigin {
+        &self.ctx.mission.origin
+    }
+
+    /// This vehicle's picture of the network at `now`, from its own state and the fresh
+    /// peer states: R_c (Eq. 10) of every slot it knows (None = unknown), the usable links
+    /// (d <= min(R_c,i, R_c,j)), and lambda_2 of that graph over the known slots.
+    pub fn network_view(&self, now: f64) -> NetworkView {
+        let n = self.peers.len();
+        let states: Vec<Option<Kin>> = (0..n)
+            .map(|k| {
+                if k == self.own_slot {
+                    self.own.map(|o| o.kin)
+                } else {
+                    self.peer_view(k, now)
+                }
+            })
+            .collect();
+        let rc: Vec<Option<f64>> = states
+            .iter()
+            .map(|s| s.map(|s| self.ctx.comm_range(s.pos)))
+            .collect();
+        let known: Vec<usize> = (0..n).filter(|&k| states[k].is_some()).collect();
+        let mut links = Vec::new();
+        for (ai, &a) in known.iter().enumerate() {
+            for (bi, &b) in known.iter().enumerate().skip(ai + 1) {
+                let (Some(sa), Some(sb), Some(ra), Some(rb)) = (states[a], states[b], rc[a], rc[b])
+                else {
+                    continue;
+                };
+                if (sa.pos - sb.pos).norm() <= ra.min(rb) {
+                    links.push((ai, bi));
+                }
+            }
+        }
+        let lambda2 = crate::graph::algebraic_connectivity(known.len(), links.iter().copied());
+        NetworkView {
+            rc,
+            usable_links: links.len(),
+            known: known.len(),
+            lambda2,
+        }
+    }
+
+    /// The peer state of `slot` as the law will see it at `now`: extrapolated over gaps of
+    /// at most `extrapolate_max_s`, otherwise None.
+    pub fn peer_view(&self, slot: usize, now: f64) -> Option<Kin> {
+        let s = self.peers.get(slot).copied().flatten()?;
+        let age = now - s.t;
+        if !(0.0..=self.cfg.extrapolate_max_s).contains(&age) {
+            return None;
+        }
+        Some(Kin {
+            pos: s.kin.pos + s.kin.vel * age,
+            vel: s.kin.vel,
+        })
+    }
+
+    /// One control tick at `now`.
+    pub fn tick(&mut self, now: f64) -> TickResult {
+        let own = match self.own {
+            Some(o) if now - o.t <= self.cfg.own_timeout_s && now >= o.t => o,
+            _ => {
+                self.last_tick = Some(now);
+                return TickResult::NoOwnState;
+            }
+        };
+        let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
+        self.last_tick = Some(now);
+        let hold_leader = !self.update_start_gate(now);
+        self.update_assignment(now);
+        for s in 0..self.swarm_buf.len() {
+            self.swarm_buf[s] = match self.repair.assignment.occupant[s] {
+                Some(v) if v == self.own_slot => Some(own.kin),
+                Some(v) => self.peer_view(v, now),
+                None => None,
+            };
+        }
+        // A vehicle repaired around (lost to us, or no longer flying the formation) may
+        // still be in the air, held by its FC or flown by its pilot: while we hear it, the
+        // safety layer keeps clear of it.
+        self.bystander_buf.clear();
+        for v in 0..self.peers.len() {
+            if v != self.own_slot
+                && self.repair.assignment.slot_of[v].is_none()
+                && let Some(k) = self.peer_view(v, now)
+            {
+                self.bystander_buf.push(k);
+            }
+        }
+        let slot = self.assigned_slot();
+        let slot_bias = self.relay_bias(now, slot);
+        let straggler = self.started && self.is_straggler();
+        let out = self.ctx.step(
+            &mut self.law,
+            &StepInput {
+                dt,
+                own_slot: slot,
+                swarm: &self.swarm_buf,
+                hold_leader,
+                slot_bias,
+                straggler,
+                bystanders: &self.bystander_buf,
+            },
+        );
+        // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
+        let down_target = -self.ctx.mission.altitude_m;
+        let vz = (0.8 * (down_target - own.down)).clamp(-3.0, 3.0);
+        let sp = SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: (now * 1000.0) as u32,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            vx: out.vel_cmd.x as f32,
+            vy: out.vel_cmd.y as f32,
+            vz: vz as f32,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_ONLY_MASK),
+            target_system: self.cfg.sysid,
+            target_component: COMP_AUTOPILOT,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        };
+        TickResult::Setpoint(sp, out)
+    }
+
+    /// What the agent publishes to its peers: its own position, as `GLOBAL_POSITION_INT`
+    /// (component 191), while its own state is fresh. `time_boot_ms` is the agent's clock.
+    pub fn peer_position(&self, now: f64) -> Option<MavMessage> {
+        let own = self.own?;
+        if now - own.t > self.cfg.own_timeout_s {
+            return None;
+        }
+        let mut d = self.last_gpi.clone()?;
+        d.time_boot_ms = (now * 1000.0) as u32;
+        Some(MavMessage::GLOBAL_POSITION_INT(d))
+    }
+
+    /// Our own system id.
+    pub fn sysid(&self) -> u8 {
+        self.cfg.sysid
+    }
+
+    /// Direct access to the velocity reference, for tests.
+    pub fn velocity_reference(&self) -> Option<Ne> {
+        self.law.v_ref
+    }
+}
+
+#[cfg(test)]
+mod tests;

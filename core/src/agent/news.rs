@@ -1,0 +1,230 @@
+//! What the agent knows of each vehicle being alive, and the swarm status it gossips:
+//! news of every vehicle (direct or relayed, with its usual age), the follow of the
+//! virtual leader copy nearest the root, and the check that a peer's assignment agrees.
+
+use super::reassign::{RepairEvent, present};
+use super::{Agent, BACK_MARGIN_S, FOLLOW_GAIN, RELAY_ALLOWANCE_S, STATUS_FRESH_S, USUAL_AGE_GAIN};
+use crate::gossip::{MAX_VEHICLES, NO_NEWS, SwarmStatus};
+use crate::proto::MavMessage;
+
+/// What an agent knows of one vehicle being alive (agent clock, s).
+///
+/// In a formation many radio hops across, gossip takes a peer period or two per hop, so
+/// news of the far end is seconds old on arrival although it is renewed every period.
+/// Judged by a fixed age, a 100-vehicle line took its far half for lost on nearly every
+/// status. So each vehicle's usual arrival age is learnt, and its timeout allows for it
+/// (see [`Agent::news_fresh`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct News {
+    /// As of when the latest news is; `-inf`: never heard of.
+    pub(super) t: f64,
+    /// How old its news usually is when it arrives fresher than what we had (0 for
+    /// direct frames), s; NaN before the first. A moving average over arrivals, fed only
+    /// with arrivals within half a lost timeout of it: the last, stale news of a vehicle
+    /// that fell silent does not teach it.
+    pub(super) usual: f64,
+}
+
+impl News {
+    pub(super) const NONE: Self = Self {
+        t: f64::NEG_INFINITY,
+        usual: f64::NAN,
+    };
+
+    /// News as of `t`, heard at `now`, under lost timeout `timeout` (s); only fresher
+    /// news counts.
+    pub(super) fn hear(&mut self, t: f64, now: f64, timeout: f64) {
+        if t > self.t {
+            self.t = t;
+            let age = (now - t).max(0.0);
+            if self.usual.is_nan() {
+                self.usual = age;
+            } else if age <= self.usual + 0.5 * timeout {
+                self.usual += USUAL_AGE_GAIN * (age - self.usual);
+            }
+        }
+    }
+}
+
+/// Inserts `(weight, vehicle)` into `top`, the two heaviest distinct vehicles, heaviest
+/// first (a vehicle already in it is not added again: its weight is its slot's).
+pub(super) fn insert_top2(top: &mut [(f64, usize); 2], e: (f64, usize)) {
+    if top.iter().any(|&(_, v)| v == e.1) {
+        return;
+    }
+    if e.0 > top[0].0 {
+        top[1] = top[0];
+        top[0] = e;
+    } else if e.0 > top[1].0 {
+        top[1] = e;
+    }
+}
+
+impl Agent {
+    /// News of `vehicle` as of `t` (agent clock), heard at `now`.
+    pub(super) fn hear(&mut self, vehicle: usize, t: f64, now: f64) {
+        if let Some(n) = self.news.get_mut(vehicle) {
+            n.hear(t, now, self.cfg.lost_timeout_s);
+        }
+    }
+
+    /// Whether `vehicle` counts as alive at `now`, given whether it did (`was`): its news
+    /// is younger than the lost timeout plus however much its news usually arrives older
+    /// than [`RELAY_ALLOWANCE_S`]; once lost, [`BACK_MARGIN_S`] younger than that.
+    pub(super) fn news_fresh(&self, vehicle: usize, now: f64, was: bool) -> bool {
+        let n = &self.news[vehicle];
+        let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
+        let limit = self.cfg.lost_timeout_s + (usual - RELAY_ALLOWANCE_S).max(0.0)
+            - if was { 0.0 } else { BACK_MARGIN_S };
+        now - n.t <= limit
+    }
+
+    /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
+    /// peer's assignment agrees with ours.
+    pub(super) fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
+        if st.flying {
+            self.hear(from, now, now);
+        }
+        // The sender's own entry is not news: its `flying` flag decides (above); nor is
+        // ours. Both are put back after a branch-free merge over all vehicles (this loop
+        // runs once per status received, over every vehicle: the gossip's O(N)).
+        let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
+        let timeout = self.cfg.lost_timeout_s;
+        for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
+            if age != NO_NEWS {
+                n.hear(now - f64::from(age) * 0.1, now, timeout);
+            }
+        }
+        for (v, old) in keep {
+            if let Some(old) = old {
+                self.news[v] = old;
+            }
+        }
+        // The baseline (ALGORITHM.md item 12) has neither the repair nor this follow.
+        let cmufc = self.ctx.mission.controller == crate::mission::Controller::Cmufc;
+        if self.started && st.started && cmufc {
+            // Follow the copy of the virtual leader of the vehicle nearest the root that we
+            // hear: each follows one closer to the root, so every copy converges on the
+            // root's, hop by hop, also where the root is out of direct range.
+            let [first, second] = self.heaviest_fresh(now);
+            let weight = |v: usize| {
+                self.repair.assignment.slot_of[v]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s])
+            };
+            let ours = weight(self.own_slot);
+            let best_other = if first.1 == from { second.0 } else { first.0 };
+            let w = weight(from);
+            if w > ours && w >= best_other {
+                self.law.follow(
+                    f64::from(st.sigma),
+                    f64::from(st.speed),
+                    f64::from(st.scale),
+                    FOLLOW_GAIN,
+                    &self.ctx,
+                );
+            }
+            // Same problem vehicles, different assignment: a disagreement.
+            if self.repair.occupant != st.occupant && self.repair.placed == present(&st.occupant) {
+                // Views raced (two repair candidates within a hair of each other): the
+                // lexicographically smallest occupant list wins. Min is order-independent
+                // and every vehicle republishes what it holds, so the group converges on
+                // one list within a few peer periods, with no negotiation round.
+                self.repair.disagreements += 1;
+                self.repair.events.push(RepairEvent::Disagreement {
+                    peer: self.cfg.slots[from],
+                    epoch: self.repair.epoch,
+                    digest: self.repair.assignment.digest(),
+                    peer_epoch: st.epoch,
+                });
+                if st.occupant < self.repair.occupant {
+                    self.adopt(&st.occupant, st.epoch);
+                }
+            }
+        }
+        // Keep the follow cache exact: `from` now holds a fresh status.
+        if let Some((at, top)) = &mut self.follow_cache
+            && *at == now
+        {
+            let in_top = top.iter().any(|&(_, v)| v == from);
+            if !st.started && in_top {
+                self.follow_cache = None;
+            } else if st.started && !in_top && from != self.own_slot {
+                let w = self.repair.assignment.slot_of[from]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(top, (w, from));
+            }
+        }
+        self.peer_status[from] = Some((st, now));
+    }
+
+    /// The two heaviest peers (weight of the slot each holds, vehicle) whose latest status
+    /// says started and is at most [`STATUS_FRESH_S`] old at `now`; `(-inf, usize::MAX)`
+    /// fills the missing. One pass per agent time and assignment instead of one per status
+    /// received: with N peers that is O(N) per tick, not O(N^2).
+    pub(super) fn heaviest_fresh(&mut self, now: f64) -> [(f64, usize); 2] {
+        if let Some((at, top)) = self.follow_cache
+            && at == now
+        {
+            return top;
+        }
+        let mut top = [(f64::NEG_INFINITY, usize::MAX); 2];
+        for (v, entry) in self.peer_status.iter().enumerate() {
+            if v != self.own_slot
+                && entry
+                    .as_ref()
+                    .is_some_and(|(p, t)| p.started && now - t <= STATUS_FRESH_S)
+            {
+                let w = self.repair.assignment.slot_of[v]
+                    .map_or(f64::NEG_INFINITY, |s| self.ctx.layering.weight[s]);
+                insert_top2(&mut top, (w, v));
+            }
+        }
+        self.follow_cache = Some((now, top));
+        top
+    }
+
+    /// This vehicle's swarm status for its peers (None for formations larger than
+    /// [`MAX_VEHICLES`], which fly without the self-repair).
+    pub fn swarm_status(&self, now: f64) -> Option<MavMessage> {
+        let n = self.peers.len();
+        if n > MAX_VEHICLES {
+            return None;
+        }
+        let ages_ds = (0..n)
+            .map(|v| {
+                if v == self.own_slot {
+                    return if self.ready_since.is_some() {
+                        0
+                    } else {
+                        NO_NEWS
+                    };
+                }
+                // Rounded up, plus one unit for the time in flight: along any loop of
+                // relays an age only grows, so news of a silent vehicle dies out instead
+                // of circulating (rounded to nearest, it stayed a few seconds old for ever
+                // on real links). News older than 25 s is not relayed.
+                let t = self.news[v].t;
+                let age = ((now - t).max(0.0) * 10.0).ceil() + 1.0;
+                if age < f64::from(NO_NEWS) {
+                    age as u8
+                } else {
+                    NO_NEWS
+                }
+            })
+            .collect();
+        let occupant = self.repair.occupant.clone();
+        Some(
+            SwarmStatus {
+                started: self.started,
+                flying: self.ready_since.is_some(),
+                epoch: self.repair.epoch,
+                sigma: self.law.sigma as f32,
+                speed: self.law.leader_speed as f32,
+                scale: self.law.scale as f32,
+                ages_ds,
+                occupant,
+            }
+            .to_message(),
+        )
+    }
+}
