@@ -20,11 +20,13 @@
 //! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`modes`]: PX4 and ArduPilot flight modes, the one table of names and numbers;
+//! - [`commands`]: the PX4 and ArduPilot commands (COMMAND_LONG, REQUEST_DATA_STREAM);
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming);
 //! - [`companion`]: the whole vehicle, sans IO: session, agent and the supervisor policy.
 
 pub mod agent;
 pub mod channel;
+pub mod commands;
 pub mod companion;
 pub mod consensus;
 pub mod fc_session;
