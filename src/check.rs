@@ -19,12 +19,13 @@
 use crate::config::DaemonConfig;
 use crate::link::{FcLink, PeerLink, Received};
 use cmufc_core::agent::{Agent, AgentConfig};
+use cmufc_core::commands::{self, Command};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
 use mavlink::MessageData;
 use mavlink::dialects::ardupilotmega::{
-    COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    MavAutopilot, MavCmd, MavModeFlag, MavResult, MavState, MavType, SYSTEM_TIME_DATA,
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd,
+    MavModeFlag, MavResult, MavState, MavType, SYSTEM_TIME_DATA,
 };
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fmt::Write as _;
@@ -1089,22 +1090,6 @@ struct Pending {
     stream: Option<usize>,
 }
 
-fn command(sysid: u8, cmd: MavCmd, p: [f32; 7], confirmation: u8) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command: cmd,
-        target_system: sysid,
-        target_component: COMP_AUTOPILOT,
-        confirmation,
-    })
-}
-
 fn peer_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: 0,
@@ -1220,7 +1205,7 @@ impl FcWatch {
             }
             if p.sends <= self.retries {
                 let conf = u8::try_from(p.sends).unwrap_or(u8::MAX);
-                out.push(command(self.sysid, p.cmd, p.params, conf));
+                out.push(commands::command_long(self.sysid, p.cmd, p.params, conf));
                 p.sends += 1;
                 p.sent_at = now;
                 return out;
@@ -1241,13 +1226,8 @@ impl FcWatch {
             .position(|s| s.request == CmdOutcome::NotSent)
         {
             let id = self.obs.streams[i].id;
-            self.send(
-                now,
-                &mut out,
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [id as f32, self.interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
-                Some(i),
-            );
+            let c = Command::set_message_interval(id, self.interval_us);
+            self.send(now, &mut out, c.cmd, c.params, Some(i));
             self.obs.streams[i].request = CmdOutcome::Waiting;
             return out;
         }
@@ -1268,13 +1248,8 @@ impl FcWatch {
         }
         if !self.time_asked && self.obs.system_time.is_none() {
             self.time_asked = true;
-            self.send(
-                now,
-                &mut out,
-                MavCmd::MAV_CMD_REQUEST_MESSAGE,
-                [SYSTEM_TIME_DATA::ID as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                None,
-            );
+            let c = Command::request_message(SYSTEM_TIME_DATA::ID);
+            self.send(now, &mut out, c.cmd, c.params, None);
             self.obs.time_request = CmdOutcome::Waiting;
         }
         out
@@ -1288,7 +1263,7 @@ impl FcWatch {
         params: [f32; 7],
         stream: Option<usize>,
     ) {
-        out.push(command(self.sysid, cmd, params, 0));
+        out.push(commands::command_long(self.sysid, cmd, params, 0));
         self.pending = Some(Pending {
             cmd,
             params,
@@ -1310,16 +1285,8 @@ impl FcWatch {
     }
 }
 
-#[allow(deprecated)]
 fn fallback_stream(sysid: u8, interval_us: f32) -> MavMessage {
-    use mavlink::dialects::ardupilotmega::{MavDataStream, REQUEST_DATA_STREAM_DATA};
-    MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
-        req_message_rate: (1e6 / interval_us).round() as u16,
-        target_system: sysid,
-        target_component: COMP_AUTOPILOT,
-        req_stream_id: MavDataStream::MAV_DATA_STREAM_POSITION,
-        start_stop: 1,
-    })
+    commands::request_position_stream(sysid, (1e6 / interval_us).round() as u16)
 }
 
 /// The peer side of the check.
