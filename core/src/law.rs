@@ -20,21 +20,13 @@ use crate::channel::{Channel, InterfererMw};
 use crate::consensus::{ConsensusGains, Neighbour, consensus_input};
 use crate::formation::Formation;
 use crate::geo::{Ne, ne, rot90};
+pub use crate::kin::Kin;
 use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
 use crate::repair::Layering;
 use crate::safety::{OtherUav, SafetyParams, filter};
 use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
-
-/// Position and velocity of one UAV in the shared local NED frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Kin {
-    /// Position, metres.
-    pub pos: Ne,
-    /// Velocity, m/s.
-    pub vel: Ne,
-}
 
 /// Deceleration of the virtual leader when it approaches the target, m/s^2.
 const LEADER_DECEL: f64 = 0.6;

@@ -2,6 +2,7 @@
 //!
 //! Module map (pure math first, the MAVLink boundary last):
 //! - [`geo`]: the shared local NED frame and geodesy;
+//! - [`kin`]: one UAV's position and velocity in that frame;
 //! - [`params`]: Table 1 and every open parameter, with units and ranges;
 //! - [`channel`]: radio channel and communication range R_c (Eq. 4-10);
 //! - [`sapf`]: speed-based artificial potential field (Eq. 12-17);
@@ -35,6 +36,7 @@ pub mod geo;
 pub mod gossip;
 pub mod graph;
 pub mod ingest;
+pub mod kin;
 pub mod law;
 pub mod mission;
 pub mod modes;

@@ -30,7 +30,7 @@
 
 use crate::formation::Formation;
 use crate::geo::Ne;
-use crate::law::Kin;
+use crate::kin::Kin;
 
 /// Layer weight beta_q.
 pub const BETA_Q: f64 = 1000.0;

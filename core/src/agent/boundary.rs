@@ -5,7 +5,7 @@
 use super::{Agent, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
 use crate::gossip::SwarmStatus;
-use crate::law::Kin;
+use crate::kin::Kin;
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavState, MavType};
 

@@ -11,7 +11,8 @@
 
 use crate::geo::{GeoOrigin, Ne};
 use crate::gossip::SwarmStatus;
-use crate::law::{Kin, LawContext, LawState, StepInput, StepOutput};
+use crate::kin::Kin;
+use crate::law::{LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavMessage};
 use crate::repair::Assignment;
 use mavlink::dialects::ardupilotmega::{

@@ -5,7 +5,7 @@
 use super::Agent;
 use crate::geo::Ne;
 use crate::gossip::{MAX_VEHICLES, VACANT};
-use crate::law::Kin;
+use crate::kin::Kin;
 use crate::repair::{Assignment, Reach, assign};
 
 /// A self-repair decision or a disagreement, for the logs (see [`Agent::take_events`]).
