@@ -3,7 +3,6 @@
 //! timestamp file that keeps signing timestamps rising across restarts.
 
 use crate::config::DaemonConfig;
-use crate::link::PeerSigning;
 use cmufc_core::signing::{self, SigningKey, TICKS_PER_S};
 use std::io::Write;
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
@@ -192,6 +191,21 @@ pub fn floor_of(stored: Stored) -> u64 {
     } else {
         stored.ts.saturating_add(STARTUP_MARGIN)
     }
+}
+
+/// MAVLink 2 signing of the peer link (docs/security.md).
+pub struct PeerSigning {
+    /// The formation key.
+    pub key: SigningKey,
+    /// Link id in our signatures.
+    pub link_id: u8,
+    /// Where the latest timestamp is kept; it was read to make `stored` and `floor`.
+    pub store: TimestampStore,
+    /// The stored timestamp: time known to have passed, for the new-stream rule.
+    pub stored: u64,
+    /// Our first timestamp is above this (the stored one, plus the start-up margin after
+    /// an unclean exit).
+    pub floor: u64,
 }
 
 /// The peer link's signing from the config: None when `[signing] key_file` is not set.

@@ -3,10 +3,11 @@
 //! multicast or unicast list). Both hand validated [`Frame`]s to the async core through
 //! channels, with the wall-clock instant they arrived; neither knows about the law.
 
+pub use crate::keys::PeerSigning;
 use crate::keys::TimestampStore;
 use cmufc_core::ingest::PeerGate;
 use cmufc_core::proto::{self, DecodeStats, Frame, MavHeader, MavMessage};
-use cmufc_core::signing::{self, AuthStats, Signer, SigningKey, Verifier};
+use cmufc_core::signing::{self, AuthStats, Signer, Verifier};
 use mavlink::MavConnection;
 use mavlink::error::MessageReadError;
 use std::net::{SocketAddr, UdpSocket};
@@ -141,21 +142,6 @@ impl FcLink {
         }
         h
     }
-}
-
-/// MAVLink 2 signing of the peer link (docs/security.md).
-pub struct PeerSigning {
-    /// The formation key.
-    pub key: SigningKey,
-    /// Link id in our signatures.
-    pub link_id: u8,
-    /// Where the latest timestamp is kept; it was read to make `stored` and `floor`.
-    pub store: TimestampStore,
-    /// The stored timestamp: time known to have passed, for the new-stream rule.
-    pub stored: u64,
-    /// Our first timestamp is above this (the stored one, plus the start-up margin after
-    /// an unclean exit).
-    pub floor: u64,
 }
 
 /// The signing clock now: Unix time in signing units (10 µs since 2015).
@@ -339,6 +325,7 @@ mod tests {
     use super::*;
     use crate::keys::TimestampStore;
     use cmufc_core::proto::COMP_ONBOARD;
+    use cmufc_core::signing::SigningKey;
     use mavlink::dialects::ardupilotmega::HEARTBEAT_DATA;
 
     fn signing(key: u8, dir: &std::path::Path, name: &str) -> PeerSigning {
