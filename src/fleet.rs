@@ -14,7 +14,7 @@
 //! Every check names the file, the line and the key, like the daemon's own.
 
 use crate::config::{ConfigError, DaemonConfig};
-use crate::sitlcmd::Endpoint;
+use crate::endpoint::Endpoint;
 use cmufc_core::formation::Formation;
 use cmufc_core::geo::Ne;
 use cmufc_sitl::scenario::{

@@ -3,7 +3,7 @@
 //!
 //! - [`daemon`]: `cmufc run`, one vehicle's daemon: a select loop around one
 //!   [`cmufc_core::companion::Companion`], with [`link`] and the field log ([`logfile`]);
-//! - [`sitlcmd`], [`launch`], [`fleet`]: the UDP SITL and the formation launcher;
+//! - [`sitlcmd`], [`launch`], [`fleet`], [`endpoint`]: the UDP SITL and the formation launcher;
 //! - [`simcmd`], [`sweep`], [`simlog`]: the lockstep simulator's commands and logs;
 //! - [`replay`], [`review`], [`plot`]: post-flight tools;
 //! - [`check`], [`config`], [`keys`], [`latency`]: pre-flight and configuration.
@@ -11,6 +11,7 @@
 pub mod check;
 pub mod config;
 pub mod daemon;
+pub mod endpoint;
 pub mod fleet;
 pub mod keys;
 pub mod latency;

@@ -16,6 +16,7 @@
 //! hub where `peers.send_to` points. `--pilot` adds each vehicle's safety pilot
 //! ([`cmufc_sitl::pilot`]), who arms when a daemon with `fc.auto_arm = false` asks.
 
+pub use crate::endpoint::{Endpoint, UDPIN_VEHICLE_PORT_ABOVE};
 use crate::simcmd;
 use anyhow::Context;
 use cmufc_core::geo::{Ne, ne};
@@ -115,78 +116,6 @@ pub fn fc_connection(a: AutopilotArg, bind: std::net::IpAddr, k: usize, offset: 
     match a {
         AutopilotArg::Px4 => format!("udpin:{bind}:{}", 14540 + offset + k as u16),
         AutopilotArg::Ardupilot => format!("tcpout:{bind}:{}", 5760 + offset + 10 * k as u16),
-    }
-}
-
-/// UDP port of a SITL vehicle, above the daemon's `udpin` port (PX4 SITL: 14580 for 14540).
-pub const UDPIN_VEHICLE_PORT_ABOVE: u16 = 40;
-
-/// The SITL's side of one vehicle's FC link.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Endpoint {
-    /// A UDP socket bound at `bind` that sends to `to` (the daemon's `udpin` address), or
-    /// to whoever sent to it last when None (the daemon's `udpout`).
-    Udp {
-        /// The vehicle's own address.
-        bind: SocketAddr,
-        /// The daemon's address, if fixed.
-        to: Option<SocketAddr>,
-    },
-    /// A TCP server at `listen` (the daemon's `tcpout`).
-    Tcp {
-        /// The vehicle's own address.
-        listen: SocketAddr,
-    },
-}
-
-impl Endpoint {
-    /// The SITL side of the daemon's connection string `c`: `udpin:A:P` is a vehicle that
-    /// sends from port P + [`UDPIN_VEHICLE_PORT_ABOVE`] to A:P (127.0.0.1 for 0.0.0.0),
-    /// `udpout:A:P` one bound at A:P, `tcpout:A:P` one listening at A:P. A serial port or
-    /// any other link cannot be simulated.
-    pub fn for_connection(c: &str) -> Result<Self, String> {
-        let (proto, rest) = c.split_once(':').unwrap_or((c, ""));
-        let addr = || {
-            rest.parse::<SocketAddr>()
-                .map_err(|_| format!("{c:?}: expected {proto}:<ip address>:<port>"))
-        };
-        match proto {
-            "udpin" => {
-                let mut to = addr()?;
-                if to.ip().is_unspecified() {
-                    to.set_ip(match to {
-                        SocketAddr::V4(_) => std::net::Ipv4Addr::LOCALHOST.into(),
-                        SocketAddr::V6(_) => std::net::Ipv6Addr::LOCALHOST.into(),
-                    });
-                }
-                let port = to
-                    .port()
-                    .checked_add(UDPIN_VEHICLE_PORT_ABOVE)
-                    .ok_or_else(|| {
-                        format!("{c:?}: the SITL vehicle would send from a port above 65535")
-                    })?;
-                Ok(Self::Udp {
-                    bind: SocketAddr::new(to.ip(), port),
-                    to: Some(to),
-                })
-            }
-            "udpout" => Ok(Self::Udp {
-                bind: addr()?,
-                to: None,
-            }),
-            "tcpout" => Ok(Self::Tcp { listen: addr()? }),
-            _ => Err(format!(
-                "{c:?}: the SITL serves udpin, udpout and tcpout links only; a SITL copy of a field config uses e.g. \"udpin:127.0.0.1:14540\""
-            )),
-        }
-    }
-
-    /// The address the SITL binds for this vehicle.
-    pub fn sitl_addr(&self) -> SocketAddr {
-        match *self {
-            Self::Udp { bind, .. } => bind,
-            Self::Tcp { listen } => listen,
-        }
     }
 }
 
