@@ -2,6 +2,7 @@
 //!
 //! Module map (pure math first, the MAVLink boundary last):
 //! - [`geo`]: the shared local NED frame and geodesy;
+//! - [`kin`]: one UAV's position and velocity in that frame;
 //! - [`params`]: Table 1 and every open parameter, with units and ranges;
 //! - [`channel`]: radio channel and communication range R_c (Eq. 4-10);
 //! - [`sapf`]: speed-based artificial potential field (Eq. 12-17);
@@ -21,11 +22,13 @@
 //! - [`ingest`]: bytes to the agent's validated state (decode, verify, validate);
 //! - [`tlog`]: MAVLink telemetry log records;
 //! - [`modes`]: PX4 and ArduPilot flight modes, the one table of names and numbers;
+//! - [`commands`]: the PX4 and ArduPilot commands (COMMAND_LONG, REQUEST_DATA_STREAM);
 //! - [`fc_session`]: the companion's session with its flight controller (modes, arming);
 //! - [`companion`]: the whole vehicle, sans IO: session, agent and the supervisor policy.
 
 pub mod agent;
 pub mod channel;
+pub mod commands;
 pub mod companion;
 pub mod consensus;
 pub mod fc_session;
@@ -35,6 +38,7 @@ pub mod geo;
 pub mod gossip;
 pub mod graph;
 pub mod ingest;
+pub mod kin;
 pub mod law;
 pub mod mission;
 pub mod modes;
