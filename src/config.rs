@@ -556,6 +556,11 @@ impl DaemonConfig {
         };
         c.arrival_radius_m = self.mission.arrival_radius_m;
         c.fence = self.fence.clone();
+        c.start_warning = self
+            .signing
+            .key_file
+            .is_none()
+            .then(|| crate::daemon::UNSIGNED_WARNING.to_string());
         c
     }
 

@@ -15,7 +15,6 @@ use cmufc_core::agent::Reject;
 use cmufc_core::companion::{Companion, Dest, Link, LinkCounters, Notice};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
-use mavlink::dialects::ardupilotmega::MavSeverity;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -257,13 +256,10 @@ pub async fn run(
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
-    // An unsigned peer link: said at every start, here and to the GCS (through the FC,
-    // once it is heard: before that a reply has nowhere to go on a `udpin` link).
-    let mut unsigned_notice = cfg.signing.key_file.is_none().then(|| {
-        let s = UNSIGNED_WARNING;
-        tracing::warn!("{s} ([signing] key_file not set; docs/security.md)");
-        cmufc_core::tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, s)
-    });
+    if cfg.signing.key_file.is_none() {
+        // Said at every start, here and (the companion's start warning) to the GCS.
+        tracing::warn!("{UNSIGNED_WARNING} ([signing] key_file not set; docs/security.md)");
+    }
 
     loop {
         let mut woke = false;
@@ -283,11 +279,6 @@ pub async fn run(
                 let now = clock.now(at);
                 io.log(now, f.header, &f.msg);
                 let _ = comp.handle(now, Link::Fc, &f.header, &f.msg);
-                if let Some(texts) = unsigned_notice.take_if(|_| matches!(f.msg, MavMessage::HEARTBEAT(_))) {
-                    for t in &texts {
-                        io.send_fc(now, t);
-                    }
-                }
             }
             Some((f, at)) = peer_rx.recv() => {
                 let now = clock.now(at);
@@ -364,6 +355,7 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::dialects::ardupilotmega::MavSeverity;
 
     #[test]
     fn an_absurd_fc_time_jump_does_not_move_the_clock() {

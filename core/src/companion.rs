@@ -110,6 +110,11 @@ pub struct CompanionConfig {
     /// before the fence existed has none here, and replays without one, as it flew.
     #[serde(default = "FenceConfig::absent")]
     pub fence: FenceConfig,
+    /// A warning the GCS must see at every start (an unsigned peer link): sent as
+    /// STATUSTEXT to the FC in the first pass after the FC's first HEARTBEAT (before it,
+    /// a reply has nowhere to go on a `udpin` link).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_warning: Option<String>,
 }
 
 impl CompanionConfig {
@@ -129,6 +134,7 @@ impl CompanionConfig {
             stale_hold_s: 1.0,
             decisions: true,
             fence: FenceConfig::default(),
+            start_warning: None,
         }
     }
 
@@ -282,6 +288,10 @@ impl Counters {
 /// The supervisor's own state: the schedule and the policy's memory.
 #[derive(Debug, Clone, Default)]
 struct Supervisor {
+    /// The own FC's HEARTBEAT has been heard, and the start warning is still to send.
+    start_warning_due: bool,
+    /// The start warning went out.
+    start_warning_sent: bool,
     next_control: f64,
     next_peer: f64,
     next_hb: f64,
@@ -408,6 +418,13 @@ impl Companion {
                 {
                     self.sup.position_pending = true;
                 }
+                if matches!(msg, MavMessage::HEARTBEAT(_))
+                    && header.system_id == own
+                    && header.component_id == COMP_AUTOPILOT
+                    && !self.sup.start_warning_sent
+                {
+                    self.sup.start_warning_due = true;
+                }
                 self.session.handle(now, header, msg);
                 self.agent.accept_fc(now, header, msg)
             }
@@ -464,6 +481,14 @@ impl Companion {
         if self.cfg.decisions {
             // The pass marker: a replay runs its passes at these times.
             self.decision(Decision::Pass.to_msg(ms(now)));
+        }
+        if std::mem::take(&mut self.sup.start_warning_due) && !self.sup.start_warning_sent {
+            self.sup.start_warning_sent = true;
+            if let Some(w) = self.cfg.start_warning.clone() {
+                for t in tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, &w) {
+                    self.send(Dest::Fc, t);
+                }
+            }
         }
         let position = std::mem::take(&mut self.sup.position_pending);
         self.sup.last_pass = Some(now);
