@@ -606,3 +606,45 @@ fn outside_the_fence_the_companion_holds_flies_back_in_only_and_alarms() {
     let s = b.run(2.0, Faults::default(), chase, never);
     assert_eq!(s.setpoints, 0, "{s:?}");
 }
+
+/// The start warning (an unsigned peer link) reaches the GCS once: as STATUSTEXT to the FC,
+/// in the first pass after the FC's first HEARTBEAT, and not before (on a `udpin` link a
+/// reply has nowhere to go until the FC has spoken).
+#[test]
+fn the_start_warning_goes_to_the_fc_once_after_its_first_heartbeat() {
+    let texts = |b: &mut Bench| {
+        let mut n = Vec::new();
+        while let Some(tx) = b.comp.poll_transmit() {
+            if let (Dest::Fc, MavMessage::STATUSTEXT(s)) = (tx.dest, &tx.msg) {
+                n.push(s.text.to_str().unwrap_or("").to_string());
+            }
+        }
+        n
+    };
+    let m = mission(1);
+    let mut cfg = CompanionConfig::new(1, vec![1], m.altitude_m);
+    cfg.start_warning = Some("peer link UNSIGNED".into());
+    let mut b = Bench::new(FcConfig::px4(1), vec![1]);
+    b.comp = Companion::new(Arc::new(LawContext::new(&m).unwrap()), cfg).unwrap();
+    // Passes before the FC is heard: nothing.
+    for k in 1..=5 {
+        b.t = f64::from(k) * 0.1;
+        b.comp.poll(b.t);
+    }
+    assert!(texts(&mut b).is_empty());
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        system_status: MavState::MAV_STATE_STANDBY,
+        ..HEARTBEAT_DATA::default()
+    });
+    let mut said = Vec::new();
+    for k in 6..=30 {
+        b.t = f64::from(k) * 0.1;
+        b.fc_frame(&hb);
+        b.comp.poll(b.t);
+        said.extend(texts(&mut b));
+    }
+    let warnings: Vec<_> = said.iter().filter(|s| s.contains("UNSIGNED")).collect();
+    assert_eq!(warnings.len(), 1, "{said:?}");
+}
