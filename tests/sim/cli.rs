@@ -1,6 +1,6 @@
 //! The `cmufc` binary as a user runs it.
 
-use std::path::Path;
+use crate::tempdir;
 use std::process::Command;
 
 fn cmufc() -> Command {
@@ -96,11 +96,4 @@ fn bad_scenario_gives_a_clear_error_naming_file_and_key() {
         !o.status.success() && err.contains("no/such/file.toml"),
         "{err}"
     );
-}
-
-fn tempdir(tag: &str) -> std::path::PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }

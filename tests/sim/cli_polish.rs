@@ -1,15 +1,8 @@
 //! The command line's finish: every subcommand's `--help` has examples, `cmufc completions`
 //! writes a script that knows every subcommand, and `--version` names the git revision.
 
+use crate::cmufc;
 use std::process::{Command, Output};
-
-fn cmufc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cmufc"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()

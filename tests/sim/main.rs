@@ -4,6 +4,26 @@
 //!
 //! One test binary: one link of the crate instead of seven.
 
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs the `cmufc` binary in the repository with `args`.
+fn cmufc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cmufc"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// A fresh, empty folder `tag` in the test's temporary folder.
+fn tempdir(tag: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
 mod cli;
 mod cli_polish;
 mod paper_scenarios;

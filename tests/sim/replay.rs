@@ -1,16 +1,8 @@
 //! Field logs of the simulator: every vehicle's `.tlog` replays through the law to the
 //! same setpoints, bit for bit; a damaged log does not.
 
+use crate::cmufc;
 use std::path::Path;
-use std::process::Command;
-
-fn cmufc(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_cmufc"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 #[test]
 fn sim_logs_replay_to_zero_difference_and_a_damaged_log_does_not() {

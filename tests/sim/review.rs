@@ -1,23 +1,16 @@
 //! `cmufc review`: the metrics it recomputes from the vehicle logs agree with the
 //! simulator's own summary, and it writes every plot (PNG and SVG) and an offline report.
 
+use crate::cmufc;
 use cmufc_core::mavlink::dialects::ardupilotmega::{MavSeverity, STATUSTEXT_DATA};
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 const FIGURES: [&str; 4] = ["map", "links", "rc", "timeline"];
 /// Tableau colours of UAVs 1-5 in the plots, as the SVG writes them.
 const UAV_COLOURS: [&str; 5] = ["#1F77B4", "#FF7F0E", "#2CA02C", "#9467BD", "#8C564B"];
-
-fn cmufc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cmufc"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn ok(o: &Output) -> String {
     let out = String::from_utf8_lossy(&o.stdout).into_owned();

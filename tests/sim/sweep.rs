@@ -1,22 +1,6 @@
 //! `cmufc sweep`: the Monte Carlo sweep as a user runs it (small N).
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn cmufc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cmufc"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn tempdir(tag: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(tag);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use crate::{cmufc, tempdir};
 
 fn sweep(extra: &[&str], tag: &str) -> (String, serde_json::Value, String) {
     let out = tempdir(tag);
