@@ -91,54 +91,46 @@ impl Vehicle {
     /// Advances the dynamics by `dt` seconds toward the velocity `target` (NED, m/s), as
     /// the flight controller's personality demands it. The ground (down = 0) stops descent.
     pub fn track(&mut self, target: [f64; 3], dt: f64) {
+        let tau = self.spec.response_lag_s.max(dt);
+        let v_max = self.spec.v_max;
         if let Some((model, h)) = &mut self.horizontal {
-            // The fitted horizontal response, under the airframe's own v_max too; the
-            // vertical below.
-            let before = [self.pos[0], self.pos[1]];
+            // The fitted horizontal response, under the airframe's own v_max too.
             let mean = h.step(model, [target[0], target[1]], dt);
             let vh = h.vel[0].hypot(h.vel[1]);
-            if vh > self.spec.v_max {
-                h.vel = [
-                    h.vel[0] * self.spec.v_max / vh,
-                    h.vel[1] * self.spec.v_max / vh,
-                ];
+            if vh > v_max {
+                h.vel = [h.vel[0] * v_max / vh, h.vel[1] * v_max / vh];
             }
             self.vel[0] = h.vel[0];
             self.vel[1] = h.vel[1];
-            self.pos[0] = before[0] + mean[0] * dt;
-            self.pos[1] = before[1] + mean[1] * dt;
-            let tau = self.spec.response_lag_s.max(dt);
-            let a = ((target[2] - self.vel[2]) / tau).clamp(-self.spec.a_max, self.spec.a_max);
-            self.vel[2] += a * dt;
-            self.pos[2] += self.vel[2] * dt;
-            if self.pos[2] > 0.0 {
-                self.pos[2] = 0.0;
-                self.vel[2] = self.vel[2].min(0.0);
+            self.pos[0] += mean[0] * dt;
+            self.pos[1] += mean[1] * dt;
+        } else {
+            // `ideal`: a first-order lag under a_max.
+            let mut a = [
+                (target[0] - self.vel[0]) / tau,
+                (target[1] - self.vel[1]) / tau,
+            ];
+            let ah = a[0].hypot(a[1]);
+            if ah > self.spec.a_max {
+                a[0] *= self.spec.a_max / ah;
+                a[1] *= self.spec.a_max / ah;
             }
-            return;
+            for k in 0..2 {
+                self.vel[k] += a[k] * dt;
+            }
+            let vh = self.vel[0].hypot(self.vel[1]);
+            if vh > v_max {
+                self.vel[0] *= v_max / vh;
+                self.vel[1] *= v_max / vh;
+            }
+            for k in 0..2 {
+                self.pos[k] += self.vel[k] * dt;
+            }
         }
-        let tau = self.spec.response_lag_s.max(dt);
-        let mut a = [0.0; 3];
-        for k in 0..3 {
-            a[k] = (target[k] - self.vel[k]) / tau;
-        }
-        let ah = a[0].hypot(a[1]);
-        if ah > self.spec.a_max {
-            a[0] *= self.spec.a_max / ah;
-            a[1] *= self.spec.a_max / ah;
-        }
-        a[2] = a[2].clamp(-self.spec.a_max, self.spec.a_max);
-        for k in 0..3 {
-            self.vel[k] += a[k] * dt;
-        }
-        let vh = self.vel[0].hypot(self.vel[1]);
-        if vh > self.spec.v_max {
-            self.vel[0] *= self.spec.v_max / vh;
-            self.vel[1] *= self.spec.v_max / vh;
-        }
-        for k in 0..3 {
-            self.pos[k] += self.vel[k] * dt;
-        }
+        // The vertical: a first-order lag under a_max for every model.
+        let a = ((target[2] - self.vel[2]) / tau).clamp(-self.spec.a_max, self.spec.a_max);
+        self.vel[2] += a * dt;
+        self.pos[2] += self.vel[2] * dt;
         if self.pos[2] > 0.0 {
             self.pos[2] = 0.0;
             self.vel[2] = self.vel[2].min(0.0);
