@@ -290,6 +290,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         };
         fc.home = [p.x, p.y, 0.0];
+        fc.params = sc.vehicle.fc_params(ap);
         fcs.push(FlightController::new(fc));
     }
     println!(
@@ -358,7 +359,10 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let links = ctx.formation.links().to_vec();
     let index_of = |sys: u8| resolved.sysids.iter().position(|&s| s == sys);
     let mut interval = tokio::time::interval(Duration::from_secs_f64(dt / a.speedup));
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    // Behind schedule (a loaded machine), simulated time slows down instead of jumping to
+    // catch up: a burst of steps with no daemon answer in between would read as the
+    // daemons' silence (PX4's 1 s offboard loss is 0.1 s of wall time at 10x).
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut rc = vec![f64::INFINITY; n];
     let mut pilots: Vec<Option<Pilot>> = (0..n)
         .map(|_| a.pilot.then(|| Pilot::new(PilotConfig::default())))

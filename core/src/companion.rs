@@ -19,8 +19,10 @@
 //! a clock, a socket or a file.
 
 use crate::agent::{Agent, AgentConfig, AgentError, NetworkView, Reject, Rejects, TickResult};
+use crate::braking::{self, Braking, ResponseMonitor};
 use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
 use crate::fence::{Fence, FenceConfig, FenceError, Limited, MissionShape};
+use crate::geo::Ne;
 use crate::law::{LawContext, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use crate::signing::AuthStats;
@@ -115,6 +117,12 @@ pub struct CompanionConfig {
     /// a reply has nowhere to go on a `udpin` link).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_warning: Option<String>,
+    /// Size the safety layer's braking from the vehicle ([`crate::braking`]): the more
+    /// conservative of `[law] safety_brake`/`safety_lag_s`, the FC's limits
+    /// (`session.read_limits`) and what the vehicle is seen to do. A log written before
+    /// this existed has none here, and replays with the `[law]` figures, as it flew.
+    #[serde(default)]
+    pub learn_braking: bool,
 }
 
 impl CompanionConfig {
@@ -135,6 +143,7 @@ impl CompanionConfig {
             decisions: true,
             fence: FenceConfig::default(),
             start_warning: None,
+            learn_braking: true,
         }
     }
 
@@ -316,6 +325,14 @@ struct Supervisor {
     last_cut_alarm: Option<f64>,
 }
 
+/// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
+/// envelope with the shaping delay unknown ([`braking::FALLBACK_RAMP_S`]). The vehicle is
+/// on the ground while its parameters are read.
+pub const UNREAD_FC: Braking = Braking {
+    brake: 2.5,
+    lag_s: braking::FALLBACK_RAMP_S + braking::FC_LATENCY_S,
+};
+
 /// One vehicle's companion. See the module documentation.
 pub struct Companion {
     cfg: CompanionConfig,
@@ -324,6 +341,12 @@ pub struct Companion {
     fence: Option<Fence>,
     sup: Supervisor,
     link: LinkCounters,
+    /// What the vehicle is seen to brake with.
+    response: ResponseMonitor,
+    /// The envelope the safety layer assumes now.
+    braking: Braking,
+    /// The FC's speed limit was passed to `response`.
+    speed_cap_set: bool,
     out: VecDeque<Transmit>,
     notices: VecDeque<Notice>,
     stats: CompanionStats,
@@ -385,7 +408,18 @@ impl Companion {
                 altitude_m: ctx.mission.altitude_m,
             },
         )?;
-        let agent = Agent::new(ctx, cfg.agent.clone())?;
+        let law = &ctx.mission.law;
+        let response = ResponseMonitor::new(law.cruise_speed, law.v_max);
+        let mut braking = Braking {
+            brake: law.safety_brake,
+            lag_s: law.safety_lag_s,
+        };
+        if cfg.learn_braking {
+            // Until the FC's limits are read: what an unread FC is assumed to do.
+            braking = braking.min(UNREAD_FC);
+        }
+        let mut agent = Agent::new(ctx, cfg.agent.clone())?;
+        agent.set_braking(braking);
         let session = FcSession::new(cfg.session.clone());
         Ok(Self {
             cfg,
@@ -394,6 +428,9 @@ impl Companion {
             fence,
             sup: Supervisor::default(),
             link: LinkCounters::default(),
+            response,
+            braking,
+            speed_cap_set: false,
             out: VecDeque::new(),
             notices: VecDeque::new(),
             stats: CompanionStats::default(),
@@ -417,6 +454,10 @@ impl Companion {
                     && header.component_id == COMP_AUTOPILOT
                 {
                     self.sup.position_pending = true;
+                    if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+                        let v = Ne::new(f64::from(d.vx), f64::from(d.vy)) / 100.0;
+                        self.response.observed(now, v);
+                    }
                 }
                 if matches!(msg, MavMessage::HEARTBEAT(_))
                     && header.system_id == own
@@ -493,6 +534,7 @@ impl Companion {
         let position = std::mem::take(&mut self.sup.position_pending);
         self.sup.last_pass = Some(now);
         self.session_pass(now);
+        self.update_braking(now);
         let dt = 1.0 / self.cfg.control_hz;
         if tick_due(now, self.sup.next_control, dt, position) {
             self.sup.next_control = (self.sup.next_control + dt).max(now);
@@ -801,7 +843,74 @@ impl Companion {
     }
 
     fn send(&mut self, dest: Dest, msg: MavMessage) {
+        if let (Dest::Fc, MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)) = (dest, &msg) {
+            let t = f64::from(d.time_boot_ms) / 1000.0;
+            self.response
+                .sent(t, Ne::new(f64::from(d.vx), f64::from(d.vy)));
+        }
         self.out.push_back(Transmit { dest, msg });
+    }
+
+    /// The braking envelope from `[law]`, the FC's limits and the vehicle's response, the
+    /// more conservative in each term; passed to the law, logged (`BRAKE`, `BRAKE_LAG`)
+    /// and announced when it changes.
+    fn update_braking(&mut self, now: f64) {
+        // Announced once the FC is heard (before it, a text has nowhere to go).
+        if !self.cfg.learn_braking || self.session.autopilot().is_none() {
+            return;
+        }
+        let ctx = self.agent.context().clone();
+        let law = &ctx.mission.law;
+        let configured = Braking {
+            brake: law.safety_brake,
+            lag_s: law.safety_lag_s,
+        };
+        let limits = self.session.fc_limits();
+        if let Some(cap) = limits.and_then(|l| l.speed)
+            && !self.speed_cap_set
+        {
+            self.speed_cap_set = true;
+            self.response.set_speed_cap(cap);
+        }
+        let fc = match limits {
+            Some(l) => l.braking().unwrap_or(UNREAD_FC),
+            None => UNREAD_FC,
+        };
+        let seen = self.response.envelope().unwrap_or(braking::WORST);
+        let b = configured.min(fc).min(seen);
+        if b == self.braking {
+            return;
+        }
+        self.braking = b;
+        self.agent.set_braking(b);
+        if self.cfg.decisions {
+            self.decision(Decision::Brake(b.brake).to_msg(ms(now)));
+            self.decision(Decision::BrakeLag(b.lag_s).to_msg(ms(now)));
+        }
+        let why = format!(
+            "braking {:.2} m/s², lag {:.2} s (stop from {:.0} m/s in {:.1} m): [law] {:.2}/{:.2}, FC {:.2}/{:.2}{}, seen {:.2}/{:.2}",
+            b.brake,
+            b.lag_s,
+            law.cruise_speed,
+            b.stop_distance(law.cruise_speed),
+            configured.brake,
+            configured.lag_s,
+            fc.brake,
+            fc.lag_s,
+            if limits.and_then(|l| l.braking()).is_none() {
+                " (unread)"
+            } else {
+                ""
+            },
+            seen.brake,
+            seen.lag_s,
+        );
+        self.event(MavSeverity::MAV_SEVERITY_INFO, why);
+    }
+
+    /// The envelope the safety layer assumes now.
+    pub fn braking(&self) -> Braking {
+        self.braking
     }
 
     fn decision(&mut self, msg: MavMessage) {

@@ -16,6 +16,7 @@
 //! Every UAV computes the leader and the scale from the same shared state, so they agree
 //! without a negotiation round.
 
+use crate::braking::Braking;
 use crate::channel::{Channel, InterfererMw};
 use crate::consensus::{ConsensusGains, Neighbour, consensus_input};
 use crate::formation::Formation;
@@ -24,7 +25,7 @@ pub use crate::kin::Kin;
 use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
 use crate::repair::Layering;
-use crate::safety::{OtherUav, SafetyParams, filter};
+use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter};
 use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
 
@@ -202,12 +203,20 @@ pub struct LawState {
     pub escape: Option<Ne>,
     /// How long the smallest formation has fitted again during an escape, seconds.
     fit_again_s: f64,
+    /// The braking envelope the safety layer assumes for this vehicle: `[law]
+    /// safety_brake` / `safety_lag_s` until the companion learns its own
+    /// ([`crate::braking`]).
+    pub braking: Braking,
 }
 
 impl LawState {
     /// Initial state at the start of the route, at nominal scale.
     pub fn new(ctx: &LawContext) -> Self {
         Self {
+            braking: Braking {
+                brake: ctx.safety.brake,
+                lag_s: ctx.safety.lag_s,
+            },
             route: ctx.route.clone(),
             sigma: 0.0,
             leader_speed: 0.0,
@@ -593,10 +602,12 @@ impl LawContext {
         let mut vel_cmd = v_ref;
         let mut safety_active = false;
         if cmufc {
+            // The nearest MAX_UAV_HAZARDS other vehicles in the horizon, nearest first.
             let mut others = [OtherUav {
                 pos: Ne::zeros(),
                 vel: Ne::zeros(),
-            }; 24];
+            }; MAX_UAV_HAZARDS];
+            let mut dist = [f64::INFINITY; MAX_UAV_HAZARDS];
             let mut no = 0;
             let members = inp
                 .swarm
@@ -605,19 +616,31 @@ impl LawContext {
                 .filter(|&(k, _)| k != inp.own_slot)
                 .filter_map(|(_, s)| *s);
             for s in members.chain(inp.bystanders.iter().copied()) {
-                if no == others.len() {
-                    break;
+                let d = (s.pos - me.pos).norm();
+                if d >= self.safety.horizon || (no == others.len() && d >= dist[no - 1]) {
+                    continue;
                 }
-                if (s.pos - me.pos).norm() < self.safety.horizon {
-                    others[no] = OtherUav {
-                        pos: s.pos,
-                        vel: s.vel,
-                    };
-                    no += 1;
+                // Insertion into the sorted list, the farthest falling off when full.
+                let mut j = no.min(others.len() - 1);
+                while j > 0 && dist[j - 1] > d {
+                    dist[j] = dist[j - 1];
+                    others[j] = others[j - 1];
+                    j -= 1;
                 }
+                dist[j] = d;
+                others[j] = OtherUav {
+                    pos: s.pos,
+                    vel: s.vel,
+                };
+                no = (no + 1).min(others.len());
             }
+            let safety = SafetyParams {
+                brake: st.braking.brake,
+                lag_s: st.braking.lag_s,
+                ..self.safety
+            };
             vel_cmd = filter(
-                &self.safety,
+                &safety,
                 me.pos,
                 me.vel,
                 v_ref,

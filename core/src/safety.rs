@@ -12,6 +12,10 @@
 use crate::geo::Ne;
 use crate::sapf::Obstacle;
 
+/// Other UAVs the filter constrains against at most (the nearest); obstacles are never
+/// dropped.
+pub const MAX_UAV_HAZARDS: usize = 24;
+
 /// Parameters of the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetyParams {
@@ -55,8 +59,9 @@ pub fn filter(
     others: &[OtherUav],
     obstacles: &[Obstacle],
 ) -> Ne {
-    // Collect active half-planes v . n <= b.
-    let mut planes: [(Ne, f64); 24] = [(Ne::zeros(), 0.0); 24];
+    // Active half-planes v . n <= b: the other UAVs (at most MAX_UAV_HAZARDS, the nearest:
+    // the caller passes them nearest first or fewer) and every obstacle in the horizon.
+    let mut planes: [(Ne, f64); MAX_UAV_HAZARDS] = [(Ne::zeros(), 0.0); MAX_UAV_HAZARDS];
     let mut k = 0;
     for o in others {
         let d_vec = o.pos - pos;
@@ -70,21 +75,21 @@ pub fn filter(
         planes[k] = (n, o.vel.dot(&n) + allowed_closing(p, g));
         k += 1;
     }
-    for o in obstacles {
+    let obstacle_plane = |o: &Obstacle| {
         let d = o.edge_distance(pos);
-        if d > p.horizon || k == planes.len() {
-            continue;
+        if d > p.horizon {
+            return None;
         }
         let n = -o.outward(pos);
         let closing = vel.dot(&n).max(0.0);
         let g = d - p.stand_off - p.lag_s * closing;
-        planes[k] = (n, allowed_closing(p, g));
-        k += 1;
-    }
+        Some((n, allowed_closing(p, g)))
+    };
     let mut v = v_cmd;
     for _ in 0..4 {
         let mut clean = true;
-        for &(n, b) in &planes[..k] {
+        let obstacle_planes = obstacles.iter().filter_map(obstacle_plane);
+        for (n, b) in planes[..k].iter().copied().chain(obstacle_planes) {
             let excess = v.dot(&n) - b;
             if excess > 1e-9 {
                 v -= excess * n;
@@ -139,6 +144,24 @@ mod tests {
         };
         let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(3.0, 0.0), &[other], &[]);
         assert!(v.x < 0.0, "{v:?}");
+    }
+
+    #[test]
+    fn a_full_list_of_vehicles_never_drops_an_obstacle() {
+        // 24 vehicles off to the side (no constraint on a northward command) fill the
+        // list; the obstacle 30 m ahead still limits the closing speed to 16 m/s.
+        let others: Vec<OtherUav> = (0..MAX_UAV_HAZARDS)
+            .map(|k| OtherUav {
+                pos: ne(-20.0 + k as f64, -60.0),
+                vel: ne(0.0, 0.0),
+            })
+            .collect();
+        let o = Obstacle {
+            center: ne(70.0, 0.0),
+            radius: 40.0,
+        };
+        let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 0.0), &others, &[o]);
+        assert!((v.x - 16.0).abs() < 1e-6, "{v:?}");
     }
 
     proptest! {

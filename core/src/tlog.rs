@@ -89,6 +89,10 @@ pub enum Decision {
     Fence(bool),
     /// `FENCE_CUT`: the mission fence changed this setpoint by this much, m/s.
     FenceCut(f64),
+    /// `BRAKE`: the deceleration the safety layer assumes from now on, m/s^2.
+    Brake(f64),
+    /// `BRAKE_LAG`: the response lag it assumes from now on, s.
+    BrakeLag(f64),
 }
 
 fn flag(b: bool) -> f64 {
@@ -123,6 +127,8 @@ impl Decision {
             Counter(i, n) => (COUNTERS.get(i).copied().unwrap_or("RJ_?").into(), n as f64),
             Fence(b) => ("FENCE".into(), flag(b)),
             FenceCut(x) => ("FENCE_CUT".into(), x),
+            Brake(x) => ("BRAKE".into(), x),
+            BrakeLag(x) => ("BRAKE_LAG".into(), x),
         };
         named(time_boot_ms, &name, value)
     }
@@ -162,6 +168,8 @@ impl Decision {
             "DISAGREE" => Disagree(value as u8),
             "FENCE" => Fence(on),
             "FENCE_CUT" => FenceCut(value),
+            "BRAKE" => Brake(value),
+            "BRAKE_LAG" => BrakeLag(value),
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)
@@ -383,6 +391,8 @@ mod decision_tests {
             Fence(true),
             Fence(false),
             FenceCut(2.5),
+            Brake(2.5),
+            BrakeLag(0.45),
         ];
         for d in all {
             assert_eq!(Decision::from_msg(&d.to_msg(1234)), Some(d), "{d:?}");

@@ -193,6 +193,40 @@ pub struct VehicleSpec {
     /// With no setpoint for this long the vehicle brakes to a hover, seconds.
     pub setpoint_timeout_s: f64,
 }
+impl VehicleSpec {
+    /// The parameters its FC answers (PARAM_REQUEST_READ) with, as `autopilot`: the fitted
+    /// models fly the stock configuration ([`crate::personality::stock_params`]); `ideal`
+    /// reports what its own figures imply: acceleration `a_max` (PX4: the tilt that
+    /// gives it), a shaping delay of `response_lag_s` (its stop from v takes
+    /// `response_lag_s * v`) and the speed limit `v_max`.
+    pub fn fc_params(&self, autopilot: crate::personality::Autopilot) -> Vec<(String, f32)> {
+        use crate::dynamics::ModelKind;
+        use crate::personality::{Autopilot, stock_params};
+        if self.model != ModelKind::Ideal {
+            return stock_params(autopilot);
+        }
+        let tau = self.response_lag_s.max(1e-3);
+        let p: Vec<(&str, f64)> = match autopilot {
+            Autopilot::ArduPilot => vec![
+                ("WPNAV_ACCEL", self.a_max * 100.0),
+                // a / (2 j) = tau.
+                ("PSC_JERK_XY", self.a_max / (2.0 * tau)),
+            ],
+            Autopilot::Px4 => vec![
+                (
+                    "MPC_TILTMAX_AIR",
+                    (self.a_max / 9.80665).atan().to_degrees().min(89.0),
+                ),
+                ("MPC_XY_VEL_P_ACC", 1.0 / tau),
+                ("MPC_XY_VEL_MAX", self.v_max),
+            ],
+        };
+        p.into_iter()
+            .map(|(n, v)| (n.to_string(), v as f32))
+            .collect()
+    }
+}
+
 impl Default for VehicleSpec {
     fn default() -> Self {
         Self {

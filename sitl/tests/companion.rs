@@ -648,3 +648,39 @@ fn the_start_warning_goes_to_the_fc_once_after_its_first_heartbeat() {
     let warnings: Vec<_> = said.iter().filter(|s| s.contains("UNSIGNED")).collect();
     assert_eq!(warnings.len(), 1, "{said:?}");
 }
+
+#[test]
+fn the_safety_layer_brakes_no_harder_than_the_fc_parameters_allow() {
+    use cmufc_core::braking::FC_LATENCY_S;
+    // ArduCopter's stock WPNAV_ACCEL 250 cm/s² and PSC_JERK_XY 5 m/s³ (the personality's
+    // defaults): 2.5 m/s², lag 2.5 / 10 + latency. PX4's stock tilt (45°) gives more
+    // braking than [law]'s 8 m/s², so [law] bounds it, and MPC_XY_VEL_P_ACC 1.8 the lag.
+    for (fc, brake, lag) in [
+        (FcConfig::ardupilot(1), 2.5, 0.25 + FC_LATENCY_S),
+        (FcConfig::px4(1), 8.0, 1.0 / 1.8 + FC_LATENCY_S),
+    ] {
+        let mut b = Bench::new(fc, vec![1]);
+        b.fly_formation(alone);
+        let got = b.comp.braking();
+        assert!(
+            (got.brake - brake).abs() < 1e-9 && (got.lag_s - lag).abs() < 1e-6,
+            "{got:?}\n{}",
+            b.log
+        );
+        assert!(b.log.contains("FC limits:"), "{}", b.log);
+        // The law flies with it.
+        assert_eq!(b.comp.agent().law_state().braking, got);
+    }
+    // An FC that answers no parameter: the conservative fallback, and a warning.
+    let mut silent = FcConfig::px4(1);
+    silent.params.clear();
+    let mut b = Bench::new(silent, vec![1]);
+    b.fly_formation(alone);
+    let got = b.comp.braking();
+    let unread = cmufc_core::companion::UNREAD_FC;
+    assert!(
+        got.brake <= unread.brake && got.lag_s >= unread.lag_s,
+        "{got:?}"
+    );
+    assert!(b.log.contains("FC limits not read"), "{}", b.log);
+}

@@ -287,6 +287,11 @@ impl Agent {
         &self.law
     }
 
+    /// The braking envelope the safety layer assumes from now on.
+    pub fn set_braking(&mut self, b: crate::braking::Braking) {
+        self.law.braking = b;
+    }
+
     /// Latest validated own state.
     pub fn own_state(&self) -> Option<Stamped> {
         self.own

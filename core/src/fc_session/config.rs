@@ -47,6 +47,11 @@ pub struct SessionConfig {
     /// SET_MESSAGE_INTERVAL, Hz (default 50, range 10-100); the ArduPilot REQUEST_DATA_STREAM
     /// fallback asks for the same rate.
     pub position_hz: f64,
+    /// Read the FC's horizontal acceleration, jerk and speed limits as parameters at
+    /// start-up ([`crate::braking::FcLimits`]). A log written before this existed has
+    /// none here, and replays without the read, as it flew.
+    #[serde(default)]
+    pub read_limits: bool,
 }
 
 impl SessionConfig {
@@ -65,6 +70,7 @@ impl SessionConfig {
             prestream_s: 1.0,
             stream_fallback_s: 3.0,
             position_hz: 50.0,
+            read_limits: true,
         }
     }
 

@@ -34,10 +34,12 @@ use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 
 mod config;
 mod inputs;
+mod params;
 mod phases;
 mod pursuit;
 
 pub use config::{EndAction, SessionConfig, SessionConfigError};
+pub use params::{PARAM_RETRY_S, PARAM_ROUNDS, request as param_request};
 use pursuit::{FRESH_GOAL, Goal, Outcome, Pending};
 
 /// A longer gap between caller setpoints restarts the PX4 proof-of-life run, s
@@ -257,6 +259,8 @@ pub struct FcSession {
     noticed: bool,
     /// Stale own position was reported while flying (cleared by a fresh fix).
     stale_reported: bool,
+    /// The read of the FC's horizontal limits.
+    params: params::ParamRead,
     /// Events not yet returned by `poll`.
     events: Vec<Event>,
     /// Counters of ignored inputs.
@@ -295,6 +299,7 @@ impl FcSession {
             end_mode: None,
             noticed: false,
             stale_reported: false,
+            params: params::ParamRead::default(),
             events,
             stats: SessionStats::default(),
         }
@@ -319,6 +324,11 @@ impl FcSession {
             MavMessage::GLOBAL_POSITION_INT(d) => self.on_position(now, d),
             MavMessage::COMMAND_ACK(d) => self.on_ack(now, d),
             MavMessage::STATUSTEXT(d) => self.on_statustext(d),
+            MavMessage::PARAM_VALUE(d) => {
+                if let Some(ap) = self.autopilot {
+                    self.params.on_value(ap, d);
+                }
+            }
             _ => {}
         }
     }
@@ -331,6 +341,7 @@ impl FcSession {
             self.watch_position(now);
             self.service_pending(now, &mut out);
             self.step(now, &mut out);
+            self.read_params(now, &mut out);
         } else {
             self.stats.bad_time += 1;
         }
@@ -398,6 +409,38 @@ impl FcSession {
     /// Where the session is.
     pub fn phase(&self) -> &Phase {
         &self.phase
+    }
+
+    /// The FC's horizontal limits once their read has ended (None before).
+    pub fn fc_limits(&self) -> Option<crate::braking::FcLimits> {
+        let ap = self.autopilot?;
+        self.params.done.then(|| self.params.limits(ap))
+    }
+
+    /// Asks for the FC's limits from its first HEARTBEAT on, while the link is up.
+    fn read_params(&mut self, now: f64, out: &mut Vec<MavMessage>) {
+        let Some(ap) = self.autopilot.filter(|_| self.cfg.read_limits) else {
+            return;
+        };
+        if matches!(
+            self.phase,
+            Phase::WaitHeartbeat | Phase::FcLost | Phase::Failed(_)
+        ) {
+            return;
+        }
+        if !self.params.poll(now, ap, self.cfg.sysid, out) {
+            return;
+        }
+        for (name, v) in std::mem::take(&mut self.params.refused) {
+            self.warn(format!("FC parameter {name} = {v} is implausible: ignored"));
+        }
+        let got = self.params.describe();
+        match self.params.limits(ap).braking() {
+            Some(_) => self.info(format!("FC limits: {got}")),
+            None => self.warn(format!(
+                "FC limits not read ({got}): braking from measurement and [law] only"
+            )),
+        }
     }
 
     /// The detected autopilot.

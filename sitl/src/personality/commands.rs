@@ -8,8 +8,8 @@ use super::{
 };
 use cmufc_core::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{
-    COMMAND_ACK_DATA, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavResult,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
+    COMMAND_ACK_DATA, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
+    PARAM_REQUEST_READ_DATA, PARAM_VALUE_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 
 /// `type_mask` bits that must be set for a velocity-only setpoint: position (0x7) and
@@ -18,6 +18,33 @@ const IGNORE_POS_ACC: u16 = 0x01C7;
 
 /// `type_mask` velocity bits, which must be clear.
 const VELOCITY_BITS: u16 = 0x0038;
+
+/// PARAM_VALUE of a parameter by index, or by name when the index is -1; None for an
+/// unknown one (neither autopilot answers it).
+impl FlightController {
+    fn param_value(&self, d: &PARAM_REQUEST_READ_DATA) -> Option<MavMessage> {
+        let params = &self.cfg.params;
+        let k = if d.param_index >= 0 {
+            usize::try_from(d.param_index)
+                .ok()
+                .filter(|&k| k < params.len())?
+        } else {
+            let id = d.param_id.to_str().unwrap_or("").trim_end_matches('\0');
+            params.iter().position(|(n, _)| n == id)?
+        };
+        let (name, value) = &params[k];
+        let mut id = [0u8; 16];
+        let b = name.as_bytes();
+        id[..b.len().min(16)].copy_from_slice(&b[..b.len().min(16)]);
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: *value,
+            param_count: params.len() as u16,
+            param_index: k as u16,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }))
+    }
+}
 
 pub(super) fn ack(command: MavCmd, result: MavResult) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result })
@@ -44,6 +71,9 @@ impl FlightController {
                 out.push(ack(d.command, result));
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => self.setpoint_msg(now, d),
+            MavMessage::PARAM_REQUEST_READ(d) if ours(d.target_system, d.target_component) => {
+                out.extend(self.param_value(d));
+            }
             // ArduPilot `handle_request_data_stream`: stop, or start at the rate given (a
             // start at rate 0 is ignored); no ACK. PX4 has no handler for it.
             MavMessage::REQUEST_DATA_STREAM(d)

@@ -94,6 +94,25 @@ pub struct FcConfig {
     pub guided_rc_arming: bool,
     /// Home, local NED of the simulation frame, metres.
     pub home: [f64; 3],
+    /// Parameters it answers PARAM_REQUEST_READ with, (name, value): floats, sent as
+    /// MAV_PARAM_TYPE_REAL32. Unknown names get no answer, as on both autopilots.
+    /// Default: the stock horizontal limits ([`stock_params`]).
+    pub params: Vec<(String, f32)>,
+}
+
+/// The stock horizontal limits of `autopilot` (docs/fc-limits-sources.md): ArduCopter
+/// 4.5/4.6 `WPNAV_ACCEL` 250 cm/s², `PSC_JERK_XY` 5 m/s³; PX4 `MPC_TILTMAX_AIR` 45°,
+/// `MPC_XY_VEL_P_ACC` 1.8 1/s, `MPC_XY_VEL_MAX` 12 m/s.
+pub fn stock_params(autopilot: Autopilot) -> Vec<(String, f32)> {
+    let p: &[(&str, f32)] = match autopilot {
+        Autopilot::ArduPilot => &[("WPNAV_ACCEL", 250.0), ("PSC_JERK_XY", 5.0)],
+        Autopilot::Px4 => &[
+            ("MPC_TILTMAX_AIR", 45.0),
+            ("MPC_XY_VEL_P_ACC", 1.8),
+            ("MPC_XY_VEL_MAX", 12.0),
+        ],
+    };
+    p.iter().map(|(n, v)| (n.to_string(), *v)).collect()
 }
 
 impl FcConfig {
@@ -108,6 +127,7 @@ impl FcConfig {
             boot_mode_reset_at_s: None,
             guided_rc_arming: false,
             home: [0.0; 3],
+            params: stock_params(Autopilot::Px4),
         }
     }
 
@@ -115,6 +135,7 @@ impl FcConfig {
     pub fn ardupilot(sysid: u8) -> Self {
         Self {
             autopilot: Autopilot::ArduPilot,
+            params: stock_params(Autopilot::ArduPilot),
             ..Self::px4(sysid)
         }
     }
