@@ -284,10 +284,24 @@ impl Default for Timeouts {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Action {
-    /// Stop and hover in place.
+    /// Stop and hover in place, without the sticks (ArduPilot: in GUIDED).
     Hold,
     /// Land where it is.
     Land,
+    /// The autopilot's loiter mode (ArduPilot LOITER needs the throttle stick at mid).
+    Loiter,
+}
+
+impl Action {
+    /// The session's end action.
+    pub fn end_action(self) -> cmufc_core::fc_session::EndAction {
+        use cmufc_core::fc_session::EndAction;
+        match self {
+            Action::Hold => EndAction::Hold,
+            Action::Land => EndAction::Land,
+            Action::Loiter => EndAction::Loiter,
+        }
+    }
 }
 
 /// `[failsafe]`.
@@ -519,7 +533,7 @@ impl DaemonConfig {
 
     /// The FC session's configuration.
     pub fn session_config(&self) -> cmufc_core::fc_session::SessionConfig {
-        use cmufc_core::fc_session::{EndAction, SessionConfig};
+        use cmufc_core::fc_session::SessionConfig;
         let mut s = SessionConfig::new(self.sysid, self.mission.altitude_m);
         s.auto_arm = self.fc.auto_arm;
         s.command_timeout_s = self.timeouts.command_s;
@@ -528,16 +542,12 @@ impl DaemonConfig {
         s.fc_heartbeat_timeout_s = self.timeouts.fc_heartbeat_s;
         s.position_timeout_s = self.timeouts.own_position_s;
         s.position_hz = self.rates.fc_position_hz;
-        s.end_action = match self.failsafe.mission_end {
-            Action::Hold => EndAction::Hold,
-            Action::Land => EndAction::Land,
-        };
+        s.end_action = self.failsafe.mission_end.end_action();
         s
     }
 
     /// The whole companion's configuration: agent, session and supervisor.
     pub fn companion_config(&self) -> cmufc_core::companion::CompanionConfig {
-        use cmufc_core::fc_session::EndAction;
         let mut c = cmufc_core::companion::CompanionConfig::new(
             self.sysid,
             self.mission.vehicles.clone(),
@@ -550,10 +560,7 @@ impl DaemonConfig {
         c.peer_hz = self.rates.peer_hz;
         c.heartbeat_hz = self.rates.heartbeat_hz;
         c.peer_lost_s = self.timeouts.peer_lost_s;
-        c.all_peers_lost = match self.failsafe.all_peers_lost {
-            Action::Hold => EndAction::Hold,
-            Action::Land => EndAction::Land,
-        };
+        c.all_peers_lost = self.failsafe.all_peers_lost.end_action();
         c.arrival_radius_m = self.mission.arrival_radius_m;
         c.fence = self.fence.clone();
         c.start_warning = self

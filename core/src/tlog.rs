@@ -392,7 +392,7 @@ mod decision_tests {
             Fence(false),
             FenceCut(2.5),
             Brake(2.5),
-            BrakeLag(0.45),
+            BrakeLag(0.75),
         ];
         for d in all {
             assert_eq!(Decision::from_msg(&d.to_msg(1234)), Some(d), "{d:?}");

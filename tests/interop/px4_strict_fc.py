@@ -56,6 +56,10 @@ MAX_SPEED = 35.0
 FORCE_MAGIC = 21196.0
 
 
+# The parameters it answers PARAM_REQUEST_READ with: PX4 v1.16 stock values.
+PX4_PARAMS = {"MPC_TILTMAX_AIR": 45.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_MAX": 12.0}
+
+
 def mode_name(main, sub):
     names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
     auto = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
@@ -101,6 +105,7 @@ class Fc:
         self.interval_requests = []
         self.texts_from_daemon = []
         self.unexpected = {}
+        self.param_reads = {}
         self.sp_counts = {"total": 0, "prestream": 0, "climb": 0, "cruise": 0, "in_offboard": 0}
         self.prestream_max_speed = 0.0
         self.max_offboard_gap = 0.0
@@ -194,10 +199,26 @@ class Fc:
             self.on_command(m, now)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self.on_setpoint(m, now)
+        elif t == "PARAM_REQUEST_READ":
+            self.on_param_read(m)
         elif t == "STATUSTEXT":
             self.texts_from_daemon.append({"t": round(now, 3), "severity": m.severity, "text": m.text})
         else:
             self.unexpected[t] = self.unexpected.get(t, 0) + 1
+
+    def on_param_read(self, m):
+        # PX4's stock horizontal limits; PX4 answers by name with its real index and does
+        # not answer an unknown name (src/modules/mavlink/mavlink_parameters.cpp).
+        if (m.target_system, m.target_component) != (self.sysid, 1):
+            self.violation("PARAM_REQUEST_READ for (%d, %d)" % (m.target_system, m.target_component))
+        name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+        self.param_reads[name] = self.param_reads.get(name, 0) + 1
+        if m.param_index != -1:
+            self.violation("PARAM_REQUEST_READ by index %d" % m.param_index)
+        names = list(PX4_PARAMS)
+        if name in PX4_PARAMS:
+            self.mav().param_value_send(name.encode(), PX4_PARAMS[name],
+                                        mavlink2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
 
     def on_setpoint(self, m, now):
         if m.type_mask != VELOCITY_ONLY_MASK:
@@ -384,6 +405,7 @@ class Fc:
             "daemon_heartbeats": self.daemon_heartbeats,
             "statustexts_from_daemon": self.texts_from_daemon,
             "unexpected_types": self.unexpected,
+            "param_reads": self.param_reads,
             "errors": self.errors.json(),
             "total_receive_errors": self.conn.mav.total_receive_errors,
             "repack_mismatches": self.repack.json(),

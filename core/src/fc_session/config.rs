@@ -4,11 +4,18 @@
 /// What the vehicle does when the mission is complete.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EndAction {
-    /// Hover in place: PX4 AUTO.LOITER, ArduPilot LOITER.
+    /// Hover in place without the sticks: PX4 AUTO.LOITER (Hold keeps position and
+    /// altitude with no RC); ArduPilot stays in GUIDED and stops (zero-velocity setpoints
+    /// for [`super::GUIDED_STOP_S`]; then GUIDED's own setpoint timeout keeps it stopped at
+    /// its altitude).
     #[default]
     Hold,
     /// Land in place: PX4 AUTO.LAND, ArduPilot LAND.
     Land,
+    /// The autopilot's loiter mode: PX4 AUTO.LOITER, ArduPilot LOITER. ArduPilot's LOITER
+    /// takes its climb rate from the throttle stick: without RC, or with the stick low, the
+    /// vehicle descends and lands. Only with a safety pilot on the sticks.
+    Loiter,
 }
 
 /// Session parameters, with units, defaults and valid ranges ([`SessionConfig::validate`]).

@@ -46,6 +46,11 @@ use pursuit::{FRESH_GOAL, Goal, Outcome, Pending};
 /// (PX4 wants more than 2 Hz; COM_OF_LOSS_T defaults to 1 s).
 pub const MAX_SETPOINT_GAP_S: f64 = 0.5;
 
+/// ArduPilot's hold ([`EndAction::Hold`]): zero-velocity setpoints this long in GUIDED
+/// before the session is done, s (ArduCopter stops from 10 m/s in 4.4 s: the recordings of
+/// docs/algorithm.md §3.20).
+pub const GUIDED_STOP_S: f64 = 6.0;
+
 /// The climb is done within this distance of H, metres.
 pub const CLIMB_TOLERANCE_M: f64 = 1.0;
 
@@ -469,13 +474,21 @@ impl FcSession {
         match self.phase {
             Phase::Takeoff | Phase::Climb | Phase::Flying => {
                 let end = match (self.autopilot, action) {
-                    (Some(Autopilot::ArduPilot), EndAction::Hold) => APM_LOITER,
+                    (Some(Autopilot::ArduPilot), EndAction::Hold) => APM_GUIDED,
+                    (Some(Autopilot::ArduPilot), EndAction::Loiter) => APM_LOITER,
                     (Some(Autopilot::ArduPilot), EndAction::Land) => APM_LAND,
-                    (_, EndAction::Hold) => PX4_LOITER,
+                    (_, EndAction::Hold | EndAction::Loiter) => PX4_LOITER,
                     (_, EndAction::Land) => PX4_LAND,
                 };
                 self.end_mode = Some(end);
-                self.info(format!("mission complete: requesting {}", self.name(end)));
+                if end == self.flight_mode() {
+                    self.info(format!(
+                        "mission complete: stopping, holding in {}",
+                        self.name(end)
+                    ));
+                } else {
+                    self.info(format!("mission complete: requesting {}", self.name(end)));
+                }
                 self.enter(now, Phase::Ending);
             }
             Phase::WaitHeartbeat

@@ -4,8 +4,9 @@
 
 use super::pursuit::{Outcome, Pursuit};
 use super::{
-    ARM_RETRY_INTERVAL_S, Autopilot, CLIMB_TOLERANCE_M, FcSession, MAX_SETPOINT_GAP_S, Mode,
-    PILOT_ARM_NOTICE, PILOT_MODE_NOTICE, Phase, RESUME_TOLERANCE_M, mode_name,
+    ARM_RETRY_INTERVAL_S, Autopilot, CLIMB_TOLERANCE_M, FcSession, GUIDED_STOP_S,
+    MAX_SETPOINT_GAP_S, Mode, PILOT_ARM_NOTICE, PILOT_MODE_NOTICE, Phase, RESUME_TOLERANCE_M,
+    mode_name,
 };
 use crate::commands::Command;
 use crate::proto::MavMessage;
@@ -227,6 +228,26 @@ impl FcSession {
         let (Some(end), Some(b)) = (self.end_mode, self.beat) else {
             return;
         };
+        if end == self.flight_mode() {
+            // ArduPilot's hold: stay in GUIDED, stop, and leave it hovering there.
+            if !b.armed {
+                self.info("disarmed while ending: done".into());
+                self.enter(now, Phase::Done);
+            } else if !self.shows(end, b.custom_mode) {
+                let cur = mode_name(self.autopilot, b.custom_mode);
+                self.warn(format!(
+                    "pilot or GCS took over in {cur} while ending: PilotOverride"
+                ));
+                self.enter(now, Phase::PilotOverride);
+            } else if now - self.since >= GUIDED_STOP_S {
+                self.info(format!(
+                    "stopped: holding in {} at its altitude: done",
+                    self.name(end)
+                ));
+                self.enter(now, Phase::Done);
+            }
+            return;
+        }
         if self.shows(end, b.custom_mode) {
             self.info(format!("{} confirmed by HEARTBEAT: done", self.name(end)));
             self.enter(now, Phase::Done);

@@ -758,7 +758,8 @@ fn mission_complete_holds_or_lands_per_autopilot() {
     let cases = [
         (SimFc::px4(), EndAction::Hold, (4.0, 3.0)),
         (SimFc::px4(), EndAction::Land, (4.0, 6.0)),
-        (SimFc::apm(), EndAction::Hold, (5.0, 0.0)),
+        (SimFc::px4(), EndAction::Loiter, (4.0, 3.0)),
+        (SimFc::apm(), EndAction::Loiter, (5.0, 0.0)),
         (SimFc::apm(), EndAction::Land, (9.0, 0.0)),
     ];
     for (fc, end_action, (p2, p3)) in cases {
@@ -784,6 +785,41 @@ fn mission_complete_holds_or_lands_per_autopilot() {
             "{end_action:?}"
         );
         assert!(!b.s.may_command(b.t));
+    }
+}
+
+#[test]
+fn ardupilot_holds_in_guided_without_the_sticks() {
+    // Given an ArduPilot vehicle flying the formation
+    let cfg = SessionConfig {
+        end_action: EndAction::Hold,
+        ..px4_cfg()
+    };
+    let mut b = Bench::new(cfg, SimFc::apm());
+    b.reach(Phase::Flying, 60.0);
+    let n = b.fc.commanded(MavCmd::MAV_CMD_DO_SET_MODE).len();
+    // When the mission is complete
+    b.s.mission_complete(b.t);
+    // Then it asks for no mode (LOITER would take its climb rate from the throttle stick),
+    // streams zero velocity for GUIDED_STOP_S, and is Done, still in GUIDED
+    let t0 = b.t;
+    b.reach(Phase::Done, GUIDED_STOP_S + 1.0);
+    assert!(b.t - t0 >= GUIDED_STOP_S - 0.1, "{}", b.t - t0);
+    assert_eq!(b.fc.commanded(MavCmd::MAV_CMD_DO_SET_MODE).len(), n);
+    assert_eq!(b.fc.custom_mode, 4, "GUIDED");
+    // A pilot who takes over while it stops is final, as everywhere.
+    let mut b = Bench::new(cfg_hold(), SimFc::apm());
+    b.reach(Phase::Flying, 60.0);
+    b.s.mission_complete(b.t);
+    b.run(1.0);
+    b.fc.custom_mode = 5;
+    b.reach(Phase::PilotOverride, 3.0);
+}
+
+fn cfg_hold() -> SessionConfig {
+    SessionConfig {
+        end_action: EndAction::Hold,
+        ..px4_cfg()
     }
 }
 

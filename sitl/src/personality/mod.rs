@@ -47,6 +47,10 @@ pub const PX4_TAKEOFF_SPEED: f64 = 1.5;
 /// ArduCopter `WPNAV_SPEED_UP` (250 cm/s), its GUIDED takeoff climb rate, m/s.
 pub const AP_TAKEOFF_SPEED: f64 = 2.5;
 
+/// ArduCopter's descent in LOITER with the throttle stick at the bottom: `PILOT_SPEED_DN`
+/// (default 0, which means `PILOT_SPEED_UP`, 250 cm/s), m/s.
+pub const AP_PILOT_SPEED_DN: f64 = 2.5;
+
 /// PX4 `MPC_LAND_SPEED`, m/s.
 pub const PX4_LAND_SPEED: f64 = 0.7;
 
@@ -94,6 +98,10 @@ pub struct FcConfig {
     pub guided_rc_arming: bool,
     /// Home, local NED of the simulation frame, metres.
     pub home: [f64; 3],
+    /// ArduPilot: the RC throttle stick is at mid-stick. LOITER takes its climb rate from
+    /// the stick: without RC input (false, the default) it descends at
+    /// [`AP_PILOT_SPEED_DN`] and lands, as a real ArduCopter does with the stick low.
+    pub rc_throttle_mid: bool,
     /// Parameters it answers PARAM_REQUEST_READ with, (name, value): floats, sent as
     /// MAV_PARAM_TYPE_REAL32. Unknown names get no answer, as on both autopilots.
     /// Default: the stock horizontal limits ([`stock_params`]).
@@ -127,6 +135,7 @@ impl FcConfig {
             boot_mode_reset_at_s: None,
             guided_rc_arming: false,
             home: [0.0; 3],
+            rc_throttle_mid: false,
             params: stock_params(Autopilot::Px4),
         }
     }
@@ -299,6 +308,13 @@ impl FlightController {
 
     fn landing(&self) -> bool {
         matches!(self.mode, Mode::Px4(Px4Mode::Land) | Mode::Ap(ApMode::Land))
+            || self.loiter_sinks()
+    }
+
+    /// ArduPilot LOITER without the throttle at mid-stick: it descends, and disarms on
+    /// the ground (its land detector and auto-disarm).
+    fn loiter_sinks(&self) -> bool {
+        self.mode == Mode::Ap(ApMode::Loiter) && !self.cfg.rc_throttle_mid
     }
 
     /// The velocity the vehicle should track now (NED, m/s), or None = hold/brake:
@@ -322,6 +338,9 @@ impl FlightController {
             Mode::Px4(Px4Mode::Offboard) => self.fresh_setpoint(now, self.cfg.offboard_loss_s),
             Mode::Px4(Px4Mode::Land) => Some([0.0, 0.0, PX4_LAND_SPEED]),
             Mode::Ap(ApMode::Land) => Some([0.0, 0.0, AP_LAND_SPEED]),
+            Mode::Ap(ApMode::Loiter) if self.loiter_sinks() && self.in_air => {
+                Some([0.0, 0.0, AP_PILOT_SPEED_DN])
+            }
             Mode::Ap(ApMode::Guided) if self.in_air => {
                 let v = self.fresh_setpoint(now, self.cfg.guided_timeout_s);
                 Some(v.unwrap_or([0.0; 3]))

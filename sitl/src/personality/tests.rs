@@ -782,6 +782,34 @@ fn disarm_in_the_air_is_refused_unless_forced_and_land_disarms_at_touchdown() {
     assert!(!fc.armed());
 }
 
+#[test]
+fn ardupilot_loiter_follows_the_throttle_stick_and_guided_holds_without_it() {
+    let hover = |rc_throttle_mid: bool, mode: f32| {
+        let mut fc = FlightController::new(FcConfig {
+            rc_throttle_mid,
+            ..FcConfig::ardupilot(1)
+        });
+        fc.handle(0.0, &GCS, &set_mode(1.0, 4.0, 0.0));
+        fc.handle(0.0, &GCS, &arm(1.0));
+        fc.handle(0.0, &GCS, &takeoff(20.0));
+        let mut pos = [0.0; 3];
+        fly(&mut fc, &mut pos, 0.0, 12.0, |_, _| {});
+        assert!((-pos[2] - 20.0).abs() < 0.5, "{pos:?}");
+        fc.handle(12.0, &GCS, &set_mode(1.0, mode, 0.0));
+        fly(&mut fc, &mut pos, 12.0, 30.0, |_, _| {});
+        (fc.armed(), -pos[2])
+    };
+    // LOITER with no RC input (the stick low): it sinks at PILOT_SPEED_DN and disarms.
+    let (armed, alt) = hover(false, 5.0);
+    assert!(!armed && alt <= TOUCHDOWN_ALT_M, "{armed} {alt}");
+    // LOITER with a pilot holding mid-stick: it holds.
+    let (armed, alt) = hover(true, 5.0);
+    assert!(armed && (alt - 20.0).abs() < 0.5, "{armed} {alt}");
+    // GUIDED with no setpoint (the companion stopped): it stops and holds, no RC needed.
+    let (armed, alt) = hover(false, 4.0);
+    assert!(armed && (alt - 20.0).abs() < 0.5, "{armed} {alt}");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
     /// Given any command parameters (NaN and infinities included), any boot time and
