@@ -99,8 +99,9 @@ pub struct FcConfig {
     /// Home, local NED of the simulation frame, metres.
     pub home: [f64; 3],
     /// ArduPilot: the RC throttle stick is at mid-stick. LOITER takes its climb rate from
-    /// the stick: without RC input (false, the default) it descends at
-    /// [`AP_PILOT_SPEED_DN`] and lands, as a real ArduCopter does with the stick low.
+    /// the stick: without RC input (false, the default, and no pilot mode switch so far)
+    /// it descends at [`AP_PILOT_SPEED_DN`] and lands, as a real ArduCopter does with the
+    /// stick low.
     pub rc_throttle_mid: bool,
     /// Parameters it answers PARAM_REQUEST_READ with, (name, value): floats, sent as
     /// MAV_PARAM_TYPE_REAL32. Unknown names get no answer, as on both autopilots.
@@ -219,6 +220,9 @@ pub struct FlightController {
     alt_m: f64,
     /// The ArduPilot boot mode reset is behind us.
     boot_reset_done: bool,
+    /// A pilot has used the transmitter (a mode switch): the sticks are theirs, LOITER
+    /// holds.
+    rc_active: bool,
     /// HEARTBEAT schedule (1 Hz).
     heartbeat: Schedule,
     /// Stream schedules, in [`Stream`] order.
@@ -261,6 +265,7 @@ impl FlightController {
             setpoint: None,
             alt_m: 0.0,
             boot_reset_done: false,
+            rc_active: false,
             heartbeat: schedule(Some(1.0)),
             streams: STREAMS.map(|r| schedule(r.0.default_interval_s(ap))),
             pending: Vec::new(),
@@ -314,7 +319,7 @@ impl FlightController {
     /// ArduPilot LOITER without the throttle at mid-stick: it descends, and disarms on
     /// the ground (its land detector and auto-disarm).
     fn loiter_sinks(&self) -> bool {
-        self.mode == Mode::Ap(ApMode::Loiter) && !self.cfg.rc_throttle_mid
+        self.mode == Mode::Ap(ApMode::Loiter) && !self.cfg.rc_throttle_mid && !self.rc_active
     }
 
     /// The velocity the vehicle should track now (NED, m/s), or None = hold/brake:
@@ -380,6 +385,7 @@ impl FlightController {
     /// cannot run (OFFBOARD without a setpoint stream, AUTO.MISSION). Leaving
     /// OFFBOARD/GUIDED stops setpoint tracking, and later setpoints never switch back.
     pub fn pilot_set_mode(&mut self, now: f64, mode: Mode) -> bool {
+        self.rc_active = true;
         let ok = self.can_enter(mode, now);
         if ok {
             self.enter(mode);
