@@ -50,8 +50,10 @@ pub struct FcLimits {
     /// Acceleration limit of its velocity control, m/s^2: ArduCopter's `WP_ACC`
     /// (`WPNAV_ACCEL`), PX4's tilt limit g tan(`MPC_TILTMAX_AIR`).
     pub accel: Option<f64>,
-    /// The distance-equivalent delay of its own response shaping, s: ArduCopter's jerk
-    /// ramp a / (2 `PSC_JERK_XY`), PX4's velocity loop 1 / `MPC_XY_VEL_P_ACC`.
+    /// The distance-equivalent delay of its own response, s: ArduCopter's jerk-limited
+    /// turn from accelerating to braking, 2a / `PSC_JERK_XY`; PX4's velocity loop,
+    /// 1 / (`MPC_XY_VEL_P_ACC` + k) + k / `MPC_XY_VEL_I_ACC` with the drag k assumed
+    /// ([`crate::fc_session::PX4_DRAG_PER_S`]).
     pub ramp_s: Option<f64>,
     /// Horizontal speed limit, m/s: PX4's `MPC_XY_VEL_MAX` (ArduCopter's `WPNAV_SPEED`
     /// does not cap velocity targets).
@@ -62,9 +64,9 @@ pub struct FcLimits {
 /// link, s (the fitted vehicles show 0.15-0.19 s: docs/algorithm.md §3.20).
 pub const FC_LATENCY_S: f64 = 0.2;
 
-/// Shaping delay assumed when the FC's parameters do not give it, s (ArduCopter's default
-/// jerk ramp is 0.25 s, PX4's velocity loop 0.56 s).
-pub const FALLBACK_RAMP_S: f64 = 1.0;
+/// Response delay assumed when the FC's parameters do not give it, s (stock ArduCopter's
+/// is 1.0 s, stock PX4's 2.1 s).
+pub const FALLBACK_RAMP_S: f64 = 2.0;
 
 impl FcLimits {
     /// The envelope these limits promise: `brake` = the acceleration limit, `lag_s` = the
@@ -111,8 +113,10 @@ struct Window {
     start: f64,
     /// Direction of the velocity error at the opening (unit).
     dir: Ne,
-    /// The setpoint stepped to, m/s (within the speed cap).
-    target: Ne,
+    /// The largest setpoint component along `dir` so far, m/s.
+    peak: f64,
+    /// The setpoint's component across `dir` at the opening, m/s.
+    across: f64,
     /// The vehicle's position error against a vehicle that followed every setpoint at
     /// once, integrated since the opening: ∫ (v_sp - v) dt, m. A vehicle further behind
     /// that ideal along `dir` than a model is slower than the model.
@@ -125,10 +129,20 @@ struct Window {
     settled_since: Option<f64>,
 }
 
-/// A window lasts while the setpoint stays within this of the one it stepped to, m/s: it
-/// compares responses to one step only (models with more lag are then slower, which a
-/// varying setpoint would not guarantee).
+/// A window lasts while the setpoint pushes one way: its component along the opening
+/// error never falls more than [`MONOTONE_MPS`] below its largest so far, and its
+/// component across moves less than [`HELD_MPS`]. A step, a ramp and a ramp that levels
+/// off all qualify; under such a setpoint a model with more lag or less braking is behind
+/// one with less lag or more braking, which a reversal would not guarantee.
 pub const HELD_MPS: f64 = 0.5;
+
+/// See [`HELD_MPS`], m/s.
+pub const MONOTONE_MPS: f64 = 0.2;
+
+/// `d` turned a quarter left.
+fn across(d: Ne) -> Ne {
+    Ne::new(-d.y, d.x)
+}
 
 /// The vehicle has settled within this of its setpoint, m/s ...
 pub const SETTLED_MPS: f64 = 0.2;
@@ -229,10 +243,12 @@ impl ResponseMonitor {
         let cmd = self.capped(cmd);
         let Some(w) = self.window.as_mut() else {
             if (raw - v).norm() >= WINDOW_OPEN_MPS {
+                let dir = (raw - v) / (raw - v).norm();
                 self.window = Some(Window {
                     start: now,
-                    dir: (raw - v) / (raw - v).norm(),
-                    target: cmd,
+                    dir,
+                    peak: cmd.dot(&dir),
+                    across: cmd.dot(&across(dir)),
                     vehicle: Ne::zeros(),
                     behind: [Ne::zeros(); N],
                     model: [v; N],
@@ -241,12 +257,14 @@ impl ResponseMonitor {
             }
             return;
         };
-        if (cmd - w.target).norm() > HELD_MPS {
-            // Not a step any more (a ramp, a new command): what the window showed so far
-            // stands, the rest would compare unlike responses.
+        let along = cmd.dot(&w.dir);
+        if along < w.peak - MONOTONE_MPS || (cmd.dot(&across(w.dir)) - w.across).abs() > HELD_MPS {
+            // The setpoint turned back or aside: what the window showed so far stands;
+            // the rest would compare unlike responses.
             self.close();
             return;
         }
+        w.peak = w.peak.max(along);
         if (cmd - v).dot(&w.dir) < 0.0 {
             // The vehicle has reached or passed its setpoint along the error it set out
             // to close (a reversal): that approach is over; the next one opens a window.
@@ -272,9 +290,13 @@ impl ResponseMonitor {
     }
 
     /// Every unrefuted model one step on, at `now`, with the setpoint in force `cmd`:
-    /// candidate (a, L) holds the opening velocity for L, then turns to the step's
-    /// setpoint at a.
+    /// candidate (a, L) holds the opening velocity for L, then follows the setpoint of L
+    /// earlier at a.
     fn advance(&mut self, now: f64, dt: f64, cmd: Ne) {
+        let mut delayed = [Ne::zeros(); LAGS.len()];
+        for (l, lag) in LAGS.iter().enumerate() {
+            delayed[l] = self.capped(self.command_at(now - lag).unwrap_or(cmd));
+        }
         let Some(w) = self.window.as_mut() else {
             return;
         };
@@ -288,7 +310,7 @@ impl ResponseMonitor {
                 }
                 let m = &mut w.model[i];
                 if age > *lag {
-                    let d = w.target - *m;
+                    let d = delayed[l] - *m;
                     let step = brake * dt.min(age - lag);
                     *m += if d.norm() > step {
                         d * (step / d.norm())

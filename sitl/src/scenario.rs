@@ -209,17 +209,23 @@ impl VehicleSpec {
         let p: Vec<(&str, f64)> = match autopilot {
             Autopilot::ArduPilot => vec![
                 ("WPNAV_ACCEL", self.a_max * 100.0),
-                // a / (2 j) = tau.
-                ("PSC_JERK_XY", self.a_max / (2.0 * tau)),
+                // 2 a / j = tau.
+                ("PSC_JERK_XY", 2.0 * self.a_max / tau),
             ],
-            Autopilot::Px4 => vec![
-                (
-                    "MPC_TILTMAX_AIR",
-                    (self.a_max / 9.80665).atan().to_degrees().min(89.0),
-                ),
-                ("MPC_XY_VEL_P_ACC", 1.0 / tau),
-                ("MPC_XY_VEL_MAX", self.v_max),
-            ],
+            Autopilot::Px4 => {
+                // 1 / (P + k) + k / I = tau, with I at its largest.
+                let (k, i) = (cmufc_core::fc_session::PX4_DRAG_PER_S, 60.0);
+                let p = (1.0 / (tau - k / i).max(1e-3) - k).max(0.1);
+                vec![
+                    (
+                        "MPC_TILTMAX_AIR",
+                        (self.a_max / 9.80665).atan().to_degrees().min(89.0),
+                    ),
+                    ("MPC_XY_VEL_P_ACC", p),
+                    ("MPC_XY_VEL_I_ACC", i),
+                    ("MPC_XY_VEL_MAX", self.v_max),
+                ]
+            }
         };
         p.into_iter()
             .map(|(n, v)| (n.to_string(), v as f32))

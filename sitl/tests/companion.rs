@@ -653,11 +653,17 @@ fn the_start_warning_goes_to_the_fc_once_after_its_first_heartbeat() {
 fn the_safety_layer_brakes_no_harder_than_the_fc_parameters_allow() {
     use cmufc_core::braking::FC_LATENCY_S;
     // ArduCopter's stock WPNAV_ACCEL 250 cm/s² and PSC_JERK_XY 5 m/s³ (the personality's
-    // defaults): 2.5 m/s², lag 2.5 / 10 + latency. PX4's stock tilt (45°) gives more
-    // braking than [law]'s 8 m/s², so [law] bounds it, and MPC_XY_VEL_P_ACC 1.8 the lag.
+    // defaults): 2.5 m/s², lag 2 * 2.5 / 5 + latency. PX4's stock tilt (45°) gives more
+    // braking than [law]'s 8 m/s², so [law] bounds it, and its velocity loop (P 1.8, I 0.4,
+    // drag 0.67) the lag.
+    let k = cmufc_core::fc_session::PX4_DRAG_PER_S;
     for (fc, brake, lag) in [
-        (FcConfig::ardupilot(1), 2.5, 0.25 + FC_LATENCY_S),
-        (FcConfig::px4(1), 8.0, 1.0 / 1.8 + FC_LATENCY_S),
+        (FcConfig::ardupilot(1), 2.5, 1.0 + FC_LATENCY_S),
+        (
+            FcConfig::px4(1),
+            8.0,
+            1.0 / (1.8 + k) + k / 0.4 + FC_LATENCY_S,
+        ),
     ] {
         let mut b = Bench::new(fc, vec![1]);
         b.fly_formation(alone);

@@ -512,14 +512,19 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
     assert_eq!(count(&r["repack_mismatches"]), 0, "{r:#}");
     assert_eq!(r["unexpected_types"], serde_json::json!({}), "{r:#}");
     // It read PX4's horizontal limits by name, each at least once, and logged them.
-    for name in ["MPC_TILTMAX_AIR", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_MAX"] {
+    for name in [
+        "MPC_TILTMAX_AIR",
+        "MPC_XY_VEL_P_ACC",
+        "MPC_XY_VEL_MAX",
+        "MPC_XY_VEL_I_ACC",
+    ] {
         assert!(r["param_reads"][name].as_u64() >= Some(1), "{name}: {r:#}");
     }
     // And the daemon decoded every pymavlink frame (truncated payloads, MAVLink 2
     // extension fields in COMMAND_ACK and STATUSTEXT) without a CRC or unknown-id error.
     assert!(
         log.contains(
-            "FC limits: MPC_TILTMAX_AIR 45°, MPC_XY_VEL_P_ACC 1.80 1/s, MPC_XY_VEL_MAX 12.0 m/s"
+            "FC limits: MPC_TILTMAX_AIR 45°, MPC_XY_VEL_P_ACC 1.80 1/s, MPC_XY_VEL_MAX 12.0 m/s, MPC_XY_VEL_I_ACC 0.40 1/s²"
         ),
         "{diag}"
     );

@@ -57,7 +57,8 @@ FORCE_MAGIC = 21196.0
 
 
 # The parameters it answers PARAM_REQUEST_READ with: PX4 v1.16 stock values.
-PX4_PARAMS = {"MPC_TILTMAX_AIR": 45.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_MAX": 12.0}
+PX4_PARAMS = {"MPC_TILTMAX_AIR": 45.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_MAX": 12.0,
+              "MPC_XY_VEL_I_ACC": 0.4}
 
 
 def mode_name(main, sub):

@@ -71,7 +71,7 @@ fn steps() -> Vec<(f64, Ne)> {
 
 #[test]
 fn fc_limits_give_the_shaping_delay_and_latency() {
-    // ArduCopter's stock WPNAV_ACCEL 250 cm/s^2 and PSC_JERK_XY 5 m/s^3: ramp 2.5 / 10 s.
+    // A shaping delay of 0.25 s.
     let b = FcLimits {
         accel: Some(2.5),
         ramp_s: Some(0.25),

@@ -39,7 +39,7 @@ mod phases;
 mod pursuit;
 
 pub use config::{EndAction, SessionConfig, SessionConfigError};
-pub use params::{PARAM_RETRY_S, PARAM_ROUNDS, request as param_request};
+pub use params::{PARAM_RETRY_S, PARAM_ROUNDS, PX4_DRAG_PER_S, request as param_request};
 use pursuit::{FRESH_GOAL, Goal, Outcome, Pending};
 
 /// A longer gap between caller setpoints restarts the PX4 proof-of-life run, s

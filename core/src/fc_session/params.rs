@@ -44,8 +44,9 @@ const AP: [Quantity; 2] = [
     },
 ];
 
-/// PX4: tilt limit (deg), velocity-loop gain (1/s) and horizontal speed limit (m/s).
-const PX4: [Quantity; 3] = [
+/// PX4: tilt limit (deg), velocity-loop P (1/s) and I (1/s²) gains, and horizontal speed
+/// limit (m/s).
+const PX4: [Quantity; 4] = [
     Quantity {
         names: &[("MPC_TILTMAX_AIR", 1.0)],
         range: (1.0, 89.0),
@@ -58,7 +59,16 @@ const PX4: [Quantity; 3] = [
         names: &[("MPC_XY_VEL_MAX", 1.0)],
         range: (0.5, 50.0),
     },
+    Quantity {
+        names: &[("MPC_XY_VEL_I_ACC", 1.0)],
+        range: (0.01, 60.0),
+    },
 ];
+
+/// The linear drag assumed of a PX4 airframe, 1/s: what makes its velocity loop answer in
+/// two time scales (the P gain fast, the integrator slowly). The PX4 1.16 SIH recording's
+/// fit gives 0.67 (docs/algorithm.md §3.20); a real quadrotor's is of the same order.
+pub const PX4_DRAG_PER_S: f64 = 0.67;
 
 fn quantities(ap: Autopilot) -> &'static [Quantity] {
     match ap {
@@ -153,17 +163,28 @@ impl ParamRead {
             Autopilot::ArduPilot => {
                 let accel = self.value(&q[0]).map(|(_, v)| v);
                 let jerk = self.value(&q[1]).map(|(_, v)| v);
+                // Accelerating at a towards a hazard, the jerk limit takes 2a/j to turn that
+                // into braking at a; the velocity gained meanwhile is lost again, so the
+                // stop is that of a vehicle 2a/j late.
                 FcLimits {
                     accel,
-                    ramp_s: accel.zip(jerk).map(|(a, j)| a / (2.0 * j)),
+                    ramp_s: accel.zip(jerk).map(|(a, j)| 2.0 * a / j),
                     speed: None,
                 }
             }
-            Autopilot::Px4 => FcLimits {
-                accel: self.value(&q[0]).map(|(_, deg)| G * deg.to_radians().tan()),
-                ramp_s: self.value(&q[1]).map(|(_, k)| 1.0 / k),
-                speed: self.value(&q[2]).map(|(_, v)| v),
-            },
+            Autopilot::Px4 => {
+                // Velocity loop with drag k: the P gain answers a share P/(P+k) within
+                // 1/(P+k); the integrator removes the rest within (P+k)/I. The stop is
+                // that of a vehicle 1/(P+k) + k/I late.
+                let k = PX4_DRAG_PER_S;
+                let p = self.value(&q[1]).map(|(_, p)| p);
+                let i = self.value(&q[3]).map(|(_, i)| i);
+                FcLimits {
+                    accel: self.value(&q[0]).map(|(_, deg)| G * deg.to_radians().tan()),
+                    ramp_s: p.zip(i).map(|(p, i)| 1.0 / (p + k) + k / i),
+                    speed: self.value(&q[2]).map(|(_, v)| v),
+                }
+            }
         }
     }
 
@@ -187,6 +208,7 @@ fn si(name: &str, v: f64) -> String {
         "WP_ACC" | "WPNAV_ACCEL" => format!("{v:.2} m/s²"),
         "MPC_TILTMAX_AIR" => format!("{v:.0}°"),
         "MPC_XY_VEL_P_ACC" => format!("{v:.2} 1/s"),
+        "MPC_XY_VEL_I_ACC" => format!("{v:.2} 1/s²"),
         "MPC_XY_VEL_MAX" => format!("{v:.1} m/s"),
         _ => format!("{v:.2} m/s³"),
     }
@@ -273,7 +295,7 @@ mod tests {
         assert!(r.poll(1.1, ap, 7, &mut out), "complete: the read ends");
         let l = r.limits(ap);
         assert!((l.accel.unwrap() - 2.5).abs() < 1e-9);
-        assert!((l.ramp_s.unwrap() - 0.25).abs() < 1e-9);
+        assert!((l.ramp_s.unwrap() - 1.0).abs() < 1e-9, "2 a / j");
         assert_eq!(r.describe(), "WPNAV_ACCEL 2.50 m/s², PSC_JERK_XY 5.00 m/s³");
     }
 
@@ -290,8 +312,8 @@ mod tests {
             }
             t += 0.05;
         }
-        // PARAM_ROUNDS rounds of three names, then one more interval of waiting.
-        assert_eq!(names(&out).len(), 3 * PARAM_ROUNDS as usize);
+        // PARAM_ROUNDS rounds of four names, then one more interval of waiting.
+        assert_eq!(names(&out).len(), 4 * PARAM_ROUNDS as usize);
         let ended = ended.unwrap();
         // (a round is due PARAM_RETRY_S after the last one, on this 0.05 s grid)
         let last_wait = PARAM_ROUNDS as f64 * PARAM_RETRY_S;

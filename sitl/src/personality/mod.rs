@@ -111,13 +111,14 @@ pub struct FcConfig {
 
 /// The stock horizontal limits of `autopilot` (docs/fc-limits-sources.md): ArduCopter
 /// 4.5/4.6 `WPNAV_ACCEL` 250 cm/s², `PSC_JERK_XY` 5 m/s³; PX4 `MPC_TILTMAX_AIR` 45°,
-/// `MPC_XY_VEL_P_ACC` 1.8 1/s, `MPC_XY_VEL_MAX` 12 m/s.
+/// `MPC_XY_VEL_P_ACC` 1.8 1/s, `MPC_XY_VEL_I_ACC` 0.4 1/s², `MPC_XY_VEL_MAX` 12 m/s.
 pub fn stock_params(autopilot: Autopilot) -> Vec<(String, f32)> {
     let p: &[(&str, f32)] = match autopilot {
         Autopilot::ArduPilot => &[("WPNAV_ACCEL", 250.0), ("PSC_JERK_XY", 5.0)],
         Autopilot::Px4 => &[
             ("MPC_TILTMAX_AIR", 45.0),
             ("MPC_XY_VEL_P_ACC", 1.8),
+            ("MPC_XY_VEL_I_ACC", 0.4),
             ("MPC_XY_VEL_MAX", 12.0),
         ],
     };
