@@ -51,6 +51,15 @@ pub enum AutopilotArg {
     Ardupilot,
 }
 
+/// Simulated time the vehicles are watched after every daemon announced its mission end,
+/// s: ArduPilot's GUIDED hold stops for 6 s, then GUIDED's 3 s setpoint timeout passes.
+pub const END_WATCH_S: f64 = 15.0;
+
+/// The vehicle's altitude above its FC's home, m.
+fn fcs_home_alt(fc: &FlightController, v: &Vehicle) -> f64 {
+    fc.home_alt_m(v.pos)
+}
+
 /// Arguments of `cmufc sitl`.
 #[derive(clap::Args, Debug, Clone)]
 #[group(skip)]
@@ -345,6 +354,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut slots: Vec<Option<Ne>> = vec![None; n];
     let mut scales: Vec<f64> = vec![f64::NAN; n];
     let mut arrived: Vec<Option<f64>> = vec![None; n];
+    let mut all_arrived_at: Option<f64> = None;
     let mut stats = DecodeStats::default();
     // The metrics (cmufc_sitl::metrics), from what the SITL observes: the true positions,
     // the companions' SLOT vectors (slot target and scale) and their repair announcements
@@ -587,7 +597,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         }
         let all_arrived = (0..n).all(|k| dead[k] || arrived[k].is_some());
-        if all_arrived || t >= duration {
+        if all_arrived {
+            all_arrived_at.get_or_insert(t);
+        }
+        // After the mission end, the vehicles are watched a while longer: the end action
+        // (hold or land) must hold without anyone on the sticks.
+        if all_arrived_at.is_some_and(|t0| t - t0 >= END_WATCH_S) || t >= duration {
             break;
         }
     }
@@ -622,8 +637,35 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         &tally,
     );
     simcmd::print_table(&summary);
+    // How each vehicle ended: its FC's mode, armed or not, and its altitude above home.
+    let finals: Vec<serde_json::Value> = (0..n)
+        .map(|k| {
+            let alt = fcs_home_alt(&fcs[k], &vehicles[k]);
+            println!(
+                "vehicle {}: {}{} at {alt:.1} m",
+                resolved.sysids[k],
+                fcs[k].mode_name(),
+                if fcs[k].armed() {
+                    ", armed"
+                } else {
+                    ", disarmed"
+                }
+            );
+            serde_json::json!({
+                "sysid": resolved.sysids[k],
+                "mode": fcs[k].mode_name(),
+                "armed": fcs[k].armed(),
+                "alt_m": alt,
+                "lost": dead[k],
+            })
+        })
+        .collect();
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)?;
+        std::fs::write(
+            out.join("final.json"),
+            serde_json::to_string_pretty(&finals)?,
+        )?;
         let res = SimResult {
             summary: summary.clone(),
             trace,

@@ -80,6 +80,22 @@ fn launch_ardupilot_flies_paper_interference() {
         assert!(log.contains("signing: true"), "vehicle {id}: {log}");
         assert!(!log.contains("peer link UNSIGNED"), "vehicle {id}: {log}");
     }
+    // The mission ended hovering at H in GUIDED, with nobody on the sticks (the SITL's
+    // LOITER would have sunk without RC), watched for 15 s after the last arrival.
+    let finals: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("final.json")).unwrap()).unwrap();
+    for f in finals.as_array().unwrap() {
+        assert_eq!(f["mode"], "GUIDED", "{finals:#}");
+        assert_eq!(f["armed"], true, "{finals:#}");
+        assert!(
+            (f["alt_m"].as_f64().unwrap() - 100.0).abs() < 2.0,
+            "{finals:#}"
+        );
+    }
+    for id in 1..=5 {
+        let log = std::fs::read_to_string(out.join(format!("vehicle-{id}.log"))).unwrap();
+        assert!(log.contains("holding in GUIDED"), "vehicle {id}: {log}");
+    }
     replays_exactly(&out);
 }
 

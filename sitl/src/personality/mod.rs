@@ -503,6 +503,11 @@ impl FlightController {
         out
     }
 
+    /// Altitude above this FC's home of a vehicle at `pos_ned` (simulation frame), m.
+    pub fn home_alt_m(&self, pos_ned: [f64; 3]) -> f64 {
+        self.cfg.home[2] - pos_ned[2]
+    }
+
     /// This FC's HEARTBEAT: base mode CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed.
     pub fn heartbeat(&self) -> MavMessage {
         let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
