@@ -23,7 +23,6 @@ use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
-use cmufc_sitl::dynamics::ModelKind;
 use cmufc_sitl::metrics::{Announcement, FlightMetrics, Reassembler, RepairTally, RunFacts};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
 use cmufc_sitl::pilot::{Pilot, PilotConfig};
@@ -283,12 +282,10 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut fcs: Vec<FlightController> = Vec::new();
     for k in 0..n {
         let p = resolved.spawn[k];
-        // The real-time SITL stands in for a real autopilot: unless the scenario says
-        // otherwise, its vehicles fly like the one it imitates.
         vehicles.push(Vehicle::new(
             resolved.sysids[k],
             [p.x, p.y, 0.0],
-            sc.vehicle.resolved(ModelKind::fitted(ap)),
+            sc.vehicle.clone(),
         ));
         let mut fc = match ap {
             Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
@@ -302,15 +299,14 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         };
         fc.home = [p.x, p.y, 0.0];
-        fc.params = sc.vehicle.resolved(ModelKind::fitted(ap)).fc_params(ap);
+        fc.params = sc.vehicle.fc_params(ap);
         fcs.push(FlightController::new(fc));
     }
     println!(
-        "cmufc sitl: {} ({}), {n} vehicles, {:?} flying the {:?} vehicle model, speedup {}x",
+        "cmufc sitl: {} ({}), {n} vehicles, {:?}, speedup {}x",
         sc.name,
         m.controller.name(),
         a.autopilot,
-        sc.vehicle.model_or(ModelKind::fitted(ap)),
         a.speedup
     );
     for (k, e) in endpoints.iter().enumerate() {

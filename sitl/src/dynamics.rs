@@ -104,16 +104,6 @@ pub const PX4: Px4Params = Px4Params {
     delay_s: 0.15,
 };
 
-impl ModelKind {
-    /// The fitted model of `autopilot`'s stock configuration.
-    pub fn fitted(autopilot: crate::personality::Autopilot) -> Self {
-        match autopilot {
-            crate::personality::Autopilot::Px4 => ModelKind::Px4,
-            crate::personality::Autopilot::ArduPilot => ModelKind::Arducopter,
-        }
-    }
-}
-
 impl Model {
     /// The fitted model of `kind`; `Ideal` takes `tau_s` and `a_max` from the scenario.
     pub fn of(kind: ModelKind, tau_s: f64, a_max: f64) -> Self {

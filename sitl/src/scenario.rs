@@ -180,11 +180,8 @@ fn one() -> usize {
 pub struct VehicleSpec {
     /// The horizontal response: `ideal` (the first-order lag below, Table 1), or fitted to
     /// a real autopilot: `arducopter` or `px4` (`dynamics`, docs/algorithm.md §3.20).
-    /// Unset: `ideal` in the lockstep simulator (`cmufc sim`, `sweep`: the paper's
-    /// figures), the fitted model of the autopilot imitated in the real-time SITL (`cmufc
-    /// sitl`, `launch`: it stands in for a real one). [`VehicleSpec::resolved`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub model: Option<crate::dynamics::ModelKind>,
+    /// Default `ideal`.
+    pub model: crate::dynamics::ModelKind,
     /// First-order velocity response time constant, seconds (`ideal`'s horizontal
     /// response, and the vertical one of every model).
     pub response_lag_s: f64,
@@ -197,19 +194,6 @@ pub struct VehicleSpec {
     pub setpoint_timeout_s: f64,
 }
 impl VehicleSpec {
-    /// The model flown: the one set, else `unset`.
-    pub fn model_or(&self, unset: crate::dynamics::ModelKind) -> crate::dynamics::ModelKind {
-        self.model.unwrap_or(unset)
-    }
-
-    /// This spec with the model set: the one given, else `unset`.
-    pub fn resolved(&self, unset: crate::dynamics::ModelKind) -> Self {
-        Self {
-            model: Some(self.model_or(unset)),
-            ..self.clone()
-        }
-    }
-
     /// The parameters its FC answers (PARAM_REQUEST_READ) with, as `autopilot`: the fitted
     /// models fly the stock configuration ([`crate::personality::stock_params`]); `ideal`
     /// reports what its own figures imply: acceleration `a_max` (PX4: the tilt that
@@ -218,7 +202,7 @@ impl VehicleSpec {
     pub fn fc_params(&self, autopilot: crate::personality::Autopilot) -> Vec<(String, f32)> {
         use crate::dynamics::ModelKind;
         use crate::personality::{Autopilot, stock_params};
-        if self.model_or(ModelKind::Ideal) != ModelKind::Ideal {
+        if self.model != ModelKind::Ideal {
             return stock_params(autopilot);
         }
         let tau = self.response_lag_s.max(1e-3);
@@ -252,7 +236,7 @@ impl VehicleSpec {
 impl Default for VehicleSpec {
     fn default() -> Self {
         Self {
-            model: None,
+            model: crate::dynamics::ModelKind::Ideal,
             response_lag_s: 0.3,
             v_max: 30.0,
             a_max: 30.0,

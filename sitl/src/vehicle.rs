@@ -36,10 +36,9 @@ pub struct Vehicle {
 impl Vehicle {
     /// A vehicle hovering at `pos`.
     pub fn new(sysid: u8, pos: [f64; 3], spec: VehicleSpec) -> Self {
-        let kind = spec.model_or(ModelKind::Ideal);
-        let horizontal = (kind != ModelKind::Ideal).then(|| {
+        let horizontal = (spec.model != ModelKind::Ideal).then(|| {
             (
-                Model::of(kind, spec.response_lag_s, spec.a_max),
+                Model::of(spec.model, spec.response_lag_s, spec.a_max),
                 Horizontal::settled([0.0; 2]),
             )
         });
@@ -215,7 +214,7 @@ mod tests {
     fn a_fitted_model_accelerates_at_its_own_rate_whatever_the_physics_step() {
         for dt in [0.0025_f64, 0.025, 0.05] {
             let spec = VehicleSpec {
-                model: Some(ModelKind::Arducopter),
+                model: ModelKind::Arducopter,
                 ..VehicleSpec::default()
             };
             let mut v = Vehicle::new(1, [0.0; 3], spec);

@@ -1,8 +1,7 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
 //! process per vehicle; the daemons arm, take off and fly paper-interference at 10x on the
-//! ArduPilot personality and ArduCopter's fitted vehicle model, every peer link signed
-//! (`launch --sign`). (PX4 flies end to end in launch_repair.rs, field_path.rs and
+//! ArduPilot personality, every peer link signed (`launch --sign`). (PX4 flies end to end in launch_repair.rs, field_path.rs and
 //! netns.rs; every daemon log of both replays exactly through the companion.)
 
 use std::path::{Path, PathBuf};
@@ -54,11 +53,7 @@ fn assert_flew(s: &serde_json::Value, out: &Path) {
             .join("\n---\n")
     };
     assert_eq!(s["reached_target"], true, "{s:#}\n{}", logs());
-    // The SITL flies ArduCopter's fitted model: its formation error (about 21 m RMS here,
-    // the longest link at 0.95 of R_c) leaves little margin, and at 10x on a loaded
-    // machine a link can dip past R_c for a moment. The sim proves 1.0 on this scenario
-    // (docs/algorithm.md §3.21); end to end, 99% of the flight.
-    assert!(s["connected_fraction"].as_f64().unwrap() >= 0.99, "{s:#}");
+    assert_eq!(s["connected_fraction"], 1.0, "{s:#}");
     assert_eq!(s["uav_distance_violations"], 0, "{s:#}");
     assert_eq!(s["obstacle_clearance_violations"], 0, "{s:#}");
     assert!(s["min_uav_distance_m"].as_f64().unwrap() >= 10.0);

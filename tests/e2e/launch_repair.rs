@@ -97,22 +97,17 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
     );
     assert!(s["min_scale"].as_f64().unwrap() < 0.9, "{s:#}");
     crate::launch::replays_exactly(&out);
-    // The lockstep simulator runs the same companions on the same PX4 personality and the
-    // same vehicle model (the UDP SITL flies PX4's fitted one unless told otherwise; the
-    // simulator, the paper's ideal one): its summary.json agrees with the UDP SITL's on the
-    // repair.
+    // The lockstep simulator runs the same companions on the same PX4 personality: its
+    // summary.json agrees with the UDP SITL's on the repair.
     let sim_out = out.join("sim");
-    let scenario = out.join("vehicle-loss-px4.toml");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/vehicle-loss.toml"),
-    )
-    .unwrap();
-    std::fs::write(&scenario, text + "\n[vehicle]\nmodel = \"px4\"\n").unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .arg("sim")
-        .arg(&scenario)
-        .args(["--no-plots", "--out"])
+        .args([
+            "sim",
+            "config/scenarios/vehicle-loss.toml",
+            "--no-plots",
+            "--out",
+        ])
         .arg(&sim_out)
         .output()
         .unwrap();
