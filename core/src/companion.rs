@@ -35,6 +35,14 @@ use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
+mod brakes;
+mod config;
+mod counters;
+
+pub use config::{CompanionConfig, CompanionError};
+use counters::Counters;
+pub use counters::{CompanionStats, LinkCounters};
+
 /// A control tick falls due when an own FC position arrives this early before its scheduled
 /// time, as a fraction of the control period. A position stream at the control rate lands on
 /// the tick grid give or take jitter and the rounding of the grid's running sum; a position
@@ -71,100 +79,6 @@ pub fn tick_due(now: f64, next: f64, period: f64, position: bool) -> bool {
     } else {
         now >= next + WATCHDOG_LATE_FRACTION * period
     }
-}
-
-/// Everything that decides what one companion does: the agent's and the session's
-/// parameters and the supervisor's. Serialised whole into every field log, so a replay
-/// runs the configuration that flew.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CompanionConfig {
-    /// The agent (identity, slots, timeouts of its inputs, repair).
-    pub agent: AgentConfig,
-    /// The FC session (modes, arming, climb target H, end action).
-    pub session: SessionConfig,
-    /// Control ticks per second, Hz.
-    pub control_hz: f64,
-    /// Peer broadcasts (position, heartbeat, swarm status, slot) per second, Hz.
-    pub peer_hz: f64,
-    /// Heartbeats to the FC per second, Hz.
-    pub heartbeat_hz: f64,
-    /// No frame from any formation peer for this long, while flying a started formation,
-    /// ends the mission with `all_peers_lost`, s (default 20: the repair's reconnect
-    /// bound, docs/algorithm.md §3.19, so that a vehicle cut off during a repair keeps
-    /// following its leader copy while the relay comes back for it).
-    pub peer_lost_s: f64,
-    /// What the all-peers-lost failsafe does.
-    pub all_peers_lost: EndAction,
-    /// The formation has arrived when the leader is done and the own vehicle is within
-    /// this of its slot, metres.
-    pub arrival_radius_m: f64,
-    /// ... for this long without a break, s; then the mission ends (`session.end_action`).
-    pub arrival_hold_s: f64,
-    /// After the own position goes stale, zero-velocity setpoints are sent this long
-    /// before the companion stops commanding and leaves the vehicle to the FC's own
-    /// setpoint timeout, s.
-    pub stale_hold_s: f64,
-    /// Build decision records (`TICK`, `SCALE`, `EPOCH`, `RJ_*`, ... and the pass markers
-    /// replay needs). Off in sweeps that log nothing: it saves their work only.
-    pub decisions: bool,
-    /// The mission geofence ([`crate::fence`]): no setpoint leaves it. A log written
-    /// before the fence existed has none here, and replays without one, as it flew.
-    #[serde(default = "FenceConfig::absent")]
-    pub fence: FenceConfig,
-    /// A warning the GCS must see at every start (an unsigned peer link): sent as
-    /// STATUSTEXT to the FC in the first pass after the FC's first HEARTBEAT (before it,
-    /// a reply has nowhere to go on a `udpin` link).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub start_warning: Option<String>,
-    /// Size the safety layer's braking from the vehicle ([`crate::braking`]): the more
-    /// conservative of `[law] safety_brake`/`safety_lag_s`, the FC's limits
-    /// (`session.read_limits`) and what the vehicle is seen to do. A log written before
-    /// this existed has none here, and replays with the `[law]` figures, as it flew.
-    #[serde(default)]
-    pub learn_braking: bool,
-}
-
-impl CompanionConfig {
-    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`, flying at
-    /// `altitude_m` above home.
-    pub fn new(sysid: u8, slots: Vec<u8>, altitude_m: f64) -> Self {
-        Self {
-            agent: AgentConfig::new(sysid, slots),
-            session: SessionConfig::new(sysid, altitude_m),
-            control_hz: 20.0,
-            peer_hz: 10.0,
-            heartbeat_hz: 1.0,
-            peer_lost_s: 20.0,
-            all_peers_lost: EndAction::Hold,
-            arrival_radius_m: 5.0,
-            arrival_hold_s: 3.0,
-            stale_hold_s: 1.0,
-            decisions: true,
-            fence: FenceConfig::default(),
-            start_warning: None,
-            learn_braking: true,
-        }
-    }
-
-    /// This vehicle's system id.
-    pub fn sysid(&self) -> u8 {
-        self.agent.sysid
-    }
-}
-
-/// A companion that cannot be built.
-#[derive(Debug, thiserror::Error)]
-pub enum CompanionError {
-    /// The agent refused its configuration.
-    #[error(transparent)]
-    Agent(#[from] AgentError),
-    /// A rate is not a positive finite number.
-    #[error("companion config: {0} must be a positive rate, is {1}")]
-    Rate(&'static str, f64),
-    /// The fence cannot be built.
-    #[error(transparent)]
-    Fence(#[from] FenceError),
 }
 
 /// The link a frame came in on.
@@ -204,94 +118,6 @@ pub enum Notice {
     Info(String),
     /// Refusals, failsafes, overrides.
     Warn(String),
-}
-
-/// Counters of what the companion sent.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct CompanionStats {
-    /// Formation setpoints sent.
-    pub setpoints: u64,
-    /// Hold, climb and stale-brake setpoints sent.
-    pub other_setpoints: u64,
-    /// Control ticks without a fresh own state (nothing sent).
-    pub stale_ticks: u64,
-    /// Passes run.
-    pub passes: u64,
-    /// Assignment recomputations (the set of problem vehicles changed).
-    pub reassignments: u64,
-    /// ... of which refilled at least one slot (a repair).
-    pub repairs: u64,
-    /// Peer assignments that disagreed with ours.
-    pub disagreements: u64,
-    /// Setpoints the mission fence changed (cut toward the edge, or held in a breach).
-    pub fence_cut: u64,
-    /// Breaches of the mission fence begun: the own position outside it.
-    pub fence_breaches: u64,
-}
-
-/// What the driver's peer link saw that the agent cannot: the signature checks and the
-/// decoder's CRC failures. Counted into the refusal records.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct LinkCounters {
-    /// Signature checks of the peer link.
-    pub auth: AuthStats,
-    /// Peer frames that failed their CRC.
-    pub crc_errors: u64,
-}
-
-/// Every refusal counter of the companion's inputs.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-struct Counters {
-    rejects: Rejects,
-    link: LinkCounters,
-}
-
-impl Counters {
-    /// (decision name in the field log, name in the notice, count), in the order of
-    /// [`tlog::COUNTERS`] (tested).
-    fn named(&self) -> [(&'static str, &'static str, u64); 14] {
-        let (r, a) = (&self.rejects, &self.link.auth);
-        [
-            ("RJ_VALUE", "bad value", r.bad_value),
-            ("RJ_UNKPEER", "unknown peer", r.unknown_peer),
-            ("RJ_OWNID", "own id", r.spoofed_own_id),
-            ("RJ_STATUS", "bad status", r.bad_status),
-            ("RJ_FOREIGN", "foreign fc", r.foreign_fc),
-            ("RJ_ORDER", "out of order", r.out_of_order),
-            ("RJ_DUP", "duplicate", r.duplicate),
-            ("RJ_TIME", "bad time", r.bad_time),
-            ("RJ_FLOOD", "flood", r.flood),
-            ("RJ_UNSIGND", "unsigned", a.unsigned),
-            ("RJ_BADSIG", "bad signature", a.bad_signature),
-            ("RJ_REPLAY", "replayed", a.replayed),
-            ("RJ_CRC", "crc", self.link.crc_errors),
-            ("SIG_OK", "verified", a.verified),
-        ]
-    }
-
-    /// The non-zero refusal counters, for the notice.
-    fn describe(&self) -> String {
-        let parts: Vec<String> = self
-            .named()
-            .iter()
-            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK")
-            .map(|(_, h, v)| format!("{h} {v}"))
-            .collect();
-        if parts.is_empty() {
-            "none".into()
-        } else {
-            parts.join(", ")
-        }
-    }
-
-    /// Whether a counter other than the always-moving ones (verified frames, and our own
-    /// broadcast echo counted as own-id frames) differs.
-    fn news_against(&self, before: &Self) -> bool {
-        let (mut a, mut b) = (*self, *before);
-        (a.link.auth.verified, b.link.auth.verified) = (0, 0);
-        (a.rejects.spoofed_own_id, b.rejects.spoofed_own_id) = (0, 0);
-        a != b
-    }
 }
 
 /// The supervisor's own state: the schedule and the policy's memory.
@@ -849,63 +675,6 @@ impl Companion {
                 .sent(t, Ne::new(f64::from(d.vx), f64::from(d.vy)));
         }
         self.out.push_back(Transmit { dest, msg });
-    }
-
-    /// The braking envelope from `[law]`, the FC's limits and the vehicle's response, the
-    /// more conservative in each term; passed to the law, logged (`BRAKE`, `BRAKE_LAG`)
-    /// and announced when it changes.
-    fn update_braking(&mut self, now: f64) {
-        // Announced once the FC is heard (before it, a text has nowhere to go).
-        if !self.cfg.learn_braking || self.session.autopilot().is_none() {
-            return;
-        }
-        let ctx = self.agent.context().clone();
-        let law = &ctx.mission.law;
-        let configured = Braking {
-            brake: law.safety_brake,
-            lag_s: law.safety_lag_s,
-        };
-        let limits = self.session.fc_limits();
-        if let Some(cap) = limits.and_then(|l| l.speed)
-            && !self.speed_cap_set
-        {
-            self.speed_cap_set = true;
-            self.response.set_speed_cap(cap);
-        }
-        let fc = match limits {
-            Some(l) => l.braking().unwrap_or(UNREAD_FC),
-            None => UNREAD_FC,
-        };
-        let seen = self.response.envelope().unwrap_or(braking::WORST);
-        let b = configured.min(fc).min(seen);
-        if b == self.braking {
-            return;
-        }
-        self.braking = b;
-        self.agent.set_braking(b);
-        if self.cfg.decisions {
-            self.decision(Decision::Brake(b.brake).to_msg(ms(now)));
-            self.decision(Decision::BrakeLag(b.lag_s).to_msg(ms(now)));
-        }
-        let why = format!(
-            "braking {:.2} m/s², lag {:.2} s (stop from {:.0} m/s in {:.1} m): [law] {:.2}/{:.2}, FC {:.2}/{:.2}{}, seen {:.2}/{:.2}",
-            b.brake,
-            b.lag_s,
-            law.cruise_speed,
-            b.stop_distance(law.cruise_speed),
-            configured.brake,
-            configured.lag_s,
-            fc.brake,
-            fc.lag_s,
-            if limits.and_then(|l| l.braking()).is_none() {
-                " (unread)"
-            } else {
-                ""
-            },
-            seen.brake,
-            seen.lag_s,
-        );
-        self.event(MavSeverity::MAV_SEVERITY_INFO, why);
     }
 
     /// The envelope the safety layer assumes now.
