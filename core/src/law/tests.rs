@@ -1,0 +1,244 @@
+use super::*;
+use crate::channel::Interferer;
+use crate::formation::{Shape, Topology};
+use crate::geo::{GeoOrigin, ne};
+use crate::params::{ChannelParams, LawParams};
+use crate::sapf::Obstacle;
+use proptest::prelude::*;
+
+fn mission(controller: Controller) -> Mission {
+    Mission {
+        origin: GeoOrigin::default(),
+        altitude_m: 100.0,
+        start: ne(0.0, 0.0),
+        target: ne(0.0, 1000.0),
+        uavs: 5,
+        shape: Shape::V,
+        topology: Topology::Tree,
+        spacing_m: 60.0,
+        min_spacing_m: 20.0,
+        obstacles: vec![Obstacle {
+            center: ne(150.0, 500.0),
+            radius: 40.0,
+        }],
+        interferers: vec![Interferer {
+            pos: ne(-100.0, 600.0),
+            power_dbm: 36.0,
+        }],
+        arrival_radius_m: 10.0,
+        controller,
+        law: LawParams::default(),
+        channel: ChannelParams::default(),
+    }
+}
+
+fn in_slots(ctx: &LawContext, st: &LawState) -> Vec<Option<Kin>> {
+    let h = ctx.heading_at(&st.route, st.sigma, st.scale);
+    let lp = st.route.point_at(st.sigma);
+    (0..ctx.formation.len())
+        .map(|k| {
+            Some(Kin {
+                pos: ctx.slot(lp, k, st.scale, h),
+                vel: Ne::zeros(),
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
+    let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+    let mut st = LawState::new(&ctx);
+    let swarm = in_slots(&ctx, &st);
+    let out = ctx.step(
+        &mut st,
+        &StepInput {
+            dt: 0.05,
+            own_slot: 0,
+            swarm: &swarm,
+            hold_leader: false,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders: &[],
+        },
+    );
+    // One step of at most a_formation from rest.
+    assert!(out.vel_cmd.norm() <= 4.0 * 0.05 + 1e-9, "{out:?}");
+    assert!(st.sigma > 0.0 && out.lag < 1e-6);
+    assert_eq!(out.scale, 1.0);
+}
+
+#[test]
+fn the_safety_layer_keeps_clear_of_a_bystander() {
+    // A vehicle that holds no slot (repaired around, held by its FC) hovers 6 m east
+    // of UAV 1, inside l_min: UAV 1 is steered away from it, as from a member.
+    let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+    let swarm = in_slots(&ctx, &LawState::new(&ctx));
+    let me = swarm[0].unwrap().pos;
+    let bystander = [Kin {
+        pos: me + ne(0.0, 6.0),
+        vel: Ne::zeros(),
+    }];
+    let step = |bystanders: &[Kin]| {
+        let mut st = LawState::new(&ctx);
+        ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 0,
+                swarm: &swarm,
+                hold_leader: true,
+                slot_bias: Ne::zeros(),
+                straggler: false,
+                bystanders,
+            },
+        )
+    };
+    let (alone, near) = (step(&[]), step(&bystander));
+    assert!(!alone.safety_active, "{alone:?}");
+    assert!(near.safety_active, "{near:?}");
+    // Away from it: west.
+    assert!(
+        near.vel_cmd.y < alone.vel_cmd.y - 0.1,
+        "{near:?} vs {alone:?}"
+    );
+}
+
+#[test]
+fn without_own_state_the_law_holds() {
+    let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+    let mut st = LawState::new(&ctx);
+    let mut swarm = in_slots(&ctx, &st);
+    swarm[2] = None;
+    let out = ctx.step(
+        &mut st,
+        &StepInput {
+            dt: 0.05,
+            own_slot: 2,
+            swarm: &swarm,
+            hold_leader: false,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders: &[],
+        },
+    );
+    assert_eq!(out.vel_cmd, Ne::zeros());
+}
+
+#[test]
+fn scale_shrinks_near_the_interferer_at_the_rate_limit() {
+    // Given the formation parked next to the 36 dBm source
+    let mut m = mission(Controller::Cmufc);
+    m.obstacles.clear();
+    m.start = ne(-100.0, 550.0);
+    let ctx = LawContext::new(&m).unwrap();
+    let mut st = LawState::new(&ctx);
+    let swarm = in_slots(&ctx, &st);
+    // When the law steps for 1 s
+    let mut last = None;
+    for _ in 0..20 {
+        last = Some(ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 0,
+                swarm: &swarm,
+                hold_leader: false,
+                slot_bias: Ne::zeros(),
+                straggler: false,
+                bystanders: &[],
+            },
+        ));
+    }
+    let out = last.unwrap();
+    // Then it aims below nominal and shrank at most shrink_rate / longest link per second.
+    assert!(out.scale_target < 1.0, "{out:?}");
+    let max_drop = 12.0 / 60.0;
+    assert!(
+        out.scale >= 1.0 - max_drop - 1e-9 && out.scale < 1.0,
+        "{out:?}"
+    );
+}
+
+#[test]
+fn baseline_keeps_scale_one_and_a_straight_route() {
+    let ctx = LawContext::new(&mission(Controller::Apf)).unwrap();
+    assert_eq!(ctx.route.points.len(), 2);
+    let mut st = LawState::new(&ctx);
+    let swarm = in_slots(&ctx, &st);
+    let out = ctx.step(
+        &mut st,
+        &StepInput {
+            dt: 0.05,
+            own_slot: 1,
+            swarm: &swarm,
+            hold_leader: false,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders: &[],
+        },
+    );
+    assert_eq!(out.scale, 1.0);
+    assert!(!out.safety_active);
+}
+
+#[test]
+fn escapes_down_the_interference_gradient_when_even_the_smallest_formation_does_not_fit() {
+    // Given a 60 dBm source right under the formation: R_c is a few metres.
+    let mut m = mission(Controller::Cmufc);
+    m.obstacles.clear();
+    m.interferers = vec![Interferer {
+        pos: ne(30.0, 0.0),
+        power_dbm: 60.0,
+    }];
+    m.start = ne(0.0, 0.0);
+    let ctx = LawContext::new(&m).unwrap();
+    let mut st = LawState::new(&ctx);
+    let swarm = in_slots(&ctx, &st);
+    let out = ctx.step(
+        &mut st,
+        &StepInput {
+            dt: 0.05,
+            own_slot: 0,
+            swarm: &swarm,
+            hold_leader: false,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders: &[],
+        },
+    );
+    // Then the leader leaves the route, away from the source (which is to the north).
+    assert!(out.escaping);
+    let lp = st.escape.unwrap();
+    assert!(lp.x < 0.0, "{lp:?}");
+}
+
+proptest! {
+    /// Whatever the swarm looks like, the command respects v_max, and the change of the
+    /// velocity reference in one step respects a_formation (before the safety layer,
+    /// which only ever slows the approach to a hazard).
+    #[test]
+    fn command_is_always_saturated(
+        ps in prop::collection::vec((-300.0..300.0f64, -100.0..1100.0f64, -40.0..40.0f64, -40.0..40.0f64), 5),
+        own in 0usize..5,
+        dt in 0.01..0.2f64,
+    ) {
+        let ctx = LawContext::new(&mission(Controller::Apf)).unwrap();
+        let mut st = LawState::new(&ctx);
+        let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
+        let v0 = swarm[own].unwrap().vel;
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
+        prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
+        prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
+        // Eq. 3 / item 9: from the measured velocity, one step adds at most
+        // a_formation * dt, plus what the v_max projection removes.
+        let bound = 4.0 * dt + (v0.norm() + 4.0 * dt - 30.0).max(0.0);
+        prop_assert!((out.vel_cmd - v0).norm() <= bound + 1e-9);
+
+        let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+        let mut st = LawState::new(&ctx);
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
+        prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
+        prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
+    }
+}
