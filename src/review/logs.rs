@@ -106,6 +106,9 @@ pub(super) struct Vehicle {
     pub(super) fence: Vec<(u64, bool)>,
     /// `FENCE_CUT` decisions outside a formation tick (the climb).
     pub(super) fence_cuts_outside_ticks: u64,
+    /// `BRAKE` / `BRAKE_LAG` decisions: the braking the safety layer assumed from then on
+    /// (time, m/s², s; a field not logged yet is NaN).
+    pub(super) braking: Vec<(u64, f64, f64)>,
     pub(super) ready: Vec<(u64, bool)>,
     pub(super) texts: Vec<Status>,
     pub(super) peer_out: u64,
@@ -136,6 +139,11 @@ impl Vehicle {
             Decision::Epoch(_) => self.epochs.push(t_us),
             Decision::Disagree(_) => self.disagreements += 1,
             Decision::Fence(b) => self.fence.push((t_us, b)),
+            Decision::Brake(a) => self.braking.push((t_us, a, f64::NAN)),
+            Decision::BrakeLag(l) => match self.braking.last_mut() {
+                Some(b) if b.0 == t_us => b.2 = l,
+                _ => self.braking.push((t_us, f64::NAN, l)),
+            },
             // After its tick's TICK record, or in the climb (no tick): never opens a tick.
             Decision::FenceCut(_) => match self.ticks.last_mut() {
                 Some(t) if t.t_us == t_us => t.fence = true,
@@ -291,6 +299,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         disagreements: 0,
         fence: Vec::new(),
         fence_cuts_outside_ticks: 0,
+        braking: Vec::new(),
         ready: Vec::new(),
         texts: Vec::new(),
         peer_out: 0,

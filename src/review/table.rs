@@ -163,6 +163,26 @@ pub(super) fn table(rv: &Review) -> Vec<Row> {
             "FENCE 1 and FENCE_CUT decisions in the logs, summed over vehicles; the least horizontal distance of a logged position inside the edge of the vehicle's fence (negative: outside)",
         ),
         row(
+            "braking assumed",
+            {
+                // Each vehicle's last figures; the least braking and the most lag of them.
+                let last: Vec<(u8, f64, f64)> = (rv.vehicles.iter())
+                    .filter_map(|v| v.braking.last().map(|b| (v.id, b.1, b.2)))
+                    .collect();
+                match (
+                    last.iter().map(|b| b.1).fold(f64::INFINITY, f64::min),
+                    last.iter().map(|b| b.2).fold(f64::NEG_INFINITY, f64::max),
+                ) {
+                    (a, l) if a.is_finite() && l.is_finite() => format!(
+                        "{a:.2} m/s², lag {l:.2} s at the end (least braking, most lag over {} vehicles)",
+                        last.len()
+                    ),
+                    _ => "-".into(),
+                }
+            },
+            "the last BRAKE and BRAKE_LAG decisions of each vehicle: the more conservative of [law], the FC's limits and what the vehicle was seen to do (docs/algorithm.md §3.21; \"-\": a log from before them)",
+        ),
+        row(
             "rejected inputs",
             known(s.rejected_inputs),
             "the last logged RJ_* counters of each daemon run without RJ_OWNID (our own echo), summed (\"-\": none logged)",
