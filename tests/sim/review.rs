@@ -124,6 +124,14 @@ fn review_of_the_cmufc_run_agrees_with_the_simulator_and_writes_every_output() {
         k
     };
     assert_eq!(keys(&r), keys(&s));
+    // The braking each safety layer assumed, from the logged BRAKE/BRAKE_LAG decisions:
+    // the ideal vehicle's FC reports 0.3 s of shaping, plus the 0.2 s latency allowance.
+    let braking = stdout
+        .lines()
+        .find(|l| l.contains("braking assumed"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!(braking.contains("8.00 m/s², lag "), "{braking}");
+    assert!(braking.contains("over 5 vehicles"), "{braking}");
     assert_eq!(r["scenario"], "review-cmufc", "the run folder's name");
     assert_eq!(r["controller"], "cmufc");
     assert_eq!(r["uavs"], 5);
