@@ -14,12 +14,7 @@ use cmufc_sitl::calibration::Recording;
 use cmufc_sitl::dynamics::{ARDUCOPTER, ArducopterParams, Model, PX4, Px4Params};
 
 fn load(name: &str) -> Recording {
-    let path = format!(
-        "{}/tests/data/calibration/{name}",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    Recording::parse(&text).unwrap_or_else(|e| panic!("{path}: {e}"))
+    Recording::bundled(name).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// (RMS m/s, mean |t90 model / t90 measured − 1|, per-step t90 pairs).

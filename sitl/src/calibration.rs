@@ -40,6 +40,17 @@ pub struct Step {
 }
 
 impl Recording {
+    /// One of the recordings bundled in `sitl/tests/data/calibration/` (copied from
+    /// `../shared/calibration/`), by file name.
+    pub fn bundled(name: &str) -> Result<Self, String> {
+        let path = format!(
+            "{}/tests/data/calibration/{name}",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?;
+        Self::parse(&text).map_err(|e| format!("{path}: {e}"))
+    }
+
     /// Parses the CSV text; the header names the columns (extra columns are ignored).
     pub fn parse(text: &str) -> Result<Self, String> {
         let mut lines = text.lines().enumerate();

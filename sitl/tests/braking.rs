@@ -10,12 +10,7 @@ use cmufc_sitl::calibration::Recording;
 use cmufc_sitl::dynamics::{Horizontal, Model, ModelKind};
 
 fn load(name: &str) -> Recording {
-    let path = format!(
-        "{}/tests/data/calibration/{name}",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    Recording::parse(&text).unwrap_or_else(|e| panic!("{path}: {e}"))
+    Recording::bundled(name).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// The envelope learnt from (time, setpoint, velocity) rows; the FC's speed limit unknown.
