@@ -42,6 +42,9 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, UdpSocket};
 use tokio::sync::mpsc;
 
+mod transport;
+use transport::*;
+
 /// Autopilot personality on the command line.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AutopilotArg {
@@ -54,11 +57,6 @@ pub enum AutopilotArg {
 /// Simulated time the vehicles are watched after every daemon announced its mission end,
 /// s: ArduPilot's GUIDED hold stops for 6 s, then GUIDED's 3 s setpoint timeout passes.
 pub const END_WATCH_S: f64 = 15.0;
-
-/// The vehicle's altitude above its FC's home, m.
-fn fcs_home_alt(fc: &FlightController, v: &Vehicle) -> f64 {
-    fc.home_alt_m(v.pos)
-}
 
 /// Arguments of `cmufc sitl`.
 #[derive(clap::Args, Debug, Clone)]
@@ -640,7 +638,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     // How each vehicle ended: its FC's mode, armed or not, and its altitude above home.
     let finals: Vec<serde_json::Value> = (0..n)
         .map(|k| {
-            let alt = fcs_home_alt(&fcs[k], &vehicles[k]);
+            let alt = fcs[k].home_alt_m(vehicles[k].pos);
             println!(
                 "vehicle {}: {}{} at {alt:.1} m",
                 resolved.sysids[k],
@@ -679,136 +677,6 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         println!("outputs in {}/", out.display());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-#[allow(clippy::too_many_arguments)]
-/// A peer frame the impaired radio holds until `due` (simulated s); earliest first, then
-/// in the order sent.
-struct InFlight {
-    due: f64,
-    seq: u64,
-    bytes: Vec<u8>,
-    to: SocketAddr,
-}
-impl PartialEq for InFlight {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == std::cmp::Ordering::Equal
-    }
-}
-impl Eq for InFlight {}
-impl PartialOrd for InFlight {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for InFlight {
-    /// Reversed: `BinaryHeap` is a max-heap and the earliest frame must come out first.
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        o.due.total_cmp(&self.due).then(o.seq.cmp(&self.seq))
-    }
-}
-
-/// The vehicles' outbound links: to each vehicle's daemon (UDP for PX4, TCP for
-/// ArduPilot) and to the GCS.
-struct VehicleLinks {
-    sysids: Vec<u8>,
-    seqs: Vec<u8>,
-    daemon_udp: Vec<Option<Arc<UdpSocket>>>,
-    daemon_remote: Vec<Option<SocketAddr>>,
-    tcp_tx: Vec<Option<mpsc::Sender<Vec<u8>>>>,
-    gcs: Vec<Arc<UdpSocket>>,
-    gcs_addr: SocketAddr,
-    buf: Vec<u8>,
-    /// The FC link of each vehicle is down (fault): nothing goes to its daemon.
-    fc_down: Vec<bool>,
-}
-
-impl VehicleLinks {
-    /// Sends `msg` from vehicle `k`'s autopilot to its daemon and to the GCS.
-    async fn send(&mut self, k: usize, msg: &MavMessage) {
-        self.buf.clear();
-        let h = MavHeader {
-            system_id: u32::from(self.sysids[k]),
-            component_id: COMP_AUTOPILOT,
-            sequence: self.seqs[k],
-        };
-        self.seqs[k] = self.seqs[k].wrapping_add(1);
-        proto::encode(h, msg, &mut self.buf);
-        if !self.fc_down[k] {
-            if let (Some(s), Some(r)) = (&self.daemon_udp[k], self.daemon_remote[k]) {
-                let _ = s.send_to(&self.buf, r).await;
-            }
-            if let Some(tx) = &self.tcp_tx[k] {
-                let _ = tx.try_send(self.buf.clone());
-            }
-        }
-        let _ = self.gcs[k].send_to(&self.buf, self.gcs_addr).await;
-    }
-}
-
-fn spawn_udp_reader(
-    s: Arc<UdpSocket>,
-    tx: mpsc::Sender<Inbound>,
-    wrap: impl Fn(Vec<u8>, SocketAddr) -> Inbound + Send + 'static,
-) {
-    tokio::spawn(async move {
-        let mut b = vec![0u8; 4096];
-        loop {
-            match s.recv_from(&mut b).await {
-                Ok((len, from)) => {
-                    if tx.send(wrap(b[..len].to_vec(), from)).await.is_err() {
-                        return;
-                    }
-                }
-                Err(_) => tokio::time::sleep(Duration::from_millis(1)).await,
-            }
-        }
-    });
-}
-
-fn spawn_tcp_server(
-    l: TcpListener,
-    k: usize,
-    tx: mpsc::Sender<Inbound>,
-    mut out: mpsc::Receiver<Vec<u8>>,
-) {
-    tokio::spawn(async move {
-        loop {
-            let Ok((stream, _)) = l.accept().await else {
-                continue;
-            };
-            let _ = stream.set_nodelay(true);
-            let (mut r, mut w) = stream.into_split();
-            let tx2 = tx.clone();
-            let reader = tokio::spawn(async move {
-                let mut b = vec![0u8; 4096];
-                loop {
-                    match r.read(&mut b).await {
-                        Ok(0) | Err(_) => return,
-                        Ok(n) => {
-                            if tx2
-                                .send(Inbound::Vehicle(k, b[..n].to_vec(), Via::Daemon(None)))
-                                .await
-                                .is_err()
-                            {
-                                return;
-                            }
-                        }
-                    }
-                }
-            });
-            // Writes until the client goes away.
-            loop {
-                tokio::select! {
-                    m = out.recv() => match m {
-                        Some(bytes) => if w.write_all(&bytes).await.is_err() { break },
-                        None => return,
-                    },
-                    _ = async { while !reader.is_finished() { tokio::time::sleep(Duration::from_millis(50)).await } } => break,
-                }
-            }
-        }
-    });
 }
 
 #[cfg(test)]
