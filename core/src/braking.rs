@@ -169,9 +169,6 @@ pub struct ResponseMonitor {
     pub windows: u32,
 }
 
-/// Models fly at most this much faster than the vehicle has flown, m/s.
-pub const TOP_SPEED_MARGIN_MPS: f64 = 0.0;
-
 impl ResponseMonitor {
     /// A monitor that compares envelopes at `v_ref` m/s and caps its models at
     /// `speed_cap` m/s.
@@ -280,11 +277,11 @@ impl ResponseMonitor {
         self.advance(now, dt, cmd);
     }
 
-    /// `c` within the speed the models may fly: the FC's limit, and no more than
-    /// [`TOP_SPEED_MARGIN_MPS`] above the fastest the vehicle has flown (a limit the FC
-    /// does not tell of must not read as a slow response).
+    /// `c` within the speed the models may fly: the FC's limit, and no more than the
+    /// fastest the vehicle has flown (a limit the FC does not tell of must not read as a
+    /// slow response).
     fn capped(&self, c: Ne) -> Ne {
-        let cap = self.speed_cap.min(self.top_speed + TOP_SPEED_MARGIN_MPS);
+        let cap = self.speed_cap.min(self.top_speed);
         let s = c.norm();
         if s > cap { c * (cap / s) } else { c }
     }
