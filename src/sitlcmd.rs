@@ -157,6 +157,12 @@ fn world(a: &SitlArgs) -> anyhow::Result<World> {
         .as_ref()
         .context("give a scenario file or --configs DIR")?;
     let sc = Scenario::load(path)?;
+    anyhow::ensure!(
+        !cmufc_sitl::faults::Faults(sc.faults.clone()).any_spoof(),
+        "{}: `spoof` faults run in the lockstep simulator (`cmufc sim`); against real daemons, \
+         send the forged frames yourself (docs/security.md, the attack suite)",
+        path.display()
+    );
     let seed = a.seed.unwrap_or(sc.seed);
     let resolved = sc.resolve(seed, Controller::Cmufc, path)?;
     let endpoints = (0..resolved.mission.uavs)
@@ -631,6 +637,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             // The daemons refuse inputs inside them; their field logs carry the counters
             // (`cmufc review` reads them).
             rejected_inputs: None,
+            alarms: None,
         },
         &tally,
     );

@@ -18,7 +18,9 @@
 //! Time is an input: `now` is the companion's monotonic clock, seconds. Nothing here reads
 //! a clock, a socket or a file.
 
-use crate::agent::{Agent, AgentConfig, AgentError, NetworkView, Reject, Rejects, TickResult};
+use crate::agent::{
+    Agent, AgentConfig, AgentError, IdentityAlarm, NetworkView, Reject, Rejects, TickResult,
+};
 use crate::braking::{self, Braking, ResponseMonitor};
 use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
 use crate::fence::{Fence, FenceConfig, FenceError, Limited, MissionShape};
@@ -149,6 +151,10 @@ struct Supervisor {
     last_breach_alarm: Option<f64>,
     /// The last announcement of a command the fence cut, s.
     last_cut_alarm: Option<f64>,
+    /// Held by the bound on the safety layer's push (`crate::push`), and when that was
+    /// last announced.
+    push_held: bool,
+    last_push_alarm: Option<f64>,
 }
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
@@ -360,6 +366,7 @@ impl Companion {
         let position = std::mem::take(&mut self.sup.position_pending);
         self.sup.last_pass = Some(now);
         self.session_pass(now);
+        self.identity_alarms(now);
         self.update_braking(now);
         let dt = 1.0 / self.cfg.control_hz;
         if tick_due(now, self.sup.next_control, dt, position) {
@@ -512,6 +519,7 @@ impl Companion {
         };
         self.session.note_setpoint_sent(now);
         self.stats.setpoints += 1;
+        self.push_report(now, &out);
         self.sup.last_out = Some(out);
         self.sup.last_fresh_tick = Some(now);
         self.arrival(now, &out);
@@ -603,6 +611,70 @@ impl Companion {
                     );
                 }
             }
+        }
+    }
+
+    /// The identity alarms the agent raised or ended (`agent::identity`): STATUSTEXT
+    /// CRITICAL to the GCS and the peers, and `ID_ALARM` / `ID_CLEAR` records.
+    fn identity_alarms(&mut self, now: f64) {
+        for a in self.agent.take_alarms() {
+            match a {
+                IdentityAlarm::Raised { sysid, first, .. } => {
+                    if first {
+                        self.stats.identity_alarms += 1;
+                        if self.cfg.decisions {
+                            self.decision(Decision::IdAlarm(sysid).to_msg(ms(now)));
+                        }
+                    }
+                    self.event(MavSeverity::MAV_SEVERITY_CRITICAL, a.to_string());
+                }
+                IdentityAlarm::Cleared { sysid } => {
+                    if self.cfg.decisions {
+                        self.decision(Decision::IdClear(sysid).to_msg(ms(now)));
+                    }
+                    self.event(MavSeverity::MAV_SEVERITY_NOTICE, a.to_string());
+                }
+            }
+        }
+    }
+
+    /// The bound on the safety layer's push (`crate::push`): its start and end as
+    /// `PUSH_HOLD` records and announcements, again every `fence.alarm_every_s` while it
+    /// lasts.
+    fn push_report(&mut self, now: f64, out: &StepOutput) {
+        match (out.push_hold, self.sup.push_held) {
+            (true, was) => {
+                if !was {
+                    self.sup.push_held = true;
+                    self.stats.push_holds += 1;
+                    if self.cfg.decisions {
+                        self.decision(Decision::PushHold(true).to_msg(ms(now)));
+                    }
+                }
+                let every = self.cfg.fence.alarm_every_s;
+                if self.sup.last_push_alarm.is_none_or(|t| now - t >= every) || !was {
+                    self.sup.last_push_alarm = Some(now);
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!(
+                            "SAFETY BOUND: pushed {:.0} m off its slot by a vehicle that keeps \
+                             following; holding",
+                            out.pushed_m
+                        ),
+                    );
+                }
+            }
+            (false, true) => {
+                self.sup.push_held = false;
+                if self.cfg.decisions {
+                    self.decision(Decision::PushHold(false).to_msg(ms(now)));
+                }
+                self.event(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "safety bound: nothing follows any more; flying the formation again".into(),
+                );
+            }
+            (false, false) => {}
         }
     }
 

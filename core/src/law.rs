@@ -24,8 +24,9 @@ use crate::geo::{Ne, ne, rot90};
 pub use crate::kin::Kin;
 use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
+use crate::push::PushBound;
 use crate::repair::Layering;
-use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter};
+use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter_report};
 use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
 
@@ -207,6 +208,8 @@ pub struct LawState {
     /// safety_brake` / `safety_lag_s` until the companion learns its own
     /// ([`crate::braking`]).
     pub braking: Braking,
+    /// The bound on the safety layer's push (`crate::push`).
+    pub push: PushBound,
 }
 
 impl LawState {
@@ -217,6 +220,7 @@ impl LawState {
                 brake: ctx.safety.brake,
                 lag_s: ctx.safety.lag_s,
             },
+            push: PushBound::default(),
             route: ctx.route.clone(),
             sigma: 0.0,
             leader_speed: 0.0,
@@ -299,6 +303,11 @@ pub struct StepOutput {
     pub leader_done: bool,
     /// True when the safety layer changed the command.
     pub safety_active: bool,
+    /// How far the safety layer has pushed this UAV off its slot in the current episode
+    /// (`crate::push`), metres.
+    pub pushed_m: f64,
+    /// Pushed beyond `[law] safety_push_max_m`: the command is a hold (zero).
+    pub push_hold: bool,
 }
 
 impl LawContext {
@@ -535,6 +544,8 @@ impl LawContext {
                 escaping: st.escape.is_some(),
                 leader_done: false,
                 safety_active: false,
+                pushed_m: st.push.pushed_m,
+                push_hold: st.push.holding,
             };
         };
         let mut neigh: [Neighbour; 16] = [Neighbour {
@@ -639,7 +650,7 @@ impl LawContext {
                 lag_s: st.braking.lag_s,
                 ..self.safety
             };
-            vel_cmd = filter(
+            let f = filter_report(
                 &safety,
                 me.pos,
                 me.vel,
@@ -647,12 +658,19 @@ impl LawContext {
                 &others[..no],
                 &self.mission.obstacles,
             );
+            vel_cmd = f.v;
             if vel_cmd.norm() > law.v_max {
                 vel_cmd *= law.v_max / vel_cmd.norm();
             }
             safety_active = (vel_cmd - v_ref).norm() > 1e-9;
+            st.push
+                .step(inp.dt, me.pos, slot_pos, f.uav_bound, law.safety_push_max_m);
         }
         st.v_ref = Some(vel_cmd);
+        if st.push.holding {
+            // Pushed beyond the bound: hold, whatever keeps following (`crate::push`).
+            vel_cmd = Ne::zeros();
+        }
         StepOutput {
             vel_cmd,
             slot_pos,
@@ -665,6 +683,8 @@ impl LawContext {
             escaping: st.escape.is_some(),
             leader_done: st.escape.is_none() && st.sigma >= route.length() - 0.5,
             safety_active,
+            pushed_m: st.push.pushed_m,
+            push_hold: st.push.holding,
         }
     }
 }

@@ -46,6 +46,7 @@ pub mod modes;
 pub mod params;
 pub mod planner;
 pub mod proto;
+pub mod push;
 pub mod repair;
 pub mod safety;
 pub mod sapf;

@@ -112,6 +112,10 @@ pub struct LawParams {
     pub safety_brake: f64,
     /// Velocity response lag the safety layer allows for, seconds. Default 0.4.
     pub safety_lag_s: f64,
+    /// Farthest the safety layer may push the vehicle off its slot while keeping clear of
+    /// other UAVs; beyond it the vehicle holds and alarms (`crate::push`), metres.
+    /// Default 100.
+    pub safety_push_max_m: f64,
     /// Largest difference kept between the velocity reference and the measured velocity,
     /// m/s (anti-windup of item 9). Default 4.
     pub windup_limit: f64,
@@ -143,6 +147,7 @@ impl Default for LawParams {
             safety_margin_m: 4.0,
             safety_brake: 8.0,
             safety_lag_s: 0.4,
+            safety_push_max_m: 100.0,
             windup_limit: 4.0,
         }
     }
@@ -246,6 +251,13 @@ impl LawParams {
             false,
         )?;
         check(&k("safety_lag_s"), self.safety_lag_s, 0.0, 10.0, true)?;
+        check(
+            &k("safety_push_max_m"),
+            self.safety_push_max_m,
+            self.l_min,
+            1e5,
+            true,
+        )?;
         check(&k("windup_limit"), self.windup_limit, 0.0, 100.0, false)?;
         Ok(())
     }

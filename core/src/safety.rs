@@ -48,6 +48,15 @@ fn allowed_closing(p: &SafetyParams, g: f64) -> f64 {
     }
 }
 
+/// What the filter made of a command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Filtered {
+    /// The filtered velocity, m/s.
+    pub v: Ne,
+    /// Another UAV's constraint changed the command (not only an obstacle's).
+    pub uav_bound: bool,
+}
+
 /// Filters the commanded velocity `v_cmd` of a UAV at `pos` moving at `vel` (measured).
 /// Returns the closest velocity (after a few projection passes) that satisfies every
 /// constraint. Obstacles are applied last in each pass, so they win a conflict.
@@ -59,6 +68,18 @@ pub fn filter(
     others: &[OtherUav],
     obstacles: &[Obstacle],
 ) -> Ne {
+    filter_report(p, pos, vel, v_cmd, others, obstacles).v
+}
+
+/// [`filter`], saying whether another UAV's constraint bound the command.
+pub fn filter_report(
+    p: &SafetyParams,
+    pos: Ne,
+    vel: Ne,
+    v_cmd: Ne,
+    others: &[OtherUav],
+    obstacles: &[Obstacle],
+) -> Filtered {
     // Active half-planes v . n <= b: the other UAVs (at most MAX_UAV_HAZARDS, the nearest:
     // the caller passes them nearest first or fewer) and every obstacle in the horizon.
     let mut planes: [(Ne, f64); MAX_UAV_HAZARDS] = [(Ne::zeros(), 0.0); MAX_UAV_HAZARDS];
@@ -86,21 +107,28 @@ pub fn filter(
         Some((n, allowed_closing(p, g)))
     };
     let mut v = v_cmd;
+    let mut uav_bound = false;
     for _ in 0..4 {
         let mut clean = true;
         let obstacle_planes = obstacles.iter().filter_map(obstacle_plane);
-        for (n, b) in planes[..k].iter().copied().chain(obstacle_planes) {
+        for (i, (n, b)) in planes[..k]
+            .iter()
+            .copied()
+            .chain(obstacle_planes)
+            .enumerate()
+        {
             let excess = v.dot(&n) - b;
             if excess > 1e-9 {
                 v -= excess * n;
                 clean = false;
+                uav_bound |= i < k;
             }
         }
         if clean {
             break;
         }
     }
-    v
+    Filtered { v, uav_bound }
 }
 
 #[cfg(test)]

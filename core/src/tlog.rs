@@ -21,7 +21,7 @@ pub fn named(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
 
 /// The refusal counters a companion logs (`RJ_*`, and `SIG_OK`, the frames whose signature
 /// verified), in this order.
-pub const COUNTERS: [&str; 14] = [
+pub const COUNTERS: [&str; 15] = [
     "RJ_VALUE",
     "RJ_UNKPEER",
     "RJ_OWNID",
@@ -31,6 +31,7 @@ pub const COUNTERS: [&str; 14] = [
     "RJ_DUP",
     "RJ_TIME",
     "RJ_FLOOD",
+    "RJ_IMPLAUS",
     "RJ_UNSIGND",
     "RJ_BADSIG",
     "RJ_REPLAY",
@@ -93,6 +94,13 @@ pub enum Decision {
     Brake(f64),
     /// `BRAKE_LAG`: the response lag it assumes from now on, s.
     BrakeLag(f64),
+    /// `PUSH_HOLD` (0/1): a hold by the bound on the safety layer's push began (1) or
+    /// ended (0).
+    PushHold(bool),
+    /// `ID_ALARM`: an identity alarm about this system id began.
+    IdAlarm(u8),
+    /// `ID_CLEAR`: the identity alarm about this system id ended.
+    IdClear(u8),
 }
 
 fn flag(b: bool) -> f64 {
@@ -129,6 +137,9 @@ impl Decision {
             FenceCut(x) => ("FENCE_CUT".into(), x),
             Brake(x) => ("BRAKE".into(), x),
             BrakeLag(x) => ("BRAKE_LAG".into(), x),
+            PushHold(b) => ("PUSH_HOLD".into(), flag(b)),
+            IdAlarm(id) => ("ID_ALARM".into(), f64::from(id)),
+            IdClear(id) => ("ID_CLEAR".into(), f64::from(id)),
         };
         named(time_boot_ms, &name, value)
     }
@@ -170,6 +181,9 @@ impl Decision {
             "FENCE_CUT" => FenceCut(value),
             "BRAKE" => Brake(value),
             "BRAKE_LAG" => BrakeLag(value),
+            "PUSH_HOLD" => PushHold(on),
+            "ID_ALARM" => IdAlarm(value as u8),
+            "ID_CLEAR" => IdClear(value as u8),
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)

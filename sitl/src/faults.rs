@@ -39,6 +39,15 @@
 //! [[faults]]
 //! kind = "gps_noise"       # Gaussian noise on the reported position, per axis
 //! sigma_m = 2.0            # vehicle omitted: every vehicle
+//!//!
+//!
+//! [[faults]]
+//! kind = "spoof"           # a forger on the radio, heard by one vehicle (no signing)
+//! target = 1               # the vehicle that hears it
+//! claim = 3                # the system id it forges
+//! mode = "beside"          # see SpoofMode
+//! at_s = 30.0
+//! duration_s = 60.0
 //! ```
 //!
 //! `at_s` defaults to 0 and `duration_s` to the rest of the run.
@@ -49,6 +58,35 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum FaultSpec {
+    /// A forger on the radio sends `target` frames under `claim`'s system id (lockstep
+    /// simulator only: it models an unsigned peer network).
+    Spoof {
+        /// System id of the vehicle that hears the forger.
+        target: u8,
+        /// System id forged.
+        claim: u8,
+        /// What it sends.
+        #[serde(default)]
+        mode: SpoofMode,
+        /// Start, s.
+        #[serde(default)]
+        at_s: f64,
+        /// Duration, s (default: to the end).
+        #[serde(default = "forever")]
+        duration_s: f64,
+        /// Frames per second (default 10; a flood 2000).
+        #[serde(default)]
+        rate_hz: Option<f64>,
+        /// `beside`: [north, east] of the target, m.
+        #[serde(default = "beside_offset")]
+        offset_m: [f64; 2],
+        /// `beside`, `clock_ahead`: how far the forged clock runs ahead, s.
+        #[serde(default = "half")]
+        clock_ahead_s: f64,
+        /// `replay`: the age of the frames replayed, s.
+        #[serde(default = "twenty")]
+        delay_s: f64,
+    },
     /// The vehicle stops flying and stops talking at `at_s`, for good.
     Lost {
         /// System id.
@@ -126,11 +164,42 @@ pub enum FaultSpec {
     },
 }
 
+/// What a [`FaultSpec::Spoof`] forger sends, under the claimed system id, to its target.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpoofMode {
+    /// Positions `offset_m` from the target, moving with it, the clock `clock_ahead_s`
+    /// ahead of the claimed vehicle's (the issue's spoofer: a phantom that follows).
+    #[default]
+    Beside,
+    /// The claimed vehicle's own positions, its clock `clock_ahead_s` ahead: an attempt to
+    /// lock the genuine frames out as out of order.
+    ClockAhead,
+    /// The claimed vehicle's positions from `delay_s` ago, as recorded (old time stamps).
+    Replay,
+    /// The claimed vehicle's position plus a random jump of up to 500 m per axis, each frame.
+    Teleport,
+    /// HEARTBEATs and positions beside the target at `rate_hz` (default 2000 for a flood).
+    Flood,
+    /// Swarm statuses: the leader at the end of the route, and an assignment that swaps the
+    /// target's slot with the claimed vehicle's.
+    FakeStatus,
+}
+
 fn forever() -> f64 {
     f64::INFINITY
 }
 fn two() -> f64 {
     2.0
+}
+fn half() -> f64 {
+    0.5
+}
+fn twenty() -> f64 {
+    20.0
+}
+fn beside_offset() -> [f64; 2] {
+    [0.0, 12.0]
 }
 
 impl FaultSpec {
@@ -153,6 +222,45 @@ impl FaultSpec {
             return Err(format!("{key}.duration_s: {dur} must be > 0"));
         }
         match self {
+            Self::Spoof {
+                target,
+                claim,
+                mode,
+                rate_hz,
+                offset_m,
+                clock_ahead_s,
+                delay_s,
+                ..
+            } => {
+                vehicle(*target).map_err(|e| e.replace(".vehicle", ".target"))?;
+                vehicle(*claim).map_err(|e| e.replace(".vehicle", ".claim"))?;
+                if target == claim {
+                    return Err(format!(
+                        "{key}.claim: the target itself (that is own-id spoofing, refused at once)"
+                    ));
+                }
+                let rate = rate_hz.unwrap_or(mode.default_rate_hz());
+                if !(rate.is_finite() && rate > 0.0 && rate <= 10_000.0) {
+                    return Err(format!("{key}.rate_hz: {rate} is outside (0, 10000]"));
+                }
+                if !offset_m
+                    .iter()
+                    .all(|x| x.is_finite() && x.abs() <= 10_000.0)
+                {
+                    return Err(format!(
+                        "{key}.offset_m: {offset_m:?} must be finite, within 10 km"
+                    ));
+                }
+                if !(clock_ahead_s.is_finite() && clock_ahead_s.abs() <= 3600.0) {
+                    return Err(format!(
+                        "{key}.clock_ahead_s: {clock_ahead_s} is outside [-3600, 3600]"
+                    ));
+                }
+                if !(delay_s.is_finite() && (0.1..=3600.0).contains(delay_s)) {
+                    return Err(format!("{key}.delay_s: {delay_s} is outside [0.1, 3600]"));
+                }
+                Ok(())
+            }
             Self::Lost { vehicle: v, .. }
             | Self::FcLinkDrop { vehicle: v, .. }
             | Self::DaemonRestart { vehicle: v, .. } => vehicle(*v),
@@ -204,7 +312,10 @@ impl FaultSpec {
     pub fn window(&self) -> (f64, f64) {
         match *self {
             Self::Lost { at_s, .. } => (at_s, f64::INFINITY),
-            Self::ForcedAway {
+            Self::Spoof {
+                at_s, duration_s, ..
+            }
+            | Self::ForcedAway {
                 at_s, duration_s, ..
             }
             | Self::LinkCut {
@@ -225,9 +336,20 @@ impl FaultSpec {
         }
     }
 
-    fn active(&self, t: f64) -> bool {
+    /// Whether the fault is on at fault time `t`.
+    pub fn active(&self, t: f64) -> bool {
         let (at, d) = self.window();
         t >= at && t < at + d
+    }
+}
+
+impl SpoofMode {
+    /// Frames per second when the fault does not say.
+    pub fn default_rate_hz(self) -> f64 {
+        match self {
+            SpoofMode::Flood => 2000.0,
+            _ => 10.0,
+        }
     }
 }
 
@@ -328,6 +450,18 @@ impl Faults {
         self.0.iter().any(|f| {
             matches!(f, FaultSpec::DaemonRestart { vehicle, .. } if *vehicle == v) && f.active(t)
         })
+    }
+
+    /// The spoof faults active at fault time `t`.
+    pub fn spoofs(&self, t: f64) -> impl Iterator<Item = &FaultSpec> {
+        self.0
+            .iter()
+            .filter(move |f| matches!(f, FaultSpec::Spoof { .. }) && f.active(t))
+    }
+
+    /// Whether any fault is a spoof.
+    pub fn any_spoof(&self) -> bool {
+        self.0.iter().any(|f| matches!(f, FaultSpec::Spoof { .. }))
     }
 
     /// GPS noise sigma on `v` at `t`, m (0 = none).

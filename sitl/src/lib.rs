@@ -12,6 +12,7 @@
 //! - [`sim`]: the fast lockstep simulator with the radio channel;
 //! - [`metrics`]: the flight metrics of `summary.json`, one accumulator for the simulator,
 //!   the UDP SITL and the log review;
+//! - [`spoofer`]: the forger of a `spoof` fault (the attack suite);
 //! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
 //!   to nearby vehicles.
 
@@ -27,4 +28,5 @@ pub mod pilot;
 pub mod scenario;
 pub mod sim;
 pub mod spatial;
+pub mod spoofer;
 pub mod vehicle;

@@ -104,6 +104,13 @@ pub struct Summary {
     /// them: `cmufc review` reads them) and in review when a vehicle's logs carry no
     /// `RJ_*` counters.
     pub rejected_inputs: Option<u64>,
+    /// Extra: identity alarms raised (a system id heard as two vehicles or jumping about;
+    /// `ID_ALARM` in the logs), summed over vehicles. `null` in the UDP SITL (the daemons'
+    /// logs carry them: `cmufc review` reads them).
+    pub identity_alarms: Option<u64>,
+    /// Extra: holds by the bound on the safety layer's push (`PUSH_HOLD` 1 in the logs),
+    /// summed over vehicles; `null` in the UDP SITL.
+    pub push_holds: Option<u64>,
 }
 
 /// The agent's refused inputs that `rejected_inputs` counts: every reason of [`Rejects`]
@@ -123,8 +130,17 @@ pub fn refused_inputs(r: &Rejects) -> u64 {
         duplicate,
         bad_time,
         flood,
+        implausible,
     } = *r;
-    bad_value + unknown_peer + bad_status + foreign_fc + out_of_order + duplicate + bad_time + flood
+    bad_value
+        + unknown_peer
+        + bad_status
+        + foreign_fc
+        + out_of_order
+        + duplicate
+        + bad_time
+        + flood
+        + implausible
 }
 
 /// The `RJ_*` counter of the field logs that [`refused_inputs`] leaves out.
@@ -259,6 +275,9 @@ pub struct RunFacts {
     pub radio_frames: (u64, u64),
     /// Refused inputs, if known (see [`Summary::rejected_inputs`]).
     pub rejected_inputs: Option<u64>,
+    /// Identity alarms and safety-push holds, if known ([`Summary::identity_alarms`],
+    /// [`Summary::push_holds`]).
+    pub alarms: Option<(u64, u64)>,
 }
 
 /// What one connectivity sample found.
@@ -514,6 +533,8 @@ impl FlightMetrics {
             radio_frames_sent: run.radio_frames.0,
             radio_frames_delivered: run.radio_frames.1,
             rejected_inputs: run.rejected_inputs,
+            identity_alarms: run.alarms.map(|a| a.0),
+            push_holds: run.alarms.map(|a| a.1),
         }
     }
 }
@@ -563,6 +584,7 @@ mod tests {
             lost_vehicles: Some(0),
             radio_frames: (0, 0),
             rejected_inputs: None,
+            alarms: None,
         }
     }
 
@@ -711,8 +733,9 @@ mod tests {
             duplicate: 32,
             bad_time: 64,
             flood: 128,
+            implausible: 256,
         };
-        assert_eq!(refused_inputs(&r), 255);
+        assert_eq!(refused_inputs(&r), 511);
         assert_eq!(r.total() - refused_inputs(&r), r.spoofed_own_id);
     }
 

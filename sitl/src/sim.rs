@@ -33,12 +33,13 @@ pub use crate::metrics::{LAMBDA2_DENSE_MAX, LAMBDA2_PERIOD_S, Summary};
 /// of small formations parallelises over runs instead.
 pub const PARALLEL_MIN_VEHICLES: usize = 24;
 
-use crate::faults::Faults;
+use crate::faults::{FaultSpec, Faults};
 use crate::metrics::refused_inputs;
 use crate::metrics::{FlightMetrics, RepairTally, RunFacts};
 use crate::personality::{Autopilot, FcConfig, FlightController};
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
+use crate::spoofer::{Spoofer, Truth};
 use crate::vehicle::Vehicle;
 use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Link, Transmit};
 use cmufc_core::geo::{Ne, ne};
@@ -226,11 +227,16 @@ pub fn run_logged(
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
     let mut rejects_before = 0u64;
+    let mut alarms_before = (0u64, 0u64);
     // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
     let mut airborne_at: Option<f64> = None;
     let mut out: Vec<Vec<Transmit>> = vec![Vec::new(); n];
     let mut wire: Vec<u8> = Vec::new();
     let mut spans: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    // Forgers (`spoof` faults), by fault index, with their own random stream and sequence.
+    let mut spoofers = vec![Spoofer::default(); sc.faults.len()];
+    let mut spoof_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5F00_F3D5);
+    let mut spoof_seq = 0u8;
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -255,6 +261,9 @@ pub fn run_logged(
                 let old = std::mem::replace(&mut comps[k], new_companion(k)?);
                 counted[k] = CompanionStats::default();
                 rejects_before += refused_inputs(&old.agent().rejects);
+                let st = old.stats();
+                alarms_before.0 += st.identity_alarms;
+                alarms_before.1 += st.push_holds;
                 log_boot(log, &mut buf, id, k, t_us);
             }
             down[k] = is_down;
@@ -412,6 +421,32 @@ pub fn run_logged(
                 }
             }
         }
+        // Forged frames, heard by their targets after this step's genuine ones.
+        for (i, f) in sc.faults.iter().enumerate() {
+            let (FaultSpec::Spoof { target, claim, .. }, true) = (f, f.active(ft)) else {
+                continue;
+            };
+            let Some(j) = resolved.sysids.iter().position(|s| s == target) else {
+                continue;
+            };
+            let truth = Truth {
+                t,
+                vehicles: &vehicles,
+                origin: &m.origin,
+                route_length_m: ctx.route.length(),
+                sysids: &resolved.sysids,
+            };
+            for msg in spoofers[i].frames(f, &truth, &mut spoof_rng) {
+                if dead[j] || down[j] {
+                    continue;
+                }
+                encode_into(&mut buf, *claim, COMP_ONBOARD, &mut spoof_seq, &msg);
+                log.record(j, t_us, LogLink::PeerIn, &buf);
+                if let Ok((fr, _)) = proto::decode(&buf) {
+                    let _ = comps[j].handle(t, Link::Peers, &fr.header, &fr.msg);
+                }
+            }
+        }
         if !control_step {
             continue;
         }
@@ -482,6 +517,12 @@ pub fn run_logged(
             .sum::<u64>()
         + fcs.iter().map(|f| f.setpoints.rejected()).sum::<u64>()
         + bad_frames;
+    let alarms = comps
+        .iter()
+        .map(Companion::stats)
+        .fold(alarms_before, |a, s| {
+            (a.0 + s.identity_alarms, a.1 + s.push_holds)
+        });
     let summary = metrics.summary(
         RunFacts {
             scenario: sc.name.clone(),
@@ -493,6 +534,7 @@ pub fn run_logged(
             lost_vehicles: Some(dead.iter().filter(|&&d| d).count()),
             radio_frames: (sent, delivered),
             rejected_inputs: Some(rejected),
+            alarms: Some(alarms),
         },
         &tally,
     );

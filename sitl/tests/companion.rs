@@ -97,7 +97,13 @@ impl Bench {
 
     /// [`Bench::new`] with `fence`.
     fn with_fence(fc: FcConfig, slots: Vec<u8>, fence: FenceConfig) -> Self {
-        let m = mission(slots.len());
+        Self::with_fence_law(fc, slots, fence, LawParams::default())
+    }
+
+    /// [`Bench::with_fence`] with `law`.
+    fn with_fence_law(fc: FcConfig, slots: Vec<u8>, fence: FenceConfig, law: LawParams) -> Self {
+        let mut m = mission(slots.len());
+        m.law = law;
         let ctx = Arc::new(LawContext::new(&m).unwrap());
         let mut cfg = CompanionConfig::new(1, slots, m.altitude_m);
         cfg.session.auto_arm = true;
@@ -492,9 +498,14 @@ fn narrow_fence(margin_m: f64) -> FenceConfig {
 }
 
 /// Flies vehicle 1 of [1, 2] with a phantom vehicle 2 always 8 m north of it for `secs`;
-/// returns what the companion sent and the bench.
+/// returns what the companion sent and the bench. The bound on the safety layer's push is
+/// off (a test of the fence alone).
 fn chased(fence: FenceConfig, secs: f64) -> (Seen, Bench) {
-    let mut b = Bench::with_fence(FcConfig::px4(1), vec![1, 2], fence);
+    let law = LawParams {
+        safety_push_max_m: 1e5,
+        ..LawParams::default()
+    };
+    let mut b = Bench::with_fence_law(FcConfig::px4(1), vec![1, 2], fence, law);
     b.fly_formation(peer_two);
     let chase = |b: &mut Bench| phantom(b, [8.0, 0.0]);
     let s = b.run(secs, Faults::default(), chase, never);
@@ -560,6 +571,26 @@ fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
     assert!(b.comp.stats().fence_cut > 100, "{:?}", b.comp.stats());
     assert_eq!(b.comp.stats().fence_breaches, 0);
     assert!(b.log.contains("mission fence: command cut by"), "{}", b.log);
+}
+
+#[test]
+fn a_phantom_that_keeps_chasing_turns_into_a_hold_and_an_alarm() {
+    // Given vehicle 1 of two with no fence and the default bound on the safety layer's push
+    // (100 m), chased by a phantom vehicle 2 8 m north of it wherever it goes
+    let mut b = Bench::with_fence(FcConfig::px4(1), vec![1, 2], FenceConfig::absent());
+    b.fly_formation(peer_two);
+    let start = b.veh.pos;
+    let chase = |b: &mut Bench| phantom(b, [8.0, 0.0]);
+    b.run(40.0, Faults::default(), chase, never);
+    // Then it flees no farther than the bound plus its stopping distance, and holds.
+    let moved = (b.veh.pos[0] - start[0]).hypot(b.veh.pos[1] - start[1]);
+    assert!((100.0..180.0).contains(&moved), "moved {moved:.1} m");
+    let speed = b.veh.vel[0].hypot(b.veh.vel[1]);
+    assert!(speed < 0.5, "still moving at {speed} m/s");
+    // And the hold is counted, logged and announced.
+    assert_eq!(b.comp.stats().push_holds, 1, "{:?}", b.comp.stats());
+    assert!(b.log.contains("SAFETY BOUND: pushed"), "{}", b.log);
+    eprintln!("moved {moved:.1} m, then held; {:?}", b.comp.stats());
 }
 
 #[test]

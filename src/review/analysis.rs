@@ -417,6 +417,10 @@ pub(super) fn analyse(
                 vehicles.iter().map(|v| v.peer_in).sum(),
             ),
             rejected_inputs,
+            alarms: Some((
+                vehicles.iter().map(|v| v.id_alarms.len() as u64).sum(),
+                vehicles.iter().map(|v| v.push_holds).sum(),
+            )),
         },
         &tally,
     );

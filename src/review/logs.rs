@@ -109,6 +109,10 @@ pub(super) struct Vehicle {
     /// `BRAKE` / `BRAKE_LAG` decisions: the braking the safety layer assumed from then on
     /// (time, m/s², s; a field not logged yet is NaN).
     pub(super) braking: Vec<(u64, f64, f64)>,
+    /// `ID_ALARM` decisions: the system ids an identity alarm was raised about.
+    pub(super) id_alarms: Vec<u8>,
+    /// `PUSH_HOLD` 1 decisions: holds by the bound on the safety layer's push.
+    pub(super) push_holds: u64,
     pub(super) ready: Vec<(u64, bool)>,
     pub(super) texts: Vec<Status>,
     pub(super) peer_out: u64,
@@ -139,6 +143,8 @@ impl Vehicle {
             Decision::Epoch(_) => self.epochs.push(t_us),
             Decision::Disagree(_) => self.disagreements += 1,
             Decision::Fence(b) => self.fence.push((t_us, b)),
+            Decision::IdAlarm(id) => self.id_alarms.push(id),
+            Decision::PushHold(b) => self.push_holds += u64::from(b),
             Decision::Brake(a) => self.braking.push((t_us, a, f64::NAN)),
             Decision::BrakeLag(l) => match self.braking.last_mut() {
                 Some(b) if b.0 == t_us => b.2 = l,
@@ -300,6 +306,8 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         fence: Vec::new(),
         fence_cuts_outside_ticks: 0,
         braking: Vec::new(),
+        id_alarms: Vec::new(),
+        push_holds: 0,
         ready: Vec::new(),
         texts: Vec::new(),
         peer_out: 0,

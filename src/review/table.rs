@@ -163,6 +163,30 @@ pub(super) fn table(rv: &Review) -> Vec<Row> {
             "FENCE 1 and FENCE_CUT decisions in the logs, summed over vehicles; the least horizontal distance of a logged position inside the edge of the vehicle's fence (negative: outside)",
         ),
         row(
+            "attack alarms",
+            {
+                let mut ids: Vec<(u8, u8)> = (rv.vehicles.iter())
+                    .flat_map(|v| v.id_alarms.iter().map(move |&a| (v.id, a)))
+                    .collect();
+                ids.sort_unstable();
+                let holds: u64 = rv.vehicles.iter().map(|v| v.push_holds).sum();
+                let named: Vec<String> = ids
+                    .iter()
+                    .map(|(v, a)| format!("vehicle {v} about sysid {a}"))
+                    .collect();
+                let named = if named.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", named.join(", "))
+                };
+                format!(
+                    "{} identity alarms{named}, {holds} safety-push holds",
+                    ids.len()
+                )
+            },
+            "ID_ALARM and PUSH_HOLD 1 decisions in the logs: a system id heard as two vehicles or jumping about, and the safety layer pushing a vehicle beyond [law] safety_push_max_m (docs/security.md)",
+        ),
+        row(
             "braking assumed",
             {
                 // Each vehicle's last figures; the least braking and the most lag of them.

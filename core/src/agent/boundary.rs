@@ -2,7 +2,8 @@
 //! value ranges) and validated into domain types; a refusal is a [`Reject`] value and is
 //! counted in [`Rejects`].
 
-use super::{Agent, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
+use super::identity::reachable;
+use super::{Agent, IdentityAlarm, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
 use crate::gossip::SwarmStatus;
 use crate::kin::Kin;
@@ -30,6 +31,8 @@ pub struct Rejects {
     pub bad_time: u64,
     /// Peer frames beyond the per-sender rate limit (`peer_rate_hz`, `peer_burst`).
     pub flood: u64,
+    /// Peer positions outside the set reachable from the sender's latest (`identity`).
+    pub implausible: u64,
 }
 
 /// Why one input was dropped (each adds one to its counter in [`Rejects`]).
@@ -53,6 +56,8 @@ pub enum Reject {
     BadTime,
     /// See [`Rejects::flood`].
     Flood,
+    /// See [`Rejects::implausible`].
+    Implausible,
 }
 
 impl Rejects {
@@ -67,6 +72,7 @@ impl Rejects {
             Reject::Duplicate => &mut self.duplicate,
             Reject::BadTime => &mut self.bad_time,
             Reject::Flood => &mut self.flood,
+            Reject::Implausible => &mut self.implausible,
         };
         *c += 1;
     }
@@ -82,8 +88,12 @@ impl Rejects {
             + self.duplicate
             + self.bad_time
             + self.flood
+            + self.implausible
     }
 }
+
+/// Slack on how far a swarm status may put the leader from its sender, m.
+pub const LEADER_SLACK_M: f64 = 100.0;
 
 /// The ordering check of one sender's `time_boot_ms`: `prev` is the (time_boot_ms, agent
 /// time) of its latest accepted position.
@@ -114,6 +124,87 @@ pub(super) fn check_order(
 }
 
 impl Agent {
+    /// The order and plausibility checks of a peer's position against its latest accepted
+    /// one (a sender silent for [`SENDER_RESTART_S`] starts afresh).
+    fn check_peer_position(
+        &self,
+        slot: usize,
+        s: &Stamped,
+        time_boot_ms: u32,
+        now: f64,
+    ) -> Result<(), Reject> {
+        let seen = self.peer_seen[slot];
+        check_order(seen, time_boot_ms, now)?;
+        if let (Some(last), Some((last_tbm, t))) = (self.peers[slot], seen)
+            && now - t <= SENDER_RESTART_S
+            && !reachable(
+                &last,
+                last_tbm,
+                &s.kin,
+                time_boot_ms,
+                now,
+                self.cfg.peer_max_accel,
+            )
+        {
+            return Err(Reject::Implausible);
+        }
+        Ok(())
+    }
+
+    /// Takes one token from `slot`'s bucket `which` (0 positions, 1 the rest), or refuses
+    /// the frame as a flood.
+    fn take_token(&mut self, slot: usize, which: usize, now: f64) -> Result<(), Reject> {
+        let (tokens, t) = self.peer_tokens[slot][which];
+        let refill = if now > t {
+            (now - t) * self.cfg.peer_rate_hz
+        } else {
+            0.0
+        };
+        let tokens = (tokens + refill).min(self.cfg.peer_burst);
+        let t = if now > t { now } else { t };
+        if tokens.is_nan() || tokens < 1.0 {
+            self.peer_tokens[slot][which] = (tokens, t);
+            return Err(Reject::Flood);
+        }
+        self.peer_tokens[slot][which] = (tokens - 1.0, t);
+        Ok(())
+    }
+
+    /// Feeds a refusal of `slot`'s input to its identity watch, and queues the alarm due.
+    fn watch_refusal(&mut self, slot: usize, position: Option<(&Stamped, u32)>, now: f64) {
+        let accepted = self.peers[slot];
+        let a = self.identity[slot].refused(
+            self.cfg.slots[slot],
+            position,
+            accepted.as_ref(),
+            now,
+            self.cfg.peer_max_accel,
+        );
+        if let Some(a) = a {
+            if matches!(a, IdentityAlarm::Raised { first: true, .. }) {
+                self.identity_alarms += 1;
+            }
+            self.alarms.push(a);
+        }
+    }
+
+    /// Whether a swarm status from `slot` that puts the leader at progress `sigma` does so
+    /// farther from its sender's latest position (accepted within `SENDER_RESTART_S`) than
+    /// a formation around it could reach: the formation's radius at scale 1, plus the lag
+    /// at which the leader stops, plus [`LEADER_SLACK_M`]. Not judged while we escape
+    /// interference (the leader is off the route then) or without a fresh position.
+    fn leader_implausible(&self, slot: usize, sigma: f32, now: f64) -> bool {
+        let Some(p) = self.peers[slot].filter(|p| now - p.t <= SENDER_RESTART_S) else {
+            return false;
+        };
+        if self.law.escape.is_some() {
+            return false;
+        }
+        let leader = self.law.route.point_at(f64::from(sigma));
+        let reach = self.ctx.formation.radius() + self.ctx.mission.law.lag_stop_m + LEADER_SLACK_M;
+        (leader - p.kin.pos).norm() > reach
+    }
+
     /// Validates a `GLOBAL_POSITION_INT` into the shared local frame.
     pub(super) fn validate_gpi(&self, d: &GLOBAL_POSITION_INT_DATA, now: f64) -> Option<Stamped> {
         if !(-900_000_000..=900_000_000).contains(&d.lat)
@@ -220,24 +311,23 @@ impl Agent {
             .filter(|&s| s != u8::MAX)
             .map(usize::from)
             .ok_or(Reject::UnknownPeer)?;
-        // Per-sender token bucket on the agent's clock.
-        let (tokens, t) = self.peer_tokens[slot];
-        let refill = if now > t {
-            (now - t) * self.cfg.peer_rate_hz
-        } else {
-            0.0
-        };
-        let tokens = (tokens + refill).min(self.cfg.peer_burst);
-        let t = if now > t { now } else { t };
-        if tokens.is_nan() || tokens < 1.0 {
-            self.peer_tokens[slot] = (tokens, t);
-            return Err(Reject::Flood);
+        // Per-sender token buckets on the agent's clock: one for the positions, charged
+        // only by those that pass every other check (so forged positions, refused, cannot
+        // starve the genuine ones), one for everything else.
+        let positions = matches!(msg, MavMessage::GLOBAL_POSITION_INT(_));
+        if !positions {
+            self.take_token(slot, 1, now)?;
         }
-        self.peer_tokens[slot] = (tokens - 1.0, t);
         match msg {
             MavMessage::GLOBAL_POSITION_INT(d) => {
                 let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
-                check_order(self.peer_seen[slot], d.time_boot_ms, now)?;
+                if let Err(e) = self.check_peer_position(slot, &s, d.time_boot_ms, now) {
+                    if e != Reject::Duplicate {
+                        self.watch_refusal(slot, Some((&s, d.time_boot_ms)), now);
+                    }
+                    return Err(e);
+                }
+                self.take_token(slot, 0, now)?;
                 self.peers[slot] = Some(s);
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 // News for the repair only from a vehicle that flies the formation:
@@ -275,6 +365,12 @@ impl Agent {
                     && st.scale <= 1.0)
                 {
                     return Err(Reject::BadStatus);
+                }
+                // Nor may it put the leader where no formation around its sender could be:
+                // a forged status would drag our copy of the leader away.
+                if self.leader_implausible(slot, st.sigma, now) {
+                    self.watch_refusal(slot, None, now);
+                    return Err(Reject::Implausible);
                 }
                 self.handle_status(now, slot, st);
             }

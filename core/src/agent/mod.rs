@@ -21,11 +21,14 @@ use mavlink::dialects::ardupilotmega::{
 use std::sync::Arc;
 
 mod boundary;
+mod identity;
 mod news;
 mod reassign;
 mod start_gate;
 
 pub use boundary::{Reject, Rejects};
+pub use identity::IdentityAlarm;
+use identity::IdentityWatch;
 use news::News;
 pub use reassign::RepairEvent;
 use reassign::{RepairState, occupant_bytes, present};
@@ -99,7 +102,20 @@ pub struct AgentConfig {
     pub peer_rate_hz: f64,
     /// Frames a peer may send at once above `peer_rate_hz` (the token bucket's depth).
     pub peer_burst: f64,
+    /// Largest believable horizontal acceleration of a peer, m/s^2: a position outside
+    /// the set reachable from the sender's latest is refused (`identity`).
+    #[serde(default = "default_peer_max_accel")]
+    pub peer_max_accel: f64,
 }
+
+fn default_peer_max_accel() -> f64 {
+    PEER_MAX_ACCEL
+}
+
+/// Default [`AgentConfig::peer_max_accel`], m/s^2: about 2 g, beyond any multicopter's
+/// horizontal acceleration (stock ArduCopter and PX4 accelerate at about 3 m/s^2, a racing
+/// quadcopter at about 20).
+pub const PEER_MAX_ACCEL: f64 = 20.0;
 
 impl AgentConfig {
     /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`.
@@ -116,6 +132,7 @@ impl AgentConfig {
             relay_window_s: 20.0,
             peer_rate_hz: 250.0,
             peer_burst: 100.0,
+            peer_max_accel: PEER_MAX_ACCEL,
         }
     }
 }
@@ -195,8 +212,18 @@ pub struct Agent {
     own_seen: Option<(u32, f64)>,
     /// (time_boot_ms, agent time) of each peer's latest accepted position, by slot.
     peer_seen: Vec<Option<(u32, f64)>>,
-    /// Each peer's rate-limit bucket (tokens, agent time of the last refill), by slot.
-    peer_tokens: Vec<(f64, f64)>,
+    /// Each peer's rate-limit buckets (tokens, agent time of the last refill), by slot:
+    /// its accepted positions, and its other frames.
+    peer_tokens: Vec<[(f64, f64); 2]>,
+    /// The watch over each peer's refused positions, by slot.
+    identity: Vec<IdentityWatch>,
+    /// Each peer's latest swarm status whose leader moved on continuously from the one
+    /// before: (sigma, leader speed, agent time), by slot (`news::leader_continuous`).
+    status_seen: Vec<Option<(f64, f64, f64)>>,
+    /// Identity alarms not yet taken by the companion.
+    alarms: Vec<IdentityAlarm>,
+    /// Identity alarms raised so far (episodes, not repeats).
+    pub identity_alarms: u64,
 }
 
 /// Errors constructing an agent.
@@ -267,7 +294,11 @@ impl Agent {
             },
             own_seen: None,
             peer_seen: vec![None; n],
-            peer_tokens: vec![(cfg.peer_burst, f64::NEG_INFINITY); n],
+            peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 2]; n],
+            identity: vec![IdentityWatch::default(); n],
+            status_seen: vec![None; n],
+            alarms: Vec::new(),
+            identity_alarms: 0,
             cfg,
         })
     }
@@ -357,6 +388,11 @@ impl Agent {
 
     /// One control tick at `now`.
     pub fn tick(&mut self, now: f64) -> TickResult {
+        for (slot, w) in self.identity.iter_mut().enumerate() {
+            if let Some(a) = w.poll(self.cfg.slots[slot], now) {
+                self.alarms.push(a);
+            }
+        }
         let own = match self.own {
             Some(o) if now - o.t <= self.cfg.own_timeout_s && now >= o.t => o,
             _ => {
@@ -436,6 +472,20 @@ impl Agent {
         let mut d = self.last_gpi.clone()?;
         d.time_boot_ms = (now * 1000.0) as u32;
         Some(MavMessage::GLOBAL_POSITION_INT(d))
+    }
+
+    /// The identity alarms raised or ended since the last call.
+    pub fn take_alarms(&mut self) -> Vec<IdentityAlarm> {
+        std::mem::take(&mut self.alarms)
+    }
+
+    /// System ids under an identity alarm now.
+    pub fn alarmed_peers(&self) -> impl Iterator<Item = u8> + '_ {
+        self.identity
+            .iter()
+            .zip(&self.cfg.slots)
+            .filter(|(w, _)| w.alarmed())
+            .map(|(_, &id)| id)
     }
 
     /// Our own system id.

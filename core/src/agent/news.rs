@@ -3,6 +3,10 @@
 //! virtual leader copy nearest the root, and the check that a peer's assignment agrees.
 
 use super::reassign::{RepairEvent, present};
+/// Slack on how far a sender's leader may move between two of its swarm statuses beyond
+/// its speed and acceleration, m.
+pub const LEADER_STEP_SLACK_M: f64 = 5.0;
+
 use super::{Agent, BACK_MARGIN_S, FOLLOW_GAIN, RELAY_ALLOWANCE_S, STATUS_FRESH_S, USUAL_AGE_GAIN};
 use crate::gossip::{MAX_VEHICLES, NO_NEWS, SwarmStatus};
 use crate::proto::MavMessage;
@@ -81,6 +85,27 @@ impl Agent {
 
     /// A peer's swarm status: relayed news, the root's leader copy, and a check that the
     /// peer's assignment agrees with ours.
+    /// Whether `st`'s leader follows on from `from`'s previous continuous one: at most the
+    /// sender's leader speed times the time between them, plus what `peer_max_accel` and
+    /// [`LEADER_STEP_SLACK_M`] allow. A sender silent for `SENDER_RESTART_S` starts afresh.
+    /// Only continuous statuses are followed: a forged status interleaved with the genuine
+    /// ones cannot drag our copy of the leader along the route.
+    fn leader_continuous(&mut self, now: f64, from: usize, st: &SwarmStatus) -> bool {
+        let (sigma, speed) = (f64::from(st.sigma), f64::from(st.speed));
+        let ok = match self.status_seen[from] {
+            Some((s0, v0, t0)) if now - t0 <= super::SENDER_RESTART_S && now >= t0 => {
+                let dt = now - t0 + 0.2;
+                (sigma - (s0 + v0 * (now - t0))).abs()
+                    <= 0.5 * self.cfg.peer_max_accel * dt * dt + LEADER_STEP_SLACK_M
+            }
+            _ => true,
+        };
+        if ok {
+            self.status_seen[from] = Some((sigma, speed, now));
+        }
+        ok
+    }
+
     pub(super) fn handle_status(&mut self, now: f64, from: usize, st: SwarmStatus) {
         if st.flying {
             self.hear(from, now, now);
@@ -114,7 +139,7 @@ impl Agent {
             let ours = weight(self.own_slot);
             let best_other = if first.1 == from { second.0 } else { first.0 };
             let w = weight(from);
-            if w > ours && w >= best_other {
+            if w > ours && w >= best_other && self.leader_continuous(now, from, &st) {
                 self.law.follow(
                     f64::from(st.sigma),
                     f64::from(st.speed),

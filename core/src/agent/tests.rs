@@ -31,7 +31,7 @@ fn open_v(uavs: usize, spacing_m: f64, target_m: f64) -> Arc<LawContext> {
     Arc::new(LawContext::new(&m).unwrap())
 }
 
-fn agent() -> Agent {
+pub(super) fn agent() -> Agent {
     Agent::new(open_v(3, 40.0, 500.0), AgentConfig::new(2, vec![1, 2, 3])).unwrap()
 }
 
@@ -56,7 +56,7 @@ fn fc() -> MavHeader {
         sequence: 0,
     }
 }
-fn peer(id: u32) -> MavHeader {
+pub(super) fn peer(id: u32) -> MavHeader {
     MavHeader {
         system_id: id,
         component_id: COMP_ONBOARD,

@@ -24,6 +24,11 @@ pub struct CompanionStats {
     pub fence_cut: u64,
     /// Breaches of the mission fence begun: the own position outside it.
     pub fence_breaches: u64,
+    /// Holds begun because the safety layer was pushing the vehicle beyond `[law]
+    /// safety_push_max_m` (`crate::push`).
+    pub push_holds: u64,
+    /// Identity alarms raised (`agent::identity`).
+    pub identity_alarms: u64,
 }
 
 /// What the driver's peer link saw that the agent cannot: the signature checks and the
@@ -46,7 +51,7 @@ pub(super) struct Counters {
 impl Counters {
     /// (decision name in the field log, name in the notice, count), in the order of
     /// [`tlog::COUNTERS`] (tested).
-    pub(super) fn named(&self) -> [(&'static str, &'static str, u64); 14] {
+    pub(super) fn named(&self) -> [(&'static str, &'static str, u64); 15] {
         let (r, a) = (&self.rejects, &self.link.auth);
         [
             ("RJ_VALUE", "bad value", r.bad_value),
@@ -58,6 +63,7 @@ impl Counters {
             ("RJ_DUP", "duplicate", r.duplicate),
             ("RJ_TIME", "bad time", r.bad_time),
             ("RJ_FLOOD", "flood", r.flood),
+            ("RJ_IMPLAUS", "implausible", r.implausible),
             ("RJ_UNSIGND", "unsigned", a.unsigned),
             ("RJ_BADSIG", "bad signature", a.bad_signature),
             ("RJ_REPLAY", "replayed", a.replayed),

@@ -1,0 +1,200 @@
+//! One identity, one vehicle: the physical-plausibility gate on each peer's positions, and
+//! the alarm when a system id is heard as two vehicles, or jumps about.
+//!
+//! Without signing, any node on the radio can send positions under a member's system id.
+//! The order checks ([`super::boundary::check_order`]) keep out replays by time; this gate
+//! keeps out positions that no vehicle could have flown to from the sender's latest:
+//! each accepted position must lie in the set reachable from the previous one,
+//!
+//! |p - (p_0 + v_0 dt)| <= a dt_a^2 / 2 + e_p + e_v dt,   |v - v_0| <= a dt_a + e_v,
+//!
+//! with `a` = [`super::AgentConfig::peer_max_accel`], `dt` the sender's own time between the
+//! two (`time_boot_ms`) but at most our time between their arrivals plus
+//! [`LATENCY_SLACK_S`] (so a forged clock cannot widen the set), dt_a = dt + 0.2 s, and the
+//! noise allowances [`POS_NOISE_M`], [`VEL_NOISE_MPS`]. A refused frame never touches the
+//! sender's order state, so a second source cannot lock the genuine one out by running its
+//! clock ahead: its own frames are the ones refused.
+//!
+//! A sender silent for `SENDER_RESTART_S` starts afresh (a restarted daemon, a vehicle back
+//! in range): its next position is believed. So a teleporting sender is believed at most
+//! once a second, and each time it is refused in between.
+//!
+//! **The alarm.** [`ALARM_REFUSALS`] such refusals of one identity (implausible, out of
+//! order, bad time; and swarm statuses that put the leader where no formation around
+//! their sender could be) within [`ALARM_WINDOW_S`] raise it; it is said again every
+//! [`ALARM_CLEAR_S`] while refusals go on, and ends after that long without one. When the
+//! refused positions are consistent with each other, the identity is being heard as two
+//! vehicles (one of them forged), and the alarm says how far apart.
+
+use super::Stamped;
+use crate::kin::Kin;
+
+/// Slack on the time between two positions of one sender for the radio's latency jitter, s.
+pub const LATENCY_SLACK_S: f64 = 1.0;
+/// Position noise allowed between two consecutive positions (GNSS noise, an EKF reset), m.
+pub const POS_NOISE_M: f64 = 6.0;
+/// Velocity noise allowed, m/s.
+pub const VEL_NOISE_MPS: f64 = 2.0;
+/// Refusals of one identity's positions within [`ALARM_WINDOW_S`] that raise the alarm.
+pub const ALARM_REFUSALS: usize = 5;
+/// See [`ALARM_REFUSALS`], s.
+pub const ALARM_WINDOW_S: f64 = 2.0;
+/// The alarm is repeated this often while refusals go on, and ends after this long without
+/// one, s.
+pub const ALARM_CLEAR_S: f64 = 10.0;
+/// Consistent refused positions in a row that make a second stream.
+const SECOND_STREAM_FRAMES: u32 = 3;
+
+/// Whether a vehicle at `last` (sent at `last_tbm`, ms) can be at `new` at `tbm`, arriving
+/// at `now` (agent clock, s), accelerating at most `a_max` m/s^2. `tbm` follows
+/// `last_tbm` (the order check ran first).
+pub fn reachable(last: &Stamped, last_tbm: u32, new: &Kin, tbm: u32, now: f64, a_max: f64) -> bool {
+    let sender_dt = f64::from(tbm.wrapping_sub(last_tbm)) / 1000.0;
+    let dt = sender_dt.min((now - last.t).max(0.0) + LATENCY_SLACK_S);
+    let dt_a = dt + 0.2;
+    let pos_err = (new.pos - (last.kin.pos + last.kin.vel * dt)).norm();
+    let vel_err = (new.vel - last.kin.vel).norm();
+    pos_err <= 0.5 * a_max * dt_a * dt_a + POS_NOISE_M + VEL_NOISE_MPS * dt
+        && vel_err <= a_max * dt_a + VEL_NOISE_MPS
+}
+
+/// An alarm about one identity, for the companion to announce.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IdentityAlarm {
+    /// Refusals of this identity's positions go on (raised, or said again).
+    Raised {
+        /// The system id.
+        sysid: u8,
+        /// Its positions refused in this alarm so far.
+        refused: u64,
+        /// Distance between the accepted and the refused stream, m, when the refused
+        /// positions are consistent with each other (two vehicles under one id).
+        apart_m: Option<f64>,
+        /// First announcement of this alarm (not a repeat).
+        first: bool,
+    },
+    /// No refusal for [`ALARM_CLEAR_S`]: the alarm is over.
+    Cleared {
+        /// The system id.
+        sysid: u8,
+    },
+}
+
+impl std::fmt::Display for IdentityAlarm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Self::Raised {
+                sysid,
+                refused,
+                apart_m: Some(d),
+                ..
+            } => write!(
+                f,
+                "ALARM: sysid {sysid} heard as two vehicles {d:.0} m apart, one forged; \
+                 {refused} positions refused"
+            ),
+            Self::Raised { sysid, refused, .. } => write!(
+                f,
+                "ALARM: sysid {sysid} sends positions or a leader no formation member could have; \
+                 {refused} refused"
+            ),
+            Self::Cleared { sysid } => write!(f, "sysid {sysid}: identity alarm over"),
+        }
+    }
+}
+
+/// The watch over one peer identity's refused positions.
+#[derive(Debug, Clone, Default)]
+pub(super) struct IdentityWatch {
+    /// Arrival times of the latest refusals, oldest first (at most [`ALARM_REFUSALS`]).
+    recent: std::collections::VecDeque<f64>,
+    /// The latest refused position and its `time_boot_ms`, and how many refused positions
+    /// in a row were consistent with the one before.
+    other: Option<(Stamped, u32)>,
+    consistent: u32,
+    /// The alarm in force: (refused in it, when last said, latest refusal).
+    alarm: Option<(u64, f64, f64)>,
+}
+
+impl IdentityWatch {
+    /// An input of this identity was refused at `now`: a position (with its
+    /// `time_boot_ms`), or a swarm status (None); `accepted` is its latest accepted state.
+    /// Returns the alarm to announce, if one is due.
+    pub(super) fn refused(
+        &mut self,
+        sysid: u8,
+        position: Option<(&Stamped, u32)>,
+        accepted: Option<&Stamped>,
+        now: f64,
+        a_max: f64,
+    ) -> Option<IdentityAlarm> {
+        let mut apart_m = None;
+        if let Some((s, tbm)) = position {
+            let chained = self.other.is_some_and(|(o, otbm)| {
+                tbm > otbm && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+            });
+            self.consistent = if chained { self.consistent + 1 } else { 0 };
+            self.other = Some((*s, tbm));
+            apart_m = (self.consistent >= SECOND_STREAM_FRAMES)
+                .then(|| accepted.map(|a| (a.kin.pos - s.kin.pos).norm()))
+                .flatten();
+        }
+        if self.recent.len() == ALARM_REFUSALS {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(now);
+        match &mut self.alarm {
+            Some((n, said, last)) => {
+                *n += 1;
+                *last = now;
+                if now - *said >= ALARM_CLEAR_S {
+                    *said = now;
+                    return Some(IdentityAlarm::Raised {
+                        sysid,
+                        refused: *n,
+                        apart_m,
+                        first: false,
+                    });
+                }
+                None
+            }
+            None => {
+                let burst = self.recent.len() == ALARM_REFUSALS
+                    && self
+                        .recent
+                        .front()
+                        .is_some_and(|&t| now - t <= ALARM_WINDOW_S);
+                if !burst {
+                    return None;
+                }
+                let n = ALARM_REFUSALS as u64;
+                self.alarm = Some((n, now, now));
+                Some(IdentityAlarm::Raised {
+                    sysid,
+                    refused: n,
+                    apart_m,
+                    first: true,
+                })
+            }
+        }
+    }
+
+    /// Ends the alarm after [`ALARM_CLEAR_S`] without a refusal.
+    pub(super) fn poll(&mut self, sysid: u8, now: f64) -> Option<IdentityAlarm> {
+        let (_, _, last) = self.alarm?;
+        if now - last < ALARM_CLEAR_S {
+            return None;
+        }
+        self.alarm = None;
+        self.recent.clear();
+        Some(IdentityAlarm::Cleared { sysid })
+    }
+
+    /// An alarm is in force.
+    pub(super) fn alarmed(&self) -> bool {
+        self.alarm.is_some()
+    }
+}
+
+#[cfg(test)]
+mod tests;

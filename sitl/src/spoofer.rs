@@ -1,0 +1,144 @@
+//! The forger of a `spoof` fault ([`crate::faults::SpoofMode`]): what it sends its target
+//! under the claimed system id, built from the world's truth as an attacker listening to
+//! the GCS stream would know it. Pure: the caller owns time and the random stream.
+
+use crate::faults::{FaultSpec, SpoofMode};
+use crate::vehicle::Vehicle;
+use cmufc_core::geo::GeoOrigin;
+use cmufc_core::gossip::SwarmStatus;
+use cmufc_core::proto::MavMessage;
+use mavlink::dialects::ardupilotmega::{
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
+};
+use rand::RngExt;
+use std::collections::VecDeque;
+
+/// One forger's state: when it sends next, and what it recorded (for a replay).
+#[derive(Debug, Clone, Default)]
+pub struct Spoofer {
+    next_t: f64,
+    /// The claimed vehicle's positions as it sent them: (sim time, frame).
+    recorded: VecDeque<(f64, MavMessage)>,
+}
+
+/// The world as the forger sees it.
+pub struct Truth<'a> {
+    /// Sim time, s (also the companions' clock in the lockstep simulator).
+    pub t: f64,
+    /// Every vehicle, by slot.
+    pub vehicles: &'a [Vehicle],
+    /// The mission origin.
+    pub origin: &'a GeoOrigin,
+    /// The route's length, m.
+    pub route_length_m: f64,
+    /// The formation's system ids, by slot.
+    pub sysids: &'a [u8],
+}
+
+fn gpi(origin: &GeoOrigin, pos: [f64; 3], vel: [f64; 3], tbm_s: f64) -> MavMessage {
+    let (lat, lon, alt) = origin.to_mavlink_int(pos);
+    let cms = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
+    MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        time_boot_ms: (tbm_s.max(0.0) * 1000.0) as u32,
+        lat,
+        lon,
+        alt,
+        relative_alt: (-pos[2] * 1000.0).round() as i32,
+        vx: cms(vel[0]),
+        vy: cms(vel[1]),
+        vz: cms(vel[2]),
+        hdg: u16::MAX,
+    })
+}
+
+impl Spoofer {
+    /// The frames fault `f` sends by sim time `w.t` (none when it is not a spoof, or its
+    /// target or claim is not in the formation).
+    pub fn frames(&mut self, f: &FaultSpec, w: &Truth, rng: &mut impl RngExt) -> Vec<MavMessage> {
+        let FaultSpec::Spoof {
+            target,
+            claim,
+            mode,
+            rate_hz,
+            offset_m,
+            clock_ahead_s,
+            delay_s,
+            ..
+        } = *f
+        else {
+            return Vec::new();
+        };
+        let slot = |id: u8| w.sysids.iter().position(|&s| s == id);
+        let (Some(ts), Some(cs)) = (slot(target), slot(claim)) else {
+            return Vec::new();
+        };
+        let (tv, cv) = (&w.vehicles[ts], &w.vehicles[cs]);
+        // The claimed vehicle's own position, as it would send it now.
+        if mode == SpoofMode::Replay {
+            self.recorded
+                .push_back((w.t, gpi(w.origin, cv.pos, cv.vel, w.t)));
+            while self
+                .recorded
+                .front()
+                .is_some_and(|(t, _)| w.t - t > delay_s + 1.0)
+            {
+                self.recorded.pop_front();
+            }
+        }
+        let rate = rate_hz.unwrap_or(mode.default_rate_hz());
+        let mut out = Vec::new();
+        if self.next_t == 0.0 {
+            self.next_t = w.t;
+        }
+        while self.next_t <= w.t && out.len() < 1000 {
+            self.next_t += 1.0 / rate;
+            let ahead = w.t + clock_ahead_s;
+            match mode {
+                SpoofMode::Beside => {
+                    let p = [tv.pos[0] + offset_m[0], tv.pos[1] + offset_m[1], tv.pos[2]];
+                    out.push(gpi(w.origin, p, tv.vel, ahead));
+                }
+                SpoofMode::ClockAhead => out.push(gpi(w.origin, cv.pos, cv.vel, ahead)),
+                SpoofMode::Replay => {
+                    if let Some((_, m)) = self.recorded.iter().find(|(t, _)| w.t - t <= delay_s) {
+                        out.push(m.clone());
+                    }
+                }
+                SpoofMode::Teleport => {
+                    let mut jump = || rng.random_range(-500.0..500.0);
+                    let p = [cv.pos[0] + jump(), cv.pos[1] + jump(), cv.pos[2]];
+                    out.push(gpi(w.origin, p, cv.vel, w.t));
+                }
+                SpoofMode::Flood => {
+                    out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                        custom_mode: 0,
+                        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                        base_mode: MavModeFlag::empty(),
+                        system_status: MavState::MAV_STATE_ACTIVE,
+                        mavlink_version: 3,
+                    }));
+                    let p = [tv.pos[0] + offset_m[0], tv.pos[1] + offset_m[1], tv.pos[2]];
+                    out.push(gpi(w.origin, p, tv.vel, ahead));
+                }
+                SpoofMode::FakeStatus => {
+                    let n = w.sysids.len();
+                    let mut occupant: Vec<u8> = (0..n as u8).collect();
+                    occupant.swap(ts, cs);
+                    let st = SwarmStatus {
+                        started: true,
+                        flying: true,
+                        epoch: 7,
+                        sigma: w.route_length_m as f32,
+                        speed: 0.0,
+                        scale: 1.0,
+                        ages_ds: vec![0; n],
+                        occupant,
+                    };
+                    out.push(st.to_message());
+                }
+            }
+        }
+        out
+    }
+}
