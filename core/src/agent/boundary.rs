@@ -92,6 +92,19 @@ impl Rejects {
     }
 }
 
+/// The rate-limit buckets of one peer, each `peer_rate_hz` deep `peer_burst`.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Bucket {
+    /// Accepted positions.
+    Position = 0,
+    /// Accepted swarm statuses.
+    Status = 1,
+    /// Heartbeats.
+    Heartbeat = 2,
+    /// Everything else (status texts, slot vectors, ...).
+    Other = 3,
+}
+
 /// Slack on how far a swarm status may put the leader from its sender, m.
 pub const LEADER_SLACK_M: f64 = 100.0;
 
@@ -134,6 +147,9 @@ impl Agent {
         now: f64,
     ) -> Result<(), Reject> {
         let seen = self.peer_seen[slot];
+        if self.identity[slot].continues_refused(s, time_boot_ms, now, self.cfg.peer_max_accel) {
+            return Err(Reject::Implausible);
+        }
         check_order(seen, time_boot_ms, now)?;
         if let (Some(last), Some((last_tbm, t))) = (self.peers[slot], seen)
             && now - t <= SENDER_RESTART_S
@@ -151,9 +167,9 @@ impl Agent {
         Ok(())
     }
 
-    /// Takes one token from `slot`'s bucket `which` (0 positions, 1 the rest), or refuses
-    /// the frame as a flood.
-    fn take_token(&mut self, slot: usize, which: usize, now: f64) -> Result<(), Reject> {
+    /// Takes one token from `slot`'s bucket `which`, or refuses the frame as a flood.
+    fn take_token(&mut self, slot: usize, which: Bucket, now: f64) -> Result<(), Reject> {
+        let which = which as usize;
         let (tokens, t) = self.peer_tokens[slot][which];
         let refill = if now > t {
             (now - t) * self.cfg.peer_rate_hz
@@ -311,12 +327,15 @@ impl Agent {
             .filter(|&s| s != u8::MAX)
             .map(usize::from)
             .ok_or(Reject::UnknownPeer)?;
-        // Per-sender token buckets on the agent's clock: one for the positions, charged
-        // only by those that pass every other check (so forged positions, refused, cannot
-        // starve the genuine ones), one for everything else.
-        let positions = matches!(msg, MavMessage::GLOBAL_POSITION_INT(_));
-        if !positions {
-            self.take_token(slot, 1, now)?;
+        // Per-sender token buckets on the agent's clock, one per kind of frame
+        // ([`Bucket`]). Positions and swarm statuses are charged only once they pass every
+        // other check, so forged ones, refused, cannot starve the genuine ones; a flood of
+        // one kind leaves the others alone.
+        match msg {
+            MavMessage::GLOBAL_POSITION_INT(_) => {}
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::MESSAGE_TYPE => {}
+            MavMessage::HEARTBEAT(_) => self.take_token(slot, Bucket::Heartbeat, now)?,
+            _ => self.take_token(slot, Bucket::Other, now)?,
         }
         match msg {
             MavMessage::GLOBAL_POSITION_INT(d) => {
@@ -327,7 +346,7 @@ impl Agent {
                     }
                     return Err(e);
                 }
-                self.take_token(slot, 0, now)?;
+                self.take_token(slot, Bucket::Position, now)?;
                 self.peers[slot] = Some(s);
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 // News for the repair only from a vehicle that flies the formation:
@@ -372,6 +391,7 @@ impl Agent {
                     self.watch_refusal(slot, None, now);
                     return Err(Reject::Implausible);
                 }
+                self.take_token(slot, Bucket::Status, now)?;
                 self.handle_status(now, slot, st);
             }
             _ => {}

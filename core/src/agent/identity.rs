@@ -17,7 +17,9 @@
 //!
 //! A sender silent for `SENDER_RESTART_S` starts afresh (a restarted daemon, a vehicle back
 //! in range): its next position is believed. So a teleporting sender is believed at most
-//! once a second, and each time it is refused in between.
+//! once a second, and each time it is refused in between. While an alarm is in force, a
+//! position that continues the refused stream is refused even then: a forger does not take
+//! the identity over when the genuine vehicle falls silent for a moment.
 //!
 //! **The alarm.** [`ALARM_REFUSALS`] such refusals of one identity (implausible, out of
 //! order, bad time; and swarm statuses that put the leader where no formation around
@@ -131,7 +133,7 @@ impl IdentityWatch {
         let mut apart_m = None;
         if let Some((s, tbm)) = position {
             let chained = self.other.is_some_and(|(o, otbm)| {
-                tbm > otbm && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+                tbm >= otbm && reachable(&o, otbm, &s.kin, tbm, now, a_max)
             });
             self.consistent = if chained { self.consistent + 1 } else { 0 };
             self.other = Some((*s, tbm));
@@ -188,6 +190,18 @@ impl IdentityWatch {
         self.alarm = None;
         self.recent.clear();
         Some(IdentityAlarm::Cleared { sysid })
+    }
+
+    /// Whether `s` (at `tbm`) continues the refused stream of an alarm in force: then a
+    /// stale genuine track does not hand the identity to the forger.
+    pub(super) fn continues_refused(&self, s: &Stamped, tbm: u32, now: f64, a_max: f64) -> bool {
+        self.alarm.is_some()
+            && self.consistent >= SECOND_STREAM_FRAMES
+            && self.other.is_some_and(|(o, otbm)| {
+                tbm >= otbm
+                    && now - o.t <= ALARM_WINDOW_S
+                    && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+            })
     }
 
     /// An alarm is in force.

@@ -212,9 +212,9 @@ pub struct Agent {
     own_seen: Option<(u32, f64)>,
     /// (time_boot_ms, agent time) of each peer's latest accepted position, by slot.
     peer_seen: Vec<Option<(u32, f64)>>,
-    /// Each peer's rate-limit buckets (tokens, agent time of the last refill), by slot:
-    /// its accepted positions, and its other frames.
-    peer_tokens: Vec<[(f64, f64); 2]>,
+    /// Each peer's rate-limit buckets (tokens, agent time of the last refill), by slot and
+    /// `boundary::Bucket`.
+    peer_tokens: Vec<[(f64, f64); 4]>,
     /// The watch over each peer's refused positions, by slot.
     identity: Vec<IdentityWatch>,
     /// Each peer's latest swarm status whose leader moved on continuously from the one
@@ -294,7 +294,7 @@ impl Agent {
             },
             own_seen: None,
             peer_seen: vec![None; n],
-            peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 2]; n],
+            peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 4]; n],
             identity: vec![IdentityWatch::default(); n],
             status_seen: vec![None; n],
             alarms: Vec::new(),

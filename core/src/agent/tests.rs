@@ -450,11 +450,9 @@ fn a_vehicle_repaired_around_but_still_heard_is_kept_clear_of() {
         a.handle_fc(t, &own_hdr, &gpi_at(&a, me.x, me.y, (t * 1000.0) as u32));
         if step % 2 == 0 {
             for k in [0usize, 2, 3, 4] {
-                let q = if k == 0 && t >= 1.0 {
-                    me + ne(0.0, 6.0)
-                } else {
-                    slot(k)
-                };
+                // (Hovering there from the start: a jump to it would be refused as
+                // implausible.)
+                let q = if k == 0 { me + ne(0.0, 6.0) } else { slot(k) };
                 let p = peer(k as u32 + 1);
                 a.handle_peer(t, &p, &gpi_at(&a, q.x, q.y, (t * 1000.0) as u32));
                 a.handle_peer(t, &p, &hb(k != 0 || t < 1.0));

@@ -167,3 +167,27 @@ fn a_glitch_is_no_alarm() {
     assert!(a.take_alarms().is_empty());
     assert_eq!(a.identity_alarms, 0);
 }
+
+#[test]
+fn a_forger_crossing_the_genuine_track_cannot_take_it_over() {
+    // Genuine vehicle 3 flies north at 10 m/s along e = 50 m; a forged stream under its id,
+    // sent 10 times as often, flies south along the same line and passes through it.
+    let mut a = agent();
+    let p = peer(3);
+    for k in 0..80u32 {
+        let (t, m) = genuine(&a, k);
+        a.accept_peer(t, &p, &m)
+            .unwrap_or_else(|e| panic!("genuine {k}: {e:?}"));
+        for j in 0..10u32 {
+            let tf = t + 0.01 * f64::from(j);
+            // At 60 m north at t = 1 s, meeting the genuine one at 30 m at t = 4 s.
+            let n = 60.0 - 10.0 * (tf - 1.0);
+            let forged = at(&a, n, 50.0, -10.0, (tf * 1000.0) as u32 + 700);
+            let _ = a.accept_peer(tf + 0.001, &p, &forged);
+        }
+    }
+    // The track is still the genuine one, 79 m north at t = 8.9 s.
+    let v = a.peer_view(2, 8.9).unwrap();
+    assert!((v.pos.x - 79.0).abs() < 2.0 && v.vel.x > 9.0, "{v:?}");
+    assert_eq!(a.identity_alarms, 1);
+}
