@@ -577,20 +577,22 @@ fn a_phantom_that_chases_a_vehicle_cannot_push_it_out_of_the_mission_fence() {
 fn a_phantom_that_keeps_chasing_turns_into_a_hold_and_an_alarm() {
     // Given vehicle 1 of two with no fence and the default bound on the safety layer's push
     // (100 m), chased by a phantom vehicle 2 8 m north of it wherever it goes
+    // (it jumps there when the genuine vehicle 2 falls silent: refused as implausible, then
+    // believed once vehicle 2 has been silent for ALARM_CLEAR_S)
     let mut b = Bench::with_fence(FcConfig::px4(1), vec![1, 2], FenceConfig::absent());
     b.fly_formation(peer_two);
-    let start = b.veh.pos;
     let chase = |b: &mut Bench| phantom(b, [8.0, 0.0]);
     b.run(40.0, Faults::default(), chase, never);
-    // Then it flees no farther than the bound plus its stopping distance, and holds.
-    let moved = (b.veh.pos[0] - start[0]).hypot(b.veh.pos[1] - start[1]);
-    assert!((100.0..180.0).contains(&moved), "moved {moved:.1} m");
+    // Then it is pushed no farther than the bound plus its stopping distance, and holds.
+    let out = b.comp.last_output().expect("a step");
+    let pushed = out.pushed_m;
+    assert!(out.push_hold && (100.0..180.0).contains(&pushed), "{out:?}");
     let speed = b.veh.vel[0].hypot(b.veh.vel[1]);
     assert!(speed < 0.5, "still moving at {speed} m/s");
     // And the hold is counted, logged and announced.
     assert_eq!(b.comp.stats().push_holds, 1, "{:?}", b.comp.stats());
     assert!(b.log.contains("SAFETY BOUND: pushed"), "{}", b.log);
-    eprintln!("moved {moved:.1} m, then held; {:?}", b.comp.stats());
+    eprintln!("pushed {pushed:.1} m, then held; {:?}", b.comp.stats());
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! value ranges) and validated into domain types; a refusal is a [`Reject`] value and is
 //! counted in [`Rejects`].
 
-use super::identity::reachable;
+use super::identity::{ALARM_CLEAR_S, reachable};
 use super::{Agent, IdentityAlarm, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
 use crate::gossip::SwarmStatus;
@@ -147,7 +147,14 @@ impl Agent {
         now: f64,
     ) -> Result<(), Reject> {
         let seen = self.peer_seen[slot];
-        if self.identity[slot].continues_refused(s, time_boot_ms, now, self.cfg.peer_max_accel) {
+        // A position that continues the refused stream of an alarm is the forger, passing
+        // close to the genuine vehicle or waiting for it to fall silent: refused, until the
+        // genuine track has been silent for ALARM_CLEAR_S (then the sender starts afresh,
+        // whatever it is: a vehicle whose position jumped is believed again).
+        let recent = seen.is_some_and(|(_, t)| now - t <= ALARM_CLEAR_S);
+        if recent
+            && self.identity[slot].continues_refused(s, time_boot_ms, now, self.cfg.peer_max_accel)
+        {
             return Err(Reject::Implausible);
         }
         check_order(seen, time_boot_ms, now)?;
@@ -347,6 +354,12 @@ impl Agent {
                     return Err(e);
                 }
                 self.take_token(slot, Bucket::Position, now)?;
+                let restart = self.peer_seen[slot].is_none_or(|(_, t)| now - t > SENDER_RESTART_S);
+                let a_max = self.cfg.peer_max_accel;
+                if restart && self.identity[slot].continues(&s, d.time_boot_ms, now, a_max) {
+                    // A fresh start on the stream refused so far: it is the track now.
+                    self.identity[slot].restarted();
+                }
                 self.peers[slot] = Some(s);
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 // News for the repair only from a vehicle that flies the formation:

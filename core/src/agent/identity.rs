@@ -18,8 +18,10 @@
 //! A sender silent for `SENDER_RESTART_S` starts afresh (a restarted daemon, a vehicle back
 //! in range): its next position is believed. So a teleporting sender is believed at most
 //! once a second, and each time it is refused in between. While an alarm is in force, a
-//! position that continues the refused stream is refused even then: a forger does not take
-//! the identity over when the genuine vehicle falls silent for a moment.
+//! position that continues the refused stream is refused, also when it is reachable from the
+//! track, and also once the track is silent, until it has been silent for [`ALARM_CLEAR_S`]:
+//! a forger does not take the identity over where its phantom passes close to the genuine
+//! vehicle, nor when the genuine vehicle drops out of range for a few seconds.
 //!
 //! **The alarm.** [`ALARM_REFUSALS`] such refusals of one identity (implausible, out of
 //! order, bad time; and swarm statuses that put the leader where no formation around
@@ -193,15 +195,27 @@ impl IdentityWatch {
     }
 
     /// Whether `s` (at `tbm`) continues the refused stream of an alarm in force: then a
-    /// stale genuine track does not hand the identity to the forger.
+    /// forged phantom passing close to the genuine track does not take it over.
     pub(super) fn continues_refused(&self, s: &Stamped, tbm: u32, now: f64, a_max: f64) -> bool {
         self.alarm.is_some()
             && self.consistent >= SECOND_STREAM_FRAMES
-            && self.other.is_some_and(|(o, otbm)| {
-                tbm >= otbm
-                    && now - o.t <= ALARM_WINDOW_S
-                    && reachable(&o, otbm, &s.kin, tbm, now, a_max)
-            })
+            && self.continues(s, tbm, now, a_max)
+    }
+
+    /// Whether `s` (at `tbm`) is reachable from the latest refused position.
+    pub(super) fn continues(&self, s: &Stamped, tbm: u32, now: f64, a_max: f64) -> bool {
+        self.other.is_some_and(|(o, otbm)| {
+            tbm >= otbm
+                && now - o.t <= ALARM_WINDOW_S
+                && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+        })
+    }
+
+    /// The identity's track started afresh on the stream refused so far: it is no longer a
+    /// second one (the alarm, if any, runs its course).
+    pub(super) fn restarted(&mut self) {
+        self.other = None;
+        self.consistent = 0;
     }
 
     /// An alarm is in force.
