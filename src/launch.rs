@@ -71,6 +71,10 @@ pub struct LaunchArgs {
     /// output folder (formation.key) and gives it to every daemon.
     #[arg(long)]
     pub sign: bool,
+    /// GCS address the SITL's vehicles stream to (default the SITL's, 127.0.0.1:14550,
+    /// where QGroundControl and MAVProxy listen).
+    #[arg(long)]
+    pub gcs: Option<SocketAddr>,
 }
 
 /// The run's formation key: a new one at `OUT/formation.key` (mode 0600), replacing the
@@ -228,6 +232,10 @@ fn common_sitl_args(a: &LaunchArgs, out: &Path) -> Vec<std::ffi::OsString> {
     ];
     if a.pilot {
         v.push("--pilot".into());
+    }
+    if let Some(g) = a.gcs {
+        v.push("--gcs".into());
+        v.push(g.to_string().into());
     }
     v
 }

@@ -1,15 +1,22 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
 //! process per vehicle; the daemons arm, take off and fly paper-interference at 10x on the
-//! ArduPilot personality, every peer link signed (`launch --sign`). (PX4 flies end to end in launch_repair.rs, field_path.rs and
-//! netns.rs; every daemon log of both replays exactly through the companion.)
+//! ArduPilot personality, every peer link signed (`launch --sign`), while the issue's
+//! spoofer (tests/e2e/spoof.rs) sends vehicle 1's daemon unsigned forgeries of vehicle 3.
+//! (PX4 flies end to end in launch_repair.rs, field_path.rs and netns.rs; every daemon log
+//! of both replays exactly through the companion.)
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
+/// The launch's summary, its folder, and the frames the spoofer sent.
+fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf, u64) {
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("launch-{autopilot}"));
     let _ = std::fs::remove_dir_all(&out);
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs_addr = gcs.local_addr().unwrap();
+    let daemon1 = std::net::SocketAddr::from(([127, 0, 0, 1], 15000 + port_offset));
+    let spoofer = crate::spoof::Spoofer::start(gcs, daemon1, 1, 3);
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args([
@@ -28,11 +35,14 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
             "20",
             // Every peer link signed with a formation key launch makes (the field's way).
             "--sign",
+            "--gcs",
+            &gcs_addr.to_string(),
             "--out",
         ])
         .arg(&out)
         .output()
         .unwrap();
+    let sent = spoofer.stop();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -40,7 +50,7 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
         String::from_utf8_lossy(&o.stderr)
     );
     let s = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    (serde_json::from_str(&s).unwrap(), out)
+    (serde_json::from_str(&s).unwrap(), out, sent)
 }
 
 fn assert_flew(s: &serde_json::Value, out: &Path) {
@@ -66,8 +76,30 @@ fn assert_flew(s: &serde_json::Value, out: &Path) {
 
 #[test]
 fn launch_ardupilot_flies_paper_interference() {
-    let (s, out) = launch("ardupilot", 1000);
+    let (s, out, forged) = launch("ardupilot", 1000);
     assert_flew(&s, &out);
+    // Signed: the spoofer's frames were all refused as unsigned before the agent saw them
+    // (no identity alarm, nothing implausible), and the formation flew (above).
+    let log1 = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
+    let unsigned = log1
+        .lines()
+        .filter_map(|l| l.split("unsigned ").nth(1))
+        .filter_map(|t| {
+            t.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+        .unwrap_or(0);
+    eprintln!("forged {forged}, refused unsigned {unsigned}; {s:#}");
+    assert!(forged > 200, "the spoofer sent {forged} frames");
+    assert!(
+        unsigned + 50 >= forged,
+        "{forged} forged, {unsigned} refused\n{log1}"
+    );
+    assert!(!log1.contains("ALARM:"), "{log1}");
+    assert!(log1.contains("implausible: 0 }"), "{log1}");
     let log = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
     // ArduPilot refuses to arm until its EKF has a position; the daemon retried.
     assert!(log.contains("Need Position Estimate"), "{log}");

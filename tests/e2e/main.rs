@@ -18,3 +18,4 @@ mod launch;
 mod launch_repair;
 mod netns;
 mod signing;
+mod spoof;
