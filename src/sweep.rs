@@ -88,6 +88,8 @@ pub struct RunFigures {
     pub connected_fraction: f64,
     /// Longest stretch with a disconnected usable-link graph, seconds.
     pub max_reconnect_s: f64,
+    /// Identity alarms raised and safety-push holds begun, summed over vehicles.
+    pub alarms: (u64, u64),
 }
 
 impl RunFigures {
@@ -101,6 +103,7 @@ impl RunFigures {
             min_obstacle_clearance_m: s.min_obstacle_clearance_m,
             connected_fraction: s.connected_fraction,
             max_reconnect_s: max_reconnect_s(res),
+            alarms: (s.identity_alarms.unwrap_or(0), s.push_holds.unwrap_or(0)),
         }
     }
 
@@ -159,6 +162,10 @@ pub struct ControllerStats {
     pub worst_max_reconnect_s: Option<f64>,
     /// The bound a success stays within, seconds ([`RECONNECT_BOUND_S`]).
     pub reconnect_bound_s: f64,
+    /// Identity alarms raised, all runs (docs/security.md): without an attack, none.
+    pub identity_alarms: u64,
+    /// Holds by the bound on the safety layer's push, all runs.
+    pub push_holds: u64,
     /// The runs that failed, in seed order, with the reason.
     pub failed: Vec<FailedRun>,
 }
@@ -218,6 +225,8 @@ pub fn aggregate(scenario: &str, first_seed: u64, outcomes: &[RunOutcome]) -> Co
         worst_connected_fraction: fold_min(figs.iter().map(|f| f.connected_fraction).collect()),
         worst_max_reconnect_s: figs.iter().map(|f| f.max_reconnect_s).reduce(f64::max),
         reconnect_bound_s: RECONNECT_BOUND_S,
+        identity_alarms: figs.iter().map(|f| f.alarms.0).sum(),
+        push_holds: figs.iter().map(|f| f.alarms.1).sum(),
         failed,
     }
 }
@@ -354,7 +363,7 @@ const TABLE_FAILED_SEEDS: usize = 10;
 /// Prints the sweep's figures, one column per controller, then the failed seeds.
 pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
     type Row = (&'static str, fn(&ControllerStats) -> String);
-    let rows: [Row; 10] = [
+    let rows: [Row; 12] = [
         ("runs", |s| s.runs.to_string()),
         ("success rate", |s| format!("{:.3}", s.success_rate)),
         ("always connected rate", |s| {
@@ -376,6 +385,8 @@ pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
         ("longest disconnected", |s| {
             opt(s.worst_max_reconnect_s, 1, " s")
         }),
+        ("identity alarms (total)", |s| s.identity_alarms.to_string()),
+        ("safety-push holds (total)", |s| s.push_holds.to_string()),
         ("failed runs", |s| s.failed.len().to_string()),
     ];
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
@@ -426,6 +437,7 @@ mod tests {
             min_obstacle_clearance_m: Some(20.0 - viol as f64),
             connected_fraction: cf,
             max_reconnect_s: gap,
+            alarms: (0, 0),
         }
     }
 
