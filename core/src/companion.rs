@@ -66,6 +66,10 @@ pub const MAX_PASS_INTERVAL_S: f64 = 0.05;
 /// changed, s.
 pub const REJECTS_EVERY_S: f64 = 1.0;
 
+/// The agent's refusals go to the GCS (STATUSTEXT WARNING) at most this often, when they
+/// moved, s.
+pub const REFUSALS_TEXT_EVERY_S: f64 = 10.0;
+
 /// The climb law: vz = -clamp(gain (H - h), min, max), m/s per m and m/s.
 pub const CLIMB_GAIN: f64 = 0.8;
 /// Slowest climb setpoint, m/s.
@@ -155,6 +159,9 @@ struct Supervisor {
     /// last announced.
     push_held: bool,
     last_push_alarm: Option<f64>,
+    /// When the agent's refusals last went to the GCS, and what they were then.
+    last_refusal_text: Option<f64>,
+    refusals_texted: Rejects,
 }
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
@@ -712,6 +719,7 @@ impl Companion {
         if let Some(o) = self.sup.last_out {
             self.send(Dest::Peers, slot_vect(now, &o));
         }
+        self.refusals_text(now);
         if !self.cfg.decisions {
             return;
         }
@@ -737,6 +745,42 @@ impl Companion {
                 }
                 self.sup.last_counters = seen;
             }
+        }
+    }
+
+    /// The agent's refusals (all but our own echo) to the GCS as STATUSTEXT WARNING, when
+    /// they moved, at most every [`REFUSALS_TEXT_EVERY_S`]. Built from the agent's counters
+    /// only, which a replay reproduces; the peer link's signature and CRC refusals are in
+    /// the console and the log (`RJ_*`).
+    fn refusals_text(&mut self, now: f64) {
+        let r = self.agent.rejects;
+        let moved = Rejects {
+            spoofed_own_id: 0,
+            ..r
+        } != Rejects {
+            spoofed_own_id: 0,
+            ..self.sup.refusals_texted
+        };
+        if !moved
+            || self
+                .sup
+                .last_refusal_text
+                .is_some_and(|t| now - t < REFUSALS_TEXT_EVERY_S)
+        {
+            return;
+        }
+        self.sup.last_refusal_text = Some(now);
+        self.sup.refusals_texted = r;
+        let c = Counters {
+            rejects: Rejects {
+                spoofed_own_id: 0,
+                ..r
+            },
+            link: LinkCounters::default(),
+        };
+        let s = format!("inputs refused so far: {}", c.describe());
+        for t in tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, &s) {
+            self.send(Dest::Fc, t);
         }
     }
 

@@ -42,7 +42,7 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf, u64
         .arg(&out)
         .output()
         .unwrap();
-    let sent = spoofer.stop();
+    let (sent, _) = spoofer.stop();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),

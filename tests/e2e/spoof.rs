@@ -20,10 +20,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// A forger running on its own thread until stopped; it returns how many frames it sent.
+/// A forger running on its own thread until stopped; it returns how many frames it sent,
+/// and the status texts it read on the GCS stream.
 pub(crate) struct Spoofer {
     stop: Arc<AtomicBool>,
-    handle: JoinHandle<u64>,
+    handle: JoinHandle<(u64, Vec<String>)>,
 }
 
 impl Spoofer {
@@ -39,11 +40,17 @@ impl Spoofer {
             let out = UdpSocket::bind("127.0.0.1:0").unwrap();
             let (mut buf, mut frame) = ([0u8; 2048], Vec::new());
             let (mut claim_tbm, mut seq, mut sent) = (0u32, 0u8, 0u64);
+            let mut texts = Vec::new();
             while !flag.load(Ordering::Relaxed) {
                 let Ok(n) = gcs.recv(&mut buf) else { continue };
                 let Ok((f, _)) = proto::decode(&buf[..n]) else {
                     continue;
                 };
+                if let MavMessage::STATUSTEXT(t) = &f.msg {
+                    let b = &t.text[..];
+                    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+                    texts.push(String::from_utf8_lossy(&b[..end]).into_owned());
+                }
                 let MavMessage::GLOBAL_POSITION_INT(mut d) = f.msg else {
                     continue;
                 };
@@ -73,13 +80,13 @@ impl Spoofer {
                     sent += 1;
                 }
             }
-            sent
+            (sent, texts)
         });
         Self { stop, handle }
     }
 
-    /// Stops it; the frames it sent.
-    pub(crate) fn stop(self) -> u64 {
+    /// Stops it; the frames it sent, and the status texts it read.
+    pub(crate) fn stop(self) -> (u64, Vec<String>) {
         self.stop.store(true, Ordering::Relaxed);
         self.handle.join().unwrap()
     }
@@ -107,7 +114,7 @@ fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
         .arg(&out)
         .output()
         .unwrap();
-    let sent = spoofer.stop();
+    let (sent, texts) = spoofer.stop();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "launch failed\n{stdout}");
     let s: serde_json::Value =
@@ -121,6 +128,10 @@ fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
         "{log1}"
     );
     assert!(log1.contains("implausible"), "{log1}");
+    // And the GCS was told, in status texts (split at 50 bytes).
+    let gcs = texts.join("\n");
+    assert!(gcs.contains("ALARM: sysid 3 heard as two"), "{gcs}");
+    assert!(gcs.contains("inputs refused so far:"), "{gcs}");
     // Bounded: nothing pushed, no fence touched, and the formation flew as it does clean.
     assert!(
         !log1.contains("SAFETY BOUND") && !log1.contains("FENCE"),
@@ -130,4 +141,6 @@ fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
     assert_eq!(s["connected_fraction"], 1.0, "{s:#}");
     assert_eq!(s["uav_distance_violations"], 0, "{s:#}");
     assert!(s["min_uav_distance_m"].as_f64().unwrap() >= 10.0, "{s:#}");
+    // Every refusal and alarm is the companion's own: the logs replay exactly.
+    crate::launch::replays_exactly(&out);
 }
