@@ -1,0 +1,178 @@
+//! What the companion reports beside its setpoints: the mission fence's cuts and breaches,
+//! the identity alarms, the bound on the safety layer's push, and the agent's refusals, as
+//! records, announcements and status texts.
+
+use super::*;
+
+impl Companion {
+    /// The velocity command `v` (local NED, m/s) bounded by the fence, from the own state;
+    /// None without a fence or an own state (then `v` goes out as it is: nothing moves the
+    /// vehicle without a fresh own state anyway).
+    pub(super) fn fenced(&self, v: [f64; 3]) -> Option<Limited> {
+        let fence = self.fence.as_ref()?;
+        let own = self.agent.own_state()?;
+        Some(fence.limit(own.kin.pos, -own.down, v))
+    }
+
+    /// What the fence did to a setpoint just sent: the counters, the `FENCE` and
+    /// `FENCE_CUT` decisions, and the announcements, at most every `fence.alarm_every_s`.
+    pub(super) fn fence_report(&mut self, now: f64, l: Option<&Limited>) {
+        let Some(l) = l else { return };
+        let every = self.cfg.fence.alarm_every_s;
+        let due = |t: Option<f64>| t.is_none_or(|t| now - t >= every);
+        if l.cut_mps > 0.0 {
+            self.stats.fence_cut += 1;
+            if self.cfg.decisions {
+                self.decision(Decision::FenceCut(l.cut_mps).to_msg(ms(now)));
+            }
+        }
+        match (l.breach, self.sup.breached) {
+            (Some(b), was) => {
+                if !was {
+                    self.sup.breached = true;
+                    self.stats.fence_breaches += 1;
+                    if self.cfg.decisions {
+                        self.decision(Decision::Fence(true).to_msg(ms(now)));
+                    }
+                }
+                if due(self.sup.last_breach_alarm) {
+                    self.sup.last_breach_alarm = Some(now);
+                    let mut s = String::from("FENCE BREACH: ");
+                    if b.outside_m > 0.0 {
+                        s.push_str(&format!("{:.0} m outside the mission fence", b.outside_m));
+                    }
+                    if b.above_m > 0.0 {
+                        if b.outside_m > 0.0 {
+                            s.push_str(", ");
+                        }
+                        s.push_str(&format!("{:.0} m above its ceiling", b.above_m));
+                    }
+                    s.push_str("; holding, flying back in only");
+                    self.event(MavSeverity::MAV_SEVERITY_CRITICAL, s);
+                }
+            }
+            (None, true) => {
+                self.sup.breached = false;
+                if self.cfg.decisions {
+                    self.decision(Decision::Fence(false).to_msg(ms(now)));
+                }
+                self.event(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "back inside the mission fence".into(),
+                );
+            }
+            (None, false) => {
+                if l.cut_mps > 0.0 && due(self.sup.last_cut_alarm) {
+                    self.sup.last_cut_alarm = Some(now);
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        format!(
+                            "mission fence: command cut by {:.1} m/s to stop inside",
+                            l.cut_mps
+                        ),
+                    );
+                }
+            }
+        }
+    }
+
+    /// The identity alarms the agent raised or ended (`agent::identity`): STATUSTEXT
+    /// CRITICAL to the GCS and the peers, and `ID_ALARM` / `ID_CLEAR` records.
+    pub(super) fn identity_alarms(&mut self, now: f64) {
+        for a in self.agent.take_alarms() {
+            match a {
+                IdentityAlarm::Raised { sysid, first, .. } => {
+                    if first {
+                        self.stats.identity_alarms += 1;
+                        if self.cfg.decisions {
+                            self.decision(Decision::IdAlarm(sysid).to_msg(ms(now)));
+                        }
+                    }
+                    self.event(MavSeverity::MAV_SEVERITY_CRITICAL, a.to_string());
+                }
+                IdentityAlarm::Cleared { sysid } => {
+                    if self.cfg.decisions {
+                        self.decision(Decision::IdClear(sysid).to_msg(ms(now)));
+                    }
+                    self.event(MavSeverity::MAV_SEVERITY_NOTICE, a.to_string());
+                }
+            }
+        }
+    }
+
+    /// The bound on the safety layer's push (`crate::push`): its start and end as
+    /// `PUSH_HOLD` records and announcements, again every `fence.alarm_every_s` while it
+    /// lasts.
+    pub(super) fn push_report(&mut self, now: f64, out: &StepOutput) {
+        match (out.push_hold, self.sup.push_held) {
+            (true, was) => {
+                if !was {
+                    self.sup.push_held = true;
+                    self.stats.push_holds += 1;
+                    if self.cfg.decisions {
+                        self.decision(Decision::PushHold(true).to_msg(ms(now)));
+                    }
+                }
+                let every = self.cfg.fence.alarm_every_s;
+                if self.sup.last_push_alarm.is_none_or(|t| now - t >= every) || !was {
+                    self.sup.last_push_alarm = Some(now);
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        format!(
+                            "SAFETY BOUND: pushed {:.0} m off its slot by a vehicle that keeps \
+                             following; holding",
+                            out.pushed_m
+                        ),
+                    );
+                }
+            }
+            (false, true) => {
+                self.sup.push_held = false;
+                if self.cfg.decisions {
+                    self.decision(Decision::PushHold(false).to_msg(ms(now)));
+                }
+                self.event(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "safety bound: nothing follows any more; flying the formation again".into(),
+                );
+            }
+            (false, false) => {}
+        }
+    }
+
+    /// The agent's refusals (all but our own echo) to the GCS as STATUSTEXT WARNING, when
+    /// they moved, at most every [`REFUSALS_TEXT_EVERY_S`]. Built from the agent's counters
+    /// only, which a replay reproduces; the peer link's signature and CRC refusals are in
+    /// the console and the log (`RJ_*`).
+    pub(super) fn refusals_text(&mut self, now: f64) {
+        let r = self.agent.rejects;
+        let moved = Rejects {
+            spoofed_own_id: 0,
+            ..r
+        } != Rejects {
+            spoofed_own_id: 0,
+            ..self.sup.refusals_texted
+        };
+        if !moved
+            || self
+                .sup
+                .last_refusal_text
+                .is_some_and(|t| now - t < REFUSALS_TEXT_EVERY_S)
+        {
+            return;
+        }
+        self.sup.last_refusal_text = Some(now);
+        self.sup.refusals_texted = r;
+        let c = Counters {
+            rejects: Rejects {
+                spoofed_own_id: 0,
+                ..r
+            },
+            link: LinkCounters::default(),
+        };
+        let s = format!("inputs refused so far: {}", c.describe());
+        for t in tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, &s) {
+            self.send(Dest::Fc, t);
+        }
+    }
+}
