@@ -8,7 +8,7 @@ use cmufc_core::geo::GeoOrigin;
 use cmufc_core::gossip::SwarmStatus;
 use cmufc_core::proto::MavMessage;
 use mavlink::dialects::ardupilotmega::{
-    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
+    HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
 };
 use rand::RngExt;
 use std::collections::VecDeque;
@@ -33,22 +33,6 @@ pub struct Truth<'a> {
     pub route_length_m: f64,
     /// The formation's system ids, by slot.
     pub sysids: &'a [u8],
-}
-
-fn gpi(origin: &GeoOrigin, pos: [f64; 3], vel: [f64; 3], tbm_s: f64) -> MavMessage {
-    let (lat, lon, alt) = origin.to_mavlink_int(pos);
-    let cms = |v: f64| (v * 100.0).round().clamp(-32767.0, 32767.0) as i16;
-    MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-        time_boot_ms: (tbm_s.max(0.0) * 1000.0) as u32,
-        lat,
-        lon,
-        alt,
-        relative_alt: (-pos[2] * 1000.0).round() as i32,
-        vx: cms(vel[0]),
-        vy: cms(vel[1]),
-        vz: cms(vel[2]),
-        hdg: u16::MAX,
-    })
 }
 
 impl Spoofer {
@@ -76,7 +60,7 @@ impl Spoofer {
         // The claimed vehicle's own position, as it would send it now.
         if mode == SpoofMode::Replay {
             self.recorded
-                .push_back((w.t, gpi(w.origin, cv.pos, cv.vel, w.t)));
+                .push_back((w.t, cv.global_position(w.t, w.origin)));
             while self
                 .recorded
                 .front()
@@ -94,20 +78,19 @@ impl Spoofer {
             self.next_t += 1.0 / rate;
             let ahead = w.t + clock_ahead_s;
             match mode {
-                SpoofMode::Beside => {
-                    let p = [tv.pos[0] + offset_m[0], tv.pos[1] + offset_m[1], tv.pos[2]];
-                    out.push(gpi(w.origin, p, tv.vel, ahead));
-                }
-                SpoofMode::ClockAhead => out.push(gpi(w.origin, cv.pos, cv.vel, ahead)),
+                SpoofMode::Beside => out.push(tv.global_position_offset(ahead, w.origin, offset_m)),
+                SpoofMode::ClockAhead => out.push(cv.global_position(ahead, w.origin)),
                 SpoofMode::Replay => {
                     if let Some((_, m)) = self.recorded.iter().find(|(t, _)| w.t - t <= delay_s) {
                         out.push(m.clone());
                     }
                 }
                 SpoofMode::Teleport => {
-                    let mut jump = || rng.random_range(-500.0..500.0);
-                    let p = [cv.pos[0] + jump(), cv.pos[1] + jump(), cv.pos[2]];
-                    out.push(gpi(w.origin, p, cv.vel, w.t));
+                    let jump = [
+                        rng.random_range(-500.0..500.0),
+                        rng.random_range(-500.0..500.0),
+                    ];
+                    out.push(cv.global_position_offset(w.t, w.origin, jump));
                 }
                 SpoofMode::Flood => {
                     out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -118,8 +101,7 @@ impl Spoofer {
                         system_status: MavState::MAV_STATE_ACTIVE,
                         mavlink_version: 3,
                     }));
-                    let p = [tv.pos[0] + offset_m[0], tv.pos[1] + offset_m[1], tv.pos[2]];
-                    out.push(gpi(w.origin, p, tv.vel, ahead));
+                    out.push(tv.global_position_offset(ahead, w.origin, offset_m));
                 }
                 SpoofMode::FakeStatus => {
                     let n = w.sysids.len();
