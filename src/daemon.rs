@@ -171,7 +171,7 @@ impl Io {
     }
     fn send_peers(&mut self, now: f64, msg: &MavMessage) {
         let t = self.t_us(now);
-        let bytes = self.peers.send(self.sysid, COMP_ONBOARD, msg);
+        let bytes = self.peers.queue(self.sysid, COMP_ONBOARD, msg);
         if let Some(l) = self.tlog.as_mut() {
             l.record(t, bytes);
         }
@@ -303,6 +303,7 @@ pub async fn run(
                     Dest::Log => io.decision(now, &t.msg),
                 }
             }
+            io.peers.flush();
             if comp.stats().setpoints > before {
                 report.timing.record(position_at, Instant::now());
             }

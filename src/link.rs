@@ -170,8 +170,15 @@ pub struct PeerLink {
     newest_rx: Arc<AtomicU64>,
     seq: u8,
     buf: Vec<u8>,
+    /// Frames queued for the next datagram ([`PeerLink::queue`], [`PeerLink::flush`]).
+    pending: Vec<u8>,
     send_errors: u64,
 }
+
+/// The largest peer datagram we build, bytes: several frames in one, as a serial radio's
+/// byte stream or ArduPilot's UDP output carries them, under an Ethernet or 802.11 MTU
+/// with room for IP and UDP headers.
+pub const PEER_DATAGRAM_MAX: usize = 1400;
 
 impl PeerLink {
     /// Binds `bind` and sends to `send_to` (broadcast allowed if `broadcast`; multicast
@@ -266,6 +273,7 @@ impl PeerLink {
             newest_rx,
             seq: 0,
             buf: Vec::with_capacity(300),
+            pending: Vec::with_capacity(PEER_DATAGRAM_MAX),
             send_errors: 0,
         })
     }
@@ -275,8 +283,19 @@ impl PeerLink {
         std::mem::replace(&mut self.rx, mpsc::channel(1).1)
     }
 
-    /// Sends `msg` from (`sysid`, `comp`) to every destination; returns the encoded frame.
+    /// Sends `msg` from (`sysid`, `comp`) to every destination at once, with whatever was
+    /// queued before it; returns the encoded frame.
     pub fn send(&mut self, sysid: u8, comp: u8, msg: &MavMessage) -> &[u8] {
+        self.queue(sysid, comp, msg);
+        self.flush();
+        &self.buf
+    }
+
+    /// Encodes `msg` from (`sysid`, `comp`) into the next datagram; returns the encoded
+    /// frame. One control pass's frames (position, heartbeat, swarm status, slot) go out
+    /// as one datagram at [`PeerLink::flush`]: a quarter of the packets on a shared radio
+    /// channel, whose cost is per packet more than per byte.
+    pub fn queue(&mut self, sysid: u8, comp: u8, msg: &MavMessage) -> &[u8] {
         self.buf.clear();
         let h = MavHeader {
             system_id: u32::from(sysid),
@@ -292,8 +311,20 @@ impl PeerLink {
             }
             None => proto::encode(h, msg, &mut self.buf),
         }
+        if self.pending.len() + self.buf.len() > PEER_DATAGRAM_MAX {
+            self.flush();
+        }
+        self.pending.extend_from_slice(&self.buf);
+        &self.buf
+    }
+
+    /// Sends the queued frames, as one datagram, to every destination.
+    pub fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
         for a in &self.send_to {
-            if let Err(e) = self.sock.send_to(&self.buf, a) {
+            if let Err(e) = self.sock.send_to(&self.pending, a) {
                 // Say it once per destination: a wrong broadcast setting would otherwise
                 // silence this vehicle without a word.
                 if self.send_errors == 0 {
@@ -302,7 +333,7 @@ impl PeerLink {
                 self.send_errors += 1;
             }
         }
-        &self.buf
+        self.pending.clear();
     }
 
     /// Whether our frames are signed (and peers' verified).

@@ -389,7 +389,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         tcp_tx,
         gcs: gcs_socks,
         gcs_addr: a.gcs,
-        buf: Vec::with_capacity(512),
+        pending: vec![Vec::with_capacity(FC_DATAGRAM_MAX); n],
         fc_down: vec![false; n],
     };
     loop {
@@ -446,6 +446,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     };
                     let Some(i) = index_of(sys) else { continue };
                     peer_addr.insert(sys, from);
+                    // A datagram carries one control pass's frames: counted as frames.
+                    let nf = frames.len() as u64;
                     if dead[i] {
                         continue;
                     }
@@ -479,7 +481,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                             continue;
                         }
                         let Some(j) = index_of(sj) else { continue };
-                        sent += 1;
+                        sent += nf;
                         if dead[j]
                             || faults.cut(sys, sj, ft_in)
                             || fault_rng.random::<f64>() < faults.packet_loss(ft_in)
@@ -499,7 +501,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         if a.radio_loss > 0.0 && fault_rng.random::<f64>() < a.radio_loss {
                             continue;
                         }
-                        delivered += 1;
+                        delivered += nf;
                         let hold = (a.radio_delay_ms
                             + a.radio_jitter_ms * fault_rng.random::<f64>())
                             * 1e-3;
@@ -555,6 +557,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 );
             }
         }
+        out_links.flush_all().await;
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
         metrics.safety(&pos, &dead);
         if step.is_multiple_of(5) {

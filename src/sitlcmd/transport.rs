@@ -31,6 +31,10 @@ impl Ord for InFlight {
 
 /// The vehicles' outbound links: to each vehicle's daemon (UDP for PX4, TCP for
 /// ArduPilot) and to the GCS.
+///
+/// Like PX4's and ArduPilot's MAVLink output on UDP, what one vehicle sends in one
+/// simulation step goes out as one datagram (at most [`FC_DATAGRAM_MAX`] bytes), or one
+/// write on TCP.
 pub(super) struct VehicleLinks {
     pub(super) sysids: Vec<u8>,
     pub(super) seqs: Vec<u8>,
@@ -39,31 +43,57 @@ pub(super) struct VehicleLinks {
     pub(super) tcp_tx: Vec<Option<mpsc::Sender<Vec<u8>>>>,
     pub(super) gcs: Vec<Arc<UdpSocket>>,
     pub(super) gcs_addr: SocketAddr,
-    pub(super) buf: Vec<u8>,
+    /// Per vehicle, the frames of this step not yet sent.
+    pub(super) pending: Vec<Vec<u8>>,
     /// The FC link of each vehicle is down (fault): nothing goes to its daemon.
     pub(super) fc_down: Vec<bool>,
 }
 
+/// The largest datagram a vehicle's FC link carries, bytes (an Ethernet MTU less the IP
+/// and UDP headers).
+pub(super) const FC_DATAGRAM_MAX: usize = 1472;
+
 impl VehicleLinks {
-    /// Sends `msg` from vehicle `k`'s autopilot to its daemon and to the GCS.
+    /// Queues `msg` from vehicle `k`'s autopilot, to its daemon and to the GCS.
     pub(super) async fn send(&mut self, k: usize, msg: &MavMessage) {
-        self.buf.clear();
         let h = MavHeader {
             system_id: u32::from(self.sysids[k]),
             component_id: COMP_AUTOPILOT,
             sequence: self.seqs[k],
         };
         self.seqs[k] = self.seqs[k].wrapping_add(1);
-        proto::encode(h, msg, &mut self.buf);
+        let at = self.pending[k].len();
+        proto::encode(h, msg, &mut self.pending[k]);
+        if self.pending[k].len() > FC_DATAGRAM_MAX && at > 0 {
+            let frame = self.pending[k].split_off(at);
+            self.flush(k).await;
+            self.pending[k] = frame;
+        }
+    }
+
+    /// Sends vehicle `k`'s queued frames.
+    pub(super) async fn flush(&mut self, k: usize) {
+        if self.pending[k].is_empty() {
+            return;
+        }
+        let b = &self.pending[k];
         if !self.fc_down[k] {
             if let (Some(s), Some(r)) = (&self.daemon_udp[k], self.daemon_remote[k]) {
-                let _ = s.send_to(&self.buf, r).await;
+                let _ = s.send_to(b, r).await;
             }
             if let Some(tx) = &self.tcp_tx[k] {
-                let _ = tx.try_send(self.buf.clone());
+                let _ = tx.try_send(b.clone());
             }
         }
-        let _ = self.gcs[k].send_to(&self.buf, self.gcs_addr).await;
+        let _ = self.gcs[k].send_to(b, self.gcs_addr).await;
+        self.pending[k].clear();
+    }
+
+    /// Sends every vehicle's queued frames: once per simulation step.
+    pub(super) async fn flush_all(&mut self) {
+        for k in 0..self.pending.len() {
+            self.flush(k).await;
+        }
     }
 }
 

@@ -39,45 +39,48 @@ impl Spoofer {
                 .unwrap();
             let out = UdpSocket::bind("127.0.0.1:0").unwrap();
             let (mut buf, mut frame) = ([0u8; 2048], Vec::new());
+            let mut stats = proto::DecodeStats::default();
             let (mut claim_tbm, mut seq, mut sent) = (0u32, 0u8, 0u64);
             let mut texts = Vec::new();
             while !flag.load(Ordering::Relaxed) {
                 let Ok(n) = gcs.recv(&mut buf) else { continue };
-                let Ok((f, _)) = proto::decode(&buf[..n]) else {
-                    continue;
-                };
-                if let MavMessage::STATUSTEXT(t) = &f.msg {
-                    let b = &t.text[..];
-                    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
-                    texts.push(String::from_utf8_lossy(&b[..end]).into_owned());
-                }
-                let MavMessage::GLOBAL_POSITION_INT(mut d) = f.msg else {
-                    continue;
-                };
-                if f.header.component_id != 1 {
-                    continue;
-                }
-                if f.header.system_id == u32::from(claim) {
-                    claim_tbm = d.time_boot_ms;
-                }
-                if f.header.system_id != u32::from(target) || d.relative_alt < 50_000 {
-                    continue;
-                }
-                // 12 m east, at the target's latitude.
-                let lat = f64::from(d.lat) * 1e-7;
-                let dlon = (12.0 / (6_378_137.0 * lat.to_radians().cos())).to_degrees();
-                d.lon += (dlon * 1e7).round() as i32;
-                d.time_boot_ms = claim_tbm.max(d.time_boot_ms) + 500;
-                let h = MavHeader {
-                    system_id: u32::from(claim),
-                    component_id: COMP_ONBOARD,
-                    sequence: seq,
-                };
-                seq = seq.wrapping_add(1);
-                frame.clear();
-                proto::encode(h, &MavMessage::GLOBAL_POSITION_INT(d), &mut frame);
-                if out.send_to(&frame, daemon).is_ok() {
-                    sent += 1;
+                // One datagram carries one step of a vehicle's frames.
+                let mut frames = Vec::new();
+                proto::decode_all(&buf[..n], &mut stats, |f| frames.push(f));
+                for f in frames {
+                    if let MavMessage::STATUSTEXT(t) = &f.msg {
+                        let b = &t.text[..];
+                        let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+                        texts.push(String::from_utf8_lossy(&b[..end]).into_owned());
+                    }
+                    let MavMessage::GLOBAL_POSITION_INT(mut d) = f.msg else {
+                        continue;
+                    };
+                    if f.header.component_id != 1 {
+                        continue;
+                    }
+                    if f.header.system_id == u32::from(claim) {
+                        claim_tbm = d.time_boot_ms;
+                    }
+                    if f.header.system_id != u32::from(target) || d.relative_alt < 50_000 {
+                        continue;
+                    }
+                    // 12 m east, at the target's latitude.
+                    let lat = f64::from(d.lat) * 1e-7;
+                    let dlon = (12.0 / (6_378_137.0 * lat.to_radians().cos())).to_degrees();
+                    d.lon += (dlon * 1e7).round() as i32;
+                    d.time_boot_ms = claim_tbm.max(d.time_boot_ms) + 500;
+                    let h = MavHeader {
+                        system_id: u32::from(claim),
+                        component_id: COMP_ONBOARD,
+                        sequence: seq,
+                    };
+                    seq = seq.wrapping_add(1);
+                    frame.clear();
+                    proto::encode(h, &MavMessage::GLOBAL_POSITION_INT(d), &mut frame);
+                    if out.send_to(&frame, daemon).is_ok() {
+                        sent += 1;
+                    }
                 }
             }
             (sent, texts)

@@ -73,9 +73,18 @@ def main():
     conn = mavcheck.connect("udpin:127.0.0.1:%d" % a.port, source_system=255, source_component=190)
     conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     # Remember who sent each datagram: vehicles are answered at the address they stream from.
+    # A datagram carries several frames of one vehicle (as PX4 and ArduPilot send on UDP):
+    # the next one is read only once the parser has taken every frame of the last, so
+    # last_from stays the address of the frame being parsed.
     last_from = [None]
+    declined_at = [None]
 
     def recv(n=None):
+        held = conn.mav.buf_len()
+        if held > 0 and declined_at[0] != held:
+            declined_at[0] = held
+            return b""
+        declined_at[0] = None
         try:
             data, addr = conn.port.recvfrom(65535)
         except BlockingIOError:
