@@ -133,6 +133,7 @@ fn launch(
 ) -> (serde_json::Value, String, PathBuf, f64) {
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("field-path-{autopilot}"));
     let _ = std::fs::remove_dir_all(&out);
+    let _cpu = crate::cpu(1);
     let t0 = Instant::now();
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .current_dir(repo())

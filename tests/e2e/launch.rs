@@ -11,6 +11,7 @@ use std::process::Command;
 
 /// The launch's summary, its folder, and the frames the spoofer sent.
 fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf, u64) {
+    let _cpu = crate::cpu(1);
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("launch-{autopilot}"));
     let _ = std::fs::remove_dir_all(&out);
     let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();

@@ -15,6 +15,7 @@ use std::process::Command;
 const RECONNECT_BOUND_S: f64 = 20.0;
 
 fn launch(scenario: &str, autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf) {
+    let _cpu = crate::cpu(1);
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("launch-{scenario}-{autopilot}"));
     let _ = std::fs::remove_dir_all(&out);
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
@@ -100,6 +101,7 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
     // The lockstep simulator runs the same companions on the same PX4 personality: its
     // summary.json agrees with the UDP SITL's on the repair.
     let sim_out = out.join("sim");
+    let _cpu = crate::cpu(1);
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args([
@@ -127,6 +129,7 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
 
 #[test]
 fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
+    let _cpu = crate::cpu(1);
     // paper-complex on ArduPilot; vehicle 4's daemon is killed 30 s into the flight and
     // restarted 1 s later. ArduPilot keeps the vehicle in GUIDED (it stops after
     // GUID_TIMEOUT), so the new daemon finds it armed in its mode and resumes. (PX4's

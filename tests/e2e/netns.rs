@@ -242,6 +242,7 @@ fn finish(net: &mut Net, out: &Path, t0: Instant) -> (serde_json::Value, Vec<Str
 
 #[test]
 fn formation_flies_paper_interference_across_namespaces_with_20_percent_loss_and_100_ms_delay() {
+    let _cpu = crate::cpu(1);
     let extra = [
         "--radio-loss",
         "0.2",
@@ -294,8 +295,9 @@ fn after_airborne(out: &Path, t0: Instant, sim_s: f64) {
 
 #[test]
 fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
-    // Stop at 330 s: vehicles 4 and 5 never arrive.
-    let Some((mut net, out, t0)) = start("netns-faults", "ck", &["--duration-s", "330"]) else {
+    let _cpu = crate::cpu(1);
+    // Stop at 300 s: vehicles 4 and 5 never arrive (the others arrive at about 245 s).
+    let Some((mut net, out, t0)) = start("netns-faults", "ck", &["--duration-s", "300"]) else {
         return;
     };
     // 15 s into the flight, vehicle 5's companion loses its network for 5 s (both links:

@@ -97,6 +97,7 @@ impl Spoofer {
 
 #[test]
 fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
+    let _cpu = crate::cpu(1);
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("launch-spoofed-unsigned");
     let _ = std::fs::remove_dir_all(&out);
     let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
