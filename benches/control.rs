@@ -98,6 +98,7 @@ fn step_bench(label: &str, m: &Mission) {
                     slot_bias: Ne::zeros(),
                     straggler: false,
                     bystanders: &[],
+                    ghosts: &[],
                 },
             );
             std::hint::black_box(out);

@@ -204,8 +204,9 @@ struct Plan {
     sitl: Vec<std::ffi::OsString>,
     /// (sysid, config file) of each daemon.
     daemons: Vec<(u8, PathBuf)>,
-    /// The scenario's `daemon_restart` faults: (sysid, at_s, down_s), in formation time
-    /// (from the moment the SITL reports every vehicle at altitude).
+    /// The scenario's `daemon_restart` and `companion_dead` faults: (sysid, at_s, down_s),
+    /// in formation time (from the moment the SITL reports every vehicle at altitude);
+    /// down_s is infinite for a companion that dies for good.
     restarts: Vec<(u8, f64, f64)>,
 }
 
@@ -272,15 +273,19 @@ fn scenario_plan(a: &LaunchArgs, path: &Path) -> anyhow::Result<Plan> {
         std::fs::write(&cpath, toml::to_string_pretty(c)?)?;
         daemons.push((c.sysid, cpath));
     }
-    let restarts = sc
-        .faults
+    // The same draw of the fault times as the SITL's (`Faults::drawn`, from the seed).
+    let restarts = cmufc_sitl::faults::Faults::drawn(&sc.faults, seed)
+        .0
         .iter()
-        .filter_map(|f| match f {
+        .filter_map(|f| match *f {
             cmufc_sitl::faults::FaultSpec::DaemonRestart {
                 vehicle,
                 at_s,
                 duration_s,
-            } => Some((*vehicle, *at_s, *duration_s)),
+            } => Some((vehicle, at_s, duration_s)),
+            cmufc_sitl::faults::FaultSpec::CompanionDead { vehicle, at_s, .. } => {
+                Some((vehicle, at_s, f64::INFINITY))
+            }
             _ => None,
         })
         .collect();
@@ -503,8 +508,15 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
                     let c = &mut children.0[k + 1].1;
                     let _ = c.kill();
                     let _ = c.wait();
-                    println!("  daemon {sysid} killed at {at_s} s (fault daemon_restart)");
-                    *killed = Some(Instant::now());
+                    if down_s.is_finite() {
+                        println!("  daemon {sysid} killed at {at_s} s (fault daemon_restart)");
+                        *killed = Some(Instant::now());
+                    } else {
+                        println!(
+                            "  daemon {sysid} killed at {at_s} s for good (fault companion_dead)"
+                        );
+                        *done = true;
+                    }
                 }
                 Some(t) if t.elapsed() >= wall(down_s) => {
                     let child = spawn_daemon(&exe, &out, sysid, &daemons[k].1, true)?;

@@ -342,9 +342,14 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     // World loop.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0052_4144_494F);
     // Faults (`[[faults]]`, sitl/src/faults.rs). A daemon restart is the launcher's to do.
-    let faults = cmufc_sitl::faults::Faults(sc.faults.clone());
+    let faults = cmufc_sitl::faults::Faults::drawn(&sc.faults, seed);
     let mut fault_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0FA0_17ED);
     let mut dead = vec![false; n];
+    // Companions dead for good (`companion_dead`): silent, their vehicles in the air under
+    // their FC's failsafe; with the lost ones they leave the mission metrics (`gone`).
+    let mut silent = vec![false; n];
+    let mut silent_at: Vec<Option<f64>> = vec![None; n];
+    let mut gone = vec![false; n];
     // Fault times count from the moment every vehicle is at altitude (the lockstep
     // simulator's t = 0); before it no fault is active.
     let mut airborne_at: Option<f64> = None;
@@ -448,7 +453,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     peer_addr.insert(sys, from);
                     // A datagram carries one control pass's frames: counted as frames.
                     let nf = frames.len() as u64;
-                    if dead[i] {
+                    if dead[i] || silent[i] {
                         continue;
                     }
                     for f in &frames {
@@ -533,10 +538,18 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         for k in 0..n {
             let id = resolved.sysids[k];
             dead[k] |= faults.lost(id, ft);
+            gone[k] |= dead[k];
             if dead[k] {
                 continue;
             }
-            out_links.fc_down[k] = faults.fc_down(id, ft);
+            // A dead companion (`cmufc launch` kills its daemon too) talks to neither its
+            // FC nor the radio; the vehicle flies on under its FC's failsafe.
+            silent[k] |= faults.companion_dead(id, ft);
+            if silent[k] {
+                silent_at[k].get_or_insert(t);
+            }
+            gone[k] = dead[k] || silent[k];
+            out_links.fc_down[k] = faults.fc_down(id, ft) || silent[k];
             let out = faults.step_vehicle(
                 id,
                 t,
@@ -576,8 +589,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 }
                 // The SITL does not know the repaired assignment: designed links count
                 // between the vehicles of the designed slots, while both fly.
-                metrics.connectivity(t, &pos, &rc, &dead, links.iter().copied());
-                for k in (0..n).filter(|&k| !dead[k]) {
+                metrics.connectivity(t, &pos, &rc, &gone, links.iter().copied());
+                for k in (0..n).filter(|&k| !gone[k]) {
                     if let Some(s) = slots[k] {
                         metrics.slot_error(pos[k], s);
                     }
@@ -603,7 +616,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        let all_arrived = (0..n).all(|k| dead[k] || arrived[k].is_some());
+        let all_arrived = (0..n).all(|k| gone[k] || arrived[k].is_some());
         if all_arrived {
             all_arrived_at.get_or_insert(t);
         }
@@ -613,7 +626,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             break;
         }
     }
-    let reached_at = if (0..n).all(|k| dead[k] || arrived[k].is_some()) {
+    let reached_at = if (0..n).all(|k| gone[k] || arrived[k].is_some()) {
         arrived
             .iter()
             .flatten()
@@ -641,6 +654,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             // (`cmufc review` reads them).
             rejected_inputs: None,
             alarms: None,
+            silent: Some(cmufc_sitl::sim::silent_list(&resolved.sysids, &silent_at)),
         },
         &tally,
     );

@@ -19,7 +19,8 @@
 //! a clock, a socket or a file.
 
 use crate::agent::{
-    Agent, AgentConfig, AgentError, IdentityAlarm, NetworkView, Reject, Rejects, TickResult,
+    Agent, AgentConfig, AgentError, GhostEvent, IdentityAlarm, NetworkView, Reject, Rejects,
+    TickResult,
 };
 use crate::braking::{self, Braking, ResponseMonitor};
 use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
@@ -375,6 +376,7 @@ impl Companion {
         self.sup.last_pass = Some(now);
         self.session_pass(now);
         self.identity_alarms(now);
+        self.ghost_report(now);
         self.update_braking(now);
         let dt = 1.0 / self.cfg.control_hz;
         if tick_due(now, self.sup.next_control, dt, position) {

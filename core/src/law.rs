@@ -27,7 +27,7 @@ use crate::planner::{PlanRequest, Route, plan};
 use crate::push::PushBound;
 use crate::repair::Layering;
 use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter_report};
-use crate::sapf::{SapfGains, attractive_force, repulsion_sum};
+use crate::sapf::{Obstacle, SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
 
 /// Deceleration of the virtual leader when it approaches the target, m/s^2.
@@ -276,6 +276,11 @@ pub struct StepInput<'a> {
     /// formation: a pilot or the FC has them) but are still heard: the safety layer keeps
     /// l_min from them too. They take no part in the formation.
     pub bystanders: &'a [Kin],
+    /// Vehicles silent in the air, as discs covering where they can be
+    /// (`agent::capsule_discs`): the safety layer keeps clear of them like obstacles, and a
+    /// slot inside one waits at its edge. Not in the SAPF (Eq. 18): a silent vehicle is a
+    /// row of overlapping discs, and their repulsions would add up.
+    pub ghosts: &'a [Obstacle],
 }
 
 /// One step's output and the decisions behind it (for logs and metrics).
@@ -392,6 +397,7 @@ impl LawContext {
         for k in 0..n.min(inp.swarm.len()) {
             if let Some(s) = inp.swarm[k] {
                 let slot = leader_now + self.formation.slot_offset_along(k, st.scale, fwd_now);
+                let slot = clear_of(slot, inp.ghosts, self.safety.stand_off);
                 lag = lag.max((s.pos - slot).norm());
             }
         }
@@ -521,6 +527,10 @@ impl LawContext {
         // --- 3. Slot, Eq. 14, 17, 18-20 ---
         let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading) + inp.slot_bias;
         let off = slot_pos - leader_pos - inp.slot_bias;
+        // A slot in a silent vehicle's disc waits at its edge: the vehicle goes round the
+        // disc instead of pressing into the safety layer, and its lag stays small, so the
+        // leader does not stop for it.
+        let slot_pos = clear_of(slot_pos, inp.ghosts, self.safety.stand_off);
         let slot_vel = leader_vel
             + if st.scale > 0.0 {
                 off * (st.scale_rate / st.scale)
@@ -650,14 +660,15 @@ impl LawContext {
                 lag_s: st.braking.lag_s,
                 ..self.safety
             };
-            let f = filter_report(
-                &safety,
-                me.pos,
-                me.vel,
-                v_ref,
-                &others[..no],
-                &self.mission.obstacles,
-            );
+            // The mission's obstacles, and the discs of the vehicles silent in the air.
+            let with_ghosts;
+            let obstacles: &[Obstacle] = if inp.ghosts.is_empty() {
+                &self.mission.obstacles
+            } else {
+                with_ghosts = [&self.mission.obstacles[..], inp.ghosts].concat();
+                &with_ghosts
+            };
+            let f = filter_report(&safety, me.pos, me.vel, v_ref, &others[..no], obstacles);
             vel_cmd = f.v;
             if vel_cmd.norm() > law.v_max {
                 vel_cmd *= law.v_max / vel_cmd.norm();
@@ -687,6 +698,27 @@ impl LawContext {
             push_hold: st.push.holding,
         }
     }
+}
+
+/// `p` moved radially out of every disc of `discs` widened by `margin` (metres), onto its
+/// edge; unchanged outside them. Two passes settle two overlapping discs.
+pub fn clear_of(mut p: Ne, discs: &[Obstacle], margin: f64) -> Ne {
+    for _ in 0..2 {
+        for d in discs {
+            let r = d.radius + margin;
+            let off = p - d.center;
+            let dist = off.norm();
+            if dist < r {
+                let dir = if dist > 1e-9 {
+                    off / dist
+                } else {
+                    ne(1.0, 0.0)
+                };
+                p = d.center + dir * r;
+            }
+        }
+    }
+    p
 }
 
 #[cfg(test)]

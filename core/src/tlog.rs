@@ -101,6 +101,11 @@ pub enum Decision {
     IdAlarm(u8),
     /// `ID_CLEAR`: the identity alarm about this system id ended.
     IdClear(u8),
+    /// `SILENT`: this system id fell silent in the air; kept clear of as a disc
+    /// (`agent::ghost_disc`).
+    Silent(u8),
+    /// `HEARD`: the silent system id is heard again (or was last heard on the ground).
+    Heard(u8),
 }
 
 fn flag(b: bool) -> f64 {
@@ -140,6 +145,8 @@ impl Decision {
             PushHold(b) => ("PUSH_HOLD".into(), flag(b)),
             IdAlarm(id) => ("ID_ALARM".into(), f64::from(id)),
             IdClear(id) => ("ID_CLEAR".into(), f64::from(id)),
+            Silent(id) => ("SILENT".into(), f64::from(id)),
+            Heard(id) => ("HEARD".into(), f64::from(id)),
         };
         named(time_boot_ms, &name, value)
     }
@@ -184,6 +191,8 @@ impl Decision {
             "PUSH_HOLD" => PushHold(on),
             "ID_ALARM" => IdAlarm(value as u8),
             "ID_CLEAR" => IdClear(value as u8),
+            "SILENT" => Silent(value as u8),
+            "HEARD" => Heard(value as u8),
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)

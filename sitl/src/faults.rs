@@ -37,6 +37,12 @@
 //! duration_s = 2.0
 //!
 //! [[faults]]
+//! kind = "companion_dead"  # the daemon dies at at_s for good; the vehicle is left to its
+//! vehicle = 1              # FC's failsafe (PX4: offboard loss, Hold; ArduPilot: GUIDED
+//! at_s = 60.0              # stops after GUID_TIMEOUT and holds)
+//! at_s_max = 180.0         # optional: a time drawn in [at_s, at_s_max] from the run's seed
+//!
+//! [[faults]]
 //! kind = "gps_noise"       # Gaussian noise on the reported position, per axis
 //! sigma_m = 2.0            # vehicle omitted: every vehicle
 //!//!
@@ -147,6 +153,18 @@ pub enum FaultSpec {
         /// Down time, s.
         #[serde(default = "two")]
         duration_s: f64,
+    },
+    /// The daemon dies at `at_s` and never comes back: the vehicle stays in the air, flown
+    /// by its FC's failsafe, silent on the radio.
+    CompanionDead {
+        /// System id.
+        vehicle: u8,
+        /// Time, s.
+        at_s: f64,
+        /// With it, the time is drawn uniformly in [`at_s`, `at_s_max`] from the run's seed
+        /// ([`Faults::drawn`]), s.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        at_s_max: Option<f64>,
     },
     /// Gaussian noise of `sigma_m` per horizontal axis on the reported position.
     GpsNoise {
@@ -261,7 +279,18 @@ impl FaultSpec {
                 }
                 Ok(())
             }
+            Self::CompanionDead {
+                vehicle: v,
+                at_s,
+                at_s_max: Some(b),
+            } if !(b.is_finite() && b >= at_s) => {
+                vehicle(*v)?;
+                Err(format!(
+                    "{key}.at_s_max: {b} must be a time >= at_s ({at_s})"
+                ))
+            }
             Self::Lost { vehicle: v, .. }
+            | Self::CompanionDead { vehicle: v, .. }
             | Self::FcLinkDrop { vehicle: v, .. }
             | Self::DaemonRestart { vehicle: v, .. } => vehicle(*v),
             Self::ForcedAway {
@@ -311,7 +340,7 @@ impl FaultSpec {
     /// (start, duration) of the fault, s.
     pub fn window(&self) -> (f64, f64) {
         match *self {
-            Self::Lost { at_s, .. } => (at_s, f64::INFINITY),
+            Self::Lost { at_s, .. } | Self::CompanionDead { at_s, .. } => (at_s, f64::INFINITY),
             Self::Spoof {
                 at_s, duration_s, ..
             }
@@ -358,6 +387,35 @@ impl SpoofMode {
 pub struct Faults(pub Vec<FaultSpec>);
 
 impl Faults {
+    /// The faults of a run with `seed`: each time given as a range is drawn (a
+    /// `companion_dead` fault's [`at_s`, `at_s_max`]), from the seed and the fault's index.
+    pub fn drawn(specs: &[FaultSpec], seed: u64) -> Self {
+        use rand::{RngExt, SeedableRng};
+        Self(
+            specs
+                .iter()
+                .enumerate()
+                .map(|(i, f)| match *f {
+                    FaultSpec::CompanionDead {
+                        vehicle,
+                        at_s,
+                        at_s_max: Some(b),
+                    } if b > at_s => {
+                        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                            seed ^ 0xDEAD_C0DE ^ ((i as u64) << 32),
+                        );
+                        FaultSpec::CompanionDead {
+                            vehicle,
+                            at_s: rng.random_range(at_s..b),
+                            at_s_max: None,
+                        }
+                    }
+                    _ => f.clone(),
+                })
+                .collect(),
+        )
+    }
+
     /// One physics step of `dt` seconds of vehicle `id` at sim time `t` (fault time `ft`,
     /// counted from the moment every vehicle is airborne): the vehicle flies its push, or
     /// what its FC demands; then the FC reports its position, moved by the GPS error drawn
@@ -445,10 +503,19 @@ impl Faults {
         })
     }
 
-    /// True while the daemon of `v` is down at `t`.
+    /// True while the daemon of `v` is down at `t` (restarting, or dead for good).
     pub fn daemon_down(&self, v: u8, t: f64) -> bool {
         self.0.iter().any(|f| {
-            matches!(f, FaultSpec::DaemonRestart { vehicle, .. } if *vehicle == v) && f.active(t)
+            matches!(f, FaultSpec::DaemonRestart { vehicle, .. }
+                | FaultSpec::CompanionDead { vehicle, .. } if *vehicle == v)
+                && f.active(t)
+        })
+    }
+
+    /// True once the daemon of `v` has died for good, at `t`.
+    pub fn companion_dead(&self, v: u8, t: f64) -> bool {
+        self.0.iter().any(|f| {
+            matches!(f, FaultSpec::CompanionDead { vehicle, .. } if *vehicle == v) && f.active(t)
         })
     }
 

@@ -111,6 +111,20 @@ pub struct Summary {
     /// Extra: holds by the bound on the safety layer's push (`PUSH_HOLD` 1 in the logs),
     /// summed over vehicles; `null` in the UDP SITL.
     pub push_holds: Option<u64>,
+    /// Extra: vehicles whose companion died for good in the air (`companion_dead`), and
+    /// when. They leave the mission metrics (target, connectivity, formation error) and stay
+    /// in the safety ones (l_min against every vehicle in the air). `null` in review: a log
+    /// that ends does not say whether its daemon died or its logging stopped.
+    pub silent_vehicles: Option<Vec<SilentVehicle>>,
+}
+
+/// A vehicle whose companion went silent for good, in `summary.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SilentVehicle {
+    /// System id.
+    pub sysid: u8,
+    /// When its companion died, simulated seconds from the start of the run.
+    pub at_s: f64,
 }
 
 /// The agent's refused inputs that `rejected_inputs` counts: every reason of [`Rejects`]
@@ -278,6 +292,8 @@ pub struct RunFacts {
     /// Identity alarms and safety-push holds, if known ([`Summary::identity_alarms`],
     /// [`Summary::push_holds`]).
     pub alarms: Option<(u64, u64)>,
+    /// Vehicles whose companion died for good, if known ([`Summary::silent_vehicles`]).
+    pub silent: Option<Vec<SilentVehicle>>,
 }
 
 /// What one connectivity sample found.
@@ -535,6 +551,7 @@ impl FlightMetrics {
             rejected_inputs: run.rejected_inputs,
             identity_alarms: run.alarms.map(|a| a.0),
             push_holds: run.alarms.map(|a| a.1),
+            silent_vehicles: run.silent,
         }
     }
 }
@@ -585,6 +602,7 @@ mod tests {
             radio_frames: (0, 0),
             rejected_inputs: None,
             alarms: None,
+            silent: None,
         }
     }
 

@@ -35,7 +35,7 @@ pub const PARALLEL_MIN_VEHICLES: usize = 24;
 
 use crate::faults::{FaultSpec, Faults};
 use crate::metrics::refused_inputs;
-use crate::metrics::{FlightMetrics, RepairTally, RunFacts};
+use crate::metrics::{FlightMetrics, RepairTally, RunFacts, SilentVehicle};
 use crate::personality::{Autopilot, FcConfig, FlightController};
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
@@ -177,7 +177,7 @@ pub fn run_logged(
     let mut rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x005E_ED0F_7AD1);
     // Fault noise has its own stream, so a run without faults draws the same radio.
     let mut fault_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x0FA0_17ED);
-    let faults = Faults(sc.faults.clone());
+    let faults = Faults::drawn(&sc.faults, resolved.seed);
     let companions: Vec<CompanionConfig> = (0..n)
         .map(|k| companion_config(sc, &resolved, k, logging))
         .collect();
@@ -226,6 +226,11 @@ pub fn run_logged(
     // restart replaced.
     let mut dead = vec![false; n];
     let mut down = vec![false; n];
+    // Vehicles whose companion died for good (`companion_dead`), and when: in the air,
+    // flown by their FC's failsafe, they leave the mission metrics (`gone`) and stay in
+    // the safety ones.
+    let mut silent: Vec<Option<f64>> = vec![None; n];
+    let mut gone = vec![false; n];
     let mut rejects_before = 0u64;
     let mut alarms_before = (0u64, 0u64);
     // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
@@ -255,6 +260,10 @@ pub fn run_logged(
             if !dead[k] && faults.lost(id, ft) {
                 dead[k] = true;
             }
+            if silent[k].is_none() && faults.companion_dead(id, ft) {
+                silent[k] = Some(t);
+            }
+            gone[k] = dead[k] || silent[k].is_some();
             let is_down = faults.daemon_down(id, ft);
             if down[k] && !is_down {
                 // The daemon starts afresh; its FC flew on meanwhile.
@@ -453,7 +462,7 @@ pub fn run_logged(
         // Formation metrics, from each companion's latest step, and its repair decisions.
         for k in 0..n {
             count_repairs(&mut tally, k, &mut counted[k], comps[k].stats());
-            if dead[k] {
+            if gone[k] {
                 continue;
             }
             if let Some(o) = comps[k].last_output() {
@@ -461,16 +470,16 @@ pub fn run_logged(
                 metrics.slot_error(pos[k], o.slot_pos);
             }
         }
-        // Connectivity metrics, over the vehicles not lost. Designed links between the
-        // slots' current occupants (as the first vehicle still flying sees them) count; a
-        // vacant slot's links do not.
-        let first_live = (0..n).find(|&k| !dead[k]).unwrap_or(0);
+        // Connectivity metrics, over the vehicles not lost or silent. Designed links between
+        // the slots' current occupants (as the first vehicle still flying sees them) count;
+        // a vacant slot's links do not.
+        let first_live = (0..n).find(|&k| !gone[k]).unwrap_or(0);
         let occupant = &comps[first_live].agent().assignment().occupant;
         metrics.connectivity(
             t,
             &pos,
             &rc,
-            &dead,
+            &gone,
             links
                 .iter()
                 .filter_map(|&(a, b)| Some((occupant[a]?, occupant[b]?))),
@@ -496,7 +505,7 @@ pub fn run_logged(
         }
         // Arrival: every leader copy at the end, every UAV within the radius of its slot.
         let arrived = (0..n).all(|k| {
-            dead[k]
+            gone[k]
                 || comps[k].last_output().is_some_and(|o| {
                     o.leader_done && (pos[k] - o.slot_pos).norm() <= m.arrival_radius_m
                 })
@@ -535,6 +544,7 @@ pub fn run_logged(
             radio_frames: (sent, delivered),
             rejected_inputs: Some(rejected),
             alarms: Some(alarms),
+            silent: Some(silent_list(&resolved.sysids, &silent)),
         },
         &tally,
     );
@@ -636,4 +646,13 @@ pub fn run_scenario(
 ) -> Result<SimResult, Box<dyn std::error::Error + Send + Sync>> {
     let r = sc.resolve(seed, controller, path)?;
     Ok(run(sc, r)?)
+}
+
+/// The vehicles whose companion died, with when, for `summary.json`.
+pub fn silent_list(sysids: &[u8], silent: &[Option<f64>]) -> Vec<SilentVehicle> {
+    sysids
+        .iter()
+        .zip(silent)
+        .filter_map(|(&sysid, at)| at.map(|at_s| SilentVehicle { sysid, at_s }))
+        .collect()
 }

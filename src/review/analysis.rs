@@ -421,6 +421,8 @@ pub(super) fn analyse(
                 vehicles.iter().map(|v| v.id_alarms.len() as u64).sum(),
                 vehicles.iter().map(|v| v.push_holds).sum(),
             )),
+            // A log that ends does not say whether its daemon died.
+            silent: None,
         },
         &tally,
     );

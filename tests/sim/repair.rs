@@ -71,7 +71,11 @@ fn one_of_five_lost_the_four_reconnect_keep_l_min_and_arrive() {
 #[test]
 fn the_apex_lost_at_any_point_of_the_flight() {
     // Every 10 s from 40 s to 140 s of paper-complex: turns, obstacles and the
-    // interferer's zone, where the candidates' reach times race.
+    // interferer's zone, where the candidates' reach times race. The survivors keep clear
+    // of where the silent apex can be (agent::ghosts); where that is in the narrow way
+    // beside the interferer (lost at 110 s), going round it splits the formation for a
+    // moment (2.6 s), and a vehicle is taken for lost and back: more than one repair there.
+    let mut churned = Vec::new();
     for at in (40..=140).step_by(10) {
         let (mut sc, p) = scenario("vehicle-loss", "");
         sc.faults = vec![cmufc_sitl::faults::FaultSpec::Lost {
@@ -80,8 +84,19 @@ fn the_apex_lost_at_any_point_of_the_flight() {
         }];
         let r = sim(&sc, &p);
         assert_repaired(&r);
-        assert_eq!(r.summary.repairs, 1, "lost at {at}: {:#?}", r.summary);
+        assert!(
+            (1..=5).contains(&r.summary.repairs),
+            "lost at {at}: {:#?}",
+            r.summary
+        );
+        if r.summary.repairs > 1 {
+            churned.push(at);
+        }
     }
+    assert!(
+        churned.len() <= 1,
+        "more than one repair when lost at {churned:?}"
+    );
 }
 
 #[test]

@@ -21,12 +21,14 @@ use mavlink::dialects::ardupilotmega::{
 use std::sync::Arc;
 
 mod boundary;
+mod ghosts;
 mod identity;
 mod news;
 mod reassign;
 mod start_gate;
 
 pub use boundary::{Reject, Rejects};
+pub use ghosts::{GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, capsule_discs, ghost_segment};
 pub use identity::IdentityAlarm;
 use identity::IdentityWatch;
 use news::News;
@@ -187,6 +189,15 @@ pub struct Agent {
     swarm_buf: Vec<Option<Kin>>,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
+    /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
+    ghost_buf: Vec<crate::sapf::Obstacle>,
+    /// Whether each vehicle was silent in the air at the latest tick, by slot.
+    ghost_of: Vec<bool>,
+    /// Whether each peer was well within radio range of us at its latest accepted
+    /// position (`ghosts::GHOST_RANGE_FRACTION`), by slot.
+    peer_near: Vec<bool>,
+    /// Vehicles taken for silent or heard again, not yet taken by the companion.
+    ghost_events: Vec<GhostEvent>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
     ready_since: Option<f64>,
     /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
@@ -274,6 +285,10 @@ impl Agent {
             last_gpi: None,
             swarm_buf: vec![None; n],
             bystander_buf: Vec::new(),
+            ghost_buf: Vec::new(),
+            ghost_of: vec![false; n],
+            peer_near: vec![true; n],
+            ghost_events: Vec::new(),
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
@@ -411,15 +426,21 @@ impl Agent {
                 None => None,
             };
         }
+        self.update_ghosts(now);
         // A vehicle repaired around (lost to us, or no longer flying the formation) may
         // still be in the air, held by its FC or flown by its pilot: while we hear it, the
         // safety layer keeps clear of it.
         self.bystander_buf.clear();
         for v in 0..self.peers.len() {
-            if v != self.own_slot
-                && self.repair.assignment.slot_of[v].is_none()
+            if v == self.own_slot {
+                continue;
+            }
+            if self.repair.assignment.slot_of[v].is_none()
                 && let Some(k) = self.peer_view(v, now)
             {
+                self.bystander_buf.push(k);
+            } else if let Some(k) = self.fading(v, now) {
+                // Fallen silent, not yet for the lost timeout (`ghosts`).
                 self.bystander_buf.push(k);
             }
         }
@@ -436,6 +457,7 @@ impl Agent {
                 slot_bias,
                 straggler,
                 bystanders: &self.bystander_buf,
+                ghosts: &self.ghost_buf,
             },
         );
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).

@@ -100,6 +100,41 @@ impl Companion {
         }
     }
 
+    /// Vehicles the agent took for silent in the air, or heard again (`agent::ghosts`):
+    /// STATUSTEXT WARNING to the GCS and the peers, and `SILENT` / `HEARD` records.
+    pub(super) fn ghost_report(&mut self, now: f64) {
+        for e in self.agent.take_ghost_events() {
+            match e {
+                GhostEvent::Silent {
+                    sysid,
+                    segment: (a, b),
+                } => {
+                    self.stats.silent_vehicles += 1;
+                    if self.cfg.decisions {
+                        self.decision(Decision::Silent(sysid).to_msg(ms(now)));
+                    }
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        format!(
+                            "vehicle {sysid} silent in the air: keeping clear of N {:.0} E {:.0} \
+                             to N {:.0} E {:.0}",
+                            a.x, a.y, b.x, b.y
+                        ),
+                    );
+                }
+                GhostEvent::Heard { sysid } => {
+                    if self.cfg.decisions {
+                        self.decision(Decision::Heard(sysid).to_msg(ms(now)));
+                    }
+                    self.event(
+                        MavSeverity::MAV_SEVERITY_NOTICE,
+                        format!("vehicle {sysid} heard again"),
+                    );
+                }
+            }
+        }
+    }
+
     /// The bound on the safety layer's push (`crate::push`): its start and end as
     /// `PUSH_HOLD` records and announcements, again every `fence.alarm_every_s` while it
     /// lasts.

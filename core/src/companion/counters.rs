@@ -29,6 +29,8 @@ pub struct CompanionStats {
     pub push_holds: u64,
     /// Identity alarms raised (`agent::identity`).
     pub identity_alarms: u64,
+    /// Vehicles taken for silent in the air (`agent::ghosts`), counted each time.
+    pub silent_vehicles: u64,
 }
 
 /// What the driver's peer link saw that the agent cannot: the signature checks and the

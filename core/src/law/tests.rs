@@ -60,6 +60,7 @@ fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
             slot_bias: Ne::zeros(),
             straggler: false,
             bystanders: &[],
+            ghosts: &[],
         },
     );
     // One step of at most a_formation from rest.
@@ -91,6 +92,7 @@ fn the_safety_layer_keeps_clear_of_a_bystander() {
                 slot_bias: Ne::zeros(),
                 straggler: false,
                 bystanders,
+                ghosts: &[],
             },
         )
     };
@@ -120,6 +122,7 @@ fn without_own_state_the_law_holds() {
             slot_bias: Ne::zeros(),
             straggler: false,
             bystanders: &[],
+            ghosts: &[],
         },
     );
     assert_eq!(out.vel_cmd, Ne::zeros());
@@ -147,6 +150,7 @@ fn scale_shrinks_near_the_interferer_at_the_rate_limit() {
                 slot_bias: Ne::zeros(),
                 straggler: false,
                 bystanders: &[],
+                ghosts: &[],
             },
         ));
     }
@@ -176,6 +180,7 @@ fn baseline_keeps_scale_one_and_a_straight_route() {
             slot_bias: Ne::zeros(),
             straggler: false,
             bystanders: &[],
+            ghosts: &[],
         },
     );
     assert_eq!(out.scale, 1.0);
@@ -205,6 +210,7 @@ fn escapes_down_the_interference_gradient_when_even_the_smallest_formation_does_
             slot_bias: Ne::zeros(),
             straggler: false,
             bystanders: &[],
+            ghosts: &[],
         },
     );
     // Then the leader leaves the route, away from the source (which is to the north).
@@ -227,7 +233,7 @@ proptest! {
         let mut st = LawState::new(&ctx);
         let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
         let v0 = swarm[own].unwrap().vel;
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[] });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
         // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -237,7 +243,7 @@ proptest! {
 
         let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
         let mut st = LawState::new(&ctx);
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[] });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[] });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
     }

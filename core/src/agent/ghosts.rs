@@ -1,0 +1,155 @@
+//! Vehicles that went silent in the air: a daemon that died, a board that failed, a vehicle
+//! out of everyone's radio range. Its FC flies on under its own failsafe, so the vehicle
+//! stays a hazard to the safety layer until it is heard again or was last heard on the
+//! ground (docs/algorithm.md §3.23).
+
+use super::Agent;
+use crate::braking::Braking;
+use crate::geo::Ne;
+use crate::kin::Kin;
+use crate::sapf::Obstacle;
+
+/// How long a silent vehicle may keep flying its last velocity before its FC's failsafe
+/// brakes, s: ArduPilot's `GUID_TIMEOUT` default (3 s; PX4's `COM_OF_LOSS_T` is 1 s) and
+/// 0.5 s for its last setpoint still being followed.
+pub const GHOST_COAST_S: f64 = 3.5;
+
+/// Slack on a silent vehicle's position, m: its FC's position hold drift and the two
+/// vehicles' GNSS disagreement.
+pub const GHOST_SLACK_M: f64 = 5.0;
+
+/// A vehicle last heard below this height above the mission origin is on the ground, m.
+pub const GHOST_MIN_ALT_M: f64 = 2.0;
+
+/// A vehicle whose frames stopped while it was farther from us than this fraction of the
+/// usable range min(R_c,i, R_c,j) (Eq. 10) flew out of range: the silence says nothing
+/// about its companion, and a disc where it was would block its way back. Designed links
+/// stay below 0.8 of the range (the formation shrinks to keep them there), and frames fade
+/// out over the last tenth before it.
+pub const GHOST_RANGE_FRACTION: f64 = 0.9;
+
+/// Relayed news of a vehicle this much newer than the last frame we heard from it says
+/// that it still flies, only out of our range, s: two peer periods and the relays' 0.1 s
+/// rounding.
+pub const FADING_NEWS_SLACK_S: f64 = 0.3;
+
+/// Where a vehicle last seen at `k` can be, whatever its FC's hold failsafe does from
+/// there: on the segment from `k.pos` to the farthest stop point (it flies on at `k.vel`
+/// for `coast_s`, then brakes with `braking`, lag then deceleration, along the same line),
+/// within [`GHOST_SLACK_M`] of it. It may also have stopped at once (PX4 brakes after
+/// `COM_OF_LOSS_T`, a crash stops it), so the whole segment counts.
+pub fn ghost_segment(k: &Kin, braking: &Braking, coast_s: f64) -> (Ne, Ne) {
+    let speed = k.vel.norm();
+    if speed < 1e-6 {
+        return (k.pos, k.pos);
+    }
+    let reach = speed * coast_s + braking.stop_distance(speed);
+    (k.pos, k.pos + k.vel * (reach / speed))
+}
+
+/// The discs that cover the capsule of half-width [`GHOST_SLACK_M`] around the segment
+/// `a`-`b`, for the safety layer: centres at most 2 [`GHOST_SLACK_M`] apart, radius
+/// sqrt(2) [`GHOST_SLACK_M`] (a disc of radius R every D covers a strip of half-width w
+/// when R^2 >= w^2 + (D/2)^2).
+pub fn capsule_discs(a: Ne, b: Ne, out: &mut Vec<Obstacle>) {
+    let len = (b - a).norm();
+    let n = (len / (2.0 * GHOST_SLACK_M)).ceil().max(0.0) as usize;
+    let radius = GHOST_SLACK_M * std::f64::consts::SQRT_2;
+    for i in 0..=n {
+        let f = if n == 0 { 0.0 } else { i as f64 / n as f64 };
+        out.push(Obstacle {
+            center: a + (b - a) * f,
+            radius,
+        });
+    }
+}
+
+/// A vehicle heard again or taken for silent, for the companion's notices.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GhostEvent {
+    /// Silent in the air: kept clear of within [`GHOST_SLACK_M`] of this segment.
+    Silent {
+        /// System id.
+        sysid: u8,
+        /// Where it was last heard, and its farthest stop point, local NED, metres.
+        segment: (Ne, Ne),
+    },
+    /// Heard again (or known on the ground): no longer a hazard of its own.
+    Heard {
+        /// System id.
+        sysid: u8,
+    },
+}
+
+impl Agent {
+    /// Rebuilds the silent vehicles' discs at `now`: every other vehicle last heard in the
+    /// air, well within radio range ([`GHOST_RANGE_FRACTION`]), of which no news, direct
+    /// or relayed, has come for the lost timeout (the repair takes it for lost at the same
+    /// moment). A vehicle only out of our own range, or behind a few lost frames, is not
+    /// one: the others' news of it is fresh. Between the extrapolation bound and then, the
+    /// safety layer keeps clear of it as extrapolated ([`Agent::fading`]).
+    pub(super) fn update_ghosts(&mut self, now: f64) {
+        self.ghost_buf.clear();
+        for v in 0..self.peers.len() {
+            let silent = v != self.own_slot
+                && self.peers[v].is_some_and(|s| {
+                    now - s.t > self.cfg.extrapolate_max_s
+                        && -s.down >= GHOST_MIN_ALT_M
+                        && self.peer_near[v]
+                        && !self.news_fresh(v, now, true)
+                });
+            if silent && let Some(s) = self.peers[v] {
+                let segment = ghost_segment(&s.kin, &self.law.braking, GHOST_COAST_S);
+                capsule_discs(segment.0, segment.1, &mut self.ghost_buf);
+                if !self.ghost_of[v] {
+                    self.ghost_events.push(GhostEvent::Silent {
+                        sysid: self.cfg.slots[v],
+                        segment,
+                    });
+                }
+            } else if self.ghost_of[v] {
+                self.ghost_events.push(GhostEvent::Heard {
+                    sysid: self.cfg.slots[v],
+                });
+            }
+            self.ghost_of[v] = silent;
+        }
+    }
+
+    /// Vehicle `v` as the safety layer keeps clear of it while its frames have stopped but
+    /// it is not yet silent (for the lost timeout): its last state extrapolated at constant
+    /// velocity, when it was last heard in the air and the relays have no newer news of it.
+    pub(super) fn fading(&self, v: usize, now: f64) -> Option<Kin> {
+        let s = self.peers.get(v).copied().flatten()?;
+        let age = now - s.t;
+        (age > self.cfg.extrapolate_max_s
+            && -s.down >= GHOST_MIN_ALT_M
+            && self.news_fresh(v, now, true)
+            && self.news[v].t <= s.t + FADING_NEWS_SLACK_S)
+            .then(|| Kin {
+                pos: s.kin.pos + s.kin.vel * age,
+                vel: s.kin.vel,
+            })
+    }
+
+    /// Whether a peer at `s` is well within radio range of our latest own position
+    /// ([`GHOST_RANGE_FRACTION`]); true without an own position.
+    pub(super) fn well_in_range(&self, s: &super::Stamped) -> bool {
+        let Some(own) = self.own else { return true };
+        let range = self
+            .ctx
+            .comm_range(own.kin.pos)
+            .min(self.ctx.comm_range(s.kin.pos));
+        (s.kin.pos - own.kin.pos).norm() <= GHOST_RANGE_FRACTION * range
+    }
+
+    /// The discs that cover the silent vehicles, of the latest tick ([`capsule_discs`]).
+    pub fn ghosts(&self) -> &[Obstacle] {
+        &self.ghost_buf
+    }
+
+    /// Vehicles taken for silent or heard again since the last call.
+    pub fn take_ghost_events(&mut self) -> Vec<GhostEvent> {
+        std::mem::take(&mut self.ghost_events)
+    }
+}
