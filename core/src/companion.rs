@@ -31,7 +31,7 @@ use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use crate::signing::AuthStats;
 use crate::tlog::{self, Decision};
 use mavlink::dialects::ardupilotmega::{
-    DEBUG_VECT_DATA, MavFrame, MavSeverity, PositionTargetTypemask,
+    DEBUG_VECT_DATA, MavFrame, MavSeverity, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use serde::{Deserialize, Serialize};
@@ -164,6 +164,8 @@ struct Supervisor {
     /// When the agent's refusals last went to the GCS, and what they were then.
     last_refusal_text: Option<f64>,
     refusals_texted: Rejects,
+    /// The latest velocity setpoint sent to the FC (north, east, down m/s) and when, s.
+    last_cmd: Option<([f32; 3], f64)>,
 }
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
@@ -227,6 +229,30 @@ fn slot_vect(now: f64, o: &StepOutput) -> MavMessage {
         y: o.slot_pos.y as f32,
         z: o.scale as f32,
         name: name.into(),
+    })
+}
+
+/// A velocity setpoint older than this is not shared with the peers, s.
+const CMD_SHARE_S: f64 = 1.0;
+
+/// The velocity setpoint `v` (NED, m/s) sent to our FC at `t` (s), as the peers hear it:
+/// `POSITION_TARGET_LOCAL_NED`, the message an autopilot reports its own setpoint with.
+fn commanded(t: f64, v: [f32; 3]) -> MavMessage {
+    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: ms(t),
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+        afx: 0.0,
+        afy: 0.0,
+        afz: 0.0,
+        yaw: 0.0,
+        yaw_rate: 0.0,
+        type_mask: PositionTargetTypemask::from_bits_truncate(crate::agent::VELOCITY_ONLY_MASK),
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
     })
 }
 
@@ -587,6 +613,11 @@ impl Companion {
         if let Some(o) = self.sup.last_out {
             self.send(Dest::Peers, slot_vect(now, &o));
         }
+        // What our FC flies if this companion dies now: the others predict where the
+        // vehicle can end up from it (`agent::ghosts`).
+        if let Some((v, t)) = self.sup.last_cmd.filter(|&(_, t)| now - t <= CMD_SHARE_S) {
+            self.send(Dest::Peers, commanded(t, v));
+        }
         self.refusals_text(now);
         if !self.cfg.decisions {
             return;
@@ -621,6 +652,7 @@ impl Companion {
             let t = f64::from(d.time_boot_ms) / 1000.0;
             self.response
                 .sent(t, Ne::new(f64::from(d.vx), f64::from(d.vy)));
+            self.sup.last_cmd = Some(([d.vx, d.vy, d.vz], t));
         }
         self.out.push_back(Transmit { dest, msg });
     }

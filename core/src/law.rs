@@ -278,8 +278,9 @@ pub struct StepInput<'a> {
     pub bystanders: &'a [Kin],
     /// Vehicles silent in the air, as discs covering where they can be
     /// (`agent::capsule_discs`): the safety layer keeps clear of them like obstacles, and a
-    /// slot inside one waits at its edge. Not in the SAPF (Eq. 18): a silent vehicle is a
-    /// row of overlapping discs, and their repulsions would add up.
+    /// slot inside one waits at its edge. Not in the SAPF (Eq. 18): a repulsion around a
+    /// silent vehicle pushed formations apart in the narrow ways between the obstacles
+    /// (docs/algorithm.md §3.23).
     pub ghosts: &'a [Obstacle],
 }
 
@@ -397,7 +398,11 @@ impl LawContext {
         for k in 0..n.min(inp.swarm.len()) {
             if let Some(s) = inp.swarm[k] {
                 let slot = leader_now + self.formation.slot_offset_along(k, st.scale, fwd_now);
-                let slot = clear_of(slot, inp.ghosts, self.safety.stand_off);
+                // A slot in a silent vehicle's disc frees itself only when the leader moves
+                // on: the vehicle waiting at the disc's edge does not hold it back.
+                if clear_of(slot, inp.ghosts, self.safety.stand_off) != slot {
+                    continue;
+                }
                 lag = lag.max((s.pos - slot).norm());
             }
         }
@@ -660,15 +665,15 @@ impl LawContext {
                 lag_s: st.braking.lag_s,
                 ..self.safety
             };
-            // The mission's obstacles, and the discs of the vehicles silent in the air.
-            let with_ghosts;
-            let obstacles: &[Obstacle] = if inp.ghosts.is_empty() {
-                &self.mission.obstacles
-            } else {
-                with_ghosts = [&self.mission.obstacles[..], inp.ghosts].concat();
-                &with_ghosts
-            };
-            let f = filter_report(&safety, me.pos, me.vel, v_ref, &others[..no], obstacles);
+            let f = filter_report(
+                &safety,
+                me.pos,
+                me.vel,
+                v_ref,
+                &others[..no],
+                &self.mission.obstacles,
+                inp.ghosts,
+            );
             vel_cmd = f.v;
             if vel_cmd.norm() > law.v_max {
                 vel_cmd *= law.v_max / vel_cmd.norm();

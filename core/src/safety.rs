@@ -68,10 +68,13 @@ pub fn filter(
     others: &[OtherUav],
     obstacles: &[Obstacle],
 ) -> Ne {
-    filter_report(p, pos, vel, v_cmd, others, obstacles).v
+    filter_report(p, pos, vel, v_cmd, others, obstacles, &[]).v
 }
 
-/// [`filter`], saying whether another UAV's constraint bound the command.
+/// [`filter`], saying whether another UAV's constraint bound the command, with the discs
+/// of the vehicles silent in the air (`ghosts`, `agent::capsule_discs`) as obstacles
+/// too. Those are where a vehicle may be, the heard UAVs and the obstacles are where
+/// something is: in each pass the ghosts' constraints come first, so both win a conflict.
 pub fn filter_report(
     p: &SafetyParams,
     pos: Ne,
@@ -79,6 +82,7 @@ pub fn filter_report(
     v_cmd: Ne,
     others: &[OtherUav],
     obstacles: &[Obstacle],
+    ghosts: &[Obstacle],
 ) -> Filtered {
     // Active half-planes v . n <= b: the other UAVs (at most MAX_UAV_HAZARDS, the nearest:
     // the caller passes them nearest first or fewer) and every obstacle in the horizon.
@@ -110,18 +114,18 @@ pub fn filter_report(
     let mut uav_bound = false;
     for _ in 0..4 {
         let mut clean = true;
-        let obstacle_planes = obstacles.iter().filter_map(obstacle_plane);
-        for (i, (n, b)) in planes[..k]
+        let ghost_planes = ghosts.iter().filter_map(obstacle_plane).map(|p| (p, false));
+        let uav_planes = planes[..k].iter().map(|&p| (p, true));
+        let obstacle_planes = obstacles
             .iter()
-            .copied()
-            .chain(obstacle_planes)
-            .enumerate()
-        {
+            .filter_map(obstacle_plane)
+            .map(|p| (p, false));
+        for ((n, b), uav) in ghost_planes.chain(uav_planes).chain(obstacle_planes) {
             let excess = v.dot(&n) - b;
             if excess > 1e-9 {
                 v -= excess * n;
                 clean = false;
-                uav_bound |= i < k;
+                uav_bound |= uav;
             }
         }
         if clean {

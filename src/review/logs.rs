@@ -367,7 +367,9 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                     v.text(t_us, false, d)
                 }
                 MavMessage::HEARTBEAT(_) if h.component_id == COMP_ONBOARD => hb_pending = true,
-                MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::V2_EXTENSION(_)
+                MavMessage::GLOBAL_POSITION_INT(_)
+                | MavMessage::V2_EXTENSION(_)
+                | MavMessage::POSITION_TARGET_LOCAL_NED(_)
                     if h.component_id == COMP_ONBOARD =>
                 {
                     v.peer_out += 1

@@ -128,6 +128,43 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
 }
 
 #[test]
+fn launch_a_dead_companion_leaves_its_vehicle_in_the_air_and_the_others_keep_clear() {
+    // The apex's daemon is killed 60 s into the flight and never restarted (issue 18):
+    // PX4 holds the vehicle after COM_OF_LOSS_T; the four survivors take it for lost,
+    // repair, keep clear of where it can be, and arrive.
+    let (s, out) = launch("apex-companion-dead", "px4", 1700);
+    let stdout_summary = format!("{s:#}");
+    assert_eq!(s["reached_target"], true, "{stdout_summary}");
+    assert_eq!(s["uav_distance_violations"], 0, "{stdout_summary}");
+    assert_eq!(s["obstacle_clearance_violations"], 0, "{stdout_summary}");
+    let silent = s["silent_vehicles"].as_array().expect("silent_vehicles");
+    assert_eq!(silent.len(), 1, "{stdout_summary}");
+    assert_eq!(silent[0]["sysid"], 1, "{stdout_summary}");
+    // Its vehicle is still in the air, held by its FC.
+    let finals: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("final.json")).unwrap()).unwrap();
+    let v1 = &finals[0];
+    assert_eq!(v1["sysid"], 1, "{finals:#}");
+    assert_eq!(v1["armed"], true, "{finals:#}");
+    assert!(v1["alt_m"].as_f64().unwrap() > 90.0, "{finals:#}");
+    assert!(
+        v1["mode"].as_str().unwrap().contains("LOITER"),
+        "{finals:#}"
+    );
+    // The survivors said so, and repaired around it.
+    let all = logs(&out);
+    for (k, log) in all.iter().enumerate().skip(1) {
+        assert!(
+            log.contains("vehicle 1 silent in the air: keeping clear"),
+            "vehicle {}: {log}",
+            k + 1
+        );
+        assert!(log.contains("lost [1]"), "vehicle {}: {log}", k + 1);
+    }
+    crate::launch::replays_exactly(&out);
+}
+
+#[test]
 fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
     let _cpu = crate::cpu(1);
     // paper-complex on ArduPilot; vehicle 4's daemon is killed 30 s into the flight and

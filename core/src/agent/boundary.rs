@@ -408,6 +408,15 @@ impl Agent {
                 self.take_token(slot, Bucket::Status, now)?;
                 self.handle_status(now, slot, st);
             }
+            MavMessage::POSITION_TARGET_LOCAL_NED(d) => {
+                // The velocity its FC was last told to fly: what the FC keeps flying, until
+                // its setpoint timeout, if the companion dies (`ghosts`).
+                let v = ne(f64::from(d.vx), f64::from(d.vy));
+                if !(v.x.is_finite() && v.y.is_finite() && v.norm() <= self.cfg.max_speed) {
+                    return Err(Reject::BadValue);
+                }
+                self.peer_cmd[slot] = Some((v, now));
+            }
             _ => {}
         }
         Ok(())

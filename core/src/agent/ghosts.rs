@@ -18,6 +18,10 @@ pub const GHOST_COAST_S: f64 = 3.5;
 /// vehicles' GNSS disagreement.
 pub const GHOST_SLACK_M: f64 = 5.0;
 
+/// A peer's commanded velocity counts for its ghost when heard at most this long before its
+/// last position, s (both go out every peer period).
+pub const CMD_FRESH_S: f64 = 1.0;
+
 /// A vehicle last heard below this height above the mission origin is on the ground, m.
 pub const GHOST_MIN_ALT_M: f64 = 2.0;
 
@@ -34,27 +38,58 @@ pub const GHOST_RANGE_FRACTION: f64 = 0.9;
 pub const FADING_NEWS_SLACK_S: f64 = 0.3;
 
 /// Where a vehicle last seen at `k` can be, whatever its FC's hold failsafe does from
-/// there: on the segment from `k.pos` to the farthest stop point (it flies on at `k.vel`
-/// for `coast_s`, then brakes with `braking`, lag then deceleration, along the same line),
-/// within [`GHOST_SLACK_M`] of it. It may also have stopped at once (PX4 brakes after
-/// `COM_OF_LOSS_T`, a crash stops it), so the whole segment counts.
-pub fn ghost_segment(k: &Kin, braking: &Braking, coast_s: f64) -> (Ne, Ne) {
-    let speed = k.vel.norm();
-    if speed < 1e-6 {
-        return (k.pos, k.pos);
-    }
-    let reach = speed * coast_s + braking.stop_distance(speed);
-    (k.pos, k.pos + k.vel * (reach / speed))
+/// there: within `half_width` of the segment from `k.pos` to its farthest stop point.
+///
+/// The FC keeps flying the last velocity setpoint `cmd` (the vehicle's own
+/// `POSITION_TARGET_LOCAL_NED` on the peer link) for `coast_s`, then brakes with `braking`
+/// (lag, then deceleration) along it, and holds where it stops. It may also stop at once
+/// (PX4 brakes after `COM_OF_LOSS_T`, a crash stops it), so the whole segment counts. On
+/// the way from `k.vel` to `cmd`, at the braking deceleration, it leaves the straight
+/// line by at most |cmd - v|^2 / 2a. Without a known `cmd` it is taken as `k.vel`, and the
+/// unknown setpoint as any turn at that deceleration over the coast, 1/2 a coast_s^2.
+/// [`GHOST_SLACK_M`] is added for its position hold and the GNSS disagreement.
+pub fn ghost_segment(k: &Kin, cmd: Option<Ne>, braking: &Braking, coast_s: f64) -> (Ne, Ne, f64) {
+    let a = braking.brake.max(0.1);
+    let (c, turn) = match cmd {
+        Some(c) => (c, (c - k.vel).norm_squared() / (2.0 * a)),
+        None => (k.vel, 0.5 * a * coast_s * coast_s),
+    };
+    let speed = c.norm();
+    let end = if speed < 1e-6 {
+        k.pos
+    } else {
+        k.pos + c * (coast_s + braking.stop_distance(speed) / speed)
+    };
+    (k.pos, end, GHOST_SLACK_M + turn)
 }
 
-/// The discs that cover the capsule of half-width [`GHOST_SLACK_M`] around the segment
-/// `a`-`b`, for the safety layer: centres at most 2 [`GHOST_SLACK_M`] apart, radius
-/// sqrt(2) [`GHOST_SLACK_M`] (a disc of radius R every D covers a strip of half-width w
-/// when R^2 >= w^2 + (D/2)^2).
-pub fn capsule_discs(a: Ne, b: Ne, out: &mut Vec<Obstacle>) {
+/// Where a vehicle last seen at `k` is `t` seconds later if its FC flies the setpoint `cmd`
+/// (without one: `k.vel`), its velocity turning toward it at `a` m/s^2.
+pub fn coast(k: &Kin, cmd: Option<Ne>, a: f64, t: f64) -> Kin {
+    let c = cmd.unwrap_or(k.vel);
+    let dv = c - k.vel;
+    let t_turn = dv.norm() / a.max(0.1);
+    if t <= t_turn {
+        let acc = if t_turn > 0.0 { dv / t_turn } else { dv * 0.0 };
+        Kin {
+            pos: k.pos + k.vel * t + acc * (0.5 * t * t),
+            vel: k.vel + acc * t,
+        }
+    } else {
+        Kin {
+            pos: k.pos + (k.vel + c) * (0.5 * t_turn) + c * (t - t_turn),
+            vel: c,
+        }
+    }
+}
+
+/// The discs that cover the capsule of half-width `w` around the segment `a`-`b`, for the
+/// safety layer: centres at most 2w apart, radius sqrt(2) w (a disc of radius R every D
+/// covers a strip of half-width w when R^2 >= w^2 + (D/2)^2).
+pub fn capsule_discs(a: Ne, b: Ne, w: f64, out: &mut Vec<Obstacle>) {
     let len = (b - a).norm();
-    let n = (len / (2.0 * GHOST_SLACK_M)).ceil().max(0.0) as usize;
-    let radius = GHOST_SLACK_M * std::f64::consts::SQRT_2;
+    let n = (len / (2.0 * w)).ceil().max(0.0) as usize;
+    let radius = w * std::f64::consts::SQRT_2;
     for i in 0..=n {
         let f = if n == 0 { 0.0 } else { i as f64 / n as f64 };
         out.push(Obstacle {
@@ -67,12 +102,14 @@ pub fn capsule_discs(a: Ne, b: Ne, out: &mut Vec<Obstacle>) {
 /// A vehicle heard again or taken for silent, for the companion's notices.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GhostEvent {
-    /// Silent in the air: kept clear of within [`GHOST_SLACK_M`] of this segment.
+    /// Silent in the air: kept clear of within `half_width` of this segment.
     Silent {
         /// System id.
         sysid: u8,
         /// Where it was last heard, and its farthest stop point, local NED, metres.
         segment: (Ne, Ne),
+        /// How far from the segment it can be, metres.
+        half_width: f64,
     },
     /// Heard again (or known on the ground): no longer a hazard of its own.
     Heard {
@@ -99,12 +136,15 @@ impl Agent {
                         && !self.news_fresh(v, now, true)
                 });
             if silent && let Some(s) = self.peers[v] {
-                let segment = ghost_segment(&s.kin, &self.law.braking, GHOST_COAST_S);
-                capsule_discs(segment.0, segment.1, &mut self.ghost_buf);
+                // Its last setpoint, if heard with its last position.
+                let cmd = self.last_cmd(v, s.t);
+                let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, GHOST_COAST_S);
+                capsule_discs(a, b, w, &mut self.ghost_buf);
                 if !self.ghost_of[v] {
                     self.ghost_events.push(GhostEvent::Silent {
                         sysid: self.cfg.slots[v],
-                        segment,
+                        segment: (a, b),
+                        half_width: w,
                     });
                 }
             } else if self.ghost_of[v] {
@@ -117,8 +157,9 @@ impl Agent {
     }
 
     /// Vehicle `v` as the safety layer keeps clear of it while its frames have stopped but
-    /// it is not yet silent (for the lost timeout): its last state extrapolated at constant
-    /// velocity, when it was last heard in the air and the relays have no newer news of it.
+    /// it is not yet silent (for the lost timeout): its last state flown on toward its last
+    /// setpoint ([`coast`]), when it was last heard in the air and the relays have no newer
+    /// news of it.
     pub(super) fn fading(&self, v: usize, now: f64) -> Option<Kin> {
         let s = self.peers.get(v).copied().flatten()?;
         let age = now - s.t;
@@ -126,10 +167,14 @@ impl Agent {
             && -s.down >= GHOST_MIN_ALT_M
             && self.news_fresh(v, now, true)
             && self.news[v].t <= s.t + FADING_NEWS_SLACK_S)
-            .then(|| Kin {
-                pos: s.kin.pos + s.kin.vel * age,
-                vel: s.kin.vel,
-            })
+            .then(|| coast(&s.kin, self.last_cmd(v, s.t), self.law.braking.brake, age))
+    }
+
+    /// Peer `v`'s commanded velocity, if heard at most [`CMD_FRESH_S`] before `t`.
+    fn last_cmd(&self, v: usize, t: f64) -> Option<Ne> {
+        self.peer_cmd[v]
+            .filter(|&(_, at)| at >= t - CMD_FRESH_S)
+            .map(|(c, _)| c)
     }
 
     /// Whether a peer at `s` is well within radio range of our latest own position

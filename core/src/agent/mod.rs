@@ -196,6 +196,9 @@ pub struct Agent {
     /// Whether each peer was well within radio range of us at its latest accepted
     /// position (`ghosts::GHOST_RANGE_FRACTION`), by slot.
     peer_near: Vec<bool>,
+    /// Each peer's latest commanded horizontal velocity (its `POSITION_TARGET_LOCAL_NED`),
+    /// NED m/s, with its arrival time, by slot.
+    peer_cmd: Vec<Option<(Ne, f64)>>,
     /// Vehicles taken for silent or heard again, not yet taken by the companion.
     ghost_events: Vec<GhostEvent>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
@@ -288,6 +291,7 @@ impl Agent {
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
             peer_near: vec![true; n],
+            peer_cmd: vec![None; n],
             ghost_events: Vec::new(),
             ready_since: None,
             peer_ready: vec![None; n],

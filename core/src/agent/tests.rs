@@ -552,3 +552,129 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
         assert!(age >= 25.0, "news of vehicle 1 is only {age} s old");
     }
 }
+
+/// Vehicle 2 (us) and 3 to 5 fly their slots, `alt_m` above the origin; vehicle 1 is
+/// heard, hovering in its slot, except from `silent_at` to `back_at` (s). Returns the agent
+/// after 6 s and the ghost events.
+fn fly_past_a_silent_peer(silent_at: f64, back_at: f64, alt_m: f64) -> (Agent, Vec<GhostEvent>) {
+    let mut a = agent5(2);
+    let ctx = a.context().clone();
+    let st = a.law_state().clone();
+    let slot = |k: usize| ctx.desired_slot(&st, k);
+    a.set_ready(0.0, true);
+    let me = slot(1);
+    let own_hdr = MavHeader {
+        system_id: 2,
+        component_id: COMP_AUTOPILOT,
+        sequence: 0,
+    };
+    let mut events = Vec::new();
+    for step in 0..120 {
+        let t = f64::from(step) * 0.05;
+        a.handle_fc(t, &own_hdr, &gpi_at(&a, me.x, me.y, (t * 1000.0) as u32));
+        if step % 2 == 0 {
+            for k in 0usize..5 {
+                if k == 1 || (k == 0 && (silent_at..back_at).contains(&t)) {
+                    continue;
+                }
+                let q = slot(k);
+                let p = peer(k as u32 + 1);
+                let mut m = gpi_at(&a, q.x, q.y, (t * 1000.0) as u32);
+                if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
+                    d.relative_alt = (alt_m * 1000.0) as i32;
+                    let (_, _, alt) = a.origin().to_mavlink_int([q.x, q.y, -alt_m]);
+                    d.alt = alt;
+                }
+                a.handle_peer(t, &p, &m);
+            }
+        }
+        a.tick(t);
+        events.extend(a.take_ghost_events());
+    }
+    (a, events)
+}
+
+#[test]
+fn a_peer_silent_in_the_air_is_kept_clear_of_until_heard_again() {
+    let (a, ev) = fly_past_a_silent_peer(2.0, 100.0, 100.0);
+    // Silent after the lost timeout (1.5 s of no news from anyone): once.
+    assert!(
+        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, half_width, .. }]
+            if *half_width >= GHOST_SLACK_M),
+        "{ev:?}"
+    );
+    assert!(!a.ghosts().is_empty());
+    // Heard again 2 s later: no longer a hazard of its own.
+    let (a, ev) = fly_past_a_silent_peer(1.0, 4.0, 100.0);
+    assert!(
+        matches!(
+            ev.as_slice(),
+            [
+                GhostEvent::Silent { sysid: 1, .. },
+                GhostEvent::Heard { sysid: 1 }
+            ]
+        ),
+        "{ev:?}"
+    );
+    assert!(a.ghosts().is_empty());
+    // Hovering (no velocity, no setpoint heard): a point, widened by a turn it might
+    // make at the braking deceleration during the coast.
+    let GhostEvent::Silent {
+        segment: (p, q),
+        half_width,
+        ..
+    } = fly_past_a_silent_peer(2.0, 100.0, 100.0).1[0]
+    else {
+        unreachable!()
+    };
+    assert_eq!(p, q);
+    let b = a.law_state().braking;
+    let turn = 0.5 * b.brake * GHOST_COAST_S * GHOST_COAST_S;
+    assert!(
+        (half_width - GHOST_SLACK_M - turn).abs() < 1e-9,
+        "{half_width}"
+    );
+}
+
+#[test]
+fn a_peer_last_heard_on_the_ground_or_never_silent_is_no_hazard() {
+    let (a, ev) = fly_past_a_silent_peer(2.0, 100.0, 0.5);
+    assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
+    let (a, ev) = fly_past_a_silent_peer(100.0, 100.0, 100.0);
+    assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
+}
+
+#[test]
+fn the_ghost_runs_along_the_last_setpoint_then_the_braking_distance() {
+    let k = Kin {
+        pos: ne(0.0, 0.0),
+        vel: ne(0.0, 10.0),
+    };
+    let b = crate::braking::Braking {
+        brake: 2.5,
+        lag_s: 1.0,
+    };
+    // Flying its setpoint: 10 m/s for 3.5 s, then 1 s of lag and 20 m of braking.
+    let (p, q, w) = ghost_segment(&k, Some(ne(0.0, 10.0)), &b, GHOST_COAST_S);
+    assert_eq!(p, k.pos);
+    assert!((q - ne(0.0, 35.0 + 10.0 + 20.0)).norm() < 1e-9, "{q:?}");
+    assert_eq!(w, GHOST_SLACK_M);
+    // A setpoint 4 m/s to the north: the end moves with it, widened by the turn to it.
+    let (_, q, w) = ghost_segment(&k, Some(ne(4.0, 10.0)), &b, GHOST_COAST_S);
+    assert!(q.x > 10.0, "{q:?}");
+    assert!((w - GHOST_SLACK_M - 16.0 / 5.0).abs() < 1e-9, "{w}");
+    // The discs cover the capsule: every point within w of the segment is in one.
+    let mut discs = Vec::new();
+    capsule_discs(p, q, w, &mut discs);
+    for i in 0..=100 {
+        for side in [-1.0, 1.0] {
+            let along = p + (q - p) * (f64::from(i) / 100.0);
+            let n = crate::geo::rot90((q - p).normalize()) * (side * w * 0.999);
+            let x = along + n;
+            assert!(
+                discs.iter().any(|d| (x - d.center).norm() <= d.radius),
+                "{x:?} uncovered"
+            );
+        }
+    }
+}

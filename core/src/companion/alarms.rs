@@ -108,6 +108,7 @@ impl Companion {
                 GhostEvent::Silent {
                     sysid,
                     segment: (a, b),
+                    half_width,
                 } => {
                     self.stats.silent_vehicles += 1;
                     if self.cfg.decisions {
@@ -116,8 +117,8 @@ impl Companion {
                     self.event(
                         MavSeverity::MAV_SEVERITY_WARNING,
                         format!(
-                            "vehicle {sysid} silent in the air: keeping clear of N {:.0} E {:.0} \
-                             to N {:.0} E {:.0}",
+                            "vehicle {sysid} silent in the air: keeping clear of {half_width:.0} m \
+                             around N {:.0} E {:.0} to N {:.0} E {:.0}",
                             a.x, a.y, b.x, b.y
                         ),
                     );
