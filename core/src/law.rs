@@ -280,7 +280,7 @@ pub struct StepInput<'a> {
     /// (`agent::capsule_discs`): the safety layer keeps clear of them like obstacles, and a
     /// slot inside one waits at its edge. Not in the SAPF (Eq. 18): a repulsion around a
     /// silent vehicle pushed formations apart in the narrow ways between the obstacles
-    /// (docs/algorithm.md §3.23).
+    /// (docs/algorithm.md §3.22).
     pub ghosts: &'a [Obstacle],
 }
 

@@ -1,7 +1,7 @@
 //! Vehicles that went silent in the air: a daemon that died, a board that failed, a vehicle
 //! out of everyone's radio range. Its FC flies on under its own failsafe, so the vehicle
 //! stays a hazard to the safety layer until it is heard again or was last heard on the
-//! ground (docs/algorithm.md §3.23).
+//! ground (docs/algorithm.md §3.22).
 
 use super::Agent;
 use crate::braking::Braking;
