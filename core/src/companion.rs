@@ -166,6 +166,8 @@ struct Supervisor {
     refusals_texted: Rejects,
     /// The latest velocity setpoint sent to the FC (north, east, down m/s) and when, s.
     last_cmd: Option<([f32; 3], f64)>,
+    /// The setpoint last shared with the peers, and when, s.
+    shared_cmd: Option<([f32; 3], f64)>,
 }
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
@@ -234,6 +236,12 @@ fn slot_vect(now: f64, o: &StepOutput) -> MavMessage {
 
 /// A velocity setpoint older than this is not shared with the peers, s.
 const CMD_SHARE_S: f64 = 1.0;
+
+/// The setpoint is shared again when it moved this far from the one last shared, m/s...
+const CMD_SHARE_CHANGE_MPS: f32 = 0.3;
+
+/// ... or this long after, s (within the others' `agent::ghosts::CMD_FRESH_S`).
+const CMD_SHARE_EVERY_S: f64 = 0.5;
 
 /// The velocity setpoint `v` (NED, m/s) sent to our FC at `t` (s), as the peers hear it:
 /// `POSITION_TARGET_LOCAL_NED`, the message an autopilot reports its own setpoint with.
@@ -614,9 +622,17 @@ impl Companion {
             self.send(Dest::Peers, slot_vect(now, &o));
         }
         // What our FC flies if this companion dies now: the others predict where the
-        // vehicle can end up from it (`agent::ghosts`).
+        // vehicle can end up from it (`agent::ghosts`). When it changed by
+        // CMD_SHARE_CHANGE_MPS, or every CMD_SHARE_EVERY_S.
         if let Some((v, t)) = self.sup.last_cmd.filter(|&(_, t)| now - t <= CMD_SHARE_S) {
-            self.send(Dest::Peers, commanded(t, v));
+            let due = self.sup.shared_cmd.is_none_or(|(w, at)| {
+                now - at >= CMD_SHARE_EVERY_S
+                    || (v[0] - w[0]).hypot(v[1] - w[1]) >= CMD_SHARE_CHANGE_MPS
+            });
+            if due {
+                self.sup.shared_cmd = Some((v, now));
+                self.send(Dest::Peers, commanded(t, v));
+            }
         }
         self.refusals_text(now);
         if !self.cfg.decisions {

@@ -564,13 +564,15 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         .json()
         .unwrap_or_else(|| panic!("no peer summary\n{diag}"));
     assert_clean_gcs(&p, &[1], &diag);
-    // V2_EXTENSION: the swarm status of the self-repair (core/src/gossip.rs).
+    // V2_EXTENSION: the swarm status of the self-repair (core/src/gossip.rs);
+    // POSITION_TARGET_LOCAL_NED: the last setpoint (docs/algorithm.md §3.22).
     let peer_types = [
         "HEARTBEAT",
         "GLOBAL_POSITION_INT",
         "DEBUG_VECT",
         "STATUSTEXT",
         "V2_EXTENSION",
+        "POSITION_TARGET_LOCAL_NED",
     ];
     assert_types(&p, &[1], &peer_types);
     eprintln!("peer link ({name}): pymavlink decoded {}", p["counts"]);

@@ -195,6 +195,13 @@ def main():
                 bad("DEBUG_VECT %d: name %r, %r %r %r" % (sysid, m.name, m.x, m.y, m.z))
             elif math.hypot(m.x, m.y) > a.max_offset_m or not 0.0 < m.z <= 2.0:
                 bad("DEBUG_VECT %d: slot %.1f %.1f scale %.3f" % (sysid, m.x, m.y, m.z))
+        elif t == "POSITION_TARGET_LOCAL_NED":
+            # The companion's last velocity setpoint to its FC (docs/algorithm.md 3.22):
+            # velocity only, local NED, a multicopter's speed.
+            if m.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED or m.type_mask != 0x0DC7:
+                bad("POSITION_TARGET_LOCAL_NED %d: frame %d mask %#x" % (sysid, m.coordinate_frame, m.type_mask))
+            elif not mavcheck.finite(m.vx, m.vy, m.vz) or math.hypot(m.vx, m.vy) > 100.0:
+                bad("POSITION_TARGET_LOCAL_NED %d: velocity %r %r %r" % (sysid, m.vx, m.vy, m.vz))
         elif t == "V2_EXTENSION":
             # The companion's swarm status (core/src/gossip.rs): local-use type 0x8C3F,
             # version 1, n vehicles, ages and an occupant list of n bytes each.

@@ -362,7 +362,7 @@ impl Agent {
                 }
                 self.peers[slot] = Some(s);
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
-                self.peer_near[slot] = self.well_in_range(&s);
+                self.peer_heard_from[slot] = self.own.map(|o| o.kin.pos);
                 // News for the repair only from a vehicle that flies the formation:
                 // not from one whose companion last said STANDBY (its pilot took
                 // over, its FC link died, its mission ended), nor, before the start

@@ -132,8 +132,8 @@ impl Agent {
                 && self.peers[v].is_some_and(|s| {
                     now - s.t > self.cfg.extrapolate_max_s
                         && -s.down >= GHOST_MIN_ALT_M
-                        && self.peer_near[v]
                         && !self.news_fresh(v, now, true)
+                        && self.well_in_range(v, &s)
                 });
             if silent && let Some(s) = self.peers[v] {
                 // Its last setpoint, if heard with its last position.
@@ -177,15 +177,14 @@ impl Agent {
             .map(|(c, _)| c)
     }
 
-    /// Whether a peer at `s` is well within radio range of our latest own position
-    /// ([`GHOST_RANGE_FRACTION`]); true without an own position.
-    pub(super) fn well_in_range(&self, s: &super::Stamped) -> bool {
-        let Some(own) = self.own else { return true };
-        let range = self
-            .ctx
-            .comm_range(own.kin.pos)
-            .min(self.ctx.comm_range(s.kin.pos));
-        (s.kin.pos - own.kin.pos).norm() <= GHOST_RANGE_FRACTION * range
+    /// Whether peer `v`, last accepted at `s`, was then well within radio range of us
+    /// ([`GHOST_RANGE_FRACTION`]); true if we had no own position then.
+    pub(super) fn well_in_range(&self, v: usize, s: &super::Stamped) -> bool {
+        let Some(own) = self.peer_heard_from[v] else {
+            return true;
+        };
+        let range = self.ctx.comm_range(own).min(self.ctx.comm_range(s.kin.pos));
+        (s.kin.pos - own).norm() <= GHOST_RANGE_FRACTION * range
     }
 
     /// The discs that cover the silent vehicles, of the latest tick ([`capsule_discs`]).

@@ -193,9 +193,10 @@ pub struct Agent {
     ghost_buf: Vec<crate::sapf::Obstacle>,
     /// Whether each vehicle was silent in the air at the latest tick, by slot.
     ghost_of: Vec<bool>,
-    /// Whether each peer was well within radio range of us at its latest accepted
-    /// position (`ghosts::GHOST_RANGE_FRACTION`), by slot.
-    peer_near: Vec<bool>,
+    /// Our own position when each peer's latest position was accepted (None: we had
+    /// none), by slot: whether it was well within radio range then is judged when it
+    /// falls silent (`ghosts::GHOST_RANGE_FRACTION`).
+    peer_heard_from: Vec<Option<Ne>>,
     /// Each peer's latest commanded horizontal velocity (its `POSITION_TARGET_LOCAL_NED`),
     /// NED m/s, with its arrival time, by slot.
     peer_cmd: Vec<Option<(Ne, f64)>>,
@@ -290,7 +291,7 @@ impl Agent {
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
-            peer_near: vec![true; n],
+            peer_heard_from: vec![None; n],
             peer_cmd: vec![None; n],
             ghost_events: Vec::new(),
             ready_since: None,
