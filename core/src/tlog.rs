@@ -101,8 +101,8 @@ pub enum Decision {
     IdAlarm(u8),
     /// `ID_CLEAR`: the identity alarm about this system id ended.
     IdClear(u8),
-    /// `SILENT`: this system id fell silent in the air; kept clear of as a disc
-    /// (`agent::ghost_disc`).
+    /// `SILENT`: this system id fell silent in the air; kept clear of as a capsule
+    /// (`agent::ghost_segment`, `agent::capsule_discs`).
     Silent(u8),
     /// `HEARD`: the silent system id is heard again (or was last heard on the ground).
     Heard(u8),

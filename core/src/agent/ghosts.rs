@@ -27,7 +27,7 @@ pub const GHOST_MIN_ALT_M: f64 = 2.0;
 
 /// A vehicle whose frames stopped while it was farther from us than this fraction of the
 /// usable range min(R_c,i, R_c,j) (Eq. 10) flew out of range: the silence says nothing
-/// about its companion, and a disc where it was would block its way back. Designed links
+/// about its companion, and a capsule where it was would block its way back. Designed links
 /// stay below 0.8 of the range (the formation shrinks to keep them there), and frames fade
 /// out over the last tenth before it.
 pub const GHOST_RANGE_FRACTION: f64 = 0.9;

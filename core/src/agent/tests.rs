@@ -439,11 +439,7 @@ fn a_vehicle_repaired_around_but_still_heard_is_kept_clear_of() {
     };
     a.set_ready(0.0, true);
     let me = slot(1);
-    let own_hdr = MavHeader {
-        system_id: 2,
-        component_id: COMP_AUTOPILOT,
-        sequence: 0,
-    };
+    let own_hdr = fc();
     let mut last = None;
     for step in 0..80 {
         let t = f64::from(step) * 0.05;
@@ -563,11 +559,7 @@ fn fly_past_a_silent_peer(silent_at: f64, back_at: f64, alt_m: f64) -> (Agent, V
     let slot = |k: usize| ctx.desired_slot(&st, k);
     a.set_ready(0.0, true);
     let me = slot(1);
-    let own_hdr = MavHeader {
-        system_id: 2,
-        component_id: COMP_AUTOPILOT,
-        sequence: 0,
-    };
+    let own_hdr = fc();
     let mut events = Vec::new();
     for step in 0..120 {
         let t = f64::from(step) * 0.05;
