@@ -13,10 +13,10 @@
 
 use std::sync::{Condvar, Mutex};
 
-/// How much faster than real time the SITL flies in the launch-style tests. At 15x a launch
-/// of five daemons uses about 0.8 of a core here (one datagram per step and per control
+/// How much faster than real time the SITL flies in the launch-style tests. At 10x a launch
+/// of five daemons uses about 0.5 of a core here (one datagram per step and per control
 /// pass), so two side by side fit on two cores.
-pub(crate) const SPEEDUP: f64 = 15.0;
+pub(crate) const SPEEDUP: f64 = 10.0;
 
 /// CPU slots: two, one per core.
 static SLOTS: (Mutex<usize>, Condvar) = (Mutex::new(2), Condvar::new());
