@@ -204,16 +204,23 @@ struct Plan {
     sitl: Vec<std::ffi::OsString>,
     /// (sysid, config file) of each daemon.
     daemons: Vec<(u8, PathBuf)>,
-    /// The scenario's `daemon_restart` and `companion_dead` faults: (sysid, at_s, down_s),
-    /// in formation time (from the moment the SITL reports every vehicle at altitude);
-    /// down_s is infinite for a companion that dies for good.
-    restarts: Vec<(u8, f64, f64)>,
 }
 
 fn apname(a: AutopilotArg) -> &'static str {
     match a {
         AutopilotArg::Px4 => "px4",
         AutopilotArg::Ardupilot => "ardupilot",
+    }
+}
+
+/// A `daemon <sysid> down|up at ...` line of the SITL: (sysid, up).
+fn daemon_fault(line: &str) -> Option<(u8, bool)> {
+    let mut w = line.strip_prefix("daemon ")?.split_whitespace();
+    let sysid = w.next()?.parse().ok()?;
+    match w.next()? {
+        "down" => Some((sysid, false)),
+        "up" => Some((sysid, true)),
+        _ => None,
     }
 }
 
@@ -273,28 +280,7 @@ fn scenario_plan(a: &LaunchArgs, path: &Path) -> anyhow::Result<Plan> {
         std::fs::write(&cpath, toml::to_string_pretty(c)?)?;
         daemons.push((c.sysid, cpath));
     }
-    // The same draw of the fault times as the SITL's (`Faults::drawn`, from the seed).
-    let restarts = cmufc_sitl::faults::Faults::drawn(&sc.faults, seed)
-        .0
-        .iter()
-        .filter_map(|f| match *f {
-            cmufc_sitl::faults::FaultSpec::DaemonRestart {
-                vehicle,
-                at_s,
-                duration_s,
-            } => Some((vehicle, at_s, duration_s)),
-            cmufc_sitl::faults::FaultSpec::CompanionDead { vehicle, at_s, .. } => {
-                Some((vehicle, at_s, f64::INFINITY))
-            }
-            _ => None,
-        })
-        .collect();
-    Ok(Plan {
-        out,
-        sitl,
-        daemons,
-        restarts,
-    })
+    Ok(Plan { out, sitl, daemons })
 }
 
 /// A launch of the configs in `dir`: copies in OUT/<folder name> with the log in OUT and
@@ -379,12 +365,7 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
     if let Some(seed) = a.seed {
         sitl.extend(["--seed".into(), seed.to_string().into()]);
     }
-    Ok(Plan {
-        out,
-        sitl,
-        daemons,
-        restarts: Vec::new(),
-    })
+    Ok(Plan { out, sitl, daemons })
 }
 
 /// Starts `cmufc run --config cpath` with its log in OUT/vehicle-<id>.log (appended to
@@ -425,12 +406,7 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
         (None, Some(dir)) => configs_plan(&a, dir)?,
         _ => anyhow::bail!("give a scenario file or --configs DIR"),
     };
-    let Plan {
-        out,
-        sitl,
-        daemons,
-        restarts,
-    } = plan;
+    let Plan { out, sitl, daemons } = plan;
     let exe = std::env::current_exe()?;
     let mut children = Children(Vec::new());
 
@@ -468,64 +444,27 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
         children.0.push((format!("daemon {sysid}"), child));
     }
 
-    // The SITL ends the mission (all arrived, or its time limit): relay its table. Its
-    // "airborne" line starts the clock of the daemon_restart faults: at at_s the daemon
-    // is killed (SIGKILL, a crash), and down_s later started afresh, as systemd would.
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            if tx.send(l).is_err() {
-                return;
-            }
-        }
-    });
-    let wall = |sim_s: f64| Duration::from_secs_f64((sim_s / a.speedup).max(0.0));
-    let mut airborne: Option<Instant> = None;
-    // Per restart: when it was killed (None = not yet), and whether it is done.
-    let mut state: Vec<(Option<Instant>, bool)> = vec![(None, false); restarts.len()];
-    loop {
-        match rx.recv_timeout(Duration::from_millis(10)) {
-            Ok(l) => {
-                if l.starts_with("airborne") {
-                    airborne.get_or_insert_with(Instant::now);
-                }
-                println!("{l}");
-            }
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-        }
-        let Some(t0) = airborne else { continue };
-        for (i, &(sysid, at_s, down_s)) in restarts.iter().enumerate() {
-            let Some(k) = daemons.iter().position(|d| d.0 == sysid) else {
-                continue;
-            };
-            let (killed, done) = &mut state[i];
-            if *done {
-                continue;
-            }
-            match killed {
-                None if t0.elapsed() >= wall(at_s) => {
-                    let c = &mut children.0[k + 1].1;
-                    let _ = c.kill();
-                    let _ = c.wait();
-                    if down_s.is_finite() {
-                        println!("  daemon {sysid} killed at {at_s} s (fault daemon_restart)");
-                        *killed = Some(Instant::now());
-                    } else {
-                        println!(
-                            "  daemon {sysid} killed at {at_s} s for good (fault companion_dead)"
-                        );
-                        *done = true;
-                    }
-                }
-                Some(t) if t.elapsed() >= wall(down_s) => {
-                    let child = spawn_daemon(&exe, &out, sysid, &daemons[k].1, true)?;
-                    children.0[k + 1].1 = child;
-                    println!("  daemon {sysid} restarted after {down_s} s");
-                    *done = true;
-                }
-                _ => {}
-            }
+    // The SITL ends the mission (all arrived, or its time limit): relay its table. It
+    // times the daemon_restart and companion_dead faults on its own clock, which slows
+    // down on a loaded machine: on its `daemon <sysid> down` line the daemon is killed
+    // (SIGKILL, a crash), and on `daemon <sysid> up` started afresh, as systemd would.
+    for l in lines {
+        let l = l?;
+        println!("{l}");
+        let Some((sysid, up)) = daemon_fault(&l) else {
+            continue;
+        };
+        let Some(k) = daemons.iter().position(|d| d.0 == sysid) else {
+            continue;
+        };
+        let c = &mut children.0[k + 1].1;
+        if up {
+            *c = spawn_daemon(&exe, &out, sysid, &daemons[k].1, true)?;
+            println!("  daemon {sysid} restarted");
+        } else {
+            let _ = c.kill();
+            let _ = c.wait();
+            println!("  daemon {sysid} killed");
         }
     }
     let status = children.0[0].1.wait()?;

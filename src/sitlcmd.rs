@@ -350,6 +350,10 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut silent = vec![false; n];
     let mut silent_at: Vec<Option<f64>> = vec![None; n];
     let mut gone = vec![false; n];
+    // Daemons down (`daemon_restart`, `companion_dead`): `cmufc launch` kills and restarts
+    // them on the `daemon <sysid> down|up` lines printed here, so the faults keep the
+    // simulated clock even when a loaded machine slows it down.
+    let mut daemon_down = vec![false; n];
     // Fault times count from the moment every vehicle is at altitude (the lockstep
     // simulator's t = 0); before it no fault is active.
     let mut airborne_at: Option<f64> = None;
@@ -549,6 +553,13 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 silent_at[k].get_or_insert(t);
             }
             gone[k] = dead[k] || silent[k];
+            let down = faults.daemon_down(id, ft);
+            if down != daemon_down[k] {
+                daemon_down[k] = down;
+                let what = if down { "down" } else { "up" };
+                println!("daemon {id} {what} at {ft:.2} s (fault time)");
+                let _ = std::io::stdout().flush();
+            }
             out_links.fc_down[k] = faults.fc_down(id, ft) || silent[k];
             let out = faults.step_vehicle(
                 id,

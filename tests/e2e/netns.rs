@@ -293,6 +293,22 @@ fn after_airborne(out: &Path, t0: Instant, sim_s: f64) {
     std::thread::sleep(Duration::from_secs_f64(sim_s / crate::SPEEDUP));
 }
 
+/// Waits until vehicle `k`'s daemon log contains `needle`.
+fn wait_log(out: &Path, k: usize, needle: &str, t0: Instant) {
+    let log = out.join(format!("vehicle-{k}.log"));
+    while !std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .contains(needle)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(200),
+            "vehicle {k} never logged {needle:?}: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
     let _cpu = crate::cpu(1);
@@ -300,21 +316,25 @@ fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
     let Some((mut net, out, t0)) = start("netns-faults", "ck", &["--duration-s", "300"]) else {
         return;
     };
-    // 15 s into the flight, vehicle 5's companion loses its network for 5 s (both links:
-    // its FC and the radio). Its daemon stops commanding (own position stale), PX4's
-    // offboard loss (1 s) holds the vehicle, and after 3 s without an FC HEARTBEAT the
-    // session is FcLost, which is final once armed: when the link is back the daemon does
-    // not command again (a cut of exactly the 3 s timeout would make FcLost a race). Its
-    // companion HEARTBEAT says STANDBY, so the others repair around it and do not wait
-    // for it.
+    // 15 s into the flight, vehicle 5's companion loses its network (both links: its FC
+    // and the radio) until its daemon has declared the FC lost (3 s without an FC
+    // HEARTBEAT; waiting on the log, not a wall-clock time, keeps the cut longer than the
+    // timeout on a loaded machine, where simulated time runs slow). Its daemon stops
+    // commanding (own position stale), PX4's offboard loss (1 s) holds the vehicle, and
+    // FcLost is final once armed: when the link is back the daemon does not command
+    // again. Its companion HEARTBEAT says STANDBY, so the others repair around it and do
+    // not wait for it.
     after_airborne(&out, t0, 15.0);
     let a5 = format!("{}a5", net.tag);
     ip(&["-n", &net.ns(5), "link", "set", &a5, "down"]).unwrap();
-    std::thread::sleep(Duration::from_secs_f64(5.0 / crate::SPEEDUP));
+    wait_log(&out, 5, "Flying -> FcLost", t0);
     ip(&["-n", &net.ns(5), "link", "set", &a5, "up"]).unwrap();
-    // 10 s later vehicle 4's daemon is killed (SIGKILL) and not restarted: PX4 holds the
-    // vehicle after 1 s; the three left (a majority) repair again and fly on.
-    std::thread::sleep(Duration::from_secs_f64(10.0 / crate::SPEEDUP));
+    // Once the others have repaired around vehicle 5, vehicle 4's daemon is killed
+    // (SIGKILL) and not restarted: PX4 holds the vehicle after 1 s; the three left (a
+    // majority) repair again and fly on.
+    for k in 1..=3 {
+        wait_log(&out, k, "lost [5]", t0);
+    }
     let _ = net.procs[4].kill();
     let (s, logs) = finish(&mut net, &out, t0);
     eprintln!("netns faults: {s:#}");
