@@ -282,6 +282,12 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         AutopilotArg::Px4 => Autopilot::Px4,
         AutopilotArg::Ardupilot => Autopilot::ArduPilot,
     };
+    anyhow::ensure!(
+        ap == Autopilot::Px4 || sc.vehicle.failsafe == cmufc_sitl::personality::LossAction::Hold,
+        "vehicle.failsafe = {:?} is PX4's COM_OBL_RC_ACT; ArduPilot's GUIDED only stops and \
+         holds: fly it with --autopilot px4",
+        sc.vehicle.failsafe
+    );
     let mut vehicles: Vec<Vehicle> = Vec::new();
     let mut fcs: Vec<FlightController> = Vec::new();
     for k in 0..n {
@@ -303,7 +309,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
         };
         fc.home = [p.x, p.y, 0.0];
-        fc.params = sc.vehicle.fc_params(ap);
+        fc.loss_action = sc.vehicle.failsafe;
+        fc.set_params(sc.vehicle.fc_params(ap));
         fcs.push(FlightController::new(fc));
     }
     println!(

@@ -192,6 +192,10 @@ pub struct VehicleSpec {
     pub a_max: f64,
     /// With no setpoint for this long the vehicle brakes to a hover, seconds.
     pub setpoint_timeout_s: f64,
+    /// What a PX4 FC does when its companion falls silent (`COM_OBL_RC_ACT`, after
+    /// `COM_FAIL_ACT_T` = 5 s in Hold): `hold` (default), `land` or `return` (home at
+    /// `MPC_XY_CRUISE` = 5 m/s, then land). ArduPilot's GUIDED only stops: `hold`.
+    pub failsafe: crate::personality::LossAction,
 }
 impl VehicleSpec {
     /// The parameters its FC answers (PARAM_REQUEST_READ) with, as `autopilot`: the fitted
@@ -241,6 +245,7 @@ impl Default for VehicleSpec {
             v_max: 30.0,
             a_max: 30.0,
             setpoint_timeout_s: 1.0,
+            failsafe: crate::personality::LossAction::Hold,
         }
     }
 }
@@ -444,6 +449,15 @@ impl Scenario {
             }
         }
         let v = &self.vehicle;
+        if v.failsafe != crate::personality::LossAction::Hold
+            && self.sim.autopilot == crate::personality::Autopilot::ArduPilot
+        {
+            return Err(format!(
+                "vehicle.failsafe: {:?} is PX4's COM_OBL_RC_ACT; ArduPilot's GUIDED only \
+                 stops and holds (use \"hold\" or sim.autopilot = \"px4\")",
+                v.failsafe
+            ));
+        }
         for (k, x, lo, hi) in [
             ("vehicle.response_lag_s", v.response_lag_s, 0.0, 5.0),
             ("vehicle.v_max", v.v_max, 0.1, 100.0),

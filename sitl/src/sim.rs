@@ -200,7 +200,8 @@ pub fn run_logged(
             Autopilot::ArduPilot => FcConfig::ardupilot(resolved.sysids[k]),
         };
         fc.home = [p.x, p.y, 0.0];
-        fc.params = sc.vehicle.fc_params(spec.autopilot);
+        fc.loss_action = sc.vehicle.failsafe;
+        fc.set_params(sc.vehicle.fc_params(spec.autopilot));
         fcs.push(FlightController::new(fc));
         comps.push(new_companion(k)?);
         log_boot(log, &mut buf, resolved.sysids[k], k, 0);

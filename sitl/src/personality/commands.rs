@@ -22,7 +22,7 @@ const VELOCITY_BITS: u16 = 0x0038;
 /// PARAM_VALUE of a parameter by index, or by name when the index is -1; None for an
 /// unknown one (neither autopilot answers it).
 impl FlightController {
-    fn param_value(&self, d: &PARAM_REQUEST_READ_DATA) -> Option<MavMessage> {
+    pub(super) fn param_value(&self, d: &PARAM_REQUEST_READ_DATA) -> Option<MavMessage> {
         let params = &self.cfg.params;
         let k = if d.param_index >= 0 {
             usize::try_from(d.param_index)
@@ -36,12 +36,24 @@ impl FlightController {
         let mut id = [0u8; 16];
         let b = name.as_bytes();
         id[..b.len().min(16)].copy_from_slice(&b[..b.len().min(16)]);
+        // Integers: PX4 encodes them byte-wise (the bits in the float field), ArduPilot
+        // casts them (MAVLink's parameter protocol, "Parameter Encoding").
+        let (param_value, param_type) = if super::INT_PARAMS.contains(&name.as_str()) {
+            let v = if self.px4() {
+                f32::from_bits(*value as i32 as u32)
+            } else {
+                *value
+            };
+            (v, MavParamType::MAV_PARAM_TYPE_INT32)
+        } else {
+            (*value, MavParamType::MAV_PARAM_TYPE_REAL32)
+        };
         Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: *value,
+            param_value,
             param_count: params.len() as u16,
             param_index: k as u16,
             param_id: id.into(),
-            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            param_type,
         }))
     }
 }

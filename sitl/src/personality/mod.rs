@@ -8,8 +8,9 @@
 //! Sources: `/work/shared/MAVLINK.md`; ACK results follow PX4 `Commander::handle_command`
 //! (`src/modules/commander/Commander.cpp`) and ArduPilot `GCS_MAVLINK::_set_mode_common`.
 //! Not modelled: RC sticks (only [`FlightController::pilot_set_mode`] and
-//! [`FlightController::pilot_arm`], the mode switch and the arm switch), missions, RTL
-//! flight (accepted, holds), yaw, battery, ArduPilot auto-disarm, per-link stream rates.
+//! [`FlightController::pilot_arm`], the mode switch and the arm switch), missions, a
+//! pilot's RTL (accepted, holds: only PX4's offboard-loss Return flies home), yaw, battery,
+//! ArduPilot auto-disarm, per-link stream rates.
 
 // REQUEST_DATA_STREAM and MAV_DATA_STREAM are deprecated in common.xml, but ArduPilot
 // still serves them and GCSs still send them.
@@ -56,6 +57,52 @@ pub const PX4_LAND_SPEED: f64 = 0.7;
 
 /// ArduCopter `LAND_SPEED` (50 cm/s), m/s.
 pub const AP_LAND_SPEED: f64 = 0.5;
+
+/// PX4 `MPC_Z_V_AUTO_DN`: a Return's descent above [`PX4_LAND_ALT1_M`], m/s.
+pub const PX4_AUTO_DN_SPEED: f64 = 1.5;
+
+/// PX4 `MPC_LAND_ALT1`: below it a landing descends at [`PX4_LAND_SPEED`], m above home.
+pub const PX4_LAND_ALT1_M: f64 = 10.0;
+
+/// A Return is over home within this, and descends, m.
+pub const RTL_HOME_TOLERANCE_M: f64 = 1.0;
+
+/// PX4 `COM_FAIL_ACT_T` default: the failsafe holds this long before its action, s.
+pub const PX4_FAIL_ACT_T_S: f64 = 5.0;
+
+/// PX4 `MPC_XY_CRUISE` default: a Return's horizontal speed, m/s.
+pub const PX4_XY_CRUISE: f64 = 5.0;
+
+/// What a PX4 FC does once its offboard signal is lost (`COM_OBL_RC_ACT`), after holding
+/// for `COM_FAIL_ACT_T`. `"hold"` (the default) is what PX4 does without RC for the stock
+/// `COM_OBL_RC_ACT` = 0 (Position: PX4 #26289). ArduPilot has no such choice: GUIDED stops
+/// after `GUID_TIMEOUT` and holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossAction {
+    /// Hold where it stopped (AUTO.LOITER).
+    #[default]
+    Hold,
+    /// Land where it stopped (AUTO.LAND).
+    Land,
+    /// Fly home at `MPC_XY_CRUISE` and land there (AUTO.RTL).
+    Return,
+}
+
+impl LossAction {
+    /// The `COM_OBL_RC_ACT` value that gives it.
+    pub fn px4_param(self) -> i32 {
+        match self {
+            LossAction::Hold => 0,
+            LossAction::Land => 4,
+            LossAction::Return => 3,
+        }
+    }
+}
+
+/// Parameters that are integers (sent as MAV_PARAM_TYPE_INT32, PX4's byte-wise encoding:
+/// the value's bits in the float field).
+pub const INT_PARAMS: [&str; 1] = ["COM_OBL_RC_ACT"];
 
 /// A takeoff is complete within this of its target altitude, m.
 pub const TAKEOFF_TOLERANCE_M: f64 = 0.1;
@@ -104,9 +151,16 @@ pub struct FcConfig {
     /// stick low.
     pub rc_throttle_mid: bool,
     /// Parameters it answers PARAM_REQUEST_READ with, (name, value): floats, sent as
-    /// MAV_PARAM_TYPE_REAL32. Unknown names get no answer, as on both autopilots.
-    /// Default: the stock horizontal limits ([`stock_params`]).
+    /// MAV_PARAM_TYPE_REAL32, but for the [`INT_PARAMS`]. Unknown names get no answer, as
+    /// on both autopilots. Default: the stock horizontal limits and failsafe settings
+    /// ([`stock_params`], [`failsafe_params`]).
     pub params: Vec<(String, f32)>,
+    /// PX4 `COM_OBL_RC_ACT`: the offboard-loss action. Default Hold.
+    pub loss_action: LossAction,
+    /// PX4 `COM_FAIL_ACT_T`: the hold before the loss action, s. Default 5.
+    pub fail_act_delay_s: f64,
+    /// PX4 `MPC_XY_CRUISE`: a Return's speed home, m/s. Default 5.
+    pub rtl_speed: f64,
 }
 
 /// The stock horizontal limits of `autopilot` (docs/fc-limits-sources.md): ArduCopter
@@ -125,7 +179,42 @@ pub fn stock_params(autopilot: Autopilot) -> Vec<(String, f32)> {
     p.iter().map(|(n, v)| (n.to_string(), *v)).collect()
 }
 
+/// The failsafe settings the companion reads (`agent::ghosts` predicts a silent vehicle
+/// from them): PX4 `COM_OBL_RC_ACT`, `COM_OF_LOSS_T`, `COM_FAIL_ACT_T`, `MPC_XY_CRUISE`;
+/// ArduPilot `GUID_TIMEOUT`.
+pub fn failsafe_params(c: &FcConfig) -> Vec<(String, f32)> {
+    let p: Vec<(&str, f32)> = match c.autopilot {
+        Autopilot::Px4 => vec![
+            ("COM_OBL_RC_ACT", c.loss_action.px4_param() as f32),
+            ("COM_OF_LOSS_T", c.offboard_loss_s as f32),
+            ("COM_FAIL_ACT_T", c.fail_act_delay_s as f32),
+            ("MPC_XY_CRUISE", c.rtl_speed as f32),
+        ],
+        Autopilot::ArduPilot => vec![("GUID_TIMEOUT", c.guided_timeout_s as f32)],
+    };
+    p.into_iter().map(|(n, v)| (n.to_string(), v)).collect()
+}
+
 impl FcConfig {
+    /// Sets the offboard-loss action and the parameters that report it.
+    pub fn with_loss_action(mut self, a: LossAction) -> Self {
+        self.loss_action = a;
+        self.set_params(self.params.clone());
+        self
+    }
+
+    /// Sets the parameters it answers: `limits` ([`stock_params`] or a model's), then the
+    /// failsafe settings ([`failsafe_params`]).
+    pub fn set_params(&mut self, limits: Vec<(String, f32)>) {
+        let fs = failsafe_params(self);
+        let mut p: Vec<(String, f32)> = limits
+            .into_iter()
+            .filter(|(n, _)| !fs.iter().any(|(f, _)| f == n))
+            .collect();
+        p.extend(fs);
+        self.params = p;
+    }
+
     /// PX4 defaults for system `sysid`, home at the frame origin.
     pub fn px4(sysid: u8) -> Self {
         Self {
@@ -138,17 +227,26 @@ impl FcConfig {
             guided_rc_arming: false,
             home: [0.0; 3],
             rc_throttle_mid: false,
-            params: stock_params(Autopilot::Px4),
+            params: Vec::new(),
+            loss_action: LossAction::Hold,
+            fail_act_delay_s: PX4_FAIL_ACT_T_S,
+            rtl_speed: PX4_XY_CRUISE,
         }
+        .with_params(stock_params(Autopilot::Px4))
+    }
+
+    fn with_params(mut self, limits: Vec<(String, f32)>) -> Self {
+        self.set_params(limits);
+        self
     }
 
     /// ArduCopter defaults for system `sysid`, home at the frame origin.
     pub fn ardupilot(sysid: u8) -> Self {
         Self {
             autopilot: Autopilot::ArduPilot,
-            params: stock_params(Autopilot::ArduPilot),
             ..Self::px4(sysid)
         }
+        .with_params(stock_params(Autopilot::ArduPilot))
     }
 }
 
@@ -219,6 +317,13 @@ pub struct FlightController {
     setpoint: Option<([f64; 3], f64)>,
     /// Altitude above home at the last poll, m.
     alt_m: f64,
+    /// True position at the last poll, local NED of the simulation frame, m.
+    pos_ned: [f64; 3],
+    /// The offboard-loss failsafe's Hold began at this boot time, s: its action follows
+    /// after `COM_FAIL_ACT_T` (None: no failsafe pending).
+    failsafe_at: Option<f64>,
+    /// AUTO.RTL entered by the failsafe: it flies home (a pilot's RTL only holds here).
+    failsafe_rtl: bool,
     /// The ArduPilot boot mode reset is behind us.
     boot_reset_done: bool,
     /// A pilot has used the transmitter (a mode switch): the sticks are theirs, LOITER
@@ -265,6 +370,9 @@ impl FlightController {
             takeoff_to_m: None,
             setpoint: None,
             alt_m: 0.0,
+            pos_ned: [0.0; 3],
+            failsafe_at: None,
+            failsafe_rtl: false,
             boot_reset_done: false,
             rc_active: false,
             heartbeat: schedule(Some(1.0)),
@@ -313,8 +421,10 @@ impl FlightController {
     }
 
     fn landing(&self) -> bool {
-        matches!(self.mode, Mode::Px4(Px4Mode::Land) | Mode::Ap(ApMode::Land))
-            || self.loiter_sinks()
+        matches!(
+            self.mode,
+            Mode::Px4(Px4Mode::Land | Px4Mode::Rtl) | Mode::Ap(ApMode::Land)
+        ) || self.loiter_sinks()
     }
 
     /// ArduPilot LOITER without the throttle at mid-stick: it descends, and disarms on
@@ -343,6 +453,7 @@ impl FlightController {
         match self.mode {
             Mode::Px4(Px4Mode::Offboard) => self.fresh_setpoint(now, self.cfg.offboard_loss_s),
             Mode::Px4(Px4Mode::Land) => Some([0.0, 0.0, PX4_LAND_SPEED]),
+            Mode::Px4(Px4Mode::Rtl) if self.failsafe_rtl => Some(self.rtl_velocity()),
             Mode::Ap(ApMode::Land) => Some([0.0, 0.0, AP_LAND_SPEED]),
             Mode::Ap(ApMode::Loiter) if self.loiter_sinks() && self.in_air => {
                 Some([0.0, 0.0, AP_PILOT_SPEED_DN])
@@ -355,11 +466,35 @@ impl FlightController {
         }
     }
 
+    /// A Return's velocity (NED, m/s): home at `MPC_XY_CRUISE`, slowing over its last
+    /// metres, then down: [`PX4_AUTO_DN_SPEED`], [`PX4_LAND_SPEED`] below
+    /// [`PX4_LAND_ALT1_M`]. At the current altitude (above `RTL_RETURN_ALT`, 60 m, as the
+    /// formation flies).
+    fn rtl_velocity(&self) -> [f64; 3] {
+        let (dn, de) = (
+            self.cfg.home[0] - self.pos_ned[0],
+            self.cfg.home[1] - self.pos_ned[1],
+        );
+        let d = dn.hypot(de);
+        if d > RTL_HOME_TOLERANCE_M {
+            let v = self.cfg.rtl_speed.min(d) / d;
+            return [dn * v, de * v, 0.0];
+        }
+        let down = if self.alt_m > PX4_LAND_ALT1_M {
+            PX4_AUTO_DN_SPEED
+        } else {
+            PX4_LAND_SPEED
+        };
+        [0.0, 0.0, down]
+    }
+
     /// Enters `mode` (no checks). Entering GUIDED forgets old setpoints (ArduPilot starts
     /// GUIDED holding position); entering AUTO.TAKEOFF starts PX4's climb.
     fn enter(&mut self, mode: Mode) {
         if mode != self.mode {
             self.mode = mode;
+            self.failsafe_at = None;
+            self.failsafe_rtl = false;
             self.takeoff_to_m = (mode == Mode::Px4(Px4Mode::Takeoff)).then_some(PX4_TAKEOFF_ALT_M);
             if mode == Mode::Ap(ApMode::Guided) {
                 self.setpoint = None;
@@ -444,10 +579,36 @@ impl FlightController {
             self.enter(Mode::Ap(ApMode::Stabilize));
         }
         if self.armed && self.mode == Mode::Px4(Px4Mode::Offboard) && !self.offboard_signal(now) {
-            // COM_OBL_RC_ACT: without RC the action is Hold (PX4 #26289).
+            // COM_OBL_RC_ACT after COM_FAIL_ACT_T in Hold; without RC the stock action
+            // (Position) is Hold (PX4 #26289).
             self.enter(Mode::Px4(Px4Mode::Loiter));
+            self.failsafe_at = Some(now);
             let s = "Failsafe: no offboard signal, activating Hold";
             self.pending.push(text(CRITICAL, s));
+        }
+        if let Some(t0) = self.failsafe_at
+            && self.armed
+            && now - t0 >= self.cfg.fail_act_delay_s
+        {
+            self.failsafe_at = None;
+            match self.cfg.loss_action {
+                LossAction::Hold => {}
+                LossAction::Land => {
+                    self.enter(Mode::Px4(Px4Mode::Land));
+                    self.pending.push(text(
+                        CRITICAL,
+                        "Failsafe: no offboard signal, activating Land",
+                    ));
+                }
+                LossAction::Return => {
+                    self.enter(Mode::Px4(Px4Mode::Rtl));
+                    self.failsafe_rtl = true;
+                    self.pending.push(text(
+                        CRITICAL,
+                        "Failsafe: no offboard signal, activating Return",
+                    ));
+                }
+            }
         }
         if self.px4()
             && self.armed
@@ -472,6 +633,7 @@ impl FlightController {
         origin: &GeoOrigin,
     ) -> Vec<MavMessage> {
         self.alt_m = self.cfg.home[2] - pos_ned[2];
+        self.pos_ned = pos_ned;
         if self.armed && self.alt_m > AIRBORNE_ALT_M {
             self.in_air = true;
             self.taken_off_since_arming = true;

@@ -1,6 +1,7 @@
 //! Which setpoints the FC takes, its failsafes on them, the pilot's switches and LOITER.
 
 use super::*;
+use mavlink::dialects::ardupilotmega::{MavParamType, PARAM_REQUEST_READ_DATA};
 
 #[test]
 fn setpoints_are_validated_and_counted() {
@@ -67,6 +68,80 @@ fn px4_offboard_loss_switches_to_hold_with_a_notice() {
     fc.handle(3.3, &COMPANION, &sp(3.0));
     assert_eq!(fc.velocity_demand(3.3), None);
     assert!(!fc.in_offboard_or_guided());
+}
+
+#[test]
+fn px4_offboard_loss_return_holds_for_com_fail_act_t_then_flies_home_and_lands() {
+    // Given PX4 with COM_OBL_RC_ACT = Return, home at the origin, armed in OFFBOARD and
+    // flown north at 5 m/s to about 10 m, 12 m up, until its setpoints stop at 2 s
+    let mut fc = FlightController::new(FcConfig::px4(1).with_loss_action(LossAction::Return));
+    fc.handle(0.0, &COMPANION, &sp(0.0));
+    fc.handle(0.0, &COMPANION, &set_mode(1.0, 6.0, 0.0));
+    fc.handle(0.0, &COMPANION, &arm(1.0));
+    let mut pos = [0.0, 0.0, -12.0];
+    let stream = |fc: &mut FlightController, t: f64| {
+        if t <= 2.0 && (t * 100.0).round() as i64 % 5 == 0 {
+            fc.handle(t, &COMPANION, &sp(5.0));
+        }
+    };
+    let out = fly(&mut fc, &mut pos, 0.0, 7.9, stream);
+    // Then offboard loss holds it (COM_OF_LOSS_T 1 s, then COM_FAIL_ACT_T 5 s)
+    assert_eq!(fc.mode_name(), "AUTO.LOITER");
+    assert_eq!(
+        texts(&out),
+        ["Failsafe: no offboard signal, activating Hold"]
+    );
+    let held = pos;
+    // When COM_FAIL_ACT_T has passed
+    let out = fly(&mut fc, &mut pos, 7.91, 8.5, |_, _| {});
+    // Then it returns: home at MPC_XY_CRUISE, at its altitude
+    assert_eq!(fc.mode_name(), "AUTO.RTL");
+    assert_eq!(
+        texts(&out),
+        ["Failsafe: no offboard signal, activating Return"]
+    );
+    let v = fc.velocity_demand(8.5).unwrap();
+    assert!(
+        (v[0] + PX4_XY_CRUISE).abs() < 1e-9 && v[2] == 0.0,
+        "{v:?} from {held:?}"
+    );
+    // When it has flown home, Then it descends there, lands and disarms
+    let _ = fly(&mut fc, &mut pos, 8.51, 40.0, |_, _| {});
+    assert!(pos[0].hypot(pos[1]) <= RTL_HOME_TOLERANCE_M, "{pos:?}");
+    assert!(!fc.armed(), "{pos:?} {}", fc.mode_name());
+}
+
+#[test]
+fn px4_reports_its_failsafe_settings_and_encodes_integers_bytewise() {
+    // Given PX4 with COM_OBL_RC_ACT = Land, and ArduPilot
+    let px4 = FlightController::new(FcConfig::px4(1).with_loss_action(LossAction::Land));
+    let ap = FlightController::new(FcConfig::ardupilot(1));
+    let read = |fc: &FlightController, name: &str| {
+        let mut id = [0u8; 16];
+        id[..name.len()].copy_from_slice(name.as_bytes());
+        fc.param_value(&PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+        })
+        .map(|m| match m {
+            MavMessage::PARAM_VALUE(d) => (d.param_value, d.param_type),
+            m => panic!("{m:?}"),
+        })
+    };
+    // Then the action is an INT32 in PX4's byte-wise encoding, the times floats
+    let (v, t) = read(&px4, "COM_OBL_RC_ACT").unwrap();
+    assert_eq!(
+        (v.to_bits() as i32, t),
+        (4, MavParamType::MAV_PARAM_TYPE_INT32)
+    );
+    assert_eq!(read(&px4, "COM_FAIL_ACT_T").unwrap().0, 5.0);
+    assert_eq!(read(&px4, "MPC_XY_CRUISE").unwrap().0, 5.0);
+    assert_eq!(read(&px4, "MPC_XY_VEL_MAX").unwrap().0, 12.0);
+    // And ArduPilot reports its GUIDED timeout, not PX4's names
+    assert_eq!(read(&ap, "GUID_TIMEOUT").unwrap().0, 3.0);
+    assert_eq!(read(&ap, "COM_OBL_RC_ACT"), None);
 }
 
 #[test]
