@@ -26,13 +26,14 @@ use crate::braking::{self, Braking, ResponseMonitor};
 use crate::fc_session::{EndAction, Event, FcSession, Phase, SessionConfig, Setpoints};
 use crate::fence::{Fence, FenceConfig, FenceError, Limited, MissionShape};
 use crate::geo::Ne;
+use crate::gossip::SilentPlan;
 use crate::law::{LawContext, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
 use crate::signing::AuthStats;
 use crate::tlog::{self, Decision};
 use mavlink::dialects::ardupilotmega::{
-    DEBUG_VECT_DATA, MavFrame, MavSeverity, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
+    DEBUG_VECT_DATA, HOME_POSITION_DATA, MavFrame, MavSeverity, POSITION_TARGET_LOCAL_NED_DATA,
+    PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -168,7 +169,15 @@ struct Supervisor {
     last_cmd: Option<([f32; 3], f64)>,
     /// The setpoint last shared with the peers, and when, s.
     shared_cmd: Option<([f32; 3], f64)>,
+    /// Our FC's home (its HOME_POSITION), local NED of the mission origin, m.
+    home: Option<Ne>,
+    /// When the silent plan last went to the peers, s.
+    plan_shared: Option<f64>,
 }
+
+/// The silent plan ([`crate::gossip::SilentPlan`]) goes to the peers this often, s: it
+/// changes once a flight, and a peer that joins late hears it within this.
+const PLAN_SHARE_S: f64 = 2.0;
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock
 /// envelope with the shaping delay unknown ([`braking::FALLBACK_RAMP_S`]). The vehicle is
@@ -333,6 +342,12 @@ impl Companion {
                         let v = Ne::new(f64::from(d.vx), f64::from(d.vy)) / 100.0;
                         self.response.observed(now, v);
                     }
+                }
+                if let MavMessage::HOME_POSITION(d) = msg
+                    && header.system_id == own
+                    && header.component_id == COMP_AUTOPILOT
+                {
+                    self.on_home(d);
                 }
                 if matches!(msg, MavMessage::HEARTBEAT(_))
                     && header.system_id == own
@@ -634,6 +649,20 @@ impl Companion {
                 self.send(Dest::Peers, commanded(t, v));
             }
         }
+        // What our FC does if this companion dies, once its parameters are read.
+        if let Some(fs) = self.session.fc_failsafe()
+            && self.sup.plan_shared.is_none_or(|t| now - t >= PLAN_SHARE_S)
+        {
+            self.sup.plan_shared = Some(now);
+            let plan = SilentPlan {
+                action: fs.action,
+                loss_s: fs.loss_s,
+                delay_s: fs.delay_s,
+                return_speed: fs.return_speed,
+                home: self.sup.home,
+            };
+            self.send(Dest::Peers, plan.to_message());
+        }
         self.refusals_text(now);
         if !self.cfg.decisions {
             return;
@@ -660,6 +689,23 @@ impl Companion {
                 }
                 self.sup.last_counters = seen;
             }
+        }
+    }
+
+    /// Our FC's HOME_POSITION: its home in the mission's local frame (an invalid one is
+    /// ignored).
+    fn on_home(&mut self, d: &HOME_POSITION_DATA) {
+        let valid = (-900_000_000..=900_000_000).contains(&d.latitude)
+            && (-1_800_000_000..=1_800_000_000).contains(&d.longitude)
+            && !(d.latitude == 0 && d.longitude == 0);
+        if !valid {
+            return;
+        }
+        let o = &self.agent.context().mission.origin;
+        let ned = o.from_mavlink_int(d.latitude, d.longitude, d.altitude);
+        let h = Ne::new(ned[0], ned[1]);
+        if h.x.abs() <= 1e5 && h.y.abs() <= 1e5 {
+            self.sup.home = Some(h);
         }
     }
 

@@ -138,6 +138,112 @@ impl SwarmStatus {
     }
 }
 
+/// `V2_EXTENSION.message_type` of the silent plan ([`SilentPlan`]).
+pub const PLAN_MESSAGE_TYPE: u16 = 0x8C40;
+/// Silent plan payload version.
+pub const PLAN_VERSION: u8 = 1;
+
+/// What a vehicle's FC does if its companion falls silent, and where its home is: sent by
+/// every companion every few seconds, so that the others can predict where a vehicle whose
+/// companion died will go (`agent::ghosts`, docs/algorithm.md §3.22). Its own
+/// `V2_EXTENSION` (the swarm status goes at the peer rate; this changes once a flight).
+///
+/// | bytes | field |
+/// |---|---|
+/// | 0 | version (1) |
+/// | 1 | action: 0 unknown, 1 stays where it stops (hold, land), 2 returns home |
+/// | 2 | flags: bit 0 = home known |
+/// | 4-7 | setpoint age at which the FC takes over, s (f32; < 0 unknown) |
+/// | 8-11 | hold before the action, s (f32; < 0 unknown) |
+/// | 12-15 | return speed, m/s (f32; < 0 unknown) |
+/// | 16-19, 20-23 | home north, east in the mission's local frame, m (f32) |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SilentPlan {
+    /// Where the vehicle goes (None: not read from its FC).
+    pub action: Option<crate::fc_session::SilentAction>,
+    /// `COM_OF_LOSS_T` / `GUID_TIMEOUT`, s.
+    pub loss_s: Option<f64>,
+    /// `COM_FAIL_ACT_T`, s.
+    pub delay_s: Option<f64>,
+    /// `MPC_XY_CRUISE`, m/s.
+    pub return_speed: Option<f64>,
+    /// Its FC's home (HOME_POSITION), local NED of the mission origin, m.
+    pub home: Option<crate::geo::Ne>,
+}
+
+impl SilentPlan {
+    /// The `V2_EXTENSION` carrying this plan, to everyone.
+    pub fn to_message(&self) -> MavMessage {
+        use crate::fc_session::SilentAction;
+        let mut p = [0u8; 249];
+        p[0] = PLAN_VERSION;
+        p[1] = match self.action {
+            None => 0,
+            Some(SilentAction::Hold) => 1,
+            Some(SilentAction::Return) => 2,
+        };
+        p[2] = u8::from(self.home.is_some());
+        let f = |v: Option<f64>| v.map_or(-1.0f32, |v| v as f32).to_le_bytes();
+        p[4..8].copy_from_slice(&f(self.loss_s));
+        p[8..12].copy_from_slice(&f(self.delay_s));
+        p[12..16].copy_from_slice(&f(self.return_speed));
+        let h = self.home.unwrap_or_default();
+        p[16..20].copy_from_slice(&(h.x as f32).to_le_bytes());
+        p[20..24].copy_from_slice(&(h.y as f32).to_le_bytes());
+        MavMessage::V2_EXTENSION(V2_EXTENSION_DATA {
+            message_type: PLAN_MESSAGE_TYPE,
+            target_network: 0,
+            target_system: 0,
+            target_component: 0,
+            payload: p,
+        })
+    }
+
+    /// Decodes and validates a plan: times within PX4's ranges (60 s, 25 s), a speed up to
+    /// 50 m/s, a home within 100 km of the origin.
+    pub fn from_extension(d: &V2_EXTENSION_DATA) -> Result<Self, StatusError> {
+        use crate::fc_session::SilentAction;
+        if d.message_type != PLAN_MESSAGE_TYPE {
+            return Err(StatusError::NotStatus);
+        }
+        let p = &d.payload;
+        if p[0] != PLAN_VERSION {
+            return Err(StatusError::Version(p[0]));
+        }
+        let f = |i: usize| f64::from(f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]));
+        let opt = |i: usize, max: f64| -> Result<Option<f64>, StatusError> {
+            let v = f(i);
+            match v {
+                v if !v.is_finite() || v > max => Err(StatusError::BadValue),
+                v if v < 0.0 => Ok(None),
+                v => Ok(Some(v)),
+            }
+        };
+        let action = match p[1] {
+            0 => None,
+            1 => Some(SilentAction::Hold),
+            2 => Some(SilentAction::Return),
+            _ => return Err(StatusError::BadValue),
+        };
+        let home = if p[2] & 1 == 1 {
+            let (n, e) = (f(16), f(20));
+            if !(n.is_finite() && e.is_finite() && n.abs() <= 1e5 && e.abs() <= 1e5) {
+                return Err(StatusError::BadValue);
+            }
+            Some(crate::geo::ne(n, e))
+        } else {
+            None
+        };
+        Ok(Self {
+            action,
+            loss_s: opt(4, 60.0)?,
+            delay_s: opt(8, 25.0)?,
+            return_speed: opt(12, 50.0)?,
+            home,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,6 +260,41 @@ mod tests {
             ages_ds: vec![0, 1, 255, 12, 0],
             occupant: vec![1, 3, 2, 255, 4],
         }
+    }
+
+    #[test]
+    fn a_silent_plan_round_trips_and_bad_values_are_refused() {
+        use crate::fc_session::SilentAction;
+        let plan = SilentPlan {
+            action: Some(SilentAction::Return),
+            loss_s: Some(1.0),
+            delay_s: Some(5.0),
+            return_speed: None,
+            home: Some(crate::geo::ne(-40.0, 12.5)),
+        };
+        let mut buf = Vec::new();
+        proto::encode(MavHeader::default(), &plan.to_message(), &mut buf);
+        let (f, _) = proto::decode(&buf).unwrap();
+        let MavMessage::V2_EXTENSION(mut d) = f.msg else {
+            panic!("{:?}", f.msg)
+        };
+        assert_eq!(SilentPlan::from_extension(&d).unwrap(), plan);
+        // Not a status; a status is not a plan.
+        assert_eq!(
+            SwarmStatus::from_extension(&d, 5),
+            Err(StatusError::NotStatus)
+        );
+        for (at, v) in [(4, f32::NAN), (8, 26.0), (16, 2e5)] {
+            let mut bad = d.clone();
+            bad.payload[at..at + 4].copy_from_slice(&v.to_le_bytes());
+            assert_eq!(
+                SilentPlan::from_extension(&bad),
+                Err(StatusError::BadValue),
+                "{at}"
+            );
+        }
+        d.payload[1] = 7;
+        assert_eq!(SilentPlan::from_extension(&d), Err(StatusError::BadValue));
     }
 
     #[test]

@@ -408,6 +408,12 @@ impl Agent {
                 self.take_token(slot, Bucket::Status, now)?;
                 self.handle_status(now, slot, st);
             }
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::PLAN_MESSAGE_TYPE => {
+                // What its FC does if its companion dies (`ghosts`).
+                let plan =
+                    crate::gossip::SilentPlan::from_extension(d).map_err(|_| Reject::BadStatus)?;
+                self.peer_plan[slot] = Some(plan);
+            }
             MavMessage::POSITION_TARGET_LOCAL_NED(d) => {
                 // The velocity its FC was last told to fly: what the FC keeps flying, until
                 // its setpoint timeout, if the companion dies (`ghosts`).

@@ -37,6 +37,82 @@ pub const GHOST_RANGE_FRACTION: f64 = 0.9;
 /// rounding.
 pub const FADING_NEWS_SLACK_S: f64 = 0.3;
 
+/// A Return's timing is known to within this, s: frames lost before its companion died
+/// (it may have died up to a second after its last frame heard) and the FC's climb to
+/// `MPC_XY_CRUISE` (5 m/s at about 3 m/s^2 loses 0.8 s).
+pub const RETURN_SLACK_S: f64 = 2.0;
+
+/// A returning vehicle is kept clear of this far ahead of where it can be, s: it moves,
+/// and the safety layer's discs stand still for a tick (the others' stop from their own
+/// speed takes about this).
+pub const RETURN_LOOKAHEAD_S: f64 = 3.0;
+
+/// A silent vehicle whose FC returns home: its home, the speed, and when it sets off after
+/// its last frame (setpoint timeout plus the failsafe's hold), s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReturnPlan {
+    /// Home, local NED, m.
+    pub home: Ne,
+    /// Horizontal speed, m/s.
+    pub speed: f64,
+    /// From its last frame to its departure, s.
+    pub depart_s: f64,
+}
+
+impl ReturnPlan {
+    /// The plan a peer's [`crate::gossip::SilentPlan`] gives, if it returns home and says
+    /// everything needed to predict it.
+    pub fn of(p: &crate::gossip::SilentPlan) -> Option<Self> {
+        (p.action == Some(crate::fc_session::SilentAction::Return)).then_some(())?;
+        Some(Self {
+            home: p.home?,
+            speed: p.return_speed?,
+            depart_s: p.loss_s? + p.delay_s?,
+        })
+    }
+}
+
+/// Where a vehicle that stopped within `w` of the segment `a`-`b` and returns by `plan` can
+/// be `age` s after its last frame, and [`RETURN_LOOKAHEAD_S`] on: capsules along its way
+/// home from the two ends and the middle of the segment, from the least it can have flown
+/// ([`RETURN_SLACK_S`] late) to the most (on time, and the look-ahead), widened by a
+/// quarter of the segment (every start point is that close to one of the three). Its stop
+/// segment counts until it has surely left it. Home reached, it descends there: a disc at
+/// home. Pushes the discs to `out`.
+pub fn return_discs(
+    (a, b, w): (Ne, Ne, f64),
+    plan: &ReturnPlan,
+    age: f64,
+    out: &mut Vec<Obstacle>,
+) {
+    let flown = |t: f64| plan.speed * (t - plan.depart_s).max(0.0);
+    let (lo, hi) = (flown(age - RETURN_SLACK_S), flown(age + RETURN_LOOKAHEAD_S));
+    if lo <= 0.0 {
+        capsule_discs(a, b, w, out);
+    }
+    if hi <= 0.0 {
+        return;
+    }
+    let wide = w + 0.25 * (b - a).norm();
+    let starts: &[Ne] = if (b - a).norm() < 1e-6 {
+        &[a]
+    } else {
+        &[a, (a + b) * 0.5, b]
+    };
+    for &p in starts {
+        let to_home = plan.home - p;
+        let d = to_home.norm();
+        let at = |s: f64| {
+            if d < 1e-6 {
+                p
+            } else {
+                p + to_home * (s.min(d) / d)
+            }
+        };
+        capsule_discs(at(lo), at(hi), wide, out);
+    }
+}
+
 /// Where a vehicle last seen at `k` can be, whatever its FC's hold failsafe does from
 /// there: within `half_width` of the segment from `k.pos` to its farthest stop point.
 ///
@@ -110,6 +186,8 @@ pub enum GhostEvent {
         segment: (Ne, Ne),
         /// How far from the segment it can be, metres.
         half_width: f64,
+        /// Its FC's failsafe flies it home, as its silent plan said.
+        returns: Option<ReturnPlan>,
     },
     /// Heard again (or known on the ground): no longer a hazard of its own.
     Heard {
@@ -139,12 +217,17 @@ impl Agent {
                 // Its last setpoint, if heard with its last position.
                 let cmd = self.last_cmd(v, s.t);
                 let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, GHOST_COAST_S);
-                capsule_discs(a, b, w, &mut self.ghost_buf);
+                let returns = self.peer_plan[v].as_ref().and_then(ReturnPlan::of);
+                match &returns {
+                    Some(plan) => return_discs((a, b, w), plan, now - s.t, &mut self.ghost_buf),
+                    None => capsule_discs(a, b, w, &mut self.ghost_buf),
+                }
                 if !self.ghost_of[v] {
                     self.ghost_events.push(GhostEvent::Silent {
                         sysid: self.cfg.slots[v],
                         segment: (a, b),
                         half_width: w,
+                        returns,
                     });
                 }
             } else if self.ghost_of[v] {

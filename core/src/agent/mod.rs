@@ -28,7 +28,10 @@ mod reassign;
 mod start_gate;
 
 pub use boundary::{Reject, Rejects};
-pub use ghosts::{GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, capsule_discs, ghost_segment};
+pub use ghosts::{
+    GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, RETURN_LOOKAHEAD_S, RETURN_SLACK_S, ReturnPlan,
+    capsule_discs, ghost_segment, return_discs,
+};
 pub use identity::IdentityAlarm;
 use identity::IdentityWatch;
 use news::News;
@@ -200,6 +203,9 @@ pub struct Agent {
     /// Each peer's latest commanded horizontal velocity (its `POSITION_TARGET_LOCAL_NED`),
     /// NED m/s, with its arrival time, by slot.
     peer_cmd: Vec<Option<(Ne, f64)>>,
+    /// Each peer's latest silent plan (what its FC does if its companion dies, and its
+    /// home), by slot.
+    peer_plan: Vec<Option<crate::gossip::SilentPlan>>,
     /// Vehicles taken for silent or heard again, not yet taken by the companion.
     ghost_events: Vec<GhostEvent>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
@@ -293,6 +299,7 @@ impl Agent {
             ghost_of: vec![false; n],
             peer_heard_from: vec![None; n],
             peer_cmd: vec![None; n],
+            peer_plan: vec![None; n],
             ghost_events: Vec::new(),
             ready_since: None,
             peer_ready: vec![None; n],

@@ -553,6 +553,16 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
 /// heard, hovering in its slot, except from `silent_at` to `back_at` (s). Returns the agent
 /// after 6 s and the ghost events.
 fn fly_past_a_silent_peer(silent_at: f64, back_at: f64, alt_m: f64) -> (Agent, Vec<GhostEvent>) {
+    fly_past_a_silent_peer_with(None, silent_at, back_at, alt_m)
+}
+
+/// [`fly_past_a_silent_peer`], vehicle 1 also sending `plan` while heard.
+fn fly_past_a_silent_peer_with(
+    plan: Option<crate::gossip::SilentPlan>,
+    silent_at: f64,
+    back_at: f64,
+    alt_m: f64,
+) -> (Agent, Vec<GhostEvent>) {
     let mut a = agent5(2);
     let ctx = a.context().clone();
     let st = a.law_state().clone();
@@ -578,6 +588,9 @@ fn fly_past_a_silent_peer(silent_at: f64, back_at: f64, alt_m: f64) -> (Agent, V
                     d.alt = alt;
                 }
                 a.handle_peer(t, &p, &m);
+                if let (0, Some(plan)) = (k, &plan) {
+                    assert_eq!(a.accept_peer(t, &p, &plan.to_message()), Ok(()));
+                }
             }
         }
         a.tick(t);
@@ -626,6 +639,65 @@ fn a_peer_silent_in_the_air_is_kept_clear_of_until_heard_again() {
         (half_width - GHOST_SLACK_M - turn).abs() < 1e-9,
         "{half_width}"
     );
+}
+
+#[test]
+fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
+    use crate::fc_session::SilentAction;
+    use crate::gossip::SilentPlan;
+    let plan = SilentPlan {
+        action: Some(SilentAction::Return),
+        loss_s: Some(1.0),
+        delay_s: Some(5.0),
+        return_speed: Some(5.0),
+        home: Some(ne(-300.0, 0.0)),
+    };
+    // Its silent plan said Return: the notice carries it.
+    let (_, ev) = fly_past_a_silent_peer_with(Some(plan), 2.0, 100.0, 100.0);
+    let [
+        GhostEvent::Silent {
+            returns: Some(r), ..
+        },
+    ] = ev.as_slice()
+    else {
+        panic!("{ev:?}")
+    };
+    assert_eq!((r.home, r.speed, r.depart_s), (ne(-300.0, 0.0), 5.0, 6.0));
+    // Hold (an unknown action, or no home): no plan.
+    for p in [
+        SilentPlan {
+            action: Some(SilentAction::Hold),
+            ..plan
+        },
+        SilentPlan { home: None, ..plan },
+    ] {
+        assert_eq!(ReturnPlan::of(&p), None);
+    }
+    // Stopped within 5 m of the origin, returning 300 m south.
+    let seg = (ne(0.0, 0.0), ne(0.0, 0.0), 5.0);
+    let at = |age: f64| {
+        let mut d = Vec::new();
+        return_discs(seg, r, age, &mut d);
+        d
+    };
+    let covered =
+        |d: &[crate::sapf::Obstacle], x: Ne| d.iter().any(|o| (x - o.center).norm() <= o.radius);
+    // Before it can have left: where it stopped, and (within the look-ahead) the way out.
+    let d = at(4.0);
+    assert!(covered(&d, ne(0.0, 0.0)) && covered(&d, ne(-4.0, 0.0)));
+    assert!(!covered(&d, ne(-20.0, 0.0)), "{d:?}");
+    // 20 s after its last frame it left 14 s ago at the most, 12 s at the least: 60 to
+    // 70 m along, and 15 m more ahead (the look-ahead); not at the start any more.
+    let d = at(20.0);
+    for x in [-60.0, -70.0, -84.0] {
+        assert!(covered(&d, ne(x, 0.0)), "{x}: {d:?}");
+    }
+    for x in [0.0, -45.0, -100.0] {
+        assert!(!covered(&d, ne(x, 0.0)), "{x}: {d:?}");
+    }
+    // Long after: over home, where it descends.
+    let d = at(200.0);
+    assert!(covered(&d, ne(-300.0, 0.0)) && !covered(&d, ne(-250.0, 0.0)));
 }
 
 #[test]

@@ -109,16 +109,23 @@ impl Companion {
                     sysid,
                     segment: (a, b),
                     half_width,
+                    returns,
                 } => {
                     self.stats.silent_vehicles += 1;
                     if self.cfg.decisions {
                         self.decision(Decision::Silent(sysid).to_msg(ms(now)));
                     }
+                    let home = returns.map_or(String::new(), |r| {
+                        format!(
+                            "; its FC returns home to N {:.0} E {:.0} at {:.1} m/s after {:.1} s",
+                            r.home.x, r.home.y, r.speed, r.depart_s
+                        )
+                    });
                     self.event(
                         MavSeverity::MAV_SEVERITY_WARNING,
                         format!(
                             "vehicle {sysid} silent in the air: keeping clear of {half_width:.0} m \
-                             around N {:.0} E {:.0} to N {:.0} E {:.0}",
+                             around N {:.0} E {:.0} to N {:.0} E {:.0}{home}",
                             a.x, a.y, b.x, b.y
                         ),
                     );

@@ -39,7 +39,9 @@ mod phases;
 mod pursuit;
 
 pub use config::{EndAction, SessionConfig, SessionConfigError};
-pub use params::{PARAM_RETRY_S, PARAM_ROUNDS, PX4_DRAG_PER_S, request as param_request};
+pub use params::{
+    FcFailsafe, PARAM_RETRY_S, PARAM_ROUNDS, PX4_DRAG_PER_S, SilentAction, request as param_request,
+};
 use pursuit::{FRESH_GOAL, Goal, Outcome, Pending};
 
 /// A longer gap between caller setpoints restarts the PX4 proof-of-life run, s
@@ -420,6 +422,12 @@ impl FcSession {
     pub fn fc_limits(&self) -> Option<crate::braking::FcLimits> {
         let ap = self.autopilot?;
         self.params.done.then(|| self.params.limits(ap))
+    }
+
+    /// The FC's failsafe for a silent companion once the read has ended (None before).
+    pub fn fc_failsafe(&self) -> Option<FcFailsafe> {
+        let ap = self.autopilot?;
+        self.params.done.then(|| self.params.failsafe(ap))
     }
 
     /// Asks for the FC's limits from its first HEARTBEAT on, while the link is up.

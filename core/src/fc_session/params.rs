@@ -1,6 +1,7 @@
-//! The FC's horizontal limits, read once at start-up as parameters (PARAM_REQUEST_READ by
-//! name, answered by PARAM_VALUE): what [`crate::braking::FcLimits`] holds. Names, units
-//! and sources: `docs/fc-limits-sources.md`.
+//! The FC's horizontal limits and its failsafe for a silent companion, read once at
+//! start-up as parameters (PARAM_REQUEST_READ by name, answered by PARAM_VALUE): what
+//! [`crate::braking::FcLimits`] and [`FcFailsafe`] hold. Names, units and sources:
+//! `docs/fc-limits-sources.md`.
 //!
 //! An unknown name gets no answer on either autopilot, so every name still unanswered is
 //! asked again each [`PARAM_RETRY_S`], [`PARAM_ROUNDS`] times, after which the read ends
@@ -26,13 +27,18 @@ const G: f64 = 9.80665;
 struct Quantity {
     names: &'static [(&'static str, f64)],
     range: (f64, f64),
+    /// An integer parameter: PX4 sends it byte-wise (its bits in the float field),
+    /// ArduPilot as a cast float (MAVLink's parameter protocol, "Parameter Encoding").
+    int: bool,
 }
 
-/// ArduCopter: acceleration (m/s^2) and jerk (m/s^3) of its GUIDED velocity shaping.
-const AP: [Quantity; 2] = [
+/// ArduCopter: acceleration (m/s^2) and jerk (m/s^3) of its GUIDED velocity shaping; the
+/// failsafe: `GUID_TIMEOUT` (s), after which GUIDED stops and holds.
+const AP: [Quantity; 3] = [
     Quantity {
         names: &[("WP_ACC", 1.0), ("WPNAV_ACCEL", 0.01)],
         range: (0.1, 30.0),
+        int: false,
     },
     Quantity {
         names: &[
@@ -41,27 +47,59 @@ const AP: [Quantity; 2] = [
             ("PSC_JERK_XY", 1.0),
         ],
         range: (0.1, 100.0),
+        int: false,
+    },
+    Quantity {
+        names: &[("GUID_TIMEOUT", 1.0)],
+        range: (0.1, 5.0),
+        int: false,
     },
 ];
 
 /// PX4: tilt limit (deg), velocity-loop P (1/s) and I (1/s²) gains, and horizontal speed
-/// limit (m/s).
-const PX4: [Quantity; 4] = [
+/// limit (m/s); the failsafe: `COM_OBL_RC_ACT` (the offboard-loss action), `COM_OF_LOSS_T`
+/// (s), `COM_FAIL_ACT_T` (the Hold before the action, s) and `MPC_XY_CRUISE` (a Return's
+/// speed, m/s).
+const PX4: [Quantity; 8] = [
     Quantity {
         names: &[("MPC_TILTMAX_AIR", 1.0)],
         range: (1.0, 89.0),
+        int: false,
     },
     Quantity {
         names: &[("MPC_XY_VEL_P_ACC", 1.0)],
         range: (0.1, 20.0),
+        int: false,
     },
     Quantity {
         names: &[("MPC_XY_VEL_MAX", 1.0)],
         range: (0.5, 50.0),
+        int: false,
     },
     Quantity {
         names: &[("MPC_XY_VEL_I_ACC", 1.0)],
         range: (0.01, 60.0),
+        int: false,
+    },
+    Quantity {
+        names: &[("COM_OBL_RC_ACT", 1.0)],
+        range: (0.0, 7.0),
+        int: true,
+    },
+    Quantity {
+        names: &[("COM_OF_LOSS_T", 1.0)],
+        range: (0.0, 60.0),
+        int: false,
+    },
+    Quantity {
+        names: &[("COM_FAIL_ACT_T", 1.0)],
+        range: (0.0, 25.0),
+        int: false,
+    },
+    Quantity {
+        names: &[("MPC_XY_CRUISE", 1.0)],
+        range: (0.5, 50.0),
+        int: false,
     },
 ];
 
@@ -142,11 +180,24 @@ impl ParamRead {
                 if name != id || self.got.iter().any(|(g, _)| *g == name) {
                     continue;
                 }
-                // Every parameter read here is a float on both autopilots.
-                let v = f64::from(d.param_value) * factor;
-                let ok = d.param_type == MavParamType::MAV_PARAM_TYPE_REAL32
-                    && v.is_finite()
-                    && (q.range.0..=q.range.1).contains(&v);
+                let (v, typed) = if q.int {
+                    let v = match ap {
+                        Autopilot::Px4 => f64::from(d.param_value.to_bits() as i32),
+                        Autopilot::ArduPilot => f64::from(d.param_value),
+                    };
+                    let int = matches!(
+                        d.param_type,
+                        MavParamType::MAV_PARAM_TYPE_INT32
+                            | MavParamType::MAV_PARAM_TYPE_INT16
+                            | MavParamType::MAV_PARAM_TYPE_INT8
+                    );
+                    (v, int)
+                } else {
+                    let v = f64::from(d.param_value);
+                    (v, d.param_type == MavParamType::MAV_PARAM_TYPE_REAL32)
+                };
+                let v = v * factor;
+                let ok = typed && v.is_finite() && (q.range.0..=q.range.1).contains(&v);
                 if ok {
                     self.got.push((name, v));
                 } else if !self.refused.iter().any(|(r, _)| *r == name) {
@@ -188,6 +239,27 @@ impl ParamRead {
         }
     }
 
+    /// What the FC does when its companion falls silent, as the answers say.
+    pub(super) fn failsafe(&self, ap: Autopilot) -> FcFailsafe {
+        let q = quantities(ap);
+        let v = |i: usize| self.value(&q[i]).map(|(_, v)| v);
+        match ap {
+            Autopilot::ArduPilot => FcFailsafe {
+                // GUIDED stops after its timeout and holds.
+                action: Some(SilentAction::Hold),
+                loss_s: v(2),
+                delay_s: Some(0.0),
+                return_speed: None,
+            },
+            Autopilot::Px4 => FcFailsafe {
+                action: v(4).map(|a| SilentAction::from_px4(a as i32)),
+                loss_s: v(5),
+                delay_s: v(6),
+                return_speed: v(7),
+            },
+        }
+    }
+
     /// The answers as the FC gave them, for the log: "NAME value" in SI units.
     pub(super) fn describe(&self) -> String {
         if self.got.is_empty() {
@@ -209,9 +281,43 @@ fn si(name: &str, v: f64) -> String {
         "MPC_TILTMAX_AIR" => format!("{v:.0}°"),
         "MPC_XY_VEL_P_ACC" => format!("{v:.2} 1/s"),
         "MPC_XY_VEL_I_ACC" => format!("{v:.2} 1/s²"),
-        "MPC_XY_VEL_MAX" => format!("{v:.1} m/s"),
+        "MPC_XY_VEL_MAX" | "MPC_XY_CRUISE" => format!("{v:.1} m/s"),
+        "COM_OBL_RC_ACT" => format!("{v:.0} ({:?})", SilentAction::from_px4(v as i32)),
+        "COM_OF_LOSS_T" | "COM_FAIL_ACT_T" | "GUID_TIMEOUT" => format!("{v:.1} s"),
         _ => format!("{v:.2} m/s³"),
     }
+}
+
+/// Where a vehicle goes when its FC's failsafe takes over from a silent companion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SilentAction {
+    /// It stops and holds where it is (PX4 Hold, Position without RC since PX4 #26289,
+    /// ArduPilot GUIDED's timeout), or lands, or falls there: it stays where it stopped.
+    Hold,
+    /// It flies home (PX4 Return) and lands there.
+    Return,
+}
+
+impl SilentAction {
+    /// PX4 `COM_OBL_RC_ACT`: 3 is Return; Position, Altitude, Stabilized (no RC: Hold),
+    /// Land, Hold, Terminate and Disarm all end where the vehicle stopped.
+    pub fn from_px4(v: i32) -> Self {
+        if v == 3 { Self::Return } else { Self::Hold }
+    }
+}
+
+/// The FC's failsafe for a silent companion, as its parameters give it (None = not read).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FcFailsafe {
+    /// Where the vehicle goes.
+    pub action: Option<SilentAction>,
+    /// Setpoint age at which the FC takes over: PX4 `COM_OF_LOSS_T`, ArduPilot
+    /// `GUID_TIMEOUT`, s.
+    pub loss_s: Option<f64>,
+    /// Hold before the action: PX4 `COM_FAIL_ACT_T` (ArduPilot: 0), s.
+    pub delay_s: Option<f64>,
+    /// A Return's horizontal speed: PX4 `MPC_XY_CRUISE`, m/s.
+    pub return_speed: Option<f64>,
 }
 
 /// PARAM_REQUEST_READ of `name` (by id: index -1) from system `sysid`'s autopilot.
@@ -275,7 +381,8 @@ mod tests {
                 "WPNAV_ACCEL",
                 "PSC_NE_JERK",
                 "PSC_JERK_NE",
-                "PSC_JERK_XY"
+                "PSC_JERK_XY",
+                "GUID_TIMEOUT"
             ]
         );
         // 4.6 answers its names only; the 4.7 names get no answer.
@@ -287,16 +394,25 @@ mod tests {
         assert!(!r.poll(0.5, ap, 7, &mut out));
         assert!(out.is_empty(), "no new round before PARAM_RETRY_S");
         assert!(!r.poll(1.0, ap, 7, &mut out));
-        assert_eq!(names(&out), ["PSC_NE_JERK", "PSC_JERK_NE", "PSC_JERK_XY"]);
-        r.on_value(
-            ap,
-            &value("PSC_JERK_XY", 5.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+        assert_eq!(
+            names(&out),
+            ["PSC_NE_JERK", "PSC_JERK_NE", "PSC_JERK_XY", "GUID_TIMEOUT"]
         );
+        for (n, v) in [("PSC_JERK_XY", 5.0), ("GUID_TIMEOUT", 3.0)] {
+            r.on_value(ap, &value(n, v, MavParamType::MAV_PARAM_TYPE_REAL32));
+        }
         assert!(r.poll(1.1, ap, 7, &mut out), "complete: the read ends");
         let l = r.limits(ap);
         assert!((l.accel.unwrap() - 2.5).abs() < 1e-9);
         assert!((l.ramp_s.unwrap() - 1.0).abs() < 1e-9, "2 a / j");
-        assert_eq!(r.describe(), "WPNAV_ACCEL 2.50 m/s², PSC_JERK_XY 5.00 m/s³");
+        assert_eq!(
+            r.describe(),
+            "WPNAV_ACCEL 2.50 m/s², PSC_JERK_XY 5.00 m/s³, GUID_TIMEOUT 3.0 s"
+        );
+        // GUIDED's timeout stops and holds.
+        let fs = r.failsafe(ap);
+        assert_eq!(fs.action, Some(SilentAction::Hold));
+        assert_eq!(fs.loss_s, Some(3.0));
     }
 
     #[test]
@@ -312,8 +428,8 @@ mod tests {
             }
             t += 0.05;
         }
-        // PARAM_ROUNDS rounds of four names, then one more interval of waiting.
-        assert_eq!(names(&out).len(), 4 * PARAM_ROUNDS as usize);
+        // PARAM_ROUNDS rounds of eight names, then one more interval of waiting.
+        assert_eq!(names(&out).len(), 8 * PARAM_ROUNDS as usize);
         let ended = ended.unwrap();
         // (a round is due PARAM_RETRY_S after the last one, on this 0.05 s grid)
         let last_wait = PARAM_ROUNDS as f64 * PARAM_RETRY_S;
@@ -349,5 +465,59 @@ mod tests {
             &value("MPC_TILTMAX_AIR", 45.0, MavParamType::MAV_PARAM_TYPE_REAL32),
         );
         assert!((r.limits(ap).accel.unwrap() - G).abs() < 1e-9);
+    }
+
+    #[test]
+    fn px4s_failsafe_is_read_with_its_integer_action_bytewise() {
+        let ap = Autopilot::Px4;
+        let mut r = ParamRead::default();
+        assert_eq!(r.failsafe(ap), FcFailsafe::default());
+        // COM_OBL_RC_ACT = 3 (Return), byte-wise as PX4 sends it; a cast float (what
+        // ArduPilot would send) reads as another value, here a tiny one: 0, Hold.
+        let return_bits = f32::from_bits(3);
+        r.on_value(
+            ap,
+            &value(
+                "COM_OBL_RC_ACT",
+                return_bits,
+                MavParamType::MAV_PARAM_TYPE_INT32,
+            ),
+        );
+        for (n, v) in [
+            ("COM_OF_LOSS_T", 1.0),
+            ("COM_FAIL_ACT_T", 5.0),
+            ("MPC_XY_CRUISE", 5.0),
+        ] {
+            r.on_value(ap, &value(n, v, MavParamType::MAV_PARAM_TYPE_REAL32));
+        }
+        assert_eq!(
+            r.failsafe(ap),
+            FcFailsafe {
+                action: Some(SilentAction::Return),
+                loss_s: Some(1.0),
+                delay_s: Some(5.0),
+                return_speed: Some(5.0),
+            }
+        );
+        // A REAL32 answer for the integer is refused; so is an action out of 0..=7.
+        let mut r = ParamRead::default();
+        r.on_value(
+            ap,
+            &value("COM_OBL_RC_ACT", 3.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+        );
+        r.on_value(
+            ap,
+            &value(
+                "COM_OBL_RC_ACT",
+                f32::from_bits(9),
+                MavParamType::MAV_PARAM_TYPE_INT32,
+            ),
+        );
+        assert_eq!(r.failsafe(ap).action, None);
+        assert_eq!(r.refused.len(), 1, "{:?}", r.refused);
+        // Every other action stays where it stopped.
+        for a in [0, 1, 2, 4, 5, 6, 7] {
+            assert_eq!(SilentAction::from_px4(a), SilentAction::Hold);
+        }
     }
 }
