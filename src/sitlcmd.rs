@@ -590,7 +590,11 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         }
         out_links.flush_all().await;
         let pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
-        metrics.safety(&pos, &dead);
+        // A silent vehicle (flown by its FC) counts against the others until it landed.
+        let off_safety: Vec<bool> = (0..n)
+            .map(|k| dead[k] || (silent[k] && -vehicles[k].pos[2] < cmufc_sitl::sim::LANDED_M))
+            .collect();
+        metrics.safety_with(&pos, &off_safety, &silent);
         if step.is_multiple_of(5) {
             for k in 0..n {
                 rc[k] = ctx.comm_range(pos[k]);

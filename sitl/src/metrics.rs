@@ -381,6 +381,14 @@ impl FlightMetrics {
     /// obstacles. Only pairs closer than max(l_min, the smallest distance so far) can
     /// change the figures; before the first sample that is every pair.
     pub fn safety(&mut self, pos: &[Ne], lost: &[bool]) {
+        self.safety_with(pos, lost, &[]);
+    }
+
+    /// [`FlightMetrics::safety`], with the vehicles `fc_flown` (silent, flown by their
+    /// FC's failsafe) in the l_min distances between vehicles but not in the obstacle
+    /// clearance: their FC flies them, not the control law (a PX4 Return flies straight
+    /// home). A shorter `fc_flown` leaves the rest out of it.
+    pub fn safety_with(&mut self, pos: &[Ne], lost: &[bool], fc_flown: &[bool]) {
         let l_min = self.l_min;
         let reach = l_min.max(self.min_uav);
         let live = |k: &usize| !lost[*k];
@@ -398,6 +406,9 @@ impl FlightMetrics {
                     }
                 }
             });
+            if fc_flown.get(i).copied().unwrap_or(false) {
+                continue;
+            }
             for o in &self.obstacles {
                 let c = o.edge_distance(pi);
                 self.min_obs = self.min_obs.min(c);

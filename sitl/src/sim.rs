@@ -61,6 +61,10 @@ use std::sync::Arc;
 /// A vehicle pushed away (a `forced_away` fault) adds the time it is held away.
 pub const RECONNECT_BOUND_S: f64 = 20.0;
 
+/// A silent vehicle below this height has landed (its FC's Land or Return): it leaves the
+/// safety metrics, m.
+pub const LANDED_M: f64 = 1.0;
+
 /// One row of `trace.csv`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TraceRow {
@@ -232,6 +236,7 @@ pub fn run_logged(
     // the safety ones.
     let mut silent: Vec<Option<f64>> = vec![None; n];
     let mut gone = vec![false; n];
+    let (mut fc_flown, mut off_safety) = (vec![false; n], vec![false; n]);
     let mut rejects_before = 0u64;
     let mut alarms_before = (0u64, 0u64);
     // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
@@ -304,8 +309,13 @@ pub fn run_logged(
         for k in 0..n {
             pos[k] = ne(vehicles[k].pos[0], vehicles[k].pos[1]);
         }
-        // Safety metrics on every physics step, over the vehicles not lost.
-        metrics.safety(&pos, &dead);
+        // Safety metrics on every physics step, over the vehicles not lost and in the air:
+        // a silent one (flown by its FC) counts against the others, until it has landed.
+        for k in 0..n {
+            fc_flown[k] = silent[k].is_some();
+            off_safety[k] = dead[k] || (fc_flown[k] && -vehicles[k].pos[2] < LANDED_M);
+        }
+        metrics.safety_with(&pos, &off_safety, &fc_flown);
         let control_step = step.is_multiple_of(control_every);
         if control_step || step == 1 {
             for k in 0..n {

@@ -74,11 +74,11 @@ impl ReturnPlan {
 
 /// Where a vehicle that stopped within `w` of the segment `a`-`b` and returns by `plan` can
 /// be `age` s after its last frame, and [`RETURN_LOOKAHEAD_S`] on: capsules along its way
-/// home from the two ends and the middle of the segment, from the least it can have flown
-/// ([`RETURN_SLACK_S`] late) to the most (on time, and the look-ahead), widened by a
-/// quarter of the segment (every start point is that close to one of the three). Its stop
-/// segment counts until it has surely left it. Home reached, it descends there: a disc at
-/// home. Pushes the discs to `out`.
+/// home from start points at most `w` apart on the segment, from the least it can have
+/// flown ([`RETURN_SLACK_S`] late) to the most (on time, and the look-ahead), widened by
+/// half their spacing (every start point is that close to one of them). Its stop segment
+/// counts until it has surely left it. Home reached, it descends there: a disc at home.
+/// Pushes the discs to `out`.
 pub fn return_discs(
     (a, b, w): (Ne, Ne, f64),
     plan: &ReturnPlan,
@@ -93,13 +93,11 @@ pub fn return_discs(
     if hi <= 0.0 {
         return;
     }
-    let wide = w + 0.25 * (b - a).norm();
-    let starts: &[Ne] = if (b - a).norm() < 1e-6 {
-        &[a]
-    } else {
-        &[a, (a + b) * 0.5, b]
-    };
-    for &p in starts {
+    let len = (b - a).norm();
+    let n = (len / w.max(0.1)).ceil().max(1.0) as usize;
+    let wide = w + 0.5 * len / n as f64;
+    for i in 0..=n {
+        let p = a + (b - a) * (i as f64 / n as f64);
         let to_home = plan.home - p;
         let d = to_home.norm();
         let at = |s: f64| {
@@ -110,7 +108,18 @@ pub fn return_discs(
             }
         };
         capsule_discs(at(lo), at(hi), wide, out);
+        if len < 1e-6 {
+            break;
+        }
     }
+}
+
+/// How long a silent vehicle's FC keeps flying its last setpoint, s: the setpoint timeout
+/// its silent plan gave (PX4 `COM_OF_LOSS_T`, ArduPilot `GUID_TIMEOUT`) and 0.5 s for
+/// the last setpoint still being followed; [`GHOST_COAST_S`] without one.
+pub fn coast_s(plan: Option<&crate::gossip::SilentPlan>) -> f64 {
+    plan.and_then(|p| p.loss_s)
+        .map_or(GHOST_COAST_S, |l| l + 0.5)
 }
 
 /// Where a vehicle last seen at `k` can be, whatever its FC's hold failsafe does from
@@ -216,7 +225,8 @@ impl Agent {
             if silent && let Some(s) = self.peers[v] {
                 // Its last setpoint, if heard with its last position.
                 let cmd = self.last_cmd(v, s.t);
-                let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, GHOST_COAST_S);
+                let coast = coast_s(self.peer_plan[v].as_ref());
+                let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, coast);
                 let returns = self.peer_plan[v].as_ref().and_then(ReturnPlan::of);
                 match &returns {
                     Some(plan) => return_discs((a, b, w), plan, now - s.t, &mut self.ghost_buf),
