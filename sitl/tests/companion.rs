@@ -706,7 +706,7 @@ fn the_safety_layer_brakes_no_harder_than_the_fc_parameters_allow() {
             "{got:?}\n{}",
             b.log
         );
-        assert!(b.log.contains("FC limits:"), "{}", b.log);
+        assert!(b.log.contains("FC parameters:"), "{}", b.log);
         // The law flies with it.
         assert_eq!(b.comp.agent().law_state().braking, got);
     }

@@ -511,12 +511,17 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
     assert_eq!(count(&r["framing"]), 0, "{r:#}");
     assert_eq!(count(&r["repack_mismatches"]), 0, "{r:#}");
     assert_eq!(r["unexpected_types"], serde_json::json!({}), "{r:#}");
-    // It read PX4's horizontal limits by name, each at least once, and logged them.
+    // It read PX4's horizontal limits and failsafe by name, each at least once, and
+    // logged them: the integer action decoded byte-wise, as PX4 sends it.
     for name in [
         "MPC_TILTMAX_AIR",
         "MPC_XY_VEL_P_ACC",
         "MPC_XY_VEL_MAX",
         "MPC_XY_VEL_I_ACC",
+        "COM_OBL_RC_ACT",
+        "COM_OF_LOSS_T",
+        "COM_FAIL_ACT_T",
+        "MPC_XY_CRUISE",
     ] {
         assert!(r["param_reads"][name].as_u64() >= Some(1), "{name}: {r:#}");
     }
@@ -524,7 +529,9 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
     // extension fields in COMMAND_ACK and STATUSTEXT) without a CRC or unknown-id error.
     assert!(
         log.contains(
-            "FC limits: MPC_TILTMAX_AIR 45°, MPC_XY_VEL_P_ACC 1.80 1/s, MPC_XY_VEL_MAX 12.0 m/s, MPC_XY_VEL_I_ACC 0.40 1/s²"
+            "FC parameters: MPC_TILTMAX_AIR 45°, MPC_XY_VEL_P_ACC 1.80 1/s, MPC_XY_VEL_MAX \
+             12.0 m/s, MPC_XY_VEL_I_ACC 0.40 1/s², COM_OBL_RC_ACT 3 (Return), COM_OF_LOSS_T \
+             1.0 s, COM_FAIL_ACT_T 5.0 s, MPC_XY_CRUISE 5.0 m/s"
         ),
         "{diag}"
     );
@@ -575,7 +582,13 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         "POSITION_TARGET_LOCAL_NED",
     ];
     assert_types(&p, &[1], &peer_types);
-    eprintln!("peer link ({name}): pymavlink decoded {}", p["counts"]);
+    // The silent plan (core/src/gossip.rs SilentPlan), checked field by field by the
+    // listener: the strict PX4's COM_OBL_RC_ACT = 3 is a Return (action 2).
+    assert_eq!(p["silent_plans"]["1"][0], 2, "silent plan: {p:#}");
+    eprintln!(
+        "peer link ({name}): pymavlink decoded {}, silent plan {}",
+        p["counts"], p["silent_plans"]["1"]
+    );
     (r, log)
 }
 

@@ -23,6 +23,7 @@ import math
 import select
 import signal
 import socket
+import struct
 import sys
 import time
 
@@ -105,6 +106,7 @@ def main():
     armed_seen = {}
     acks = []
     texts = []
+    plans = {}  # sysid -> (action, home known, [loss_s, delay_s, speed, north, east])
     errors = Problems()
     implausible = Problems()
     repack = Problems()
@@ -202,6 +204,16 @@ def main():
                 bad("POSITION_TARGET_LOCAL_NED %d: frame %d mask %#x" % (sysid, m.coordinate_frame, m.type_mask))
             elif not mavcheck.finite(m.vx, m.vy, m.vz) or math.hypot(m.vx, m.vy) > 100.0:
                 bad("POSITION_TARGET_LOCAL_NED %d: velocity %r %r %r" % (sysid, m.vx, m.vy, m.vz))
+        elif t == "V2_EXTENSION" and m.message_type == 0x8C40:
+            # The companion's silent plan (core/src/gossip.rs SilentPlan): version 1, an
+            # action 0-2, times and a speed (< 0: unknown), a home within 100 km.
+            p = bytes(m.payload)
+            f = [struct.unpack_from("<f", p, i)[0] for i in (4, 8, 12, 16, 20)]
+            if p[0] != 1 or p[1] > 2 or not mavcheck.finite(*f):
+                bad("V2_EXTENSION %d: silent plan version %d action %d %r" % (sysid, p[0], p[1], f))
+            elif f[0] > 60.0 or f[1] > 25.0 or f[2] > 50.0 or max(abs(f[3]), abs(f[4])) > 1e5:
+                bad("V2_EXTENSION %d: silent plan values %r" % (sysid, f))
+            plans[sysid] = (p[1], p[2] & 1, f)
         elif t == "V2_EXTENSION":
             # The companion's swarm status (core/src/gossip.rs): local-use type 0x8C3F,
             # version 1, n vehicles, ages and an occupant list of n bytes each.
@@ -312,6 +324,7 @@ def main():
         "armed_transitions": {str(k): v for k, v in armed_seen.items()},
         "acks": acks,
         "statustexts": texts,
+        "silent_plans": {str(k): v for k, v in plans.items()},
         "rates_sim_hz": {t: round(sum(v) / len(v), 2) for t, v in rates.items()},
         "sim_speed": round(sum(speed) / len(speed), 2) if speed else None,
         "wall_s": round(wall, 2),

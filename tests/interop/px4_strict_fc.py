@@ -34,6 +34,7 @@ setpoints (vz < 0) armed in OFFBOARD and --cruise formation setpoints (horizonta
 import argparse
 import math
 import select
+import struct
 import sys
 import time
 
@@ -56,9 +57,12 @@ MAX_SPEED = 35.0
 FORCE_MAGIC = 21196.0
 
 
-# The parameters it answers PARAM_REQUEST_READ with: PX4 v1.16 stock values.
+# The parameters it answers PARAM_REQUEST_READ with: PX4 v1.16 stock values, but for the
+# offboard-loss action, Return (3) instead of Position (0): an integer PX4 sends byte-wise
+# (its bits in the float field), which a cast would read as 4e-45.
 PX4_PARAMS = {"MPC_TILTMAX_AIR": 45.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_MAX": 12.0,
-              "MPC_XY_VEL_I_ACC": 0.4}
+              "MPC_XY_VEL_I_ACC": 0.4, "COM_OBL_RC_ACT": 3, "COM_OF_LOSS_T": 1.0,
+              "COM_FAIL_ACT_T": 5.0, "MPC_XY_CRUISE": 5.0}
 
 
 def mode_name(main, sub):
@@ -218,8 +222,13 @@ class Fc:
             self.violation("PARAM_REQUEST_READ by index %d" % m.param_index)
         names = list(PX4_PARAMS)
         if name in PX4_PARAMS:
-            self.mav().param_value_send(name.encode(), PX4_PARAMS[name],
-                                        mavlink2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
+            v = PX4_PARAMS[name]
+            if isinstance(v, int):
+                value = struct.unpack("<f", struct.pack("<i", v))[0]
+                kind = mavlink2.MAV_PARAM_TYPE_INT32
+            else:
+                value, kind = v, mavlink2.MAV_PARAM_TYPE_REAL32
+            self.mav().param_value_send(name.encode(), value, kind, len(names), names.index(name))
 
     def on_setpoint(self, m, now):
         if m.type_mask != VELOCITY_ONLY_MASK:

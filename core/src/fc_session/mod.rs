@@ -449,7 +449,7 @@ impl FcSession {
         }
         let got = self.params.describe();
         match self.params.limits(ap).braking() {
-            Some(_) => self.info(format!("FC limits: {got}")),
+            Some(_) => self.info(format!("FC parameters: {got}")),
             None => self.warn(format!(
                 "FC limits not read ({got}): braking from measurement and [law] only"
             )),
