@@ -30,4 +30,5 @@ mod paper_scenarios;
 mod repair;
 mod replay;
 mod review;
+mod silent;
 mod sweep;
