@@ -57,7 +57,7 @@ fn a_dead_apex_whose_px4_returns_home_through_the_formation_is_kept_clear_of() {
     let home = r.resolved.spawn[0];
     let at = r.summary.silent_vehicles.as_ref().unwrap()[0].at_s;
     let rows = |id: u8| r.trace.iter().filter(move |t| t.id == id);
-    let last = rows(1).last().unwrap();
+    let last = rows(1).next_back().unwrap();
     let off = (last.north - home.x).hypot(last.east - home.y);
     assert!(off < 2.0, "the apex ended {off:.1} m from home");
     for id in 2..=5 {
