@@ -128,11 +128,14 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
 }
 
 #[test]
-fn launch_a_dead_companion_leaves_its_vehicle_in_the_air_and_the_others_keep_clear() {
-    // The apex's daemon is killed 60 s into the flight and never restarted (issue 18):
-    // PX4 holds the vehicle after COM_OF_LOSS_T; the four survivors take it for lost,
-    // repair, keep clear of where it can be, and arrive.
-    let (s, out) = launch("apex-companion-dead", "px4", 1700);
+fn launch_a_dead_companion_whose_px4_returns_home_is_kept_clear_of_through_the_formation() {
+    // The apex's daemon is killed 60 s into the flight and never restarted (issue 18); its
+    // PX4 is set to return on offboard loss (COM_OBL_RC_ACT = 3, `[vehicle] failsafe`):
+    // it holds for COM_OF_LOSS_T + COM_FAIL_ACT_T, then flies home back through the
+    // formation. The survivors read that from the silent plan its companion sent while
+    // alive (its FC's parameters and HOME_POSITION, over UDP and the radio hub), take it
+    // for lost, repair, keep clear of its way home, and arrive.
+    let (s, out) = launch("apex-companion-return", "px4", 1700);
     let stdout_summary = format!("{s:#}");
     assert_eq!(s["reached_target"], true, "{stdout_summary}");
     assert_eq!(s["uav_distance_violations"], 0, "{stdout_summary}");
@@ -140,22 +143,46 @@ fn launch_a_dead_companion_leaves_its_vehicle_in_the_air_and_the_others_keep_cle
     let silent = s["silent_vehicles"].as_array().expect("silent_vehicles");
     assert_eq!(silent.len(), 1, "{stdout_summary}");
     assert_eq!(silent[0]["sysid"], 1, "{stdout_summary}");
-    // Its vehicle is still in the air, held by its FC.
+    let died = silent[0]["at_s"].as_f64().unwrap();
+    // Its FC flies it home: in AUTO.RTL (or landed there) at the end, and more than
+    // 100 m west of where its companion died.
     let finals: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("final.json")).unwrap()).unwrap();
     let v1 = &finals[0];
     assert_eq!(v1["sysid"], 1, "{finals:#}");
-    assert_eq!(v1["armed"], true, "{finals:#}");
-    assert!(v1["alt_m"].as_f64().unwrap() > 90.0, "{finals:#}");
     assert!(
-        v1["mode"].as_str().unwrap().contains("LOITER"),
+        v1["mode"] == "AUTO.RTL" || v1["armed"] == false,
         "{finals:#}"
+    );
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let apex: Vec<(f64, f64)> = trace
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f.get(1) == Some(&"1")).then(|| (f[0].parse().unwrap(), f[3].parse().unwrap()))
+        })
+        .collect();
+    let at_death = apex
+        .iter()
+        .find(|(t, _)| *t >= died)
+        .expect("apex traced")
+        .1;
+    let at_end = apex.last().unwrap().1;
+    assert!(
+        at_end < at_death - 100.0,
+        "east {at_death:.0} m -> {at_end:.0} m"
     );
     // The survivors said so, and repaired around it.
     let all = logs(&out);
     for (k, log) in all.iter().enumerate().skip(1) {
         assert!(
             log.contains("vehicle 1 silent in the air: keeping clear"),
+            "vehicle {}: {log}",
+            k + 1
+        );
+        assert!(
+            log.contains("its FC returns home"),
             "vehicle {}: {log}",
             k + 1
         );
