@@ -223,6 +223,7 @@ pub fn run_logged(
     let (mut sent, mut delivered) = (0u64, 0u64);
     let mut trace = Vec::new();
     let mut reached_at = None;
+    let mut arrived_at: Vec<Option<f64>> = vec![None; n];
     // The radio's spatial hash, rebuilt every control step.
     let mut radio_grid = Grid::new();
     let mut near: Vec<usize> = Vec::new();
@@ -515,12 +516,18 @@ pub fn run_logged(
             }
         }
         // Arrival: every leader copy at the end, every UAV within the radius of its slot.
-        let arrived = (0..n).all(|k| {
-            gone[k]
-                || comps[k].last_output().is_some_and(|o| {
-                    o.leader_done && (pos[k] - o.slot_pos).norm() <= m.arrival_radius_m
-                })
-        });
+        // Latched per vehicle, as the UDP SITL counts each companion's "target reached":
+        // a companion that arrived ends its mission and holds, and may drift out of the
+        // radius while a straggler still flies to its slot.
+        for k in (0..n).filter(|&k| !gone[k]) {
+            let here = comps[k].last_output().is_some_and(|o| {
+                o.leader_done && (pos[k] - o.slot_pos).norm() <= m.arrival_radius_m
+            });
+            if here {
+                arrived_at[k].get_or_insert(t);
+            }
+        }
+        let arrived = (0..n).all(|k| gone[k] || arrived_at[k].is_some());
         if arrived {
             reached_at = Some(t);
             break;
