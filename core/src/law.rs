@@ -399,8 +399,12 @@ impl LawContext {
             if let Some(s) = inp.swarm[k] {
                 let slot = leader_now + self.formation.slot_offset_along(k, st.scale, fwd_now);
                 // A slot in a silent vehicle's disc frees itself only when the leader moves
-                // on: the vehicle waiting at the disc's edge does not hold it back.
-                if clear_of(slot, inp.ghosts, self.safety.stand_off) != slot {
+                // on: the vehicle waiting at the disc's edge does not hold it back. Nor does
+                // one whose straight way to its slot crosses a disc: it goes round as the
+                // formation moves on, and holding the leader for it wedges it there.
+                if clear_of(slot, inp.ghosts, self.safety.stand_off) != slot
+                    || blocked(s.pos, slot, inp.ghosts, self.safety.stand_off)
+                {
                     continue;
                 }
                 lag = lag.max((s.pos - slot).norm());
@@ -724,6 +728,20 @@ pub fn clear_of(mut p: Ne, discs: &[Obstacle], margin: f64) -> Ne {
         }
     }
     p
+}
+
+/// Whether the straight way from `a` to `b` passes within `margin` of one of the `discs`.
+pub fn blocked(a: Ne, b: Ne, discs: &[Obstacle], margin: f64) -> bool {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    discs.iter().any(|d| {
+        let f = if len2 > 1e-12 {
+            ((d.center - a).dot(&ab) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a + ab * f - d.center).norm() < d.radius + margin
+    })
 }
 
 #[cfg(test)]

@@ -248,3 +248,19 @@ proptest! {
         prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
     }
 }
+
+#[test]
+fn a_way_past_a_silent_vehicles_disc_is_blocked_within_the_margin() {
+    let disc = [Obstacle {
+        center: ne(0.0, 50.0),
+        radius: 7.0,
+    }];
+    // Straight through it, and passing 20 m to the side with a 14 m margin: blocked.
+    assert!(blocked(ne(0.0, 0.0), ne(0.0, 100.0), &disc, 14.0));
+    assert!(blocked(ne(20.0, 0.0), ne(20.0, 100.0), &disc, 14.0));
+    // 22 m to the side, or stopping 30 m short of it: clear.
+    assert!(!blocked(ne(22.0, 0.0), ne(22.0, 100.0), &disc, 14.0));
+    assert!(!blocked(ne(0.0, 0.0), ne(0.0, 20.0), &disc, 14.0));
+    // A zero-length way is a point.
+    assert!(blocked(ne(0.0, 40.0), ne(0.0, 40.0), &disc, 14.0));
+}
