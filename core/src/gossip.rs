@@ -163,7 +163,7 @@ pub struct SilentPlan {
     pub action: Option<crate::fc_session::SilentAction>,
     /// `COM_OF_LOSS_T` / `GUID_TIMEOUT`, s.
     pub loss_s: Option<f64>,
-    /// `COM_FAIL_ACT_T`, s.
+    /// Hold before the action, s (0: PX4's offboard-loss action starts at once).
     pub delay_s: Option<f64>,
     /// `MPC_XY_CRUISE`, m/s.
     pub return_speed: Option<f64>,

@@ -192,8 +192,8 @@ pub struct VehicleSpec {
     pub a_max: f64,
     /// With no setpoint for this long the vehicle brakes to a hover, seconds.
     pub setpoint_timeout_s: f64,
-    /// What a PX4 FC does when its companion falls silent (`COM_OBL_RC_ACT`, after
-    /// `COM_FAIL_ACT_T` = 5 s in Hold): `hold` (default), `land` or `return` (home at
+    /// What a PX4 FC does when its companion falls silent (`COM_OBL_RC_ACT`, at once after
+    /// `COM_OF_LOSS_T`): `hold` (default), `land` or `return` (home at
     /// `MPC_XY_CRUISE` = 5 m/s, then land). ArduPilot's GUIDED only stops: `hold`.
     pub failsafe: crate::personality::LossAction,
 }

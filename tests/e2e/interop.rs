@@ -520,7 +520,6 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         "MPC_XY_VEL_I_ACC",
         "COM_OBL_RC_ACT",
         "COM_OF_LOSS_T",
-        "COM_FAIL_ACT_T",
         "MPC_XY_CRUISE",
     ] {
         assert!(r["param_reads"][name].as_u64() >= Some(1), "{name}: {r:#}");
@@ -531,7 +530,7 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         log.contains(
             "FC parameters: MPC_TILTMAX_AIR 45°, MPC_XY_VEL_P_ACC 1.80 1/s, MPC_XY_VEL_MAX \
              12.0 m/s, MPC_XY_VEL_I_ACC 0.40 1/s², COM_OBL_RC_ACT 3 (Return), COM_OF_LOSS_T \
-             1.0 s, COM_FAIL_ACT_T 5.0 s, MPC_XY_CRUISE 5.0 m/s"
+             1.0 s, MPC_XY_CRUISE 5.0 m/s"
         ),
         "{diag}"
     );

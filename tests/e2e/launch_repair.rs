@@ -131,7 +131,7 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
 fn launch_a_dead_companion_whose_px4_returns_home_is_kept_clear_of_through_the_formation() {
     // The apex's daemon is killed 60 s into the flight and never restarted (issue 18); its
     // PX4 is set to return on offboard loss (COM_OBL_RC_ACT = 3, `[vehicle] failsafe`):
-    // it holds for COM_OF_LOSS_T + COM_FAIL_ACT_T, then flies home back through the
+    // after COM_OF_LOSS_T it flies home, back through the
     // formation. The survivors read that from the silent plan its companion sent while
     // alive (its FC's parameters and HOME_POSITION, over UDP and the radio hub), take it
     // for lost, repair, keep clear of its way home, and arrive.

@@ -62,7 +62,7 @@ FORCE_MAGIC = 21196.0
 # (its bits in the float field), which a cast would read as 4e-45.
 PX4_PARAMS = {"MPC_TILTMAX_AIR": 45.0, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_MAX": 12.0,
               "MPC_XY_VEL_I_ACC": 0.4, "COM_OBL_RC_ACT": 3, "COM_OF_LOSS_T": 1.0,
-              "COM_FAIL_ACT_T": 5.0, "MPC_XY_CRUISE": 5.0}
+              "MPC_XY_CRUISE": 5.0}
 
 
 def mode_name(main, sub):

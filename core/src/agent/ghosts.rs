@@ -37,10 +37,18 @@ pub const GHOST_RANGE_FRACTION: f64 = 0.9;
 /// rounding.
 pub const FADING_NEWS_SLACK_S: f64 = 0.3;
 
-/// A Return's timing is known to within this, s: frames lost before its companion died
-/// (it may have died up to a second after its last frame heard) and the FC's climb to
-/// `MPC_XY_CRUISE` (5 m/s at about 3 m/s^2 loses 0.8 s).
+/// A Return may set off this much later than its last news says, s: frames lost before its
+/// companion died and the FC's climb to `MPC_XY_CRUISE` (5 m/s at about 3 m/s^2 loses
+/// 0.8 s).
 pub const RETURN_SLACK_S: f64 = 2.0;
+
+/// The least a Return is assumed to fly, as a fraction of `MPC_XY_CRUISE`: its trajectory
+/// generator's limits, and a cruise speed above `MPC_XY_VEL_MAX` clamped.
+pub const RETURN_SLOW_FRACTION: f64 = 0.8;
+
+/// Start points along a stop segment for its way home: at most this many (a forged plan's
+/// 60 s timeout must not make thousands of discs).
+pub const RETURN_MAX_STARTS: usize = 16;
 
 /// A returning vehicle is kept clear of this far ahead of where it can be, s: it moves,
 /// and the safety layer's discs stand still for a tick (the others' stop from their own
@@ -73,20 +81,27 @@ impl ReturnPlan {
 }
 
 /// Where a vehicle that stopped within `w` of the segment `a`-`b` and returns by `plan` can
-/// be `age` s after its last frame, and [`RETURN_LOOKAHEAD_S`] on: capsules along its way
-/// home from start points at most `w` apart on the segment, from the least it can have
-/// flown ([`RETURN_SLACK_S`] late) to the most (on time, and the look-ahead), widened by
-/// half their spacing (every start point is that close to one of them). Its stop segment
-/// counts until it has surely left it. Home reached, it descends there: a disc at home.
-/// Pushes the discs to `out`.
+/// be, `since` s after its last frame heard and `since_news` s after the last news of it
+/// (relayed news may be newer: it may have lived until then), and [`RETURN_LOOKAHEAD_S`]
+/// on: capsules along its way home from start points on the segment (at most w apart, at
+/// most [`RETURN_MAX_STARTS`]), from the least it can have flown (set off
+/// [`RETURN_SLACK_S`] after its last news, at [`RETURN_SLOW_FRACTION`] of the speed) to
+/// the most (set off on time after its last frame, and the look-ahead), widened by half
+/// their spacing (every start point is that close to one of them). Its stop segment counts
+/// until it has surely left it. Home reached, it descends there: a disc at home. Pushes
+/// the discs to `out`.
 pub fn return_discs(
     (a, b, w): (Ne, Ne, f64),
     plan: &ReturnPlan,
-    age: f64,
+    (since, since_news): (f64, f64),
     out: &mut Vec<Obstacle>,
 ) {
-    let flown = |t: f64| plan.speed * (t - plan.depart_s).max(0.0);
-    let (lo, hi) = (flown(age - RETURN_SLACK_S), flown(age + RETURN_LOOKAHEAD_S));
+    let flown = |t: f64, speed: f64| speed * (t - plan.depart_s).max(0.0);
+    let lo = flown(
+        since_news - RETURN_SLACK_S,
+        RETURN_SLOW_FRACTION * plan.speed,
+    );
+    let hi = flown(since + RETURN_LOOKAHEAD_S, plan.speed);
     if lo <= 0.0 {
         capsule_discs(a, b, w, out);
     }
@@ -94,7 +109,7 @@ pub fn return_discs(
         return;
     }
     let len = (b - a).norm();
-    let n = (len / w.max(0.1)).ceil().max(1.0) as usize;
+    let n = ((len / w.max(0.1)).ceil() as usize).clamp(1, RETURN_MAX_STARTS - 1);
     let wide = w + 0.5 * len / n as f64;
     for i in 0..=n {
         let p = a + (b - a) * (i as f64 / n as f64);
@@ -229,7 +244,10 @@ impl Agent {
                 let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, coast);
                 let returns = self.peer_plan[v].as_ref().and_then(ReturnPlan::of);
                 match &returns {
-                    Some(plan) => return_discs((a, b, w), plan, now - s.t, &mut self.ghost_buf),
+                    Some(plan) => {
+                        let since = (now - s.t, now - s.t.max(self.news[v].t));
+                        return_discs((a, b, w), plan, since, &mut self.ghost_buf)
+                    }
                     None => capsule_discs(a, b, w, &mut self.ghost_buf),
                 }
                 if !self.ghost_of[v] {

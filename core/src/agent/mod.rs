@@ -29,8 +29,8 @@ mod start_gate;
 
 pub use boundary::{Reject, Rejects};
 pub use ghosts::{
-    GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, RETURN_LOOKAHEAD_S, RETURN_SLACK_S, ReturnPlan,
-    capsule_discs, ghost_segment, return_discs,
+    GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, RETURN_LOOKAHEAD_S, RETURN_MAX_STARTS,
+    RETURN_SLACK_S, RETURN_SLOW_FRACTION, ReturnPlan, capsule_discs, ghost_segment, return_discs,
 };
 pub use identity::IdentityAlarm;
 use identity::IdentityWatch;

@@ -648,7 +648,7 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
     let plan = SilentPlan {
         action: Some(SilentAction::Return),
         loss_s: Some(1.0),
-        delay_s: Some(5.0),
+        delay_s: Some(0.0),
         return_speed: Some(5.0),
         home: Some(ne(-300.0, 0.0)),
     };
@@ -662,7 +662,7 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
     else {
         panic!("{ev:?}")
     };
-    assert_eq!((r.home, r.speed, r.depart_s), (ne(-300.0, 0.0), 5.0, 6.0));
+    assert_eq!((r.home, r.speed, r.depart_s), (ne(-300.0, 0.0), 5.0, 1.0));
     // Hold (an unknown action, or no home): no plan.
     for p in [
         SilentPlan {
@@ -677,24 +677,39 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
     let seg = (ne(0.0, 0.0), ne(0.0, 0.0), 5.0);
     let at = |age: f64| {
         let mut d = Vec::new();
-        return_discs(seg, r, age, &mut d);
+        return_discs(seg, r, (age, age), &mut d);
         d
     };
     let covered =
         |d: &[crate::sapf::Obstacle], x: Ne| d.iter().any(|o| (x - o.center).norm() <= o.radius);
-    // Before it can have left: where it stopped, and (within the look-ahead) the way out.
-    let d = at(4.0);
-    assert!(covered(&d, ne(0.0, 0.0)) && covered(&d, ne(-4.0, 0.0)));
-    assert!(!covered(&d, ne(-20.0, 0.0)), "{d:?}");
-    // 20 s after its last frame it left 14 s ago at the most, 12 s at the least: 60 to
-    // 70 m along, and 15 m more ahead (the look-ahead); not at the start any more.
+    // Before it can have left (1 s): where it stopped, and (within the look-ahead) the
+    // way out.
+    let d = at(0.5);
+    assert!(covered(&d, ne(0.0, 0.0)) && covered(&d, ne(-10.0, 0.0)));
+    assert!(!covered(&d, ne(-25.0, 0.0)), "{d:?}");
+    // 20 s after its last frame it left 19 s ago at the most, 17 s at the least, at 4 to
+    // 5 m/s: 68 to 95 m along, and 15 m more ahead (the look-ahead); not at the start.
     let d = at(20.0);
-    for x in [-60.0, -70.0, -84.0] {
+    for x in [-68.0, -80.0, -109.0] {
         assert!(covered(&d, ne(x, 0.0)), "{x}: {d:?}");
     }
-    for x in [0.0, -45.0, -100.0] {
+    for x in [0.0, -50.0, -125.0] {
         assert!(!covered(&d, ne(x, 0.0)), "{x}: {d:?}");
     }
+    // News of it relayed 5 s after its last frame heard: it may have set off 5 s later,
+    // so the rear end stays 20 m (4 m/s for 5 s) further back.
+    let mut d = Vec::new();
+    return_discs(seg, r, (20.0, 15.0), &mut d);
+    assert!(
+        covered(&d, ne(-50.0, 0.0)) && !covered(&d, ne(-40.0, 0.0)),
+        "{d:?}"
+    );
+    // A 2 km stop segment (a forged plan's timeout) makes at most RETURN_MAX_STARTS.
+    let mut d = Vec::new();
+    let long = (ne(0.0, 0.0), ne(0.0, 2000.0), 5.0);
+    return_discs(long, r, (20.0, 20.0), &mut d);
+    // (each start's capsule is at most 42 m long and at least 10 m wide: 6 discs)
+    assert!(d.len() <= RETURN_MAX_STARTS * 6, "{} discs", d.len());
     // Long after: over home, where it descends.
     let d = at(200.0);
     assert!(covered(&d, ne(-300.0, 0.0)) && !covered(&d, ne(-250.0, 0.0)));

@@ -58,9 +58,10 @@ const AP: [Quantity; 3] = [
 
 /// PX4: tilt limit (deg), velocity-loop P (1/s) and I (1/s²) gains, and horizontal speed
 /// limit (m/s); the failsafe: `COM_OBL_RC_ACT` (the offboard-loss action), `COM_OF_LOSS_T`
-/// (s), `COM_FAIL_ACT_T` (the Hold before the action, s) and `MPC_XY_CRUISE` (a Return's
-/// speed, m/s).
-const PX4: [Quantity; 8] = [
+/// (s) and `MPC_XY_CRUISE` (a Return's speed, m/s). Not `COM_FAIL_ACT_T`: its Hold does
+/// not delay an offboard loss, a mode fallback (PX4 `failsafe.cpp` `checkModeFallback`
+/// allows user takeover Always; `framework.cpp` delays only Auto).
+const PX4: [Quantity; 7] = [
     Quantity {
         names: &[("MPC_TILTMAX_AIR", 1.0)],
         range: (1.0, 89.0),
@@ -89,11 +90,6 @@ const PX4: [Quantity; 8] = [
     Quantity {
         names: &[("COM_OF_LOSS_T", 1.0)],
         range: (0.0, 60.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("COM_FAIL_ACT_T", 1.0)],
-        range: (0.0, 25.0),
         int: false,
     },
     Quantity {
@@ -254,8 +250,9 @@ impl ParamRead {
             Autopilot::Px4 => FcFailsafe {
                 action: v(4).map(|a| SilentAction::from_px4(a as i32)),
                 loss_s: v(5),
-                delay_s: v(6),
-                return_speed: v(7),
+                // The offboard-loss action starts at once (no COM_FAIL_ACT_T: see PX4).
+                delay_s: Some(0.0),
+                return_speed: v(6),
             },
         }
     }
@@ -283,7 +280,7 @@ fn si(name: &str, v: f64) -> String {
         "MPC_XY_VEL_I_ACC" => format!("{v:.2} 1/s²"),
         "MPC_XY_VEL_MAX" | "MPC_XY_CRUISE" => format!("{v:.1} m/s"),
         "COM_OBL_RC_ACT" => format!("{v:.0} ({:?})", SilentAction::from_px4(v as i32)),
-        "COM_OF_LOSS_T" | "COM_FAIL_ACT_T" | "GUID_TIMEOUT" => format!("{v:.1} s"),
+        "COM_OF_LOSS_T" | "GUID_TIMEOUT" => format!("{v:.1} s"),
         _ => format!("{v:.2} m/s³"),
     }
 }
@@ -314,7 +311,8 @@ pub struct FcFailsafe {
     /// Setpoint age at which the FC takes over: PX4 `COM_OF_LOSS_T`, ArduPilot
     /// `GUID_TIMEOUT`, s.
     pub loss_s: Option<f64>,
-    /// Hold before the action: PX4 `COM_FAIL_ACT_T` (ArduPilot: 0), s.
+    /// Hold before the action, s: 0 on both (PX4's `COM_FAIL_ACT_T` does not delay an
+    /// offboard loss).
     pub delay_s: Option<f64>,
     /// A Return's horizontal speed: PX4 `MPC_XY_CRUISE`, m/s.
     pub return_speed: Option<f64>,
@@ -428,8 +426,8 @@ mod tests {
             }
             t += 0.05;
         }
-        // PARAM_ROUNDS rounds of eight names, then one more interval of waiting.
-        assert_eq!(names(&out).len(), 8 * PARAM_ROUNDS as usize);
+        // PARAM_ROUNDS rounds of seven names, then one more interval of waiting.
+        assert_eq!(names(&out).len(), 7 * PARAM_ROUNDS as usize);
         let ended = ended.unwrap();
         // (a round is due PARAM_RETRY_S after the last one, on this 0.05 s grid)
         let last_wait = PARAM_ROUNDS as f64 * PARAM_RETRY_S;
@@ -471,9 +469,15 @@ mod tests {
     fn px4s_failsafe_is_read_with_its_integer_action_bytewise() {
         let ap = Autopilot::Px4;
         let mut r = ParamRead::default();
-        assert_eq!(r.failsafe(ap), FcFailsafe::default());
-        // COM_OBL_RC_ACT = 3 (Return), byte-wise as PX4 sends it; a cast float (what
-        // ArduPilot would send) reads as another value, here a tiny one: 0, Hold.
+        // Nothing read: nothing known but the (absent) delay.
+        assert_eq!(
+            r.failsafe(ap),
+            FcFailsafe {
+                delay_s: Some(0.0),
+                ..FcFailsafe::default()
+            }
+        );
+        // COM_OBL_RC_ACT = 3 (Return), byte-wise as PX4 sends it.
         let return_bits = f32::from_bits(3);
         r.on_value(
             ap,
@@ -483,11 +487,7 @@ mod tests {
                 MavParamType::MAV_PARAM_TYPE_INT32,
             ),
         );
-        for (n, v) in [
-            ("COM_OF_LOSS_T", 1.0),
-            ("COM_FAIL_ACT_T", 5.0),
-            ("MPC_XY_CRUISE", 5.0),
-        ] {
+        for (n, v) in [("COM_OF_LOSS_T", 1.0), ("MPC_XY_CRUISE", 5.0)] {
             r.on_value(ap, &value(n, v, MavParamType::MAV_PARAM_TYPE_REAL32));
         }
         assert_eq!(
@@ -495,7 +495,7 @@ mod tests {
             FcFailsafe {
                 action: Some(SilentAction::Return),
                 loss_s: Some(1.0),
-                delay_s: Some(5.0),
+                delay_s: Some(0.0),
                 return_speed: Some(5.0),
             }
         );

@@ -67,16 +67,15 @@ pub const PX4_LAND_ALT1_M: f64 = 10.0;
 /// A Return is over home within this, and descends, m.
 pub const RTL_HOME_TOLERANCE_M: f64 = 1.0;
 
-/// PX4 `COM_FAIL_ACT_T` default: the failsafe holds this long before its action, s.
-pub const PX4_FAIL_ACT_T_S: f64 = 5.0;
-
 /// PX4 `MPC_XY_CRUISE` default: a Return's horizontal speed, m/s.
 pub const PX4_XY_CRUISE: f64 = 5.0;
 
-/// What a PX4 FC does once its offboard signal is lost (`COM_OBL_RC_ACT`), after holding
-/// for `COM_FAIL_ACT_T`. `"hold"` (the default) is what PX4 does without RC for the stock
-/// `COM_OBL_RC_ACT` = 0 (Position: PX4 #26289). ArduPilot has no such choice: GUIDED stops
-/// after `GUID_TIMEOUT` and holds.
+/// What a PX4 FC does once its offboard signal is lost (`COM_OBL_RC_ACT`), at once: the
+/// offboard loss is a mode fallback, which allows a user takeover at any time, and
+/// `COM_FAIL_ACT_T`'s Hold only delays failsafes that do not (PX4 `failsafe.cpp`
+/// `checkModeFallback`, `framework.cpp` `checkFailsafe`). `"hold"` (the default) is what
+/// PX4 does without RC for the stock `COM_OBL_RC_ACT` = 0 (Position: PX4 #26289).
+/// ArduPilot has no such choice: GUIDED stops after `GUID_TIMEOUT` and holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LossAction {
@@ -157,8 +156,6 @@ pub struct FcConfig {
     pub params: Vec<(String, f32)>,
     /// PX4 `COM_OBL_RC_ACT`: the offboard-loss action. Default Hold.
     pub loss_action: LossAction,
-    /// PX4 `COM_FAIL_ACT_T`: the hold before the loss action, s. Default 5.
-    pub fail_act_delay_s: f64,
     /// PX4 `MPC_XY_CRUISE`: a Return's speed home, m/s. Default 5.
     pub rtl_speed: f64,
 }
@@ -180,14 +177,13 @@ pub fn stock_params(autopilot: Autopilot) -> Vec<(String, f32)> {
 }
 
 /// The failsafe settings the companion reads (`agent::ghosts` predicts a silent vehicle
-/// from them): PX4 `COM_OBL_RC_ACT`, `COM_OF_LOSS_T`, `COM_FAIL_ACT_T`, `MPC_XY_CRUISE`;
+/// from them): PX4 `COM_OBL_RC_ACT`, `COM_OF_LOSS_T`, `MPC_XY_CRUISE`;
 /// ArduPilot `GUID_TIMEOUT`.
 pub fn failsafe_params(c: &FcConfig) -> Vec<(String, f32)> {
     let p: Vec<(&str, f32)> = match c.autopilot {
         Autopilot::Px4 => vec![
             ("COM_OBL_RC_ACT", c.loss_action.px4_param() as f32),
             ("COM_OF_LOSS_T", c.offboard_loss_s as f32),
-            ("COM_FAIL_ACT_T", c.fail_act_delay_s as f32),
             ("MPC_XY_CRUISE", c.rtl_speed as f32),
         ],
         Autopilot::ArduPilot => vec![("GUID_TIMEOUT", c.guided_timeout_s as f32)],
@@ -229,7 +225,6 @@ impl FcConfig {
             rc_throttle_mid: false,
             params: Vec::new(),
             loss_action: LossAction::Hold,
-            fail_act_delay_s: PX4_FAIL_ACT_T_S,
             rtl_speed: PX4_XY_CRUISE,
         }
         .with_params(stock_params(Autopilot::Px4))
@@ -319,9 +314,6 @@ pub struct FlightController {
     alt_m: f64,
     /// True position at the last poll, local NED of the simulation frame, m.
     pos_ned: [f64; 3],
-    /// The offboard-loss failsafe's Hold began at this boot time, s: its action follows
-    /// after `COM_FAIL_ACT_T` (None: no failsafe pending).
-    failsafe_at: Option<f64>,
     /// AUTO.RTL entered by the failsafe: it flies home (a pilot's RTL only holds here).
     failsafe_rtl: bool,
     /// The ArduPilot boot mode reset is behind us.
@@ -371,7 +363,6 @@ impl FlightController {
             setpoint: None,
             alt_m: 0.0,
             pos_ned: [0.0; 3],
-            failsafe_at: None,
             failsafe_rtl: false,
             boot_reset_done: false,
             rc_active: false,
@@ -421,10 +412,9 @@ impl FlightController {
     }
 
     fn landing(&self) -> bool {
-        matches!(
-            self.mode,
-            Mode::Px4(Px4Mode::Land | Px4Mode::Rtl) | Mode::Ap(ApMode::Land)
-        ) || self.loiter_sinks()
+        matches!(self.mode, Mode::Px4(Px4Mode::Land) | Mode::Ap(ApMode::Land))
+            || (self.mode == Mode::Px4(Px4Mode::Rtl) && self.failsafe_rtl)
+            || self.loiter_sinks()
     }
 
     /// ArduPilot LOITER without the throttle at mid-stick: it descends, and disarms on
@@ -493,7 +483,6 @@ impl FlightController {
     fn enter(&mut self, mode: Mode) {
         if mode != self.mode {
             self.mode = mode;
-            self.failsafe_at = None;
             self.failsafe_rtl = false;
             self.takeoff_to_m = (mode == Mode::Px4(Px4Mode::Takeoff)).then_some(PX4_TAKEOFF_ALT_M);
             if mode == Mode::Ap(ApMode::Guided) {
@@ -579,36 +568,17 @@ impl FlightController {
             self.enter(Mode::Ap(ApMode::Stabilize));
         }
         if self.armed && self.mode == Mode::Px4(Px4Mode::Offboard) && !self.offboard_signal(now) {
-            // COM_OBL_RC_ACT after COM_FAIL_ACT_T in Hold; without RC the stock action
-            // (Position) is Hold (PX4 #26289).
-            self.enter(Mode::Px4(Px4Mode::Loiter));
-            self.failsafe_at = Some(now);
-            let s = "Failsafe: no offboard signal, activating Hold";
-            self.pending.push(text(CRITICAL, s));
-        }
-        if let Some(t0) = self.failsafe_at
-            && self.armed
-            && now - t0 >= self.cfg.fail_act_delay_s
-        {
-            self.failsafe_at = None;
-            match self.cfg.loss_action {
-                LossAction::Hold => {}
-                LossAction::Land => {
-                    self.enter(Mode::Px4(Px4Mode::Land));
-                    self.pending.push(text(
-                        CRITICAL,
-                        "Failsafe: no offboard signal, activating Land",
-                    ));
-                }
-                LossAction::Return => {
-                    self.enter(Mode::Px4(Px4Mode::Rtl));
-                    self.failsafe_rtl = true;
-                    self.pending.push(text(
-                        CRITICAL,
-                        "Failsafe: no offboard signal, activating Return",
-                    ));
-                }
-            }
+            // COM_OBL_RC_ACT, at once; without RC the stock action (Position) is Hold (PX4
+            // #26289).
+            let (mode, name) = match self.cfg.loss_action {
+                LossAction::Hold => (Px4Mode::Loiter, "Hold"),
+                LossAction::Land => (Px4Mode::Land, "Land"),
+                LossAction::Return => (Px4Mode::Rtl, "Return"),
+            };
+            self.enter(Mode::Px4(mode));
+            self.failsafe_rtl = mode == Px4Mode::Rtl;
+            let s = format!("Failsafe: no offboard signal, activating {name}");
+            self.pending.push(text(CRITICAL, &s));
         }
         if self.px4()
             && self.armed

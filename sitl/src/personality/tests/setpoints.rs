@@ -71,7 +71,7 @@ fn px4_offboard_loss_switches_to_hold_with_a_notice() {
 }
 
 #[test]
-fn px4_offboard_loss_return_holds_for_com_fail_act_t_then_flies_home_and_lands() {
+fn px4_offboard_loss_return_flies_home_at_once_and_lands() {
     // Given PX4 with COM_OBL_RC_ACT = Return, home at the origin, armed in OFFBOARD and
     // flown north at 5 m/s to about 10 m, 12 m up, until its setpoints stop at 2 s
     let mut fc = FlightController::new(FcConfig::px4(1).with_loss_action(LossAction::Return));
@@ -84,31 +84,33 @@ fn px4_offboard_loss_return_holds_for_com_fail_act_t_then_flies_home_and_lands()
             fc.handle(t, &COMPANION, &sp(5.0));
         }
     };
-    let out = fly(&mut fc, &mut pos, 0.0, 7.9, stream);
-    // Then offboard loss holds it (COM_OF_LOSS_T 1 s, then COM_FAIL_ACT_T 5 s)
-    assert_eq!(fc.mode_name(), "AUTO.LOITER");
-    assert_eq!(
-        texts(&out),
-        ["Failsafe: no offboard signal, activating Hold"]
-    );
-    let held = pos;
-    // When COM_FAIL_ACT_T has passed
-    let out = fly(&mut fc, &mut pos, 7.91, 8.5, |_, _| {});
-    // Then it returns: home at MPC_XY_CRUISE, at its altitude
+    let out = fly(&mut fc, &mut pos, 0.0, 2.9, stream);
+    assert!(texts(&out).is_empty());
+    // When the stream has been silent for COM_OF_LOSS_T, Then it returns at once (an
+    // offboard loss is a mode fallback: COM_FAIL_ACT_T's Hold does not delay it): home at
+    // MPC_XY_CRUISE, at its altitude
+    let out = fly(&mut fc, &mut pos, 2.91, 3.2, |_, _| {});
     assert_eq!(fc.mode_name(), "AUTO.RTL");
     assert_eq!(
         texts(&out),
         ["Failsafe: no offboard signal, activating Return"]
     );
-    let v = fc.velocity_demand(8.5).unwrap();
+    let v = fc.velocity_demand(3.2).unwrap();
     assert!(
         (v[0] + PX4_XY_CRUISE).abs() < 1e-9 && v[2] == 0.0,
-        "{v:?} from {held:?}"
+        "{v:?} at {pos:?}"
     );
     // When it has flown home, Then it descends there, lands and disarms
-    let _ = fly(&mut fc, &mut pos, 8.51, 40.0, |_, _| {});
+    let _ = fly(&mut fc, &mut pos, 3.21, 40.0, |_, _| {});
     assert!(pos[0].hypot(pos[1]) <= RTL_HOME_TOLERANCE_M, "{pos:?}");
     assert!(!fc.armed(), "{pos:?} {}", fc.mode_name());
+    // And a pilot's RTL only holds, and is no landing.
+    let mut fc = FlightController::new(FcConfig::px4(1).with_loss_action(LossAction::Return));
+    fc.handle(0.0, &COMPANION, &arm(1.0));
+    let mut pos = [30.0, 0.0, -12.0];
+    let _ = fly(&mut fc, &mut pos, 0.0, 0.1, |_, _| {});
+    assert!(fc.pilot_set_mode(0.2, Mode::Px4(Px4Mode::Rtl)));
+    assert_eq!(fc.velocity_demand(0.3), None);
 }
 
 #[test]
@@ -136,7 +138,6 @@ fn px4_reports_its_failsafe_settings_and_encodes_integers_bytewise() {
         (v.to_bits() as i32, t),
         (4, MavParamType::MAV_PARAM_TYPE_INT32)
     );
-    assert_eq!(read(&px4, "COM_FAIL_ACT_T").unwrap().0, 5.0);
     assert_eq!(read(&px4, "MPC_XY_CRUISE").unwrap().0, 5.0);
     assert_eq!(read(&px4, "MPC_XY_VEL_MAX").unwrap().0, 12.0);
     // And ArduPilot reports its GUIDED timeout, not PX4's names
