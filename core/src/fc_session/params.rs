@@ -32,28 +32,39 @@ struct Quantity {
     int: bool,
 }
 
+impl Quantity {
+    /// A float parameter.
+    const fn real(names: &'static [(&'static str, f64)], range: (f64, f64)) -> Self {
+        Self {
+            names,
+            range,
+            int: false,
+        }
+    }
+
+    /// An integer parameter.
+    const fn int(names: &'static [(&'static str, f64)], range: (f64, f64)) -> Self {
+        Self {
+            names,
+            range,
+            int: true,
+        }
+    }
+}
+
 /// ArduCopter: acceleration (m/s^2) and jerk (m/s^3) of its GUIDED velocity shaping; the
 /// failsafe: `GUID_TIMEOUT` (s), after which GUIDED stops and holds.
 const AP: [Quantity; 3] = [
-    Quantity {
-        names: &[("WP_ACC", 1.0), ("WPNAV_ACCEL", 0.01)],
-        range: (0.1, 30.0),
-        int: false,
-    },
-    Quantity {
-        names: &[
+    Quantity::real(&[("WP_ACC", 1.0), ("WPNAV_ACCEL", 0.01)], (0.1, 30.0)),
+    Quantity::real(
+        &[
             ("PSC_NE_JERK", 1.0),
             ("PSC_JERK_NE", 1.0),
             ("PSC_JERK_XY", 1.0),
         ],
-        range: (0.1, 100.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("GUID_TIMEOUT", 1.0)],
-        range: (0.1, 5.0),
-        int: false,
-    },
+        (0.1, 100.0),
+    ),
+    Quantity::real(&[("GUID_TIMEOUT", 1.0)], (0.1, 5.0)),
 ];
 
 /// PX4: tilt limit (deg), velocity-loop P (1/s) and I (1/s²) gains, and horizontal speed
@@ -62,41 +73,13 @@ const AP: [Quantity; 3] = [
 /// not delay an offboard loss, a mode fallback (PX4 `failsafe.cpp` `checkModeFallback`
 /// allows user takeover Always; `framework.cpp` delays only Auto).
 const PX4: [Quantity; 7] = [
-    Quantity {
-        names: &[("MPC_TILTMAX_AIR", 1.0)],
-        range: (1.0, 89.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("MPC_XY_VEL_P_ACC", 1.0)],
-        range: (0.1, 20.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("MPC_XY_VEL_MAX", 1.0)],
-        range: (0.5, 50.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("MPC_XY_VEL_I_ACC", 1.0)],
-        range: (0.01, 60.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("COM_OBL_RC_ACT", 1.0)],
-        range: (0.0, 7.0),
-        int: true,
-    },
-    Quantity {
-        names: &[("COM_OF_LOSS_T", 1.0)],
-        range: (0.0, 60.0),
-        int: false,
-    },
-    Quantity {
-        names: &[("MPC_XY_CRUISE", 1.0)],
-        range: (0.5, 50.0),
-        int: false,
-    },
+    Quantity::real(&[("MPC_TILTMAX_AIR", 1.0)], (1.0, 89.0)),
+    Quantity::real(&[("MPC_XY_VEL_P_ACC", 1.0)], (0.1, 20.0)),
+    Quantity::real(&[("MPC_XY_VEL_MAX", 1.0)], (0.5, 50.0)),
+    Quantity::real(&[("MPC_XY_VEL_I_ACC", 1.0)], (0.01, 60.0)),
+    Quantity::int(&[("COM_OBL_RC_ACT", 1.0)], (0.0, 7.0)),
+    Quantity::real(&[("COM_OF_LOSS_T", 1.0)], (0.0, 60.0)),
+    Quantity::real(&[("MPC_XY_CRUISE", 1.0)], (0.5, 50.0)),
 ];
 
 /// The linear drag assumed of a PX4 airframe, 1/s: what makes its velocity loop answer in

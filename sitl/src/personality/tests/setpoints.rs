@@ -37,20 +37,31 @@ fn setpoints_are_validated_and_counted() {
     assert_eq!(fc.setpoints.accepted, 4);
 }
 
-#[test]
-fn px4_offboard_loss_switches_to_hold_with_a_notice() {
-    // Given PX4 armed in OFFBOARD, setpoints streamed at 20 Hz until 2 s
-    let mut fc = FlightController::new(FcConfig::px4(1));
+/// A PX4 FC of `cfg` armed in OFFBOARD at `pos`, given setpoints of `vx` m/s north at
+/// 20 Hz until 2 s, and flown to 2.9 s; with what it emitted.
+fn offboard_until_2s(
+    cfg: FcConfig,
+    pos: &mut [f64; 3],
+    vx: f32,
+) -> (FlightController, Vec<MavMessage>) {
+    let mut fc = FlightController::new(cfg);
     fc.handle(0.0, &COMPANION, &sp(0.0));
     fc.handle(0.0, &COMPANION, &set_mode(1.0, 6.0, 0.0));
     fc.handle(0.0, &COMPANION, &arm(1.0));
-    let mut pos = [0.0, 0.0, -5.0];
     let stream = |fc: &mut FlightController, t: f64| {
         if t <= 2.0 && (t * 100.0).round() as i64 % 5 == 0 {
-            fc.handle(t, &COMPANION, &sp(3.0));
+            fc.handle(t, &COMPANION, &sp(vx));
         }
     };
-    let out = fly(&mut fc, &mut pos, 0.0, 2.9, stream);
+    let out = fly(&mut fc, pos, 0.0, 2.9, stream);
+    (fc, out)
+}
+
+#[test]
+fn px4_offboard_loss_switches_to_hold_with_a_notice() {
+    // Given PX4 armed in OFFBOARD, setpoints streamed at 20 Hz until 2 s
+    let mut pos = [0.0, 0.0, -5.0];
+    let (mut fc, out) = offboard_until_2s(FcConfig::px4(1), &mut pos, 3.0);
     // Then the vehicle tracks the setpoint while it is fresh
     assert!(texts(&out).is_empty());
     assert_eq!(fc.velocity_demand(2.9), Some([3.0, 0.0, 0.0]));
@@ -74,17 +85,9 @@ fn px4_offboard_loss_switches_to_hold_with_a_notice() {
 fn px4_offboard_loss_return_flies_home_at_once_and_lands() {
     // Given PX4 with COM_OBL_RC_ACT = Return, home at the origin, armed in OFFBOARD and
     // flown north at 5 m/s to about 10 m, 12 m up, until its setpoints stop at 2 s
-    let mut fc = FlightController::new(FcConfig::px4(1).with_loss_action(LossAction::Return));
-    fc.handle(0.0, &COMPANION, &sp(0.0));
-    fc.handle(0.0, &COMPANION, &set_mode(1.0, 6.0, 0.0));
-    fc.handle(0.0, &COMPANION, &arm(1.0));
     let mut pos = [0.0, 0.0, -12.0];
-    let stream = |fc: &mut FlightController, t: f64| {
-        if t <= 2.0 && (t * 100.0).round() as i64 % 5 == 0 {
-            fc.handle(t, &COMPANION, &sp(5.0));
-        }
-    };
-    let out = fly(&mut fc, &mut pos, 0.0, 2.9, stream);
+    let cfg = FcConfig::px4(1).with_loss_action(LossAction::Return);
+    let (mut fc, out) = offboard_until_2s(cfg, &mut pos, 5.0);
     assert!(texts(&out).is_empty());
     // When the stream has been silent for COM_OF_LOSS_T, Then it returns at once (an
     // offboard loss is a mode fallback: COM_FAIL_ACT_T's Hold does not delay it): home at
