@@ -118,6 +118,7 @@ impl LawContext {
                 brake: law.safety_brake,
                 lag_s: law.safety_lag_s,
                 horizon: 80.0,
+                other_brake: law.safety_brake,
             },
             mission: mission.clone(),
         };
@@ -664,9 +665,11 @@ impl LawContext {
                 };
                 no = (no + 1).min(others.len());
             }
+            // Another may brake as hard as `[law]` says a vehicle can, or as we do.
             let safety = SafetyParams {
                 brake: st.braking.brake,
                 lag_s: st.braking.lag_s,
+                other_brake: self.safety.brake.max(st.braking.brake),
                 ..self.safety
             };
             let f = filter_report(

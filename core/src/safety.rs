@@ -7,7 +7,10 @@
 //! `sqrt(2 a_b g)`, the speed from which the vehicle can still brake to a stop at the
 //! stand-off with deceleration `a_b`; inside the stand-off it must open the gap at
 //! `g / 1 s`. The gap is first reduced by the distance covered during the vehicle's velocity
-//! response lag.
+//! response lag. Another UAV moving away at `u` may brake at any moment, as hard as `a_o`
+//! (its failsafe's brake can be harder than ours), so its speed away counts only as far as
+//! its own stop does: `sqrt(u^2 a_b / a_o + 2 a_b g)`, not `u + sqrt(2 a_b g)`
+//! (docs/algorithm.md §3.16).
 
 use crate::geo::Ne;
 use crate::sapf::Obstacle;
@@ -25,6 +28,9 @@ pub struct SafetyParams {
     pub brake: f64,
     /// Velocity response lag allowed for, seconds.
     pub lag_s: f64,
+    /// The hardest another UAV is taken to brake, m/s^2 (at least `brake`): its failsafe
+    /// may stop it harder than it flies (PX4 brakes at its jerk and acceleration limits).
+    pub other_brake: f64,
     /// Hazards farther than this are ignored, metres.
     pub horizon: f64,
 }
@@ -97,7 +103,15 @@ pub fn filter_report(
         let n = d_vec / d;
         let closing = (vel - o.vel).dot(&n).max(0.0);
         let g = d - p.stand_off - p.lag_s * closing;
-        planes[k] = (n, o.vel.dot(&n) + allowed_closing(p, g));
+        // Its speed away from us, m/s. Moving away, it may stop within u^2 / 2a_o: we may
+        // close at most as fast as we can stop (at a_b) at the stand-off behind it.
+        let u = o.vel.dot(&n);
+        let b = if u > 0.0 && g >= 0.0 {
+            (u * u * p.brake / p.other_brake.max(p.brake) + 2.0 * p.brake * g).sqrt()
+        } else {
+            u + allowed_closing(p, g)
+        };
+        planes[k] = (n, b);
         k += 1;
     }
     let obstacle_plane = |o: &Obstacle| {
@@ -146,6 +160,7 @@ mod tests {
         brake: 8.0,
         lag_s: 0.0,
         horizon: 80.0,
+        other_brake: 8.0,
     };
 
     #[test]
@@ -196,7 +211,51 @@ mod tests {
         assert!((v.x - 16.0).abs() < 1e-6, "{v:?}");
     }
 
+    #[test]
+    fn one_moving_away_may_brake_so_its_speed_counts_only_as_far_as_its_stop() {
+        // 30 m ahead, moving away at 6 m/s: gap beyond the stand-off 16 m. Were it to keep
+        // its speed, 6 + 16 = 22 m/s toward it would do; it may stop, so only
+        // sqrt(36 + 2 * 8 * 16) = sqrt(292) = 17.09 m/s.
+        let other = OtherUav {
+            pos: ne(30.0, 0.0),
+            vel: ne(6.0, 0.0),
+        };
+        let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 0.0), &[other], &[]);
+        assert!((v.x - 292f64.sqrt()).abs() < 1e-9, "{v:?}");
+        // Coming toward us at 6 m/s it is taken to keep coming: 16 - 6 = 10 m/s.
+        let other = OtherUav {
+            vel: ne(-6.0, 0.0),
+            ..other
+        };
+        let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 0.0), &[other], &[]);
+        assert!((v.x - 10.0).abs() < 1e-9, "{v:?}");
+    }
+
     proptest! {
+        /// Following one that moves away and then brakes at a_o, a vehicle that flies the
+        /// filter (no lag) at a_b <= a_o never comes within the stand-off of it.
+        #[test]
+        fn following_one_that_brakes_keeps_the_stand_off(
+            d in 15.0..79.0f64, u in 0.0..15.0f64, v0 in 0.0..20.0f64, a_b in 2.0..8.0f64
+        ) {
+            let p = SafetyParams { brake: a_b, ..P };
+            let a_o = p.other_brake;
+            let start = (u * u * a_b / a_o + 2.0 * a_b * (d - 14.0)).sqrt();
+            let (mut me, mut vel) = (0.0, v0.min(start));
+            let (mut it, mut vit) = (d, u);
+            let dt = 0.01;
+            for _ in 0..4000 {
+                let other = OtherUav { pos: ne(it, 0.0), vel: ne(vit, 0.0) };
+                let v = filter(&p, ne(me, 0.0), ne(vel, 0.0), ne(20.0, 0.0), &[other], &[]);
+                // We change speed at a_b at most, as the filter assumes.
+                vel += (v.x - vel).clamp(-a_b * dt, a_b * dt);
+                me += vel * dt;
+                vit = (vit - a_o * dt).max(0.0);
+                it += vit * dt;
+                prop_assert!(it - me >= 14.0 - 0.5, "gap {} at {} m/s", it - me, vel);
+            }
+        }
+
         /// Whatever the command, the filtered velocity never closes on a hazard faster than
         /// the braking law allows (single hazard: exact projection).
         #[test]

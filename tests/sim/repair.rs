@@ -191,10 +191,12 @@ struct Watch {
     velocity: Vec<(u64, [f32; 2])>,
     /// When the companion (re)started (`BOOT` records), µs.
     boots: Vec<u64>,
+    /// Ticks at which the safety layer changed the command (`SAFETY` 1), µs.
+    safety: Vec<u64>,
 }
 impl FrameLog for Watch {
     fn enabled(&self) -> bool {
-        false
+        true
     }
     fn record(&mut self, vehicle: usize, t_us: u64, link: LogLink, frame: &[u8]) {
         if vehicle != self.k {
@@ -214,6 +216,16 @@ impl FrameLog for Watch {
                 if d.name.to_str().unwrap_or("").starts_with("BOOT") =>
             {
                 self.boots.push(t_us)
+            }
+            (LogLink::Decision, MavMessage::NAMED_VALUE_FLOAT(d))
+                if d.name
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches(char::from(0))
+                    == "SAFETY"
+                    && d.value > 0.5 =>
+            {
+                self.safety.push(t_us)
             }
             _ => {}
         }
@@ -235,11 +247,13 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
         setpoints: Vec::new(),
         velocity: Vec::new(),
         boots: Vec::new(),
+        safety: Vec::new(),
     };
     let res = run_logged(&sc, r, &mut w).unwrap();
     assert_repaired(&res);
     // The first setpoint after the restart is within one step of a_formation (4 m/s^2,
-    // 20 Hz) of the velocity the vehicle reports; so is every later change.
+    // 20 Hz) of the velocity the vehicle reports; so is every later change the safety
+    // layer did not make (it brakes at once where it must: `SAFETY` records).
     // Faults count from the moment every vehicle is at altitude: the second BOOT is the
     // restart, 1 s after the daemon went down.
     assert_eq!(w.boots.len(), 2, "{:?}", w.boots);
@@ -250,10 +264,22 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
     let (_, v0) = w.velocity.iter().rev().find(|v| v.0 <= *t0).unwrap();
     let step = |a: [f32; 2], b: [f32; 2]| f64::from((a[0] - b[0]).hypot(a[1] - b[1]));
     let bound = 4.0 * 0.05 + 1e-3;
-    assert!(step(*sp0, *v0) <= bound, "{sp0:?} vs {v0:?}");
-    for pair in after.windows(2) {
-        assert!(step(pair[0].1, pair[1].1) <= bound + 0.05, "{pair:?}");
+    // Unless the safety layer changed it (safety wins over smoothness): the vehicle flew
+    // on for 1 s unled and may have closed on the one ahead; then it only slows down.
+    let speed = |a: [f32; 2]| a[0].hypot(a[1]);
+    if w.safety.contains(t0) {
+        assert!(speed(*sp0) < speed(*v0), "{sp0:?} vs {v0:?}");
+    } else {
+        assert!(step(*sp0, *v0) <= bound, "{sp0:?} vs {v0:?}");
     }
+    let mut smooth = 0;
+    for pair in after.windows(2) {
+        if !w.safety.contains(&pair[1].0) {
+            assert!(step(pair[0].1, pair[1].1) <= bound + 0.05, "{pair:?}");
+            smooth += 1;
+        }
+    }
+    assert!(smooth > after.len() / 2, "{smooth} of {}", after.len());
     // And no setpoint went out while it was down.
     assert!(
         !w.setpoints

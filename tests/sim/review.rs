@@ -339,12 +339,14 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
     let base_events = count_of(&base_html);
     let base_timeline =
         series(&std::fs::read_to_string(run.join("review-base/timeline.svg")).unwrap());
-    let instants_of = |items: &[String]| -> usize {
+    let count_in = |items: &[String], what: &str| -> usize {
         items
             .iter()
-            .find_map(|s| s.strip_prefix("event instants ("))
+            .find_map(|s| s.strip_prefix(what))
             .map_or(0, |s| s.trim_end_matches(')').parse().unwrap())
     };
+    let instants_of = |items: &[String]| count_in(items, "event instants (");
+    let intervals_of = |items: &[String]| count_in(items, "event intervals (");
     let base: u64 = json(&run.join("vehicle-1.json"))["base_us"]
         .as_u64()
         .unwrap();
@@ -413,8 +415,10 @@ fn review_lists_the_logged_events_and_takes_explicit_logs() {
     // The companions' own events, and the 5 + 5 texts and 1 safety interval added.
     assert_eq!(count_of(&html), base_events + 11, "{base_events} before");
     let timeline = series(&std::fs::read_to_string(out.join("timeline.svg")).unwrap());
-    assert!(
-        timeline.contains(&"event intervals (1)".to_string()),
+    // The added safety interval beside the run's own (the safety layer's near passes).
+    assert_eq!(
+        intervals_of(&timeline),
+        intervals_of(&base_timeline) + 1,
         "{timeline:?}"
     );
     assert_eq!(
