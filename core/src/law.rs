@@ -688,11 +688,36 @@ impl LawContext {
             safety_active = (vel_cmd - v_ref).norm() > 1e-9;
             st.push
                 .step(inp.dt, me.pos, slot_pos, f.uav_bound, law.safety_push_max_m);
-        }
-        st.v_ref = Some(vel_cmd);
-        if st.push.holding {
-            // Pushed beyond the bound: hold, whatever keeps following (`crate::push`).
-            vel_cmd = Ne::zeros();
+            st.v_ref = Some(vel_cmd);
+            if st.push.holding {
+                // Pushed beyond the bound: hold, whatever keeps following (`crate::push`).
+                // A silent vehicle's discs and the obstacles still move us: they do not
+                // keep clear of us. The vehicles we hear move us only while those do, so
+                // that a disc does not push us into a neighbour (then both would hold
+                // there, binding each other's command for ever).
+                let hold = |uavs: &[OtherUav]| {
+                    let obstacles = &self.mission.obstacles;
+                    filter_report(
+                        &safety,
+                        me.pos,
+                        me.vel,
+                        Ne::zeros(),
+                        uavs,
+                        obstacles,
+                        inp.ghosts,
+                    )
+                    .v
+                };
+                vel_cmd = hold(&[]);
+                if vel_cmd != Ne::zeros() {
+                    vel_cmd = hold(&others[..no]);
+                }
+                if vel_cmd.norm() > law.v_max {
+                    vel_cmd *= law.v_max / vel_cmd.norm();
+                }
+            }
+        } else {
+            st.v_ref = Some(vel_cmd);
         }
         StepOutput {
             vel_cmd,

@@ -5,31 +5,44 @@
 //! or a near pass pushes a vehicle a few tens of metres at most. A hazard that keeps
 //! following the vehicle while it flees (a forged peer placed beside it, a vehicle flying
 //! out of control) would push it for ever: at `v_max`, across the country. Past
-//! `[law] safety_push_max_m` the vehicle holds (zero horizontal velocity) and the companion
-//! raises an alarm, until no other UAV has bound its command for [`PUSH_QUIET_S`].
+//! `[law] safety_push_max_m` the vehicle holds (zero horizontal velocity, or what the obstacles
+//! and the silent vehicles' discs demand, as they do not move out of its way, keeping clear of
+//! the UAVs it hears meanwhile) and the companion raises an alarm, until no other UAV has
+//! bound its command for [`PUSH_QUIET_S`].
 //!
 //! **The push** of an episode (consecutive steps in which another UAV's constraint changed
 //! the command, with gaps shorter than [`PUSH_QUIET_S`]) is the smaller of
 //! - how far the vehicle moved since the episode began, and
-//! - how far its offset from its slot changed since then.
+//! - how much farther from its slot it got than the nearest it came since then.
 //!
 //! The first alone would count the formation's own progress (a vehicle flying its slot while
 //! a neighbour limits it sideways moves hundreds of metres); the second alone would count a
 //! wait (blocked by a crossing vehicle while the slot moves on). A chase makes both grow.
+//! Flying toward the slot is no push, nor is a slot that jumps ([`SLOT_JUMP_M`] in one step:
+//! a repair gave the vehicle another slot); the distance is counted from the new slot on.
+//! (Before, the change of the offset counted: a reassignment 117 m away in the middle of a
+//! long episode, and the flight to the new slot, made a vehicle hold, cut off from the
+//! formation: ArduCopter apex-companion-dead, seed 231.)
 
 use crate::geo::Ne;
 
 /// A push episode ends after this long without another UAV binding the command, s.
 pub const PUSH_QUIET_S: f64 = 3.0;
 
+/// A slot that moves farther than this in one control step was reassigned, m: the leader
+/// moves it at most `v_max * dt` (2 m at 20 m/s and 0.1 s) and the scale slowly.
+pub const SLOT_JUMP_M: f64 = 5.0;
+
 /// One vehicle's push episode.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PushBound {
-    /// Own position and own offset from the slot when the episode began, m; None outside
-    /// an episode.
-    start: Option<(Ne, Ne)>,
+    /// Own position when the episode began, and the nearest own distance from the slot
+    /// since then (or since the slot last jumped), m; None outside an episode.
+    start: Option<(Ne, f64)>,
     /// Time since another UAV last bound the command, s.
     quiet_s: f64,
+    /// The slot of the previous step, m.
+    last_slot: Option<Ne>,
     /// The largest push of this episode, m.
     pub pushed_m: f64,
     /// Pushed beyond the bound in this episode: hold.
@@ -41,18 +54,33 @@ impl PushBound {
     /// m); `uav_bound` says another UAV's constraint changed the command. Returns whether
     /// the vehicle must hold.
     pub fn step(&mut self, dt: f64, pos: Ne, slot: Ne, uav_bound: bool, limit_m: f64) -> bool {
-        let offset = pos - slot;
+        let off = (pos - slot).norm();
+        let jumped = self
+            .last_slot
+            .is_some_and(|last| (slot - last).norm() > SLOT_JUMP_M);
+        self.last_slot = Some(slot).filter(|s| s.iter().all(|x| x.is_finite()));
+        if jumped && let Some((_, r0)) = &mut self.start {
+            // The jump moved the slot, not us.
+            *r0 = off;
+        }
         if uav_bound {
             self.quiet_s = 0.0;
-            let (p0, o0) = *self.start.get_or_insert((pos, offset));
-            let pushed = (pos - p0).norm().min((offset - o0).norm());
+            let (p0, r0) = self.start.get_or_insert((pos, off));
+            // Counted from the nearest it came: a vehicle that flew toward its slot and is
+            // then pushed away is pushed from there.
+            *r0 = r0.min(off);
+            let (p0, r0) = (*p0, *r0);
+            let pushed = (pos - p0).norm().min(off - r0);
             if pushed.is_finite() {
                 self.pushed_m = self.pushed_m.max(pushed);
             }
         } else if self.start.is_some() {
             self.quiet_s += dt.max(0.0);
             if self.quiet_s >= PUSH_QUIET_S - 1e-9 {
-                *self = Self::default();
+                *self = Self {
+                    last_slot: self.last_slot,
+                    ..Self::default()
+                };
             }
         }
         if self.pushed_m > limit_m {
@@ -90,7 +118,39 @@ mod tests {
             assert!(b.step(DT, ne(0.0, -200.0), ne(0.0, 0.0), false, 100.0));
         }
         assert!(!b.step(DT, ne(0.0, -200.0), ne(0.0, 0.0), false, 100.0));
-        assert_eq!(b, PushBound::default());
+        assert!(!b.holding && b.pushed_m == 0.0, "{b:?}");
+    }
+
+    #[test]
+    fn a_new_slot_in_the_middle_of_an_episode_is_no_push() {
+        // Flying the slot at 10 m/s beside a neighbour for 15 s (150 m), then a repair gives
+        // the vehicle a slot 117 m to the side, which it flies to, still bound.
+        let mut b = PushBound::default();
+        let (mut t, mut side) = (0.0, 0.0);
+        while t < 30.0 {
+            let slot = ne(10.0 * t, if t < 15.0 { 0.0 } else { 117.0 });
+            if t >= 15.0 {
+                side = (side + 10.0 * DT).min(117.0);
+            }
+            assert!(
+                !b.step(DT, ne(10.0 * t, side), slot, true, 100.0),
+                "{t}: {b:?}"
+            );
+            t += DT;
+        }
+        assert!(b.pushed_m < 1.0, "{b:?}");
+        // A chase after the jump still counts in full.
+        for k in 0..200 {
+            let t = 30.0 + f64::from(k) * DT;
+            b.step(
+                DT,
+                ne(10.0 * t, 117.0 - 20.0 * f64::from(k) * DT),
+                ne(10.0 * t, 117.0),
+                true,
+                100.0,
+            );
+        }
+        assert!(b.holding, "{b:?}");
     }
 
     #[test]
