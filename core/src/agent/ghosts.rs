@@ -222,11 +222,13 @@ pub enum GhostEvent {
 
 impl Agent {
     /// Rebuilds the silent vehicles' discs at `now`: every other vehicle last heard in the
-    /// air, well within radio range ([`GHOST_RANGE_FRACTION`]), of which no news, direct
-    /// or relayed, has come for the lost timeout (the repair takes it for lost at the same
-    /// moment). A vehicle only out of our own range, or behind a few lost frames, is not
-    /// one: the others' news of it is fresh. Between the extrapolation bound and then, the
-    /// safety layer keeps clear of it as extrapolated ([`Agent::fading`]).
+    /// air of which no news, direct or relayed, has come for the lost timeout (the repair
+    /// takes it for lost at the same moment), and that was either well within radio range
+    /// ([`GHOST_RANGE_FRACTION`]) or heard by nobody after our last frame of it (within
+    /// [`FADING_NEWS_SLACK_S`]): our news of it is the latest there is. A vehicle only out
+    /// of our own range, or behind a few lost frames, is not one: the others' news of it is
+    /// fresh, or was newer than ours. Between the extrapolation bound and then, the safety
+    /// layer keeps clear of it as extrapolated ([`Agent::fading`]).
     pub(super) fn update_ghosts(&mut self, now: f64) {
         self.ghost_buf.clear();
         for v in 0..self.peers.len() {
@@ -235,7 +237,7 @@ impl Agent {
                     now - s.t > self.cfg.extrapolate_max_s
                         && -s.down >= GHOST_MIN_ALT_M
                         && !self.news_fresh(v, now, true)
-                        && self.well_in_range(v, &s)
+                        && (self.well_in_range(v, &s) || self.latest_news_ours(v, &s, now))
                 });
             if silent && let Some(s) = self.peers[v] {
                 // Its last setpoint, if heard with its last position.
@@ -286,6 +288,19 @@ impl Agent {
         self.peer_cmd[v]
             .filter(|&(_, at)| at >= t - CMD_FRESH_S)
             .map(|(c, _)| c)
+    }
+
+    /// Whether our last frame `s` of vehicle `v` is the latest news of it that anyone has:
+    /// nobody relayed newer (within [`FADING_NEWS_SLACK_S`]), and we still hear another
+    /// vehicle directly, so that relayed news could reach us. Cut off ourselves, we know
+    /// nothing of what the others hear.
+    fn latest_news_ours(&self, v: usize, s: &super::Stamped, now: f64) -> bool {
+        let hears_another = self.peers.iter().enumerate().any(|(w, p)| {
+            w != v
+                && w != self.own_slot
+                && p.is_some_and(|p| now - p.t <= self.cfg.extrapolate_max_s)
+        });
+        hears_another && self.news[v].t <= s.t + FADING_NEWS_SLACK_S
     }
 
     /// Whether peer `v`, last accepted at `s`, was then well within radio range of us
