@@ -689,8 +689,10 @@ impl LawContext {
             st.push
                 .step(inp.dt, me.pos, slot_pos, f.uav_bound, law.safety_push_max_m);
             st.v_ref = Some(vel_cmd);
-            if st.push.holding {
-                // Pushed beyond the bound: hold, whatever keeps following (`crate::push`).
+            if st.push.holding && vel_cmd.dot(&(slot_pos - me.pos)) <= 0.0 {
+                // Pushed beyond the bound: hold, whatever keeps following (`crate::push`),
+                // unless the command takes us back toward the slot (that is no push; held,
+                // a vehicle blocked beside a neighbour that waited for it held for ever).
                 // A silent vehicle's discs and the obstacles still move us: they do not
                 // keep clear of us. The vehicles we hear move us only while those do, so
                 // that a disc does not push us into a neighbour (then both would hold

@@ -264,3 +264,50 @@ fn a_way_past_a_silent_vehicles_disc_is_blocked_within_the_margin() {
     // A zero-length way is a point.
     assert!(blocked(ne(0.0, 40.0), ne(0.0, 40.0), &disc, 14.0));
 }
+
+#[test]
+fn a_held_vehicle_stays_but_flies_back_toward_its_slot_and_clear_of_a_silent_disc() {
+    // UAV 1 is held by the push bound 150 m west of its slot (the slot is east of it).
+    let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+    let mut swarm = in_slots(&ctx, &LawState::new(&ctx));
+    let me = swarm[0].unwrap().pos + ne(0.0, -150.0);
+    swarm[0] = Some(Kin {
+        pos: me,
+        vel: Ne::zeros(),
+    });
+    let step = |bystanders: &[Kin], ghosts: &[Obstacle]| {
+        let mut st = LawState::new(&ctx);
+        st.push.holding = true;
+        st.push.pushed_m = 200.0;
+        ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 0,
+                swarm: &swarm,
+                hold_leader: true,
+                slot_bias: Ne::zeros(),
+                straggler: false,
+                bystanders,
+                ghosts,
+            },
+        )
+    };
+    let at = |east: f64| Kin {
+        pos: me + ne(0.0, east),
+        vel: Ne::zeros(),
+    };
+    // A vehicle 6 m east, between it and its slot, would push it farther west: it holds.
+    let out = step(&[at(6.0)], &[]);
+    assert_eq!(out.vel_cmd, Ne::zeros(), "{out:?}");
+    // One 6 m west pushes it back toward its slot: that is no push, it goes.
+    let out = step(&[at(-6.0)], &[]);
+    assert!(out.vel_cmd.y > 0.1, "{out:?}");
+    // A silent vehicle's disc 8 m east does not keep clear of it: held, it still gives way.
+    let disc = Obstacle {
+        center: me + ne(0.0, 8.0),
+        radius: 2.0,
+    };
+    let out = step(&[], &[disc]);
+    assert!(out.vel_cmd.y < -0.1, "{out:?}");
+}
