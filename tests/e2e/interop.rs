@@ -790,8 +790,8 @@ fn pymavlink_reads_our_tlogs_with_the_same_counts_and_values() {
     .unwrap()
         + "\n[sim]\nduration_s = 100.0\n";
     let sc = dir.join("interop-tlog.toml");
-    // The simulation, then five pymavlink readers side by side: both cores.
-    let _cpu = crate::cpu(2);
+    // The simulation, then five pymavlink readers side by side: most of both cores.
+    let _cpu = crate::cpu(3);
     std::fs::write(&sc, text).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_cmufc"))
         .args(["sim", "--no-plots", "--out"])

@@ -6,26 +6,27 @@
 //! everything that can run on virtual time runs in process instead
 //! (sitl/tests/companion.rs, tests/sim/repair.rs, tests/sim/paper_scenarios.rs).
 //!
-//! libtest runs three tests at once here (`RUST_TEST_THREADS` in .cargo/config.toml) on
-//! this two-core machine: a flight at [`SPEEDUP`] uses most of a core, so the flights take
-//! one of two [`cpu`] slots each, and the tests that mostly wait on timeouts (check,
-//! failsafe, signing, most of interop) fill the third thread beside them.
+//! libtest runs six tests at once here (`RUST_TEST_THREADS` in .cargo/config.toml) on this
+//! two-core machine: a flight at [`SPEEDUP`] spends most of its time waiting on the SITL's
+//! clock, so four take one [`cpu`] unit each, and the tests that mostly wait on timeouts
+//! (check, failsafe, signing, most of interop) fill the other threads beside them.
 
 use std::sync::{Condvar, Mutex};
 
 /// How much faster than real time the SITL flies in the launch-style tests. At 10x a launch
-/// of five daemons uses about 0.5 of a core here (one datagram per step and per control
-/// pass), so two side by side fit on two cores.
+/// of five daemons (test profile) used 8.6 s of CPU in a 26.4 s flight of vehicle-loss here:
+/// a third of a core.
 pub(crate) const SPEEDUP: f64 = 10.0;
 
-/// CPU slots: two, one per core.
-static SLOTS: (Mutex<usize>, Condvar) = (Mutex::new(2), Condvar::new());
+/// CPU units: five, a flight at [`SPEEDUP`] taking one (a third of a core), so four flights
+/// and the waiting tests share the two cores.
+static SLOTS: (Mutex<usize>, Condvar) = (Mutex::new(5), Condvar::new());
 
-/// Held while a test uses `n` cores' worth of CPU (a flight at [`SPEEDUP`]: 1; five
-/// pymavlink readers: 2); released on drop.
+/// Held while a test uses `n` CPU units (a flight at [`SPEEDUP`]: 1; five pymavlink
+/// readers: 3); released on drop.
 pub(crate) struct Cpu(usize);
 
-/// Waits for `n` (1 or 2) of the two CPU slots.
+/// Waits for `n` (1 to 5) of the five CPU units.
 pub(crate) fn cpu(n: usize) -> Cpu {
     let (m, cv) = &SLOTS;
     let mut free = m.lock().unwrap_or_else(|e| e.into_inner());
