@@ -325,6 +325,9 @@ fn a_cut_link_and_a_killed_daemon_give_the_documented_behaviour() {
     // again. Its companion HEARTBEAT says STANDBY, so the others repair around it and do
     // not wait for it.
     after_airborne(&out, t0, 15.0);
+    // "Airborne" is every vehicle above 0.8 H; on a loaded machine 15 s of SITL time can be
+    // too few for vehicle 5 to finish its climb, and the cut must find it flying.
+    wait_log(&out, 5, "Climb -> Flying", t0);
     let a5 = format!("{}a5", net.tag);
     ip(&["-n", &net.ns(5), "link", "set", &a5, "down"]).unwrap();
     wait_log(&out, 5, "Flying -> FcLost", t0);
