@@ -627,9 +627,7 @@ impl LawContext {
         if gap.norm() > law.windup_limit {
             v_ref = me.vel + gap * (law.windup_limit / gap.norm());
         }
-        if v_ref.norm() > law.v_max {
-            v_ref *= law.v_max / v_ref.norm();
-        }
+        v_ref = v_ref.cap_magnitude(law.v_max);
         let mut vel_cmd = v_ref;
         let mut safety_active = false;
         if cmufc {
@@ -681,10 +679,7 @@ impl LawContext {
                 &self.mission.obstacles,
                 inp.ghosts,
             );
-            vel_cmd = f.v;
-            if vel_cmd.norm() > law.v_max {
-                vel_cmd *= law.v_max / vel_cmd.norm();
-            }
+            vel_cmd = f.v.cap_magnitude(law.v_max);
             safety_active = (vel_cmd - v_ref).norm() > 1e-9;
             st.push
                 .step(inp.dt, me.pos, slot_pos, f.uav_bound, law.safety_push_max_m);
@@ -714,9 +709,7 @@ impl LawContext {
                 if vel_cmd != Ne::zeros() {
                     vel_cmd = hold(&others[..no]);
                 }
-                if vel_cmd.norm() > law.v_max {
-                    vel_cmd *= law.v_max / vel_cmd.norm();
-                }
+                vel_cmd = vel_cmd.cap_magnitude(law.v_max);
             }
         } else {
             st.v_ref = Some(vel_cmd);

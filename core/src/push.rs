@@ -69,8 +69,7 @@ impl PushBound {
             // Counted from the nearest it came: a vehicle that flew toward its slot and is
             // then pushed away is pushed from there.
             *r0 = r0.min(off);
-            let (p0, r0) = (*p0, *r0);
-            let pushed = (pos - p0).norm().min(off - r0);
+            let pushed = (pos - *p0).norm().min(off - *r0);
             if pushed.is_finite() {
                 self.pushed_m = self.pushed_m.max(pushed);
             }
@@ -118,7 +117,12 @@ mod tests {
             assert!(b.step(DT, ne(0.0, -200.0), ne(0.0, 0.0), false, 100.0));
         }
         assert!(!b.step(DT, ne(0.0, -200.0), ne(0.0, 0.0), false, 100.0));
-        assert!(!b.holding && b.pushed_m == 0.0, "{b:?}");
+        // A new episode, only the slot remembered.
+        let fresh = PushBound {
+            last_slot: Some(ne(0.0, 0.0)),
+            ..PushBound::default()
+        };
+        assert_eq!(b, fresh);
     }
 
     #[test]

@@ -45,6 +45,30 @@ fn in_slots(ctx: &LawContext, st: &LawState) -> Vec<Option<Kin>> {
         .collect()
 }
 
+/// One 0.05 s step of UAV 1 (slot 0) with the leader held, beside `bystanders` and the
+/// silent vehicles' discs `ghosts`.
+fn held_leader_step(
+    ctx: &LawContext,
+    st: &mut LawState,
+    swarm: &[Option<Kin>],
+    bystanders: &[Kin],
+    ghosts: &[Obstacle],
+) -> StepOutput {
+    ctx.step(
+        st,
+        &StepInput {
+            dt: 0.05,
+            own_slot: 0,
+            swarm,
+            hold_leader: true,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders,
+            ghosts,
+        },
+    )
+}
+
 #[test]
 fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
     let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
@@ -81,20 +105,7 @@ fn the_safety_layer_keeps_clear_of_a_bystander() {
         vel: Ne::zeros(),
     }];
     let step = |bystanders: &[Kin]| {
-        let mut st = LawState::new(&ctx);
-        ctx.step(
-            &mut st,
-            &StepInput {
-                dt: 0.05,
-                own_slot: 0,
-                swarm: &swarm,
-                hold_leader: true,
-                slot_bias: Ne::zeros(),
-                straggler: false,
-                bystanders,
-                ghosts: &[],
-            },
-        )
+        held_leader_step(&ctx, &mut LawState::new(&ctx), &swarm, bystanders, &[])
     };
     let (alone, near) = (step(&[]), step(&bystander));
     assert!(!alone.safety_active, "{alone:?}");
@@ -279,19 +290,7 @@ fn a_held_vehicle_stays_but_flies_back_toward_its_slot_and_clear_of_a_silent_dis
         let mut st = LawState::new(&ctx);
         st.push.holding = true;
         st.push.pushed_m = 200.0;
-        ctx.step(
-            &mut st,
-            &StepInput {
-                dt: 0.05,
-                own_slot: 0,
-                swarm: &swarm,
-                hold_leader: true,
-                slot_bias: Ne::zeros(),
-                straggler: false,
-                bystanders,
-                ghosts,
-            },
-        )
+        held_leader_step(&ctx, &mut st, &swarm, bystanders, ghosts)
     };
     let at = |east: f64| Kin {
         pos: me + ne(0.0, east),
