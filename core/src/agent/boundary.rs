@@ -2,6 +2,7 @@
 //! value ranges) and validated into domain types; a refusal is a [`Reject`] value and is
 //! counted in [`Rejects`].
 
+use super::clocks::{Commit, Fit};
 use super::identity::{ALARM_CLEAR_S, reachable};
 use super::{Agent, IdentityAlarm, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
@@ -108,8 +109,8 @@ pub(super) enum Bucket {
 /// Slack on how far a swarm status may put the leader from its sender, m.
 pub const LEADER_SLACK_M: f64 = 100.0;
 
-/// The ordering check of one sender's `time_boot_ms`: `prev` is the (time_boot_ms, agent
-/// time) of its latest accepted position.
+/// The ordering check of the own FC's `time_boot_ms` (a peer's has one per clock,
+/// `clocks`): `prev` is the (time_boot_ms, agent time) of its latest accepted position.
 pub(super) fn check_order(
     prev: Option<(u32, f64)>,
     time_boot_ms: u32,
@@ -138,14 +139,15 @@ pub(super) fn check_order(
 
 impl Agent {
     /// The order and plausibility checks of a peer's position against its latest accepted
-    /// one (a sender silent for [`SENDER_RESTART_S`] starts afresh).
+    /// one (a sender silent for [`SENDER_RESTART_S`] starts afresh): the clock it fits
+    /// (`clocks`), to commit once every other check passed.
     fn check_peer_position(
-        &self,
+        &mut self,
         slot: usize,
         s: &Stamped,
         time_boot_ms: u32,
         now: f64,
-    ) -> Result<(), Reject> {
+    ) -> Result<Fit, Reject> {
         let seen = self.peer_seen[slot];
         // A position that continues the refused stream of an alarm is the forger, passing
         // close to the genuine vehicle or waiting for it to fall silent: refused, until the
@@ -157,21 +159,18 @@ impl Agent {
         {
             return Err(Reject::Implausible);
         }
-        check_order(seen, time_boot_ms, now)?;
-        if let (Some(last), Some((last_tbm, t))) = (self.peers[slot], seen)
+        let fit = self.peer_clocks[slot].classify(time_boot_ms, now)?;
+        // The sender's own time only between two positions of one clock.
+        let sender_dt = fit
+            .sender_dt
+            .filter(|_| self.peer_clocks[slot].on_track(&fit));
+        if let (Some(last), Some((_, t))) = (self.peers[slot], seen)
             && now - t <= SENDER_RESTART_S
-            && !reachable(
-                &last,
-                last_tbm,
-                &s.kin,
-                time_boot_ms,
-                now,
-                self.cfg.peer_max_accel,
-            )
+            && !reachable(&last, sender_dt, &s.kin, now, self.cfg.peer_max_accel)
         {
             return Err(Reject::Implausible);
         }
-        Ok(())
+        Ok(fit)
     }
 
     /// Takes one token from `slot`'s bucket `which`, or refuses the frame as a flood.
@@ -203,6 +202,11 @@ impl Agent {
             now,
             self.cfg.peer_max_accel,
         );
+        self.queue_alarm(a);
+    }
+
+    /// Queues an identity alarm for the companion, counting the new ones.
+    fn queue_alarm(&mut self, a: Option<IdentityAlarm>) {
         if let Some(a) = a {
             if matches!(a, IdentityAlarm::Raised { first: true, .. }) {
                 self.identity_alarms += 1;
@@ -347,13 +351,22 @@ impl Agent {
         match msg {
             MavMessage::GLOBAL_POSITION_INT(d) => {
                 let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
-                if let Err(e) = self.check_peer_position(slot, &s, d.time_boot_ms, now) {
-                    if e != Reject::Duplicate {
-                        self.watch_refusal(slot, Some((&s, d.time_boot_ms)), now);
+                let fit = match self.check_peer_position(slot, &s, d.time_boot_ms, now) {
+                    Ok(fit) => fit,
+                    Err(e) => {
+                        if e != Reject::Duplicate {
+                            self.watch_refusal(slot, Some((&s, d.time_boot_ms)), now);
+                        }
+                        return Err(e);
                     }
-                    return Err(e);
-                }
+                };
                 self.take_token(slot, Bucket::Position, now)?;
+                if let Commit::TwoClocks { apart_s } =
+                    self.peer_clocks[slot].commit(fit, d.time_boot_ms, now)
+                {
+                    let a = self.identity[slot].two_clocks(self.cfg.slots[slot], now, apart_s);
+                    self.queue_alarm(a);
+                }
                 let restart = self.peer_seen[slot].is_none_or(|(_, t)| now - t > SENDER_RESTART_S);
                 let a_max = self.cfg.peer_max_accel;
                 if restart && self.identity[slot].continues(&s, d.time_boot_ms, now, a_max) {

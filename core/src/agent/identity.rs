@@ -49,17 +49,23 @@ pub const ALARM_CLEAR_S: f64 = 10.0;
 /// Consistent refused positions in a row that make a second stream.
 const SECOND_STREAM_FRAMES: u32 = 3;
 
-/// Whether a vehicle at `last` (sent at `last_tbm`, ms) can be at `new` at `tbm`, arriving
-/// at `now` (agent clock, s), accelerating at most `a_max` m/s^2. `tbm` follows
-/// `last_tbm` (the order check ran first).
-pub fn reachable(last: &Stamped, last_tbm: u32, new: &Kin, tbm: u32, now: f64, a_max: f64) -> bool {
-    let sender_dt = f64::from(tbm.wrapping_sub(last_tbm)) / 1000.0;
-    let dt = sender_dt.min((now - last.t).max(0.0) + LATENCY_SLACK_S);
+/// Whether a vehicle at `last` can be at `new` arriving at `now` (agent clock, s),
+/// accelerating at most `a_max` m/s^2. `sender_dt` is the sender's own time between the two
+/// (`time_boot_ms`), when both are on one of its clocks (`clocks`); it counts for at most
+/// our time between their arrivals plus [`LATENCY_SLACK_S`], and without it our time does.
+pub fn reachable(last: &Stamped, sender_dt: Option<f64>, new: &Kin, now: f64, a_max: f64) -> bool {
+    let ours = (now - last.t).max(0.0);
+    let dt = sender_dt.map_or(ours, |s| s.min(ours + LATENCY_SLACK_S));
     let dt_a = dt + 0.2;
     let pos_err = (new.pos - (last.kin.pos + last.kin.vel * dt)).norm();
     let vel_err = (new.vel - last.kin.vel).norm();
     pos_err <= 0.5 * a_max * dt_a * dt_a + POS_NOISE_M + VEL_NOISE_MPS * dt
         && vel_err <= a_max * dt_a + VEL_NOISE_MPS
+}
+
+/// The sender's time from `last_tbm` to `tbm`, s (`tbm` follows it).
+fn since(last_tbm: u32, tbm: u32) -> Option<f64> {
+    Some(f64::from(tbm.wrapping_sub(last_tbm)) / 1000.0)
 }
 
 /// An alarm about one identity, for the companion to announce.
@@ -69,11 +75,15 @@ pub enum IdentityAlarm {
     Raised {
         /// The system id.
         sysid: u8,
-        /// Its positions refused in this alarm so far.
+        /// Its inputs refused in this alarm so far (for two clocks: positions accepted on
+        /// either while it lasts).
         refused: u64,
         /// Distance between the accepted and the refused stream, m, when the refused
         /// positions are consistent with each other (two vehicles under one id).
         apart_m: Option<f64>,
+        /// How far apart the two clocks heard under this id are, s, when the alarm is
+        /// about two interleaved clocks (`clocks`).
+        clocks_apart_s: Option<f64>,
         /// First announcement of this alarm (not a repeat).
         first: bool,
     },
@@ -87,6 +97,16 @@ pub enum IdentityAlarm {
 impl std::fmt::Display for IdentityAlarm {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
+            Self::Raised {
+                sysid,
+                clocks_apart_s: Some(dt),
+                ..
+            } => write!(
+                f,
+                "ALARM: sysid {sysid} heard on two clocks {:.2} s apart, one forged; \
+                 both checked against one track",
+                dt.abs()
+            ),
             Self::Raised {
                 sysid,
                 refused,
@@ -135,7 +155,7 @@ impl IdentityWatch {
         let mut apart_m = None;
         if let Some((s, tbm)) = position {
             let chained = self.other.is_some_and(|(o, otbm)| {
-                tbm >= otbm && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+                tbm >= otbm && reachable(&o, since(otbm, tbm), &s.kin, now, a_max)
             });
             self.consistent = if chained { self.consistent + 1 } else { 0 };
             self.other = Some((*s, tbm));
@@ -143,6 +163,29 @@ impl IdentityWatch {
                 .then(|| accepted.map(|a| (a.kin.pos - s.kin.pos).norm()))
                 .flatten();
         }
+        self.note(sysid, now, apart_m, None)
+    }
+
+    /// A second clock of this identity, interleaved with the first, had a position
+    /// accepted at `now` (`clocks`): `apart_s` between them. Returns the alarm due.
+    pub(super) fn two_clocks(
+        &mut self,
+        sysid: u8,
+        now: f64,
+        apart_s: f64,
+    ) -> Option<IdentityAlarm> {
+        self.note(sysid, now, None, Some(apart_s))
+    }
+
+    /// One more alarming input at `now`: raises the alarm on a burst, counts it in the
+    /// alarm in force, and says it again every [`ALARM_CLEAR_S`].
+    fn note(
+        &mut self,
+        sysid: u8,
+        now: f64,
+        apart_m: Option<f64>,
+        clocks_apart_s: Option<f64>,
+    ) -> Option<IdentityAlarm> {
         if self.recent.len() == ALARM_REFUSALS {
             self.recent.pop_front();
         }
@@ -157,26 +200,31 @@ impl IdentityWatch {
                         sysid,
                         refused: *n,
                         apart_m,
+                        clocks_apart_s,
                         first: false,
                     });
                 }
                 None
             }
             None => {
-                let burst = self.recent.len() == ALARM_REFUSALS
-                    && self
-                        .recent
-                        .front()
-                        .is_some_and(|&t| now - t <= ALARM_WINDOW_S);
+                // Two clocks are an alarm at once (`clocks` counted their interleaved
+                // positions); refusals need a burst.
+                let burst = clocks_apart_s.is_some()
+                    || self.recent.len() == ALARM_REFUSALS
+                        && self
+                            .recent
+                            .front()
+                            .is_some_and(|&t| now - t <= ALARM_WINDOW_S);
                 if !burst {
                     return None;
                 }
-                let n = ALARM_REFUSALS as u64;
+                let n = self.recent.len() as u64;
                 self.alarm = Some((n, now, now));
                 Some(IdentityAlarm::Raised {
                     sysid,
                     refused: n,
                     apart_m,
+                    clocks_apart_s,
                     first: true,
                 })
             }
@@ -207,7 +255,7 @@ impl IdentityWatch {
         self.other.is_some_and(|(o, otbm)| {
             tbm >= otbm
                 && now - o.t <= ALARM_WINDOW_S
-                && reachable(&o, otbm, &s.kin, tbm, now, a_max)
+                && reachable(&o, since(otbm, tbm), &s.kin, now, a_max)
         })
     }
 

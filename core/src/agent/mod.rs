@@ -21,6 +21,7 @@ use mavlink::dialects::ardupilotmega::{
 use std::sync::Arc;
 
 mod boundary;
+mod clocks;
 mod ghosts;
 mod identity;
 mod news;
@@ -38,9 +39,11 @@ use news::News;
 pub use reassign::RepairEvent;
 use reassign::{RepairState, occupant_bytes, present};
 
-/// A sender whose `time_boot_ms` went backwards is believed (it restarted) once nothing
-/// from it was accepted for this long, s. Before that, older and repeated times are
-/// refused as out of order and duplicates.
+/// A sender's clock is forgotten once nothing on it was accepted for this long, s; with no
+/// clock left, its next position starts afresh. A `time_boot_ms` that went backwards (a
+/// restarted sender, or a second source) is heard sooner, from the second frame that
+/// continues it (`clocks`); one older or repeated time alone is refused as out of order or
+/// a duplicate.
 pub const SENDER_RESTART_S: f64 = 1.0;
 
 /// Largest believable distance below or above the mission origin, metres.
@@ -233,6 +236,8 @@ pub struct Agent {
     own_seen: Option<(u32, f64)>,
     /// (time_boot_ms, agent time) of each peer's latest accepted position, by slot.
     peer_seen: Vec<Option<(u32, f64)>>,
+    /// The clocks heard under each peer's system id, for the order check (`clocks`).
+    peer_clocks: Vec<clocks::Clocks>,
     /// Each peer's rate-limit buckets (tokens, agent time of the last refill), by slot and
     /// `boundary::Bucket`.
     peer_tokens: Vec<[(f64, f64); 4]>,
@@ -321,6 +326,7 @@ impl Agent {
             },
             own_seen: None,
             peer_seen: vec![None; n],
+            peer_clocks: vec![clocks::Clocks::default(); n],
             peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 4]; n],
             identity: vec![IdentityWatch::default(); n],
             status_seen: vec![None; n],

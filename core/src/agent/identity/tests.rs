@@ -191,3 +191,64 @@ fn a_forger_crossing_the_genuine_track_cannot_take_it_over() {
     assert!((v.pos.x - 79.0).abs() < 2.0 && v.vel.x > 9.0, "{v:?}");
     assert_eq!(a.identity_alarms, 1);
 }
+
+#[test]
+fn a_copy_with_its_clock_ahead_cannot_shut_the_genuine_stream_out() {
+    // The clock-ahead lock-out: a forger sends the genuine vehicle 3's own positions with a
+    // clock 500 ms ahead, interleaved with it. Before clocks were kept apart, its first
+    // frame moved the order on and every genuine frame after it was refused.
+    let mut a = agent();
+    let p = peer(3);
+    let mut refused = 0;
+    let mut alarms = Vec::new();
+    for k in 0..40u32 {
+        let (t, m) = genuine(&a, k);
+        refused += u32::from(a.accept_peer(t, &p, &m).is_err());
+        let tf = t + 0.05;
+        let copy = at(&a, 10.0 * (tf - 1.0), 50.0, 10.0, 1500 + 100 * k);
+        assert_eq!(a.accept_peer(tf, &p, &copy), Ok(()), "copy {k}");
+        alarms.extend(a.take_alarms());
+    }
+    // One genuine frame refused (the one the copy overtook first); the track is true.
+    assert_eq!(refused, 1);
+    assert_eq!(a.rejects.out_of_order, 1);
+    let v = a.peer_view(2, 4.95).unwrap();
+    assert!((v.pos.x - 39.5).abs() < 1.0, "{v:?}");
+    // Reported as one identity on two clocks.
+    assert_eq!(a.identity_alarms, 1);
+    assert_eq!(alarms.len(), 1, "{alarms:?}");
+    let text = alarms[0].to_string();
+    assert!(
+        text.contains("sysid 3 heard on two clocks 0.45 s apart"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_drifting_copy_on_a_clock_ahead_cannot_drag_the_track_away() {
+    // The same forger, now drifting east at 3 m/s from the genuine track: its frames are
+    // believed while they stay within the reachable set of the genuine ones, and refused
+    // once they leave it. The genuine ones, on their own clock, always count.
+    let mut a = agent();
+    let p = peer(3);
+    for k in 0..100u32 {
+        let (t, m) = genuine(&a, k);
+        let r = a.accept_peer(t, &p, &m);
+        if r.is_ok() {
+            // Just after a genuine frame, the track is the genuine vehicle.
+            let v = a.peer_view(2, t).unwrap();
+            assert!((v.pos.y - 50.0).abs() < 0.5, "k {k}: {v:?}");
+        } else {
+            assert_eq!(k, 1, "only the overtaken frame is refused: {r:?}");
+        }
+        let tf = t + 0.05;
+        let drift = 3.0 * f64::from(k) * 0.1;
+        let copy = at(&a, 10.0 * (tf - 1.0), 50.0 + drift, 10.0, 1500 + 100 * k);
+        let _ = a.accept_peer(tf, &p, &copy);
+        // And never farther than the reachable set from it.
+        let v = a.peer_view(2, tf).unwrap();
+        assert!((v.pos.y - 50.0).abs() < 7.0, "k {k}: {v:?}");
+    }
+    assert!(a.rejects.implausible > 50, "{:?}", a.rejects);
+    assert_eq!(a.identity_alarms, 1);
+}
