@@ -176,12 +176,27 @@ impl Io {
             l.record(t, bytes);
         }
     }
-    /// The peer link's signature and CRC counters.
+    /// The peer link's counters (signatures, CRC, two sources), as the log holds them.
     fn link_counters(&self) -> LinkCounters {
+        let (two_sources, two_sources_sysid) = self.peers.two_sources();
         LinkCounters {
             auth: self.peers.auth.lock().map(|a| *a).unwrap_or_default(),
             crc_errors: self.peers.stats.lock().map(|s| s.crc_errors).unwrap_or(0),
+            two_sources,
+            two_sources_sysid,
         }
+        .logged()
+    }
+
+    /// Hands the companion the peer link's counters, logging those that changed (`LK_*`
+    /// input records, which replay feeds back).
+    fn feed_link_counters(&mut self, now: f64, comp: &mut Companion, last: &mut LinkCounters) {
+        let c = self.link_counters();
+        for m in c.records_since(last, (now * 1000.0) as u32) {
+            self.decision(now, &m);
+        }
+        *last = c;
+        comp.set_link_counters(c);
     }
     /// A decision: logged only, never sent.
     fn decision(&mut self, now: f64, msg: &MavMessage) {
@@ -252,6 +267,7 @@ pub async fn run(
     io.decision(0.0, &cmufc_core::tlog::Decision::Boot.to_msg(0));
     let mut report = Report::default();
     let mut last_phase = comp.phase().clone();
+    let mut link_fed = LinkCounters::default();
     // Rescheduled after every pass and every wake-up (see `watchdog_wait`).
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
@@ -293,7 +309,7 @@ pub async fn run(
         let now = clock.now(Instant::now());
         let pass = comp.pass_due(now);
         if pass {
-            comp.set_link_counters(io.link_counters());
+            io.feed_link_counters(now, &mut comp, &mut link_fed);
             let before = comp.stats().setpoints;
             comp.poll(now);
             while let Some(t) = comp.poll_transmit() {

@@ -163,6 +163,8 @@ pub struct PeerLink {
     pub stats: Arc<Mutex<DecodeStats>>,
     /// Counters of the signature checks (all zero with signing off).
     pub auth: Arc<Mutex<AuthStats>>,
+    /// One identity heard from two source addresses ([`SourceWatch`]).
+    sources: Arc<Mutex<SourceWatch>>,
     /// Signs our frames (None: signing off), with its timestamp store.
     signer: Option<(Signer, TimestampStore)>,
     /// The newest timestamp accepted from a peer: our timestamps follow it if our clock
@@ -209,7 +211,13 @@ impl PeerLink {
         let stats = Arc::new(Mutex::new(DecodeStats::default()));
         let auth = Arc::new(Mutex::new(AuthStats::default()));
         let newest_rx = Arc::new(AtomicU64::new(0));
-        let (s2, a2, n2) = (stats.clone(), auth.clone(), newest_rx.clone());
+        let sources = Arc::new(Mutex::new(SourceWatch::default()));
+        let (s2, a2, n2, w2) = (
+            stats.clone(),
+            auth.clone(),
+            newest_rx.clone(),
+            sources.clone(),
+        );
         let (verifier, signer) = match signing {
             Some(s) => (
                 Some(Verifier::new(s.key.clone(), s.stored)),
@@ -224,7 +232,7 @@ impl PeerLink {
                 let mut buf = [0u8; 2048];
                 loop {
                     match rsock.recv_from(&mut buf) {
-                        Ok((n, _from)) => {
+                        Ok((n, from)) => {
                             let mut out = Vec::new();
                             gate.decode = DecodeStats::default();
                             gate.admit(&buf[..n], signing_now(), |f| out.push(f));
@@ -239,6 +247,12 @@ impl PeerLink {
                                     *a = v.stats;
                                 }
                                 n2.store(v.newest(), Ordering::Relaxed);
+                            }
+                            if let Ok(mut w) = w2.lock() {
+                                let at = Instant::now();
+                                for f in &out {
+                                    w.note(&f.header, from, at);
+                                }
                             }
                             for f in out {
                                 if tx.blocking_send((f, Instant::now())).is_err() {
@@ -269,6 +283,7 @@ impl PeerLink {
             rx,
             stats,
             auth,
+            sources,
             signer,
             newest_rx,
             seq: 0,
@@ -339,6 +354,60 @@ impl PeerLink {
     /// Whether our frames are signed (and peers' verified).
     pub fn signing(&self) -> bool {
         self.signer.is_some()
+    }
+
+    /// Frames of one identity from a second source address so far, and the latest such
+    /// system id ([`SourceWatch`]).
+    pub fn two_sources(&self) -> (u64, u8) {
+        self.sources
+            .lock()
+            .map(|w| (w.two_sources, w.latest_sysid))
+            .unwrap_or_default()
+    }
+}
+
+/// How recently another address must have sent a (system id, component)'s frames for a
+/// frame from a new address to count as a second source.
+pub const SECOND_SOURCE_WINDOW: Duration = Duration::from_secs(1);
+
+/// (system id, component) pairs whose source address is remembered, at most; beyond, the
+/// oldest are forgotten.
+const SOURCES_MAX: usize = 1024;
+
+/// One identity, one source: the source address of each (system id, component) heard on
+/// the peer link. A frame from another address than the one the same identity used within
+/// [`SECOND_SOURCE_WINDOW`] counts: a forger on the network beside the genuine vehicle
+/// (signing off, or a leaked key). A vehicle whose address changed after a silence does
+/// not. The frames still go on to the companion, which raises the alarm
+/// (`LinkCounters::two_sources`) and whose own checks decide what to believe.
+#[derive(Debug, Default)]
+pub struct SourceWatch {
+    last: std::collections::HashMap<(u32, u8), (SocketAddr, Instant)>,
+    /// Frames counted.
+    pub two_sources: u64,
+    /// The system id of the latest frame counted.
+    pub latest_sysid: u8,
+}
+
+impl SourceWatch {
+    /// A frame with `header` arrived from `from` at `at`.
+    pub fn note(&mut self, header: &MavHeader, from: SocketAddr, at: Instant) {
+        let key = (header.system_id, header.component_id);
+        if let Some((addr, t)) = self.last.get(&key)
+            && *addr != from
+            && at.saturating_duration_since(*t) <= SECOND_SOURCE_WINDOW
+        {
+            self.two_sources += 1;
+            self.latest_sysid = u8::try_from(header.system_id).unwrap_or(0);
+        }
+        if self.last.len() >= SOURCES_MAX && !self.last.contains_key(&key) {
+            self.last
+                .retain(|_, (_, t)| at.saturating_duration_since(*t) <= SECOND_SOURCE_WINDOW);
+            if self.last.len() >= SOURCES_MAX {
+                self.last.clear();
+            }
+        }
+        self.last.insert(key, (from, at));
     }
 }
 
@@ -435,5 +504,49 @@ mod tests {
             "{stored:?}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn one_identity_from_two_addresses_is_counted_a_moved_one_is_not() {
+        let (a, b): (SocketAddr, SocketAddr) = (
+            "10.0.0.3:14550".parse().unwrap(),
+            "10.0.0.9:40000".parse().unwrap(),
+        );
+        let h = |sys: u32| MavHeader {
+            system_id: sys,
+            component_id: COMP_ONBOARD,
+            sequence: 0,
+        };
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut w = SourceWatch::default();
+        // Vehicle 3 from a, with a forger under its id from b between its frames.
+        for k in 0..10 {
+            w.note(&h(3), a, at(100 * k));
+            w.note(&h(3), b, at(100 * k + 50));
+        }
+        assert_eq!((w.two_sources, w.latest_sysid), (19, 3));
+        // Another identity from b is its own; vehicle 4 moving to a after 2 s of silence
+        // is no second source.
+        w.note(&h(4), b, at(0));
+        w.note(&h(4), a, at(2000));
+        // Nor is another component of vehicle 3 (its FC, forwarded by a router) from b.
+        let fc = MavHeader {
+            component_id: 1,
+            ..h(3)
+        };
+        w.note(&fc, b, at(2000));
+        assert_eq!(w.two_sources, 19);
+        // The table stays bounded under a spray of identities.
+        for sys in 0..=255u32 {
+            for comp in 0..8u8 {
+                let hh = MavHeader {
+                    component_id: comp,
+                    ..h(sys)
+                };
+                w.note(&hh, b, at(5000));
+            }
+        }
+        assert!(w.last.len() <= SOURCES_MAX);
     }
 }

@@ -9,15 +9,16 @@
 //! produced (our system id, component `COMP_ONBOARD`). The companion's clock is
 //! `(t_us - base_us) / 1e6`, and its configuration is the sidecar's, whole.
 //!
-//! Two inputs are not in the log, and the records built from them are not compared: the
-//! peer link's signature and CRC counters (`RJ_UNSIGND`, `RJ_BADSIG`, `RJ_REPLAY`,
-//! `RJ_CRC`, `SIG_OK`, and the other `RJ_*` of the same record set, since floods are
-//! counted but not logged).
+//! The peer link's counters (signatures, CRC, two sources) are an input too: the driver
+//! logs them as `LK_*` records where it hands them over, and replay hands them over there
+//! again. Two inputs are not in the log: floods (counted, not logged) and, in logs written
+//! before the `LK_*` records, the link's counters; the counter records (`RJ_*`, `SIG_OK`,
+//! `ID_2SRC`) are then not compared.
 
 use crate::simlog::{LOG_FORMAT, Sidecar, code_version};
 use anyhow::{Context, bail};
 use cmufc_core::companion::Companion;
-use cmufc_core::companion::Link;
+use cmufc_core::companion::{Link, LinkCounters};
 use cmufc_core::law::LawContext;
 use cmufc_core::proto::{COMP_ONBOARD, DecodeStats, MavMessage};
 use cmufc_core::tlog::Decision;
@@ -67,9 +68,10 @@ impl ReplayReport {
     }
 }
 
-/// The records made from inputs the log does not hold (see the module documentation).
-fn uncomparable(msg: &MavMessage) -> bool {
-    matches!(Decision::from_msg(msg), Some(Decision::Counter(..)))
+/// The records made from inputs the log does not hold (see the module documentation):
+/// the counter records, unless `counters` (the log holds the link's counters).
+fn uncomparable(counters: bool, msg: &MavMessage) -> bool {
+    !counters && matches!(Decision::from_msg(msg), Some(Decision::Counter(..)))
 }
 
 /// Reads and checks the sidecar of `log`: a log this code cannot replay is refused with
@@ -107,6 +109,8 @@ pub fn read_sidecar(log: &Path) -> anyhow::Result<Sidecar> {
 /// Pass-by-pass comparison of what the replayed companion sends with what was logged.
 struct Compare {
     rep: ReplayReport,
+    /// The counter records are compared (see [`uncomparable`]).
+    counters: bool,
     expected: VecDeque<MavMessage>,
     /// Differences still to print (`--show`).
     show: usize,
@@ -132,7 +136,7 @@ impl Compare {
     /// The replayed pass made frames the log does not have.
     fn close_pass(&mut self, now: f64) {
         while let Some(m) = self.expected.pop_front() {
-            if !uncomparable(&m) {
+            if !uncomparable(self.counters, &m) {
                 self.print(now, None, Some(&m));
                 let sp = matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_));
                 self.differ(now, sp);
@@ -142,12 +146,17 @@ impl Compare {
 
     /// One frame the log says the companion produced.
     fn logged(&mut self, now: f64, got: &MavMessage) {
-        // Counter records are left out on both sides: a signed link's counters (`SIG_OK`,
-        // ...) reach the logged companion between passes, and the replayed one never.
-        if uncomparable(got) {
+        // Without the link's counters in the log, counter records are left out on both
+        // sides: they reached the logged companion between passes, and the replayed one
+        // never.
+        if uncomparable(self.counters, got) {
             return;
         }
-        while self.expected.front().is_some_and(uncomparable) {
+        while self
+            .expected
+            .front()
+            .is_some_and(|m| uncomparable(self.counters, m))
+        {
             self.expected.pop_front();
         }
         let want = self.expected.pop_front();
@@ -198,7 +207,16 @@ pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
     let ctx = Arc::new(LawContext::new(&side.mission)?);
     let mut comp = Companion::new(ctx, side.companion.clone())?;
     let own = u32::from(side.sysid);
+    let own_record = |r: &cmufc_core::tlog::Record| {
+        r.frame.header.system_id == own && r.frame.header.component_id == COMP_ONBOARD
+    };
+    let mut link = LinkCounters::default();
+    let counters = records
+        .iter()
+        .any(|r| own_record(r) && link.apply_record(&r.frame.msg));
+    link = LinkCounters::default();
     let mut cmp = Compare {
+        counters,
         rep: ReplayReport {
             written_by_other_code: (side.version != code_version()).then(|| side.version.clone()),
             ..ReplayReport::default()
@@ -210,7 +228,13 @@ pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
     for r in &records {
         now = r.t_us.saturating_sub(side.base_us) as f64 / 1e6;
         let (h, msg) = (&r.frame.header, &r.frame.msg);
-        let ours = h.system_id == own && h.component_id == COMP_ONBOARD;
+        let ours = own_record(r);
+        if ours && link.apply_record(msg) {
+            // The link's counters, handed over here (between passes).
+            cmp.close_pass(now);
+            comp.set_link_counters(link);
+            continue;
+        }
         if !ours {
             cmp.close_pass(now);
             let link = if h.system_id == own {
@@ -227,6 +251,7 @@ pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
                 // log of that vehicle.
                 cmp.close_pass(now);
                 cmp.rep.boots += 1;
+                link = LinkCounters::default();
                 if cmp.rep.boots > 1 {
                     comp = Companion::new(
                         Arc::new(LawContext::new(&side.mission)?),

@@ -72,6 +72,9 @@ pub const REJECTS_EVERY_S: f64 = 1.0;
 /// The agent's refusals go to the GCS (STATUSTEXT WARNING) at most this often, when they
 /// moved, s.
 pub const REFUSALS_TEXT_EVERY_S: f64 = 10.0;
+/// Peer frames of one identity from a second source address, within
+/// [`crate::agent::ALARM_WINDOW_S`], that raise the two-sources alarm.
+pub const TWO_SOURCES_FRAMES: u64 = 5;
 
 /// The climb law: vz = -clamp(gain (H - h), min, max), m/s per m and m/s.
 pub const CLIMB_GAIN: f64 = 0.8;
@@ -162,9 +165,14 @@ struct Supervisor {
     /// last announced.
     push_held: bool,
     last_push_alarm: Option<f64>,
-    /// When the agent's refusals last went to the GCS, and what they were then.
+    /// When the refusals last went to the GCS, and what they were then.
     last_refusal_text: Option<f64>,
-    refusals_texted: Rejects,
+    refusals_texted: Counters,
+    /// The two-sources alarm (`alarms::two_sources_alarm`): the window counting its
+    /// frames (start, count then), and the alarm in force (when said, when the count last
+    /// rose, the count then).
+    two_src_window: Option<(f64, u64)>,
+    two_src_alarm: Option<(f64, f64, u64)>,
     /// The latest velocity setpoint sent to the FC (north, east, down m/s) and when, s.
     last_cmd: Option<([f32; 3], f64)>,
     /// The setpoint last shared with the peers, and when, s.
@@ -425,6 +433,7 @@ impl Companion {
         self.sup.last_pass = Some(now);
         self.session_pass(now);
         self.identity_alarms(now);
+        self.two_sources_alarm(now);
         self.ghost_report(now);
         self.update_braking(now);
         let dt = 1.0 / self.cfg.control_hz;

@@ -19,9 +19,9 @@ pub fn named(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
     })
 }
 
-/// The refusal counters a companion logs (`RJ_*`, and `SIG_OK`, the frames whose signature
-/// verified), in this order.
-pub const COUNTERS: [&str; 15] = [
+/// The refusal counters a companion logs (`RJ_*`; `SIG_OK`, the frames whose signature
+/// verified; `ID_2SRC`, peer frames of an identity heard from two addresses), in this order.
+pub const COUNTERS: [&str; 16] = [
     "RJ_VALUE",
     "RJ_UNKPEER",
     "RJ_OWNID",
@@ -37,6 +37,7 @@ pub const COUNTERS: [&str; 15] = [
     "RJ_REPLAY",
     "RJ_CRC",
     "SIG_OK",
+    "ID_2SRC",
 ];
 
 /// One decision record of a companion's field log: the log schema, written

@@ -6,7 +6,7 @@
 //! These were process tests over loopback UDP in real time (tests/e2e/failsafe.rs keeps the
 //! FC-link and kill -9 cases end to end); here each runs in milliseconds and exactly.
 
-use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, Notice};
+use cmufc_core::companion::{Companion, CompanionConfig, Dest, Link, LinkCounters, Notice};
 use cmufc_core::fc_session::Phase;
 use cmufc_core::fence::FenceConfig;
 use cmufc_core::formation::{Shape, Topology};
@@ -722,4 +722,67 @@ fn the_safety_layer_brakes_no_harder_than_the_fc_parameters_allow() {
         "{got:?}"
     );
     assert!(b.log.contains("FC limits not read"), "{}", b.log);
+}
+
+/// The peer link's counters reach the GCS: one identity from two addresses as a CRITICAL
+/// alarm (with an `ID_ALARM` record), said again while it lasts and ended after a quiet
+/// spell; its signature refusals in the refusal texts.
+#[test]
+fn the_peer_links_two_sources_and_signature_refusals_reach_the_gcs() {
+    let m = mission(2);
+    let cfg = CompanionConfig::new(1, vec![1, 2], m.altitude_m);
+    let mut comp = Companion::new(Arc::new(LawContext::new(&m).unwrap()), cfg).unwrap();
+    let (mut texts, mut alarms) = (Vec::new(), Vec::new());
+    let mut link = LinkCounters::default();
+    for k in 1..=400 {
+        let t = f64::from(k) * 0.1;
+        // From 5 s to 20 s: a forger under sysid 2 from another address, 10 frames/s, and
+        // its unsigned frames refused.
+        if (5.0..20.0).contains(&t) {
+            link.two_sources += 1;
+            link.two_sources_sysid = 2;
+            link.auth.unsigned += 1;
+        }
+        comp.set_link_counters(link);
+        comp.poll(t);
+        while let Some(tx) = comp.poll_transmit() {
+            match (tx.dest, &tx.msg) {
+                (Dest::Fc, MavMessage::STATUSTEXT(s)) => {
+                    texts.push((t, s.text.to_str().unwrap_or("").to_string()))
+                }
+                (Dest::Log, m) => {
+                    if let Some(Decision::IdAlarm(id)) = Decision::from_msg(m) {
+                        alarms.push((t, id));
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let said = |what: &str| -> Vec<f64> {
+        texts
+            .iter()
+            .filter(|(_, s)| s.contains(what))
+            .map(|(t, _)| *t)
+            .collect()
+    };
+    let raised = said("heard from two network");
+    // Raised on the fifth frame, again after 10 s, over 10 s after the last.
+    assert_eq!(raised.len(), 2, "{texts:?}");
+    assert!(
+        (raised[0] - 5.4).abs() < 0.05 && (raised[1] - 15.4).abs() < 0.05,
+        "{raised:?}"
+    );
+    assert_eq!(alarms.len(), 1);
+    assert_eq!(alarms[0].1, 2);
+    assert_eq!(comp.stats().identity_alarms, 1);
+    let over = said("from one address again");
+    assert!(over.len() == 1 && (over[0] - 29.9).abs() < 0.15, "{over:?}");
+    // The refusals: said when they moved, at most every 10 s.
+    let refused = said("unsigned");
+    assert!(refused.len() >= 2, "{texts:?}");
+    assert!(
+        refused.windows(2).all(|w| w[1] - w[0] >= 10.0 - 1e-9),
+        "{refused:?}"
+    );
 }

@@ -135,6 +135,11 @@ fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
     // And the GCS was told, in status texts (split at 50 bytes).
     let gcs = texts.join("\n");
     assert!(gcs.contains("ALARM: sysid 3 heard as two"), "{gcs}");
+    // One identity from two addresses: the spoofer's socket beside vehicle 3's.
+    assert!(
+        gcs.contains("ALARM: sysid 3 heard from two network"),
+        "{gcs}"
+    );
     assert!(gcs.contains("inputs refused so far:"), "{gcs}");
     // Bounded: nothing pushed, no fence touched, and the formation flew as it does clean.
     assert!(

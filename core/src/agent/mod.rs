@@ -33,8 +33,8 @@ pub use ghosts::{
     GHOST_COAST_S, GHOST_SLACK_M, GhostEvent, RETURN_LOOKAHEAD_S, RETURN_MAX_STARTS,
     RETURN_SLACK_S, RETURN_SLOW_FRACTION, ReturnPlan, capsule_discs, ghost_segment, return_discs,
 };
-pub use identity::IdentityAlarm;
 use identity::IdentityWatch;
+pub use identity::{ALARM_CLEAR_S, ALARM_WINDOW_S, IdentityAlarm};
 use news::News;
 pub use reassign::RepairEvent;
 use reassign::{RepairState, occupant_bytes, present};

@@ -1,5 +1,5 @@
 //! What the companion reports beside its setpoints: the mission fence's cuts and breaches,
-//! the identity alarms, the bound on the safety layer's push, and the agent's refusals, as
+//! the identity alarms (the agent's, and one identity heard from two addresses), the bound on the safety layer's push, and the agent's refusals, as
 //! records, announcements and status texts.
 
 use super::*;
@@ -183,20 +183,65 @@ impl Companion {
         }
     }
 
-    /// The agent's refusals (all but our own echo) to the GCS as STATUSTEXT WARNING, when
-    /// they moved, at most every [`REFUSALS_TEXT_EVERY_S`]. Built from the agent's counters
-    /// only, which a replay reproduces; the peer link's signature and CRC refusals are in
-    /// the console and the log (`RJ_*`).
-    pub(super) fn refusals_text(&mut self, now: f64) {
-        let r = self.agent.rejects;
-        let moved = Rejects {
-            spoofed_own_id: 0,
-            ..r
-        } != Rejects {
-            spoofed_own_id: 0,
-            ..self.sup.refusals_texted
+    /// One identity heard from two source addresses (the driver's peer link counts it,
+    /// [`LinkCounters::two_sources`]): [`TWO_SOURCES_FRAMES`] such frames within
+    /// [`crate::agent::ALARM_WINDOW_S`] raise a CRITICAL alarm and an `ID_ALARM` record,
+    /// said again every [`crate::agent::ALARM_CLEAR_S`] while they go on, over after that
+    /// long without one.
+    pub(super) fn two_sources_alarm(&mut self, now: f64) {
+        use crate::agent::{ALARM_CLEAR_S, ALARM_WINDOW_S};
+        let (n, sysid) = (self.link.two_sources, self.link.two_sources_sysid);
+        let text = |n: u64| {
+            format!(
+                "ALARM: sysid {sysid} heard from two network addresses at once, one forged; \
+                 {n} frames"
+            )
         };
-        if !moved
+        if let Some((said, rose, at)) = self.sup.two_src_alarm {
+            if n > at {
+                self.sup.two_src_alarm = Some((said, now, n));
+                if now - said >= ALARM_CLEAR_S {
+                    self.sup.two_src_alarm = Some((now, now, n));
+                    self.event(MavSeverity::MAV_SEVERITY_CRITICAL, text(n));
+                }
+            } else if now - rose >= ALARM_CLEAR_S {
+                self.sup.two_src_alarm = None;
+                self.sup.two_src_window = None;
+                self.event(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    format!("sysid {sysid}: heard from one address again"),
+                );
+            }
+            return;
+        }
+        let (start, base) = match self.sup.two_src_window {
+            Some((t, b)) if now - t <= ALARM_WINDOW_S => (t, b),
+            _ => (now, n),
+        };
+        self.sup.two_src_window = Some((start, base));
+        if n.saturating_sub(base) >= TWO_SOURCES_FRAMES {
+            self.sup.two_src_alarm = Some((now, now, n));
+            self.stats.identity_alarms += 1;
+            if self.cfg.decisions {
+                self.decision(Decision::IdAlarm(sysid).to_msg(ms(now)));
+            }
+            self.event(MavSeverity::MAV_SEVERITY_CRITICAL, text(n));
+        }
+    }
+
+    /// The refusals (the agent's, but for our own echo, and the peer link's signature and
+    /// CRC refusals) to the GCS as STATUSTEXT WARNING, when they moved, at most every
+    /// [`REFUSALS_TEXT_EVERY_S`]. Replay reproduces them: the link's counters are logged
+    /// as inputs (`LK_*`).
+    pub(super) fn refusals_text(&mut self, now: f64) {
+        let mut c = Counters {
+            rejects: self.agent.rejects,
+            link: self.link,
+        };
+        c.rejects.spoofed_own_id = 0;
+        c.link.auth.verified = 0;
+        (c.link.two_sources, c.link.two_sources_sysid) = (0, 0);
+        if c == self.sup.refusals_texted
             || self
                 .sup
                 .last_refusal_text
@@ -205,14 +250,7 @@ impl Companion {
             return;
         }
         self.sup.last_refusal_text = Some(now);
-        self.sup.refusals_texted = r;
-        let c = Counters {
-            rejects: Rejects {
-                spoofed_own_id: 0,
-                ..r
-            },
-            link: LinkCounters::default(),
-        };
+        self.sup.refusals_texted = c;
         let s = format!("inputs refused so far: {}", c.describe());
         for t in tlog::texts(MavSeverity::MAV_SEVERITY_WARNING, &s) {
             self.send(Dest::Fc, t);

@@ -2,6 +2,7 @@
 //! counters ([`LinkCounters`]), and the refusal records built from them.
 
 use super::*;
+use mavlink::dialects::ardupilotmega::NAMED_VALUE_INT_DATA;
 
 /// Counters of what the companion sent.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -33,14 +34,102 @@ pub struct CompanionStats {
     pub silent_vehicles: u64,
 }
 
-/// What the driver's peer link saw that the agent cannot: the signature checks and the
-/// decoder's CRC failures. Counted into the refusal records.
+/// What the driver's peer link saw that the agent cannot: the signature checks, the
+/// decoder's CRC failures, and one identity heard from two network addresses. Counted into
+/// the refusal records and announced. An input of the companion: the driver logs it as
+/// `LK_*` records where it hands it over ([`LinkCounters::records_since`]), and replay
+/// reads it back ([`LinkCounters::apply_record`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkCounters {
     /// Signature checks of the peer link.
     pub auth: AuthStats,
     /// Peer frames that failed their CRC.
     pub crc_errors: u64,
+    /// Peer frames whose (system id, component) had been heard from another source
+    /// address within the last second: one identity, two sources.
+    pub two_sources: u64,
+    /// The system id of the latest of those (0: none yet).
+    pub two_sources_sysid: u8,
+}
+
+/// The `LK_*` input records of [`LinkCounters`], in the order of its fields.
+pub const LINK_RECORDS: [&str; 7] = [
+    "LK_SIGOK",
+    "LK_UNSIGND",
+    "LK_BADSIG",
+    "LK_REPLAY",
+    "LK_CRC",
+    "LK_2SRC",
+    "LK_2SRC_ID",
+];
+
+impl LinkCounters {
+    /// The counters as the field log holds them (`NAMED_VALUE_INT`, at most `i32::MAX`):
+    /// a driver hands the companion these, so that replay sees what it saw.
+    pub fn logged(self) -> Self {
+        let mut c = Self::default();
+        for (i, v) in self.fields().into_iter().enumerate() {
+            c.set(i, v.min(i32::MAX as u64));
+        }
+        c
+    }
+
+    fn fields(&self) -> [u64; 7] {
+        let a = &self.auth;
+        [
+            a.verified,
+            a.unsigned,
+            a.bad_signature,
+            a.replayed,
+            self.crc_errors,
+            self.two_sources,
+            u64::from(self.two_sources_sysid),
+        ]
+    }
+
+    fn set(&mut self, i: usize, v: u64) {
+        let a = &mut self.auth;
+        match i {
+            0 => a.verified = v,
+            1 => a.unsigned = v,
+            2 => a.bad_signature = v,
+            3 => a.replayed = v,
+            4 => self.crc_errors = v,
+            5 => self.two_sources = v,
+            _ => self.two_sources_sysid = u8::try_from(v).unwrap_or(0),
+        }
+    }
+
+    /// The `LK_*` records (at `time_boot_ms`) of the counters that differ from `before`.
+    pub fn records_since(&self, before: &Self, time_boot_ms: u32) -> Vec<MavMessage> {
+        let (now, was) = (self.logged().fields(), before.logged().fields());
+        (0..LINK_RECORDS.len())
+            .filter(|&i| now[i] != was[i])
+            .map(|i| {
+                let mut name = [0u8; 10];
+                let b = LINK_RECORDS[i].as_bytes();
+                name[..b.len()].copy_from_slice(b);
+                MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+                    time_boot_ms,
+                    value: i32::try_from(now[i]).unwrap_or(i32::MAX),
+                    name: name.into(),
+                })
+            })
+            .collect()
+    }
+
+    /// Applies `msg` if it is an `LK_*` record; whether it was one.
+    pub fn apply_record(&mut self, msg: &MavMessage) -> bool {
+        let MavMessage::NAMED_VALUE_INT(d) = msg else {
+            return false;
+        };
+        let name = d.name.to_str().unwrap_or("").trim_end_matches('\0');
+        let Some(i) = LINK_RECORDS.iter().position(|n| *n == name) else {
+            return false;
+        };
+        self.set(i, u64::try_from(d.value).unwrap_or(0));
+        true
+    }
 }
 
 /// Every refusal counter of the companion's inputs.
@@ -53,7 +142,7 @@ pub(super) struct Counters {
 impl Counters {
     /// (decision name in the field log, name in the notice, count), in the order of
     /// [`tlog::COUNTERS`] (tested).
-    pub(super) fn named(&self) -> [(&'static str, &'static str, u64); 15] {
+    pub(super) fn named(&self) -> [(&'static str, &'static str, u64); 16] {
         let (r, a) = (&self.rejects, &self.link.auth);
         [
             ("RJ_VALUE", "bad value", r.bad_value),
@@ -71,6 +160,7 @@ impl Counters {
             ("RJ_REPLAY", "replayed", a.replayed),
             ("RJ_CRC", "crc", self.link.crc_errors),
             ("SIG_OK", "verified", a.verified),
+            ("ID_2SRC", "two sources", self.link.two_sources),
         ]
     }
 
@@ -96,5 +186,39 @@ impl Counters {
         (a.link.auth.verified, b.link.auth.verified) = (0, 0);
         (a.rejects.spoofed_own_id, b.rejects.spoofed_own_id) = (0, 0);
         a != b
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn link_counters_round_trip_through_their_records() {
+        let c = LinkCounters {
+            auth: AuthStats {
+                verified: 1234,
+                unsigned: 7,
+                bad_signature: 0,
+                replayed: 3,
+                refused_from: [0; 4],
+            },
+            crc_errors: 5_000_000_000,
+            two_sources: 19,
+            two_sources_sysid: 3,
+        };
+        let recs = c.records_since(&LinkCounters::default(), 100);
+        // The zero field is not written; the one beyond i32 is saturated, also for the
+        // companion (`logged`).
+        assert_eq!(recs.len(), 6);
+        let mut back = LinkCounters::default();
+        assert!(recs.iter().all(|m| back.apply_record(m)));
+        assert_eq!(back, c.logged());
+        assert_eq!(back.crc_errors, i32::MAX as u64);
+        // Only what changed is written again; other records are not ours.
+        let mut d = c;
+        d.auth.verified += 1;
+        assert_eq!(d.records_since(&c, 200).len(), 1);
+        assert!(!back.apply_record(&Decision::Pass.to_msg(0)));
     }
 }
