@@ -151,6 +151,8 @@ struct Io {
     tlog: Option<TlogFile>,
     base_us: u64,
     buf: Vec<u8>,
+    /// Peer frames refused as a flood, not logged (`LinkCounters::unlogged_floods`).
+    unlogged_floods: u64,
 }
 
 impl Io {
@@ -184,6 +186,7 @@ impl Io {
             crc_errors: self.peers.stats.lock().map(|s| s.crc_errors).unwrap_or(0),
             two_sources,
             two_sources_sysid,
+            unlogged_floods: self.unlogged_floods,
         }
         .logged()
     }
@@ -261,6 +264,7 @@ pub async fn run(
         tlog,
         base_us,
         buf: Vec::with_capacity(300),
+        unlogged_floods: 0,
     };
     let mut clock = FcClock::new(Instant::now());
     // A replay starts its companion here.
@@ -300,7 +304,9 @@ pub async fn run(
                 let now = clock.now(at);
                 // A flood is counted, not logged (it would fill the disk); every other
                 // frame is, refused or not, so the log shows what arrived.
-                if comp.handle(now, Link::Peers, &f.header, &f.msg) != Err(Reject::Flood) {
+                if comp.handle(now, Link::Peers, &f.header, &f.msg) == Err(Reject::Flood) {
+                    io.unlogged_floods += 1;
+                } else {
                     io.log(now, f.header, &f.msg);
                 }
             }

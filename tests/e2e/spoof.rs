@@ -3,8 +3,11 @@
 //! daemon unsigned `GLOBAL_POSITION_INT`s claiming to be vehicle 3 (component 191), each 12
 //! m east of vehicle 1 wherever it is, its clock 0.5 s ahead of vehicle 3's.
 //!
+//! It starts with a burst of 2000 heartbeats under the same id (a flood).
+//!
 //! Unsigned launch (here): the daemon refuses the forgeries, raises the identity alarm, and
-//! the formation flies as it does clean. Signed launch: tests/e2e/launch.rs, with the same
+//! the formation flies as it does clean; its log, flooded frames counted but not logged,
+//! replays exactly. Signed launch: tests/e2e/launch.rs, with the same
 //! forger (every frame refused as unsigned before the agent).
 //!
 //! Ports: `--port-offset 6500` (PX4 vehicles 21080+, radio hub 21100, daemon peer links
@@ -19,6 +22,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::{HEARTBEAT_DATA, MavAutopilot, MavState, MavType};
+
+/// Heartbeats the spoofer sends in one burst before its first forged position.
+pub(crate) const FLOOD_FRAMES: usize = 2000;
 
 /// A forger running on its own thread until stopped; it returns how many frames it sent,
 /// and the status texts it read on the GCS stream.
@@ -41,6 +49,7 @@ impl Spoofer {
             let (mut buf, mut frame) = ([0u8; 2048], Vec::new());
             let mut stats = proto::DecodeStats::default();
             let (mut claim_tbm, mut seq, mut sent) = (0u32, 0u8, 0u64);
+            let mut flooded = false;
             let mut texts = Vec::new();
             while !flag.load(Ordering::Relaxed) {
                 let Ok(n) = gcs.recv(&mut buf) else { continue };
@@ -77,6 +86,29 @@ impl Spoofer {
                     };
                     seq = seq.wrapping_add(1);
                     frame.clear();
+                    if !std::mem::replace(&mut flooded, true) {
+                        // First, a burst of FLOOD_FRAMES heartbeats under the claimed id,
+                        // 50 to a datagram: refused as a flood, counted, not logged.
+                        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                            system_status: MavState::MAV_STATE_ACTIVE,
+                            ..HEARTBEAT_DATA::default()
+                        });
+                        for chunk in 0..FLOOD_FRAMES / 50 {
+                            for k in 0..50 {
+                                let h = MavHeader {
+                                    sequence: (chunk * 50 + k) as u8,
+                                    ..h
+                                };
+                                proto::encode(h, &hb, &mut frame);
+                            }
+                            if out.send_to(&frame, daemon).is_ok() {
+                                sent += 50;
+                            }
+                            frame.clear();
+                        }
+                    }
                     proto::encode(h, &MavMessage::GLOBAL_POSITION_INT(d), &mut frame);
                     if out.send_to(&frame, daemon).is_ok() {
                         sent += 1;
@@ -132,6 +164,14 @@ fn an_unsigned_launch_refuses_the_spoofer_alarms_and_flies_on() {
         "{log1}"
     );
     assert!(log1.contains("implausible"), "{log1}");
+    // The burst of heartbeats: refused as a flood (the bucket lets its depth through).
+    let flood = log1
+        .rsplit("flood ")
+        .next()
+        .and_then(|t| t.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse::<usize>().ok())
+        .unwrap_or(0);
+    assert!(flood > FLOOD_FRAMES / 2, "flood {flood}\n{log1}");
     // And the GCS was told, in status texts (split at 50 bytes).
     let gcs = texts.join("\n");
     assert!(gcs.contains("ALARM: sysid 3 heard as two"), "{gcs}");

@@ -50,10 +50,14 @@ pub struct LinkCounters {
     pub two_sources: u64,
     /// The system id of the latest of those (0: none yet).
     pub two_sources_sysid: u8,
+    /// Peer frames the agent refused as a flood that the driver did not log (the daemon
+    /// logs none: they would fill the disk). Replay's agent never sees them, so the flood
+    /// counter reported is the larger of this and the agent's own.
+    pub unlogged_floods: u64,
 }
 
 /// The `LK_*` input records of [`LinkCounters`], in the order of its fields.
-pub const LINK_RECORDS: [&str; 7] = [
+pub const LINK_RECORDS: [&str; 8] = [
     "LK_SIGOK",
     "LK_UNSIGND",
     "LK_BADSIG",
@@ -61,6 +65,7 @@ pub const LINK_RECORDS: [&str; 7] = [
     "LK_CRC",
     "LK_2SRC",
     "LK_2SRC_ID",
+    "LK_FLOOD",
 ];
 
 impl LinkCounters {
@@ -74,7 +79,7 @@ impl LinkCounters {
         c
     }
 
-    fn fields(&self) -> [u64; 7] {
+    fn fields(&self) -> [u64; 8] {
         let a = &self.auth;
         [
             a.verified,
@@ -84,6 +89,7 @@ impl LinkCounters {
             self.crc_errors,
             self.two_sources,
             u64::from(self.two_sources_sysid),
+            self.unlogged_floods,
         ]
     }
 
@@ -96,7 +102,8 @@ impl LinkCounters {
             3 => a.replayed = v,
             4 => self.crc_errors = v,
             5 => self.two_sources = v,
-            _ => self.two_sources_sysid = u8::try_from(v).unwrap_or(0),
+            6 => self.two_sources_sysid = u8::try_from(v).unwrap_or(0),
+            _ => self.unlogged_floods = v,
         }
     }
 
@@ -153,7 +160,7 @@ impl Counters {
             ("RJ_ORDER", "out of order", r.out_of_order),
             ("RJ_DUP", "duplicate", r.duplicate),
             ("RJ_TIME", "bad time", r.bad_time),
-            ("RJ_FLOOD", "flood", r.flood),
+            ("RJ_FLOOD", "flood", r.flood.max(self.link.unlogged_floods)),
             ("RJ_IMPLAUS", "implausible", r.implausible),
             ("RJ_UNSIGND", "unsigned", a.unsigned),
             ("RJ_BADSIG", "bad signature", a.bad_signature),
@@ -164,12 +171,13 @@ impl Counters {
         ]
     }
 
-    /// The non-zero refusal counters, for the notice.
+    /// The non-zero refusal counters, for the notice (not the verified frames, nor the
+    /// second-source frames, which are not refused: their alarm says it).
     pub(super) fn describe(&self) -> String {
         let parts: Vec<String> = self
             .named()
             .iter()
-            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK")
+            .filter(|(n, _, v)| *v > 0 && *n != "SIG_OK" && *n != "ID_2SRC")
             .map(|(_, h, v)| format!("{h} {v}"))
             .collect();
         if parts.is_empty() {
@@ -206,6 +214,7 @@ mod tests {
             crc_errors: 5_000_000_000,
             two_sources: 19,
             two_sources_sysid: 3,
+            unlogged_floods: 0,
         };
         let recs = c.records_since(&LinkCounters::default(), 100);
         // The zero field is not written; the one beyond i32 is saturated, also for the
