@@ -181,6 +181,8 @@ struct Supervisor {
     home: Option<Ne>,
     /// When the silent plan last went to the peers, s.
     plan_shared: Option<f64>,
+    /// When the silent-vehicle reports last went to the peers, s.
+    silent_shared: Option<f64>,
 }
 
 /// The silent plan ([`crate::gossip::SilentPlan`]) goes to the peers this often, s: it
@@ -656,6 +658,17 @@ impl Companion {
             if due {
                 self.sup.shared_cmd = Some((v, now));
                 self.send(Dest::Peers, commanded(t, v));
+            }
+        }
+        // The vehicles we keep clear of as silent in the air: those that heard them only
+        // through relays keep clear of them too (`agent::ghosts`).
+        if self.sup.silent_shared.is_none_or(|t| now - t >= PLAN_SHARE_S) {
+            let reports: Vec<_> = self.agent.silent_reports().map(|r| r.to_message()).collect();
+            if !reports.is_empty() {
+                self.sup.silent_shared = Some(now);
+            }
+            for m in reports {
+                self.send(Dest::Peers, m);
             }
         }
         // What our FC does if this companion dies, once its parameters are read.

@@ -244,6 +244,126 @@ impl SilentPlan {
     }
 }
 
+/// `V2_EXTENSION.message_type` of a silent-vehicle report ([`SilentReport`]).
+pub const SILENT_MESSAGE_TYPE: u16 = 0x8C41;
+/// Silent-vehicle report payload version.
+pub const SILENT_VERSION: u8 = 1;
+
+/// A vehicle that a companion takes for silent in the air, and where it keeps clear of it:
+/// sent every few seconds while it does, so that the vehicles that never heard the silent
+/// one directly (its news reached them through relays only, which carry no position) keep
+/// clear of it too (`agent::ghosts`, docs/algorithm.md §3.22). Relayed on by those that
+/// adopt it.
+///
+/// | bytes | field |
+/// |---|---|
+/// | 0 | version (1) |
+/// | 1 | the silent vehicle's system id |
+/// | 2 | flags: bit 0 = its FC returns home (bytes 32-47 hold the plan) |
+/// | 4-7, 8-11 | where it was last heard: north, east, m (f32) |
+/// | 12-15, 16-19 | its farthest stop point: north, east, m (f32) |
+/// | 20-23 | half-width around that segment, m (f32) |
+/// | 24-27 | time since the reporter's source last heard it, s (f32) |
+/// | 28-31 | time since the latest news of it, s (f32) |
+/// | 32-35, 36-39 | home north, east, m (f32) |
+/// | 40-43 | return speed, m/s (f32) |
+/// | 44-47 | from its last frame to its departure home, s (f32) |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SilentReport {
+    /// The silent vehicle.
+    pub sysid: u8,
+    /// Where it was last heard and its farthest stop point, local NED, m.
+    pub segment: (crate::geo::Ne, crate::geo::Ne),
+    /// How far from the segment it can be, m.
+    pub half_width: f64,
+    /// Since its last frame (heard by the vehicle that first took it for silent), s.
+    pub since_s: f64,
+    /// Since the latest news of it, s.
+    pub since_news_s: f64,
+    /// Its FC returns home: (home, speed m/s, departure after its last frame s).
+    pub returns: Option<(crate::geo::Ne, f64, f64)>,
+}
+
+/// Largest half-width a report may give, m.
+pub const SILENT_MAX_WIDTH_M: f64 = 100.0;
+/// Longest segment a report may give, m.
+pub const SILENT_MAX_LENGTH_M: f64 = 2000.0;
+
+impl SilentReport {
+    /// The `V2_EXTENSION` carrying this report, to everyone.
+    pub fn to_message(&self) -> MavMessage {
+        let mut p = [0u8; 249];
+        p[0] = SILENT_VERSION;
+        p[1] = self.sysid;
+        p[2] = u8::from(self.returns.is_some());
+        let mut put = |i: usize, v: f64| p[i..i + 4].copy_from_slice(&(v as f32).to_le_bytes());
+        let (a, b) = self.segment;
+        for (i, v) in [
+            (4, a.x),
+            (8, a.y),
+            (12, b.x),
+            (16, b.y),
+            (20, self.half_width),
+            (24, self.since_s),
+            (28, self.since_news_s),
+        ] {
+            put(i, v);
+        }
+        if let Some((home, speed, depart)) = self.returns {
+            for (i, v) in [(32, home.x), (36, home.y), (40, speed), (44, depart)] {
+                put(i, v);
+            }
+        }
+        MavMessage::V2_EXTENSION(V2_EXTENSION_DATA {
+            message_type: SILENT_MESSAGE_TYPE,
+            target_network: 0,
+            target_system: 0,
+            target_component: 0,
+            payload: p,
+        })
+    }
+
+    /// Decodes and validates a report: positions within 100 km of the origin, a half-width
+    /// up to [`SILENT_MAX_WIDTH_M`], a segment up to [`SILENT_MAX_LENGTH_M`], times up to an
+    /// hour, a return up to 50 m/s after at most 120 s.
+    pub fn from_extension(d: &V2_EXTENSION_DATA) -> Result<Self, StatusError> {
+        if d.message_type != SILENT_MESSAGE_TYPE {
+            return Err(StatusError::NotStatus);
+        }
+        let p = &d.payload;
+        if p[0] != SILENT_VERSION {
+            return Err(StatusError::Version(p[0]));
+        }
+        let f = |i: usize| f64::from(f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]));
+        let within = |i: usize, lo: f64, hi: f64| -> Result<f64, StatusError> {
+            let v = f(i);
+            (v.is_finite() && (lo..=hi).contains(&v))
+                .then_some(v)
+                .ok_or(StatusError::BadValue)
+        };
+        let at = |i: usize| -> Result<crate::geo::Ne, StatusError> {
+            Ok(crate::geo::ne(within(i, -1e5, 1e5)?, within(i + 4, -1e5, 1e5)?))
+        };
+        let (a, b) = (at(4)?, at(12)?);
+        if (b - a).norm() > SILENT_MAX_LENGTH_M || p[1] == 0 || p[2] > 1 {
+            return Err(StatusError::BadValue);
+        }
+        let returns = if p[2] == 1 {
+            Some((at(32)?, within(40, 0.0, 50.0)?, within(44, 0.0, 120.0)?))
+        } else {
+            None
+        };
+        Ok(Self {
+            sysid: p[1],
+            segment: (a, b),
+            half_width: within(20, 0.1, SILENT_MAX_WIDTH_M)?,
+            since_s: within(24, 0.0, 3600.0)?,
+            since_news_s: within(28, 0.0, 3600.0)?,
+            returns,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -295,6 +415,41 @@ mod tests {
         }
         d.payload[1] = 7;
         assert_eq!(SilentPlan::from_extension(&d), Err(StatusError::BadValue));
+    }
+
+    #[test]
+    fn a_silent_report_round_trips_and_refuses_what_no_vehicle_could_be() {
+        let r = SilentReport {
+            sysid: 1,
+            segment: (crate::geo::ne(31.0, 946.0), crate::geo::ne(45.0, 1037.0)),
+            half_width: 7.5,
+            since_s: 2.5,
+            since_news_s: 2.0,
+            returns: Some((crate::geo::ne(0.0, 51.0), 5.0, 1.0)),
+        };
+        let MavMessage::V2_EXTENSION(d) = r.to_message() else {
+            unreachable!()
+        };
+        assert_eq!(SilentReport::from_extension(&d).unwrap(), r);
+        let hold = SilentReport { returns: None, ..r };
+        let MavMessage::V2_EXTENSION(dh) = hold.to_message() else {
+            unreachable!()
+        };
+        assert_eq!(SilentReport::from_extension(&dh).unwrap(), hold);
+        assert_eq!(SilentPlan::from_extension(&d), Err(StatusError::NotStatus));
+        // A NaN, a disc wider than 100 m, a segment of 3 km, an hour and more, 60 m/s.
+        for (at, v) in [(4, f32::NAN), (20, 150.0), (12, 3000.0), (24, 4000.0), (40, 60.0)] {
+            let mut bad = d.clone();
+            bad.payload[at..at + 4].copy_from_slice(&v.to_le_bytes());
+            assert_eq!(
+                SilentReport::from_extension(&bad),
+                Err(StatusError::BadValue),
+                "{at}"
+            );
+        }
+        let mut bad = d.clone();
+        bad.payload[1] = 0;
+        assert_eq!(SilentReport::from_extension(&bad), Err(StatusError::BadValue));
     }
 
     #[test]

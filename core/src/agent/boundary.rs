@@ -421,6 +421,19 @@ impl Agent {
                 self.take_token(slot, Bucket::Status, now)?;
                 self.handle_status(now, slot, st);
             }
+            MavMessage::V2_EXTENSION(d)
+                if d.message_type == crate::gossip::SILENT_MESSAGE_TYPE =>
+            {
+                // A vehicle the sender keeps clear of as silent in the air (`ghosts`):
+                // about another member than the sender and us.
+                let r = crate::gossip::SilentReport::from_extension(d)
+                    .map_err(|_| Reject::BadStatus)?;
+                let v = usize::from(self.slot_of_sysid[usize::from(r.sysid)]);
+                if v >= self.peers.len() || v == slot || v == self.own_slot {
+                    return Err(Reject::BadStatus);
+                }
+                self.relayed_silent[v] = Some((r, now));
+            }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::PLAN_MESSAGE_TYPE => {
                 // What its FC does if its companion dies (`ghosts`).
                 let plan =

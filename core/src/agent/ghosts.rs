@@ -6,6 +6,7 @@
 use super::Agent;
 use crate::braking::Braking;
 use crate::geo::Ne;
+use crate::gossip::SilentReport;
 use crate::kin::Kin;
 use crate::sapf::Obstacle;
 
@@ -232,31 +233,49 @@ impl Agent {
     pub(super) fn update_ghosts(&mut self, now: f64) {
         self.ghost_buf.clear();
         for v in 0..self.peers.len() {
-            let silent = v != self.own_slot
+            let own = v != self.own_slot
                 && self.peers[v].is_some_and(|s| {
                     now - s.t > self.cfg.extrapolate_max_s
                         && -s.down >= GHOST_MIN_ALT_M
                         && !self.news_fresh(v, now, true)
                         && (self.well_in_range(v, &s) || self.latest_news_ours(v, &s, now))
                 });
-            if silent && let Some(s) = self.peers[v] {
+            let report = if own && let Some(s) = self.peers[v] {
                 // Its last setpoint, if heard with its last position.
                 let cmd = self.last_cmd(v, s.t);
                 let coast = coast_s(self.peer_plan[v].as_ref());
                 let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, coast);
                 let returns = self.peer_plan[v].as_ref().and_then(ReturnPlan::of);
+                Some(SilentReport {
+                    sysid: self.cfg.slots[v],
+                    segment: (a, b),
+                    half_width: w,
+                    since_s: now - s.t,
+                    since_news_s: now - s.t.max(self.news[v].t),
+                    returns: returns.map(|r| (r.home, r.speed, r.depart_s)),
+                })
+            } else {
+                self.relayed_ghost(v, now)
+            };
+            if let Some(r) = &report {
+                let (a, b) = r.segment;
+                let returns = r.returns.map(|(home, speed, depart_s)| ReturnPlan {
+                    home,
+                    speed,
+                    depart_s,
+                });
                 match &returns {
                     Some(plan) => {
-                        let since = (now - s.t, now - s.t.max(self.news[v].t));
-                        return_discs((a, b, w), plan, since, &mut self.ghost_buf)
+                        let since = (r.since_s, r.since_news_s);
+                        return_discs((a, b, r.half_width), plan, since, &mut self.ghost_buf)
                     }
-                    None => capsule_discs(a, b, w, &mut self.ghost_buf),
+                    None => capsule_discs(a, b, r.half_width, &mut self.ghost_buf),
                 }
                 if !self.ghost_of[v] {
                     self.ghost_events.push(GhostEvent::Silent {
-                        sysid: self.cfg.slots[v],
+                        sysid: r.sysid,
                         segment: (a, b),
-                        half_width: w,
+                        half_width: r.half_width,
                         returns,
                     });
                 }
@@ -265,8 +284,38 @@ impl Agent {
                     sysid: self.cfg.slots[v],
                 });
             }
-            self.ghost_of[v] = silent;
+            self.ghost_of[v] = report.is_some();
+            self.ghost_report[v] = report;
         }
+    }
+
+    /// A peer's report of vehicle `v` as silent in the air, brought to `now`, when we have
+    /// no better knowledge of it: no fresh news of it (then the report is dropped: it is
+    /// heard), and no frame of it newer than the report's ([`FADING_NEWS_SLACK_S`]). A
+    /// vehicle whose news reached us through relays only, which carry no position, is kept
+    /// clear of so.
+    fn relayed_ghost(&mut self, v: usize, now: f64) -> Option<SilentReport> {
+        let (r, at) = self.relayed_silent[v]?;
+        if v == self.own_slot || self.news_fresh(v, now, true) {
+            self.relayed_silent[v] = None;
+            return None;
+        }
+        let age = (now - at).max(0.0);
+        let heard_at = now - (r.since_s + age);
+        if self.peers[v].is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S) {
+            return None;
+        }
+        Some(SilentReport {
+            since_s: r.since_s + age,
+            since_news_s: (r.since_news_s + age).min(now - self.news[v].t),
+            ..r
+        })
+    }
+
+    /// The silent vehicles we keep clear of, as reports for the peers
+    /// ([`crate::gossip::SilentReport`]).
+    pub fn silent_reports(&self) -> impl Iterator<Item = &SilentReport> {
+        self.ghost_report.iter().flatten()
     }
 
     /// Vehicle `v` as the safety layer keeps clear of it while its frames have stopped but

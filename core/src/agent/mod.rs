@@ -211,6 +211,12 @@ pub struct Agent {
     peer_plan: Vec<Option<crate::gossip::SilentPlan>>,
     /// Vehicles taken for silent or heard again, not yet taken by the companion.
     ghost_events: Vec<GhostEvent>,
+    /// Each silent vehicle's capsule as we keep clear of it, at the latest tick, to share
+    /// ([`crate::gossip::SilentReport`]), by slot.
+    ghost_report: Vec<Option<crate::gossip::SilentReport>>,
+    /// The latest silent-vehicle report of each vehicle from a peer, with its arrival
+    /// (agent time, s), by the silent vehicle's slot (`ghosts`).
+    relayed_silent: Vec<Option<(crate::gossip::SilentReport, f64)>>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
     ready_since: Option<f64>,
     /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
@@ -306,6 +312,8 @@ impl Agent {
             peer_cmd: vec![None; n],
             peer_plan: vec![None; n],
             ghost_events: Vec::new(),
+            ghost_report: vec![None; n],
+            relayed_silent: vec![None; n],
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,

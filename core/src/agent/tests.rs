@@ -716,6 +716,53 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
 }
 
 #[test]
+fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
+    // Vehicle 2 takes vehicle 1 for silent, and reports where it keeps clear of it.
+    let (a, _) = fly_past_a_silent_peer(2.0, 100.0, 100.0);
+    let reports: Vec<_> = a.silent_reports().copied().collect();
+    let [r] = reports.as_slice() else {
+        panic!("{reports:?}")
+    };
+    assert_eq!(r.sysid, 1);
+    assert!((r.since_s - (5.95 - 1.9)).abs() < 0.11, "{r:?}");
+    // Vehicle 4 never heard vehicle 1 itself: from the report it keeps clear of the same
+    // capsule, and reports it on, older as time goes.
+    let mut c = agent5(4);
+    let own = MavHeader {
+        system_id: 4,
+        ..fc()
+    };
+    let at = |c: &Agent, t: f64| gpi_at(c, 500.0, 500.0, (t * 1000.0) as u32);
+    c.handle_fc(10.0, &own, &at(&c, 10.0));
+    assert_eq!(c.accept_peer(10.0, &peer(2), &r.to_message()), Ok(()));
+    c.tick(10.0);
+    let ev = c.take_ghost_events();
+    assert!(
+        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, segment, half_width, .. }]
+            if (segment.0 - r.segment.0).norm() < 1e-3 && (*half_width - r.half_width).abs() < 1e-3),
+        "{ev:?}"
+    );
+    let (p, _) = r.segment;
+    assert!(c.ghosts().iter().any(|o| (o.center - p).norm() <= o.radius));
+    c.handle_fc(12.0, &own, &at(&c, 12.0));
+    c.tick(12.0);
+    let on: Vec<_> = c.silent_reports().copied().collect();
+    assert!(on.len() == 1 && (on[0].since_s - r.since_s - 2.0).abs() < 1e-6, "{on:?}");
+    // Reports about ourselves or about the sender itself are refused.
+    let mut bad = *r;
+    bad.sysid = 4;
+    assert_eq!(c.accept_peer(12.0, &peer(2), &bad.to_message()), Err(Reject::BadStatus));
+    bad.sysid = 2;
+    assert_eq!(c.accept_peer(12.0, &peer(2), &bad.to_message()), Err(Reject::BadStatus));
+    // Vehicle 1 heard again: no longer a hazard of its own, the report dropped.
+    c.handle_peer(12.5, &peer(1), &gpi_at(&c, p.x, p.y, 50_000));
+    c.handle_fc(12.6, &own, &at(&c, 12.6));
+    c.tick(12.6);
+    assert_eq!(c.take_ghost_events(), vec![GhostEvent::Heard { sysid: 1 }]);
+    assert!(c.ghosts().is_empty() && c.silent_reports().next().is_none());
+}
+
+#[test]
 fn a_peer_last_heard_on_the_ground_or_never_silent_is_no_hazard() {
     let (a, ev) = fly_past_a_silent_peer(2.0, 100.0, 0.5);
     assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
