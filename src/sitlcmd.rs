@@ -718,6 +718,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             links,
             // The daemons' configurations are in their own logs' sidecars.
             companions: Vec::new(),
+            // No simulated radio: the daemons' logs hold their signature checks.
+            link: Default::default(),
         };
         simcmd::write_outputs(&sc, &res, out, true)?;
         println!("outputs in {}/", out.display());

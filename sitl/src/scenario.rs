@@ -269,6 +269,12 @@ pub struct SimSpec {
     pub radio_fade_margin_db: f64,
     /// The FC personality every vehicle flies: `"px4"` (default) or `"ardupilot"`.
     pub autopilot: crate::personality::Autopilot,
+    /// MAVLink 2 signing on the simulated radio (`crate::sim`, "Signing"): every peer frame
+    /// is signed with one formation key and verified by each receiver, which refuses the
+    /// unsigned, the wrongly signed and the replayed before its companion. Off by default
+    /// (and then left out when the scenario is written back).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub signing: bool,
 }
 impl Default for SimSpec {
     fn default() -> Self {
@@ -280,6 +286,7 @@ impl Default for SimSpec {
             trace_hz: 10.0,
             radio_fade_margin_db: 3.0,
             autopilot: crate::personality::Autopilot::Px4,
+            signing: false,
         }
     }
 }

@@ -24,6 +24,18 @@
 //! sender; every receiver in range gets that decoded frame. lambda_2 (a dense eigenproblem)
 //! is computed on every control step up to [`LAMBDA2_DENSE_MAX`] live vehicles, above that
 //! once per [`LAMBDA2_PERIOD_S`]; a disconnected graph's lambda_2 is 0 without it.
+//!
+//! Signing (`[sim] signing = true`): the radio carries MAVLink 2 signed frames, as the
+//! daemons' peer link does (`src/link.rs`). Every companion's peer frames are signed with
+//! one formation key ([`SIM_KEY`]; the link id is the vehicle's system id) on a signing
+//! clock that is [`SIGNING_BASE_TS`] plus the sim time, and every receiving vehicle checks
+//! each frame with its own [`Verifier`] before its companion sees it: a refused frame is
+//! counted, never handed on and never logged (the daemon's log holds only what its
+//! companion saw), and each companion reads its receiver's counters before each pass
+//! (`link_counters`). The forgers have no key: their frames go out unsigned, and a
+//! `replay` forger replays the claimed vehicle's genuine signed frames captured from the
+//! air `delay_s` earlier. Off, nothing of this runs and the run is the unsigned one, byte
+//! for byte.
 
 pub use crate::metrics::{LAMBDA2_DENSE_MAX, LAMBDA2_PERIOD_S, Summary};
 
@@ -33,6 +45,7 @@ pub use crate::metrics::{LAMBDA2_DENSE_MAX, LAMBDA2_PERIOD_S, Summary};
 /// of small formations parallelises over runs instead.
 pub const PARALLEL_MIN_VEHICLES: usize = 24;
 
+use crate::faults::SpoofMode;
 use crate::faults::{FaultSpec, Faults};
 use crate::metrics::refused_inputs;
 use crate::metrics::{FlightMetrics, RepairTally, RunFacts, SilentVehicle};
@@ -41,11 +54,14 @@ use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::spoofer::{Spoofer, Truth};
 use crate::vehicle::Vehicle;
-use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Link, Transmit};
+use cmufc_core::companion::{
+    Companion, CompanionConfig, CompanionStats, Dest, Link, LinkCounters, Transmit,
+};
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::signing::{AuthStats, Signer, SigningKey, Verifier};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -64,6 +80,29 @@ pub const RECONNECT_BOUND_S: f64 = 20.0;
 /// A silent vehicle below this height has landed (its FC's Land or Return): it leaves the
 /// safety metrics, m.
 pub const LANDED_M: f64 = 1.0;
+
+/// The formation key of a signed run (`[sim] signing`): a constant, so runs are
+/// deterministic.
+pub const SIM_KEY: [u8; 32] = *b"cmufc lockstep sim formation key";
+
+/// The signing clock at sim time 0, signing units (10 µs since 2015): 2027-01-16. The
+/// clock is this plus the sim time.
+pub const SIGNING_BASE_TS: u64 = 38_000_000_000_000;
+
+/// The signing clock at sim time `t_us`.
+fn signing_ts(t_us: u64) -> u64 {
+    SIGNING_BASE_TS + t_us / 10
+}
+
+/// What the radio's signature checks and the forgers did in a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkTally {
+    /// Forged frames the `spoof` faults sent to their targets (while those were up).
+    pub forged_frames: u64,
+    /// The receivers' signature checks, summed over the vehicles and their restarts; all
+    /// zero with signing off.
+    pub auth: AuthStats,
+}
 
 /// One row of `trace.csv`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -103,6 +142,79 @@ pub struct SimResult {
     pub links: Vec<(usize, usize)>,
     /// Every vehicle's companion configuration, in slot order.
     pub companions: Vec<CompanionConfig>,
+    /// The forgers' frames and the signature checks.
+    pub link: LinkTally,
+}
+
+/// The radio's signing in a run with `[sim] signing` (module documentation).
+struct RadioSigning {
+    key: SigningKey,
+    /// Signs each vehicle's peer frames, by slot.
+    signers: Vec<Signer>,
+    /// Checks what each vehicle receives, by slot.
+    verifiers: Vec<Verifier>,
+    /// The checks of verifiers a daemon restart replaced.
+    before: AuthStats,
+}
+
+impl RadioSigning {
+    fn new(sysids: &[u8]) -> Self {
+        let key = SigningKey::from_bytes(SIM_KEY);
+        Self {
+            signers: sysids
+                .iter()
+                .map(|&id| Signer::new(key.clone(), id, SIGNING_BASE_TS))
+                .collect(),
+            verifiers: sysids
+                .iter()
+                .map(|_| Verifier::new(key.clone(), SIGNING_BASE_TS))
+                .collect(),
+            before: AuthStats::default(),
+            key,
+        }
+    }
+
+    /// Vehicle `k`'s daemon started afresh: a new verifier, which knows the time its
+    /// predecessor knew (the daemon's persisted timestamp); the signer's timestamps rise
+    /// on regardless, as the persisted one makes them.
+    fn restart(&mut self, k: usize) {
+        let floor = self.verifiers[k].newest();
+        let old = std::mem::replace(
+            &mut self.verifiers[k],
+            Verifier::new(self.key.clone(), floor),
+        );
+        add_auth(&mut self.before, &old.stats);
+    }
+
+    /// Every check so far.
+    fn total(&self) -> AuthStats {
+        let mut a = self.before;
+        for v in &self.verifiers {
+            add_auth(&mut a, &v.stats);
+        }
+        a
+    }
+}
+
+/// Adds `b`'s counts to `a`.
+fn add_auth(a: &mut AuthStats, b: &AuthStats) {
+    a.verified += b.verified;
+    a.unsigned += b.unsigned;
+    a.bad_signature += b.bad_signature;
+    a.replayed += b.replayed;
+    for (x, y) in a.refused_from.iter_mut().zip(b.refused_from) {
+        *x |= y;
+    }
+}
+
+/// The peer-link counters a companion reads before its pass, built as the daemon builds
+/// them from its peer link (`src/daemon.rs`): here its receiver's signature checks (the
+/// simulated radio corrupts no frame, so no CRC errors).
+fn link_counters(verifier: &Verifier) -> LinkCounters {
+    LinkCounters {
+        auth: verifier.stats,
+        ..Default::default()
+    }
 }
 
 /// Which link a logged frame crossed, seen from the vehicle whose log it goes into.
@@ -249,6 +361,8 @@ pub fn run_logged(
     let mut spoofers = vec![Spoofer::default(); sc.faults.len()];
     let mut spoof_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5F00_F3D5);
     let mut spoof_seq = 0u8;
+    let mut forged_frames = 0u64;
+    let mut signing = spec.signing.then(|| RadioSigning::new(&resolved.sysids));
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -280,6 +394,9 @@ pub fn run_logged(
                 let st = old.stats();
                 alarms_before.0 += st.identity_alarms;
                 alarms_before.1 += st.push_holds;
+                if let Some(s) = signing.as_mut() {
+                    s.restart(k);
+                }
                 log_boot(log, &mut buf, id, k, t_us);
             }
             down[k] = is_down;
@@ -334,6 +451,9 @@ pub fn run_logged(
             if dead[k] || down[k] || !c.pass_due(t) {
                 return Vec::new();
             }
+            if let Some(s) = &signing {
+                c.set_link_counters(link_counters(&s.verifiers[k]));
+            }
             c.poll(t);
             std::iter::from_fn(|| c.poll_transmit()).collect()
         };
@@ -351,6 +471,7 @@ pub fn run_logged(
         // `spans[k]` holds the byte range of each of vehicle k's transmits (empty for log
         // records).
         wire.clear();
+        let now_ts = signing_ts(t_us);
         for k in 0..n {
             spans[k].clear();
             for tx in &out[k] {
@@ -359,7 +480,13 @@ pub fn run_logged(
                     Dest::Peers => (&mut seq[k].to_peers, LogLink::PeerOut),
                     Dest::Log => (&mut seq[k].decisions, LogLink::Decision),
                 };
-                encode_into(&mut buf, resolved.sysids[k], COMP_ONBOARD, s, &tx.msg);
+                match (tx.dest, signing.as_mut()) {
+                    (Dest::Peers, Some(sg)) => {
+                        let id = resolved.sysids[k];
+                        sign_into(&mut buf, &mut sg.signers[k], id, now_ts, s, &tx.msg);
+                    }
+                    _ => encode_into(&mut buf, resolved.sysids[k], COMP_ONBOARD, s, &tx.msg),
+                }
                 log.record(k, t_us, link, &buf);
                 let start = wire.len();
                 if tx.dest != Dest::Log {
@@ -395,6 +522,11 @@ pub fn run_logged(
                         // decode the same bytes.
                         let frame = proto::decode(bytes).map(|(f, _)| f).ok();
                         sent += (n - 1) as u64;
+                        if signing.is_some() {
+                            for (f, sp) in sc.faults.iter().zip(spoofers.iter_mut()) {
+                                sp.capture(f, t, id, &tx.msg, bytes);
+                            }
+                        }
                         // Receivers in slot order. With packet loss every other vehicle
                         // draws its loss first; without it only those within R_c,i can
                         // receive.
@@ -430,6 +562,11 @@ pub fn run_logged(
                                 }
                             }
                             delivered += 1;
+                            if let Some(sg) = signing.as_mut()
+                                && sg.verifiers[j].verify(bytes, now_ts).is_err()
+                            {
+                                continue;
+                            }
                             log.record(j, t_us, LogLink::PeerIn, bytes);
                             match &frame {
                                 Some(f) => {
@@ -444,7 +581,16 @@ pub fn run_logged(
         }
         // Forged frames, heard by their targets after this step's genuine ones.
         for (i, f) in sc.faults.iter().enumerate() {
-            let (FaultSpec::Spoof { target, claim, .. }, true) = (f, f.active(ft)) else {
+            let (
+                FaultSpec::Spoof {
+                    target,
+                    claim,
+                    mode,
+                    ..
+                },
+                true,
+            ) = (f, f.active(ft))
+            else {
                 continue;
             };
             let Some(j) = resolved.sysids.iter().position(|s| s == target) else {
@@ -457,15 +603,27 @@ pub fn run_logged(
                 route_length_m: ctx.route.length(),
                 sysids: &resolved.sysids,
             };
+            // On a signed network a replay sends the genuine signed bytes it captured;
+            // every other forged frame goes out unsigned (the forger has no key).
+            if signing.is_some() && *mode == SpoofMode::Replay {
+                for bytes in spoofers[i].signed_replays(f, t) {
+                    if dead[j] || down[j] {
+                        continue;
+                    }
+                    forged_frames += 1;
+                    let v = signing.as_mut().map(|s| &mut s.verifiers[j]);
+                    forged_to(&mut comps[j], v, log, j, t_us, &bytes);
+                }
+                continue;
+            }
             for msg in spoofers[i].frames(f, &truth, &mut spoof_rng) {
                 if dead[j] || down[j] {
                     continue;
                 }
                 encode_into(&mut buf, *claim, COMP_ONBOARD, &mut spoof_seq, &msg);
-                log.record(j, t_us, LogLink::PeerIn, &buf);
-                if let Ok((fr, _)) = proto::decode(&buf) {
-                    let _ = comps[j].handle(t, Link::Peers, &fr.header, &fr.msg);
-                }
+                forged_frames += 1;
+                let v = signing.as_mut().map(|s| &mut s.verifiers[j]);
+                forged_to(&mut comps[j], v, log, j, t_us, &buf);
             }
         }
         if !control_step {
@@ -537,7 +695,12 @@ pub fn run_logged(
         count_repairs(&mut tally, k, &mut counted[k], comps[k].stats());
     }
     let wall_time_s = wall.elapsed().as_secs_f64();
+    let auth = signing
+        .as_ref()
+        .map(RadioSigning::total)
+        .unwrap_or_default();
     let rejected: u64 = rejects_before
+        + auth.rejected()
         + comps
             .iter()
             .map(|c| refused_inputs(&c.agent().rejects))
@@ -573,7 +736,32 @@ pub fn run_logged(
         links,
         resolved,
         companions,
+        link: LinkTally {
+            forged_frames,
+            auth,
+        },
     })
+}
+
+/// One forged frame, heard by its target vehicle `j`: through its verifier (`Some` on a
+/// signed network), into its log and its companion.
+fn forged_to(
+    comp: &mut Companion,
+    verifier: Option<&mut Verifier>,
+    log: &mut dyn FrameLog,
+    j: usize,
+    t_us: u64,
+    bytes: &[u8],
+) {
+    if let Some(v) = verifier
+        && v.verify(bytes, signing_ts(t_us)).is_err()
+    {
+        return;
+    }
+    log.record(j, t_us, LogLink::PeerIn, bytes);
+    if let Ok((fr, _)) = proto::decode(bytes) {
+        let _ = comp.handle(t_us as f64 / 1e6, Link::Peers, &fr.header, &fr.msg);
+    }
 }
 
 /// The companion configuration of slot `k` in a lockstep run: the daemon's defaults, with
@@ -653,6 +841,26 @@ fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, msg: &MavMe
     };
     *seq = seq.wrapping_add(1);
     proto::encode(h, msg, buf);
+}
+
+/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `COMP_ONBOARD`),
+/// signed by `signer` at signing time `now_ts`, and advances the sequence number.
+fn sign_into(
+    buf: &mut Vec<u8>,
+    signer: &mut Signer,
+    sysid: u8,
+    now_ts: u64,
+    seq: &mut u8,
+    msg: &MavMessage,
+) {
+    buf.clear();
+    let h = MavHeader {
+        system_id: u32::from(sysid),
+        component_id: COMP_ONBOARD,
+        sequence: *seq,
+    };
+    *seq = seq.wrapping_add(1);
+    signer.encode(h, msg, now_ts, buf);
 }
 
 /// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.

@@ -19,6 +19,9 @@ pub struct Spoofer {
     next_t: f64,
     /// The claimed vehicle's positions as it sent them: (sim time, frame).
     recorded: VecDeque<(f64, MavMessage)>,
+    /// On a signed network, a replay's capture: the claimed vehicle's genuine position
+    /// frames, signed, as heard on the air: (sim time, bytes).
+    captured: VecDeque<(f64, Vec<u8>)>,
 }
 
 /// The world as the forger sees it.
@@ -36,6 +39,59 @@ pub struct Truth<'a> {
 }
 
 impl Spoofer {
+    /// On a signed network: a `replay` forger hears genuine frame `bytes` (carrying `msg`)
+    /// sent by `sender` at sim time `t`, and keeps the claimed vehicle's positions for
+    /// [`Spoofer::signed_replays`]. Every other fault ignores it.
+    pub fn capture(&mut self, f: &FaultSpec, t: f64, sender: u8, msg: &MavMessage, bytes: &[u8]) {
+        let FaultSpec::Spoof {
+            claim,
+            mode: SpoofMode::Replay,
+            delay_s,
+            ..
+        } = *f
+        else {
+            return;
+        };
+        if sender != claim || !matches!(msg, MavMessage::GLOBAL_POSITION_INT(_)) {
+            return;
+        }
+        self.captured.push_back((t, bytes.to_vec()));
+        while self
+            .captured
+            .front()
+            .is_some_and(|(c, _)| t - c > delay_s + 1.0)
+        {
+            self.captured.pop_front();
+        }
+    }
+
+    /// On a signed network, what a `replay` forger (no key) sends by sim time `t`: the
+    /// claimed vehicle's genuine signed bytes from `delay_s` ago ([`Spoofer::capture`]), at
+    /// its rate. None for any other fault.
+    pub fn signed_replays(&mut self, f: &FaultSpec, t: f64) -> Vec<Vec<u8>> {
+        let FaultSpec::Spoof {
+            mode: mode @ SpoofMode::Replay,
+            rate_hz,
+            delay_s,
+            ..
+        } = *f
+        else {
+            return Vec::new();
+        };
+        let rate = rate_hz.unwrap_or(mode.default_rate_hz());
+        let mut out = Vec::new();
+        if self.next_t == 0.0 {
+            self.next_t = t;
+        }
+        while self.next_t <= t && out.len() < 1000 {
+            self.next_t += 1.0 / rate;
+            if let Some((_, b)) = self.captured.iter().find(|(c, _)| t - c <= delay_s) {
+                out.push(b.clone());
+            }
+        }
+        out
+    }
+
     /// The frames fault `f` sends by sim time `w.t` (none when it is not a spoof, or its
     /// target or claim is not in the formation).
     pub fn frames(&mut self, f: &FaultSpec, w: &Truth, rng: &mut impl RngExt) -> Vec<MavMessage> {
