@@ -48,7 +48,7 @@
 //!//!
 //!
 //! [[faults]]
-//! kind = "spoof"           # a forger on the radio, heard by one vehicle (no signing)
+//! kind = "spoof"           # a forger on the radio, heard by one vehicle (no key)
 //! target = 1               # the vehicle that hears it
 //! claim = 3                # the system id it forges
 //! mode = "beside"          # see SpoofMode
@@ -65,7 +65,8 @@ use serde::{Deserialize, Serialize};
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum FaultSpec {
     /// A forger on the radio sends `target` frames under `claim`'s system id (lockstep
-    /// simulator only: it models an unsigned peer network).
+    /// simulator only). It has no key: its frames are unsigned, and on a signed network
+    /// (`[sim] signing`) only a `replay` carries valid signatures, the genuine ones.
     Spoof {
         /// System id of the vehicle that hears the forger.
         target: u8,
@@ -194,6 +195,8 @@ pub enum SpoofMode {
     /// lock the genuine frames out as out of order.
     ClockAhead,
     /// The claimed vehicle's positions from `delay_s` ago, as recorded (old time stamps).
+    /// On a signed network: its genuine signed position frames from `delay_s` ago, byte for
+    /// byte as heard on the air (old signing timestamps).
     Replay,
     /// The claimed vehicle's position plus a random jump of up to 500 m per axis, each frame.
     Teleport,
