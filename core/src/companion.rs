@@ -662,8 +662,16 @@ impl Companion {
         }
         // The vehicles we keep clear of as silent in the air: those that heard them only
         // through relays keep clear of them too (`agent::ghosts`).
-        if self.sup.silent_shared.is_none_or(|t| now - t >= PLAN_SHARE_S) {
-            let reports: Vec<_> = self.agent.silent_reports().map(|r| r.to_message()).collect();
+        if self
+            .sup
+            .silent_shared
+            .is_none_or(|t| now - t >= PLAN_SHARE_S)
+        {
+            let reports: Vec<_> = self
+                .agent
+                .silent_reports()
+                .map(|r| r.to_message())
+                .collect();
             if !reports.is_empty() {
                 self.sup.silent_shared = Some(now);
             }

@@ -342,7 +342,10 @@ impl SilentReport {
                 .ok_or(StatusError::BadValue)
         };
         let at = |i: usize| -> Result<crate::geo::Ne, StatusError> {
-            Ok(crate::geo::ne(within(i, -1e5, 1e5)?, within(i + 4, -1e5, 1e5)?))
+            Ok(crate::geo::ne(
+                within(i, -1e5, 1e5)?,
+                within(i + 4, -1e5, 1e5)?,
+            ))
         };
         let (a, b) = (at(4)?, at(12)?);
         if (b - a).norm() > SILENT_MAX_LENGTH_M || p[1] == 0 || p[2] > 1 {
@@ -438,7 +441,13 @@ mod tests {
         assert_eq!(SilentReport::from_extension(&dh).unwrap(), hold);
         assert_eq!(SilentPlan::from_extension(&d), Err(StatusError::NotStatus));
         // A NaN, a disc wider than 100 m, a segment of 3 km, an hour and more, 60 m/s.
-        for (at, v) in [(4, f32::NAN), (20, 150.0), (12, 3000.0), (24, 4000.0), (40, 60.0)] {
+        for (at, v) in [
+            (4, f32::NAN),
+            (20, 150.0),
+            (12, 3000.0),
+            (24, 4000.0),
+            (40, 60.0),
+        ] {
             let mut bad = d.clone();
             bad.payload[at..at + 4].copy_from_slice(&v.to_le_bytes());
             assert_eq!(
@@ -449,7 +458,10 @@ mod tests {
         }
         let mut bad = d.clone();
         bad.payload[1] = 0;
-        assert_eq!(SilentReport::from_extension(&bad), Err(StatusError::BadValue));
+        assert_eq!(
+            SilentReport::from_extension(&bad),
+            Err(StatusError::BadValue)
+        );
     }
 
     #[test]

@@ -155,6 +155,8 @@ struct RadioSigning {
     verifiers: Vec<Verifier>,
     /// The checks of verifiers a daemon restart replaced.
     before: AuthStats,
+    /// The counters each companion was last handed (and its log holds), by slot.
+    fed: Vec<LinkCounters>,
 }
 
 impl RadioSigning {
@@ -170,6 +172,7 @@ impl RadioSigning {
                 .map(|_| Verifier::new(key.clone(), SIGNING_BASE_TS))
                 .collect(),
             before: AuthStats::default(),
+            fed: vec![LinkCounters::default(); sysids.len()],
             key,
         }
     }
@@ -184,6 +187,7 @@ impl RadioSigning {
             Verifier::new(self.key.clone(), floor),
         );
         add_auth(&mut self.before, &old.stats);
+        self.fed[k] = LinkCounters::default();
     }
 
     /// Every check so far.
@@ -215,6 +219,7 @@ fn link_counters(verifier: &Verifier) -> LinkCounters {
         auth: verifier.stats,
         ..Default::default()
     }
+    .logged()
 }
 
 /// Which link a logged frame crossed, seen from the vehicle whose log it goes into.
@@ -445,6 +450,25 @@ pub fn run_logged(
                 .fold(0.0, f64::max);
             radio_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), rc_max);
         }
+        // The peer link's counters each companion gets before its pass, logged where it
+        // gets them (`LK_*` records, as the daemon logs them): a replay hands them over at
+        // the same place.
+        if let Some(s) = signing.as_mut() {
+            for k in 0..n {
+                if dead[k] || down[k] || !comps[k].pass_due(t) {
+                    continue;
+                }
+                let c = link_counters(&s.verifiers[k]);
+                if log.enabled() {
+                    for m in c.records_since(&s.fed[k], (t_us / 1000) as u32) {
+                        let id = resolved.sysids[k];
+                        encode_into(&mut buf, id, COMP_ONBOARD, &mut seq[k].decisions, &m);
+                        log.record(k, t_us, LogLink::Decision, &buf);
+                    }
+                }
+                s.fed[k] = c;
+            }
+        }
         // The companions' passes (independent: on all cores for large formations), then
         // what they produced is logged, then delivered, in slot order.
         let due = |(k, c): (usize, &mut Companion)| {
@@ -452,7 +476,7 @@ pub fn run_logged(
                 return Vec::new();
             }
             if let Some(s) = &signing {
-                c.set_link_counters(link_counters(&s.verifiers[k]));
+                c.set_link_counters(s.fed[k]);
             }
             c.poll(t);
             std::iter::from_fn(|| c.poll_transmit()).collect()

@@ -92,3 +92,40 @@ fn sim_logs_replay_to_zero_difference_and_a_damaged_log_does_not() {
         String::from_utf8_lossy(&o.stdout)
     );
 }
+
+/// A signed flight with a forger replaying captured frames: the peer link's counters are
+/// logged where the companions got them (`LK_*`), so the refusal records and texts built
+/// from them replay exactly too.
+#[test]
+fn a_signed_flight_under_a_replay_attack_replays_exactly_counters_included() {
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("replay-signed");
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).unwrap();
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-complex.toml");
+    let mut sc = std::fs::read_to_string(&base).unwrap();
+    sc = if sc.contains("\n[sim]\n") {
+        sc.replacen("\n[sim]\n", "\n[sim]\nsigning = true\n", 1)
+    } else {
+        sc + "\n[sim]\nsigning = true\n"
+    };
+    sc += "\n[[faults]]\nkind = \"spoof\"\ntarget = 3\nclaim = 5\nmode = \"replay\"\nat_s = 10.0\n";
+    let file = out.join("signed-replayed.toml");
+    std::fs::write(&file, sc).unwrap();
+    let run = out.join("run");
+    let o = cmufc(&[
+        "sim",
+        file.to_str().unwrap(),
+        "--no-plots",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = run.join("vehicle-3.tlog");
+    let bytes = std::fs::read(&log).unwrap();
+    let has = |s: &str| bytes.windows(s.len()).any(|w| w == s.as_bytes());
+    assert!(has("LK_REPLAY") && has("inputs refused so far: replay"));
+    let o = cmufc(&["replay", log.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(text.contains("mismatched frames      0"), "{text}");
+}

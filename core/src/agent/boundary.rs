@@ -421,9 +421,7 @@ impl Agent {
                 self.take_token(slot, Bucket::Status, now)?;
                 self.handle_status(now, slot, st);
             }
-            MavMessage::V2_EXTENSION(d)
-                if d.message_type == crate::gossip::SILENT_MESSAGE_TYPE =>
-            {
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::SILENT_MESSAGE_TYPE => {
                 // A vehicle the sender keeps clear of as silent in the air (`ghosts`):
                 // about another member than the sender and us.
                 let r = crate::gossip::SilentReport::from_extension(d)

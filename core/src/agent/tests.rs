@@ -747,13 +747,22 @@ fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
     c.handle_fc(12.0, &own, &at(&c, 12.0));
     c.tick(12.0);
     let on: Vec<_> = c.silent_reports().copied().collect();
-    assert!(on.len() == 1 && (on[0].since_s - r.since_s - 2.0).abs() < 1e-6, "{on:?}");
+    assert!(
+        on.len() == 1 && (on[0].since_s - r.since_s - 2.0).abs() < 1e-6,
+        "{on:?}"
+    );
     // Reports about ourselves or about the sender itself are refused.
     let mut bad = *r;
     bad.sysid = 4;
-    assert_eq!(c.accept_peer(12.0, &peer(2), &bad.to_message()), Err(Reject::BadStatus));
+    assert_eq!(
+        c.accept_peer(12.0, &peer(2), &bad.to_message()),
+        Err(Reject::BadStatus)
+    );
     bad.sysid = 2;
-    assert_eq!(c.accept_peer(12.0, &peer(2), &bad.to_message()), Err(Reject::BadStatus));
+    assert_eq!(
+        c.accept_peer(12.0, &peer(2), &bad.to_message()),
+        Err(Reject::BadStatus)
+    );
     // Vehicle 1 heard again: no longer a hazard of its own, the report dropped.
     c.handle_peer(12.5, &peer(1), &gpi_at(&c, p.x, p.y, 50_000));
     c.handle_fc(12.6, &own, &at(&c, 12.6));
