@@ -338,6 +338,31 @@ impl Agent {
             .filter(|&s| s != u8::MAX)
             .map(usize::from)
             .ok_or(Reject::UnknownPeer)?;
+        if header.component_id == COMP_AUTOPILOT {
+            // The vehicle's own FC, forwarded to the radio (a router on its companion
+            // board): its position only, as evidence of where the vehicle is (`ghosts`).
+            // Not news of its companion.
+            self.take_token(slot, Bucket::Other, now)?;
+            if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
+                let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+                let prev = self.peer_fc[slot];
+                check_order(prev.map(|(p, tbm)| (tbm, p.t)), d.time_boot_ms, now)?;
+                if let Some((p, tbm)) = prev
+                    && now - p.t <= SENDER_RESTART_S
+                    && !reachable(
+                        &p,
+                        Some(f64::from(d.time_boot_ms.wrapping_sub(tbm)) / 1000.0),
+                        &s.kin,
+                        now,
+                        self.cfg.peer_max_accel,
+                    )
+                {
+                    return Err(Reject::Implausible);
+                }
+                self.peer_fc[slot] = Some((s, d.time_boot_ms));
+            }
+            return Ok(());
+        }
         // Per-sender token buckets on the agent's clock, one per kind of frame
         // ([`Bucket`]). Positions and swarm statuses are charged only once they pass every
         // other check, so forged ones, refused, cannot starve the genuine ones; a flood of

@@ -233,14 +233,26 @@ impl Agent {
     pub(super) fn update_ghosts(&mut self, now: f64) {
         self.ghost_buf.clear();
         for v in 0..self.peers.len() {
+            // Its FC heard (forwarded to the radio): a UAV where its FC is, no capsule.
+            if self.fc_view(v, now).is_some() {
+                if self.ghost_of[v] {
+                    self.ghost_events.push(GhostEvent::Heard {
+                        sysid: self.cfg.slots[v],
+                    });
+                }
+                self.ghost_of[v] = false;
+                self.ghost_report[v] = None;
+                continue;
+            }
+            let last = self.last_state(v);
             let own = v != self.own_slot
-                && self.peers[v].is_some_and(|s| {
+                && last.is_some_and(|s| {
                     now - s.t > self.cfg.extrapolate_max_s
                         && -s.down >= GHOST_MIN_ALT_M
                         && !self.news_fresh(v, now, true)
                         && (self.well_in_range(v, &s) || self.latest_news_ours(v, &s, now))
                 });
-            let report = if own && let Some(s) = self.peers[v] {
+            let report = if own && let Some(s) = last {
                 // Its last setpoint, if heard with its last position.
                 let cmd = self.last_cmd(v, s.t);
                 let coast = coast_s(self.peer_plan[v].as_ref());
@@ -302,7 +314,7 @@ impl Agent {
         }
         let age = (now - at).max(0.0);
         let heard_at = now - (r.since_s + age);
-        if self.peers[v].is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S) {
+        if self.last_state(v).is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S) {
             return None;
         }
         Some(SilentReport {
@@ -316,6 +328,29 @@ impl Agent {
     /// ([`crate::gossip::SilentReport`]).
     pub fn silent_reports(&self) -> impl Iterator<Item = &SilentReport> {
         self.ghost_report.iter().flatten()
+    }
+
+    /// Vehicle `v` as its own FC last said (forwarded to the radio), if within the
+    /// extrapolation bound, extrapolated to `now`; only while it is in the air.
+    pub(super) fn fc_view(&self, v: usize, now: f64) -> Option<Kin> {
+        let (s, _) = self.peer_fc.get(v).copied().flatten()?;
+        let age = now - s.t;
+        ((0.0..=self.cfg.extrapolate_max_s).contains(&age) && -s.down >= GHOST_MIN_ALT_M).then(
+            || Kin {
+                pos: s.kin.pos + s.kin.vel * age,
+                vel: s.kin.vel,
+            },
+        )
+    }
+
+    /// The latest state heard of vehicle `v`: from its companion, or from its FC when that
+    /// is newer (its companion died before its FC's frames stopped).
+    fn last_state(&self, v: usize) -> Option<super::Stamped> {
+        let fc = self.peer_fc[v].map(|(s, _)| s);
+        match (self.peers[v], fc) {
+            (Some(c), Some(f)) if f.t > c.t => Some(f),
+            (c, f) => c.or(f),
+        }
     }
 
     /// Vehicle `v` as the safety layer keeps clear of it while its frames have stopped but

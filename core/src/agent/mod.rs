@@ -211,6 +211,11 @@ pub struct Agent {
     peer_plan: Vec<Option<crate::gossip::SilentPlan>>,
     /// Vehicles taken for silent or heard again, not yet taken by the companion.
     ghost_events: Vec<GhostEvent>,
+    /// Each peer's latest position from its own FC (`GLOBAL_POSITION_INT` from the
+    /// autopilot component, forwarded to the radio by a router on its companion board), with
+    /// its `time_boot_ms`, by slot: where the vehicle is when its companion is silent
+    /// (`ghosts`).
+    peer_fc: Vec<Option<(Stamped, u32)>>,
     /// Each silent vehicle's capsule as we keep clear of it, at the latest tick, to share
     /// ([`crate::gossip::SilentReport`]), by slot.
     ghost_report: Vec<Option<crate::gossip::SilentReport>>,
@@ -312,6 +317,7 @@ impl Agent {
             peer_cmd: vec![None; n],
             peer_plan: vec![None; n],
             ghost_events: Vec::new(),
+            peer_fc: vec![None; n],
             ghost_report: vec![None; n],
             relayed_silent: vec![None; n],
             ready_since: None,
@@ -464,6 +470,11 @@ impl Agent {
             if self.repair.assignment.slot_of[v].is_none()
                 && let Some(k) = self.peer_view(v, now)
             {
+                self.bystander_buf.push(k);
+            } else if self.peer_view(v, now).is_none()
+                && let Some(k) = self.fc_view(v, now)
+            {
+                // Its companion is silent, its FC heard (`ghosts`): a UAV where its FC is.
                 self.bystander_buf.push(k);
             } else if let Some(k) = self.fading(v, now) {
                 // Fallen silent, not yet for the lost timeout (`ghosts`).

@@ -553,15 +553,18 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
 /// heard, hovering in its slot, except from `silent_at` to `back_at` (s). Returns the agent
 /// after 6 s and the ghost events.
 fn fly_past_a_silent_peer(silent_at: f64, back_at: f64, alt_m: f64) -> (Agent, Vec<GhostEvent>) {
-    fly_past_a_silent_peer_with(None, silent_at, back_at, alt_m)
+    fly_past_a_silent_peer_with(None, silent_at, back_at, alt_m, 0.0)
 }
 
-/// [`fly_past_a_silent_peer`], vehicle 1 also sending `plan` while heard.
+/// [`fly_past_a_silent_peer`], vehicle 1 also sending `plan` while heard, and its FC's
+/// positions forwarded to the radio (component 1) until `fc_until` s, 0.5 m east of its
+/// slot.
 fn fly_past_a_silent_peer_with(
     plan: Option<crate::gossip::SilentPlan>,
     silent_at: f64,
     back_at: f64,
     alt_m: f64,
+    fc_until: f64,
 ) -> (Agent, Vec<GhostEvent>) {
     let mut a = agent5(2);
     let ctx = a.context().clone();
@@ -575,6 +578,19 @@ fn fly_past_a_silent_peer_with(
         let t = f64::from(step) * 0.05;
         a.handle_fc(t, &own_hdr, &gpi_at(&a, me.x, me.y, (t * 1000.0) as u32));
         if step % 2 == 0 {
+            if t < fc_until {
+                let q = slot(0);
+                let mut m = gpi_at(&a, q.x, q.y + 0.5, (t * 1000.0) as u32);
+                if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
+                    d.relative_alt = (alt_m * 1000.0) as i32;
+                    d.alt = a.origin().to_mavlink_int([q.x, q.y, -alt_m]).2;
+                }
+                let fc = MavHeader {
+                    component_id: COMP_AUTOPILOT,
+                    ..peer(1)
+                };
+                assert_eq!(a.accept_peer(t, &fc, &m), Ok(()));
+            }
             for k in 0usize..5 {
                 if k == 1 || (k == 0 && (silent_at..back_at).contains(&t)) {
                     continue;
@@ -653,7 +669,7 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
         home: Some(ne(-300.0, 0.0)),
     };
     // Its silent plan said Return: the notice carries it.
-    let (_, ev) = fly_past_a_silent_peer_with(Some(plan), 2.0, 100.0, 100.0);
+    let (_, ev) = fly_past_a_silent_peer_with(Some(plan), 2.0, 100.0, 100.0, 0.0);
     let [
         GhostEvent::Silent {
             returns: Some(r), ..
@@ -713,6 +729,32 @@ fn a_peer_whose_fc_returns_home_is_kept_clear_of_along_its_way_home() {
     // Long after: over home, where it descends.
     let d = at(200.0);
     assert!(covered(&d, ne(-300.0, 0.0)) && !covered(&d, ne(-250.0, 0.0)));
+}
+
+#[test]
+fn a_silent_companions_vehicle_is_kept_clear_of_where_its_forwarded_fc_says() {
+    // Vehicle 1's companion falls silent at 2 s; its FC's positions keep coming (a router
+    // on its board forwards them) until 4 s.
+    let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 4.0);
+    // Its companion is lost (no news of it)...
+    assert!(!a.news_fresh(0, 5.95, true));
+    // ...and while its FC is heard it is a UAV where the FC says, not a capsule; then,
+    // the FC silent too, a capsule from the FC's last position.
+    let [GhostEvent::Silent { segment: (p, _), .. }] = ev.as_slice() else {
+        panic!("{ev:?}")
+    };
+    let st = a.law_state().clone();
+    let slot = a.context().desired_slot(&st, 0);
+    assert!((p.y - (slot.y + 0.5)).abs() < 0.05, "{p:?} against {slot:?}");
+    // The FC heard to the end: never a capsule, and a bystander at the FC's position.
+    let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 100.0);
+    assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
+    assert!(!a.news_fresh(0, 5.95, true));
+    let k = a.fc_view(0, 5.95).expect("its FC");
+    assert!((k.pos.y - (slot.y + 0.5)).abs() < 0.05, "{k:?}");
+    assert!(a.bystander_buf.iter().any(|b| (b.pos - k.pos).norm() < 0.01));
+    // Its FC's frames are not its companion's: they do not keep it from being lost.
+    assert!(a.peer_view(0, 5.95).is_none());
 }
 
 #[test]
