@@ -163,6 +163,21 @@ fn world(a: &SitlArgs) -> anyhow::Result<World> {
          send the forged frames yourself (docs/security.md, the attack suite)",
         path.display()
     );
+    // Keys of the lockstep simulator's radio, which the UDP SITL does not have.
+    if sc.sim.signing {
+        tracing::warn!(
+            "{}: [sim] signing signs the lockstep simulator's radio only; here the daemons sign \
+             their own peer links (`cmufc launch --sign`, [signing] in their configs)",
+            path.display()
+        );
+    }
+    if sc.sim.forward_fc {
+        tracing::warn!(
+            "{}: [sim] forward_fc is the lockstep simulator's; here forward the FC positions \
+             with a router on each companion board (docs/deploy.md §7)",
+            path.display()
+        );
+    }
     let seed = a.seed.unwrap_or(sc.seed);
     let resolved = sc.resolve(seed, Controller::Cmufc, path)?;
     let endpoints = (0..resolved.mission.uavs)

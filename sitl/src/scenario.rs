@@ -275,6 +275,12 @@ pub struct SimSpec {
     /// (and then left out when the scenario is written back).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub signing: bool,
+    /// Each vehicle's FC positions forwarded to the radio at the peer rate, as a router on
+    /// its companion board does (mavlink-router, docs/deploy.md): from component 1, unsigned,
+    /// and on after its daemon died (a `companion_dead` or `daemon_restart` fault), not
+    /// with its FC link down. Off by default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub forward_fc: bool,
 }
 impl Default for SimSpec {
     fn default() -> Self {
@@ -287,6 +293,7 @@ impl Default for SimSpec {
             radio_fade_margin_db: 3.0,
             autopilot: crate::personality::Autopilot::Px4,
             signing: false,
+            forward_fc: false,
         }
     }
 }

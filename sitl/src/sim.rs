@@ -360,6 +360,13 @@ pub fn run_logged(
     // Fault times count from here (every vehicle at 0.8 H), as in the UDP SITL.
     let mut airborne_at: Option<f64> = None;
     let mut out: Vec<Vec<Transmit>> = vec![Vec::new(); n];
+    // FC positions forwarded to the radio ([sim] forward_fc): this step's, when the next is
+    // due, and the forwarder's sequence, by slot; how many of `out[k]`'s last transmits
+    // they are.
+    let mut fwd: Vec<Vec<MavMessage>> = vec![Vec::new(); n];
+    let mut fwd_next = vec![0.0f64; n];
+    let mut fwd_seq = vec![0u8; n];
+    let mut n_fwd = vec![0usize; n];
     let mut wire: Vec<u8> = Vec::new();
     let mut spans: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
     // Forgers (`spoof` faults), by fault index, with their own random stream and sequence.
@@ -422,7 +429,19 @@ pub fn run_logged(
                 &m.origin,
                 &mut fault_rng,
             );
-            if down[k] || faults.fc_down(id, ft) {
+            if faults.fc_down(id, ft) {
+                continue;
+            }
+            if sc.sim.forward_fc && t >= fwd_next[k] {
+                let gpi = msgs
+                    .iter()
+                    .find(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_)));
+                if let Some(m) = gpi {
+                    fwd[k].push(m.clone());
+                    fwd_next[k] = t + 1.0 / sc.sim.peer_hz;
+                }
+            }
+            if down[k] {
                 continue;
             }
             for msg in msgs {
@@ -491,6 +510,15 @@ pub fn run_logged(
             out.clear();
             out.extend(comps.iter_mut().enumerate().map(due));
         }
+        // The forwarded FC positions go out after the companion's frames, from its FC's
+        // component, unsigned and not in the companion's log (the router is not the daemon).
+        for k in 0..n {
+            n_fwd[k] = fwd[k].len();
+            out[k].extend(fwd[k].drain(..).map(|msg| Transmit {
+                dest: Dest::Peers,
+                msg,
+            }));
+        }
         // Every frame that leaves a vehicle this step, encoded once, end to end in `wire`;
         // `spans[k]` holds the byte range of each of vehicle k's transmits (empty for log
         // records).
@@ -498,7 +526,16 @@ pub fn run_logged(
         let now_ts = signing_ts(t_us);
         for k in 0..n {
             spans[k].clear();
-            for tx in &out[k] {
+            let first_fwd = out[k].len() - n_fwd[k];
+            for (x, tx) in out[k].iter().enumerate() {
+                if x >= first_fwd {
+                    let id = resolved.sysids[k];
+                    encode_into(&mut buf, id, COMP_AUTOPILOT, &mut fwd_seq[k], &tx.msg);
+                    let start = wire.len();
+                    wire.extend_from_slice(&buf);
+                    spans[k].push((start, wire.len()));
+                    continue;
+                }
                 let (s, link) = match tx.dest {
                     Dest::Fc => (&mut seq[k].to_fc, LogLink::FcOut),
                     Dest::Peers => (&mut seq[k].to_peers, LogLink::PeerOut),
@@ -546,7 +583,11 @@ pub fn run_logged(
                         // decode the same bytes.
                         let frame = proto::decode(bytes).map(|(f, _)| f).ok();
                         sent += (n - 1) as u64;
-                        if signing.is_some() {
+                        if signing.is_some()
+                            && frame
+                                .as_ref()
+                                .is_some_and(|f| f.header.component_id == COMP_ONBOARD)
+                        {
                             for (f, sp) in sc.faults.iter().zip(spoofers.iter_mut()) {
                                 sp.capture(f, t, id, &tx.msg, bytes);
                             }

@@ -67,3 +67,39 @@ fn a_dead_apex_whose_px4_returns_home_through_the_formation_is_kept_clear_of() {
         assert!(passed, "vehicle {id} never passed the returning apex");
     }
 }
+
+#[test]
+fn a_dead_apex_whose_fc_is_still_forwarded_is_kept_clear_of_where_its_fc_says() {
+    // With its FC's positions forwarded to the radio (a router on the companion board,
+    // `[sim] forward_fc`), the dead apex (ArduCopter, holding) stays a UAV where its FC
+    // says while it is heard: no capsule then, and nobody within l_min of it.
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/apex-companion-dead.toml");
+    let mut sc = Scenario::load(&p).expect("scenario");
+    sc.vehicle.model = serde_json::from_value(serde_json::json!("arducopter")).unwrap();
+    sc.sim.autopilot = cmufc_sitl::personality::Autopilot::ArduPilot;
+    sc.sim.forward_fc = true;
+    let r = run(
+        &sc,
+        sc.resolve(sc.seed, Controller::Cmufc, &p).expect("layout"),
+    )
+    .expect("run");
+    let s = &r.summary;
+    assert!(s.reached_target, "{s:#?}");
+    assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
+    let died = s.silent_vehicles.as_ref().expect("silent")[0].at_s;
+    // Closest approach to the apex after it died.
+    let at = |t: f64, id: u8| r.trace.iter().find(|x| x.t == t && x.id == id);
+    let closest = r
+        .trace
+        .iter()
+        .filter(|x| x.id == 1 && x.t >= died)
+        .filter_map(|a| {
+            (2..=5u8)
+                .filter_map(|id| at(a.t, id))
+                .map(|b| (a.north - b.north).hypot(a.east - b.east))
+                .reduce(f64::min)
+        })
+        .fold(f64::INFINITY, f64::min);
+    eprintln!("closest to the dead apex: {closest:.2} m");
+    assert!(closest >= 10.0, "{closest}");
+}

@@ -314,7 +314,10 @@ impl Agent {
         }
         let age = (now - at).max(0.0);
         let heard_at = now - (r.since_s + age);
-        if self.last_state(v).is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S) {
+        if self
+            .last_state(v)
+            .is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S)
+        {
             return None;
         }
         Some(SilentReport {

@@ -740,19 +740,31 @@ fn a_silent_companions_vehicle_is_kept_clear_of_where_its_forwarded_fc_says() {
     assert!(!a.news_fresh(0, 5.95, true));
     // ...and while its FC is heard it is a UAV where the FC says, not a capsule; then,
     // the FC silent too, a capsule from the FC's last position.
-    let [GhostEvent::Silent { segment: (p, _), .. }] = ev.as_slice() else {
+    let [
+        GhostEvent::Silent {
+            segment: (p, _), ..
+        },
+    ] = ev.as_slice()
+    else {
         panic!("{ev:?}")
     };
     let st = a.law_state().clone();
     let slot = a.context().desired_slot(&st, 0);
-    assert!((p.y - (slot.y + 0.5)).abs() < 0.05, "{p:?} against {slot:?}");
+    assert!(
+        (p.y - (slot.y + 0.5)).abs() < 0.05,
+        "{p:?} against {slot:?}"
+    );
     // The FC heard to the end: never a capsule, and a bystander at the FC's position.
     let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 100.0);
     assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
     assert!(!a.news_fresh(0, 5.95, true));
     let k = a.fc_view(0, 5.95).expect("its FC");
     assert!((k.pos.y - (slot.y + 0.5)).abs() < 0.05, "{k:?}");
-    assert!(a.bystander_buf.iter().any(|b| (b.pos - k.pos).norm() < 0.01));
+    assert!(
+        a.bystander_buf
+            .iter()
+            .any(|b| (b.pos - k.pos).norm() < 0.01)
+    );
     // Its FC's frames are not its companion's: they do not keep it from being lost.
     assert!(a.peer_view(0, 5.95).is_none());
 }
