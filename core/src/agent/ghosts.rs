@@ -233,26 +233,31 @@ impl Agent {
     pub(super) fn update_ghosts(&mut self, now: f64) {
         self.ghost_buf.clear();
         for v in 0..self.peers.len() {
-            // Its FC heard (forwarded to the radio): a UAV where its FC is, no capsule.
-            if self.fc_view(v, now).is_some() {
-                if self.ghost_of[v] {
-                    self.ghost_events.push(GhostEvent::Heard {
-                        sysid: self.cfg.slots[v],
-                    });
-                }
-                self.ghost_of[v] = false;
-                self.ghost_report[v] = None;
-                continue;
-            }
             let last = self.last_state(v);
-            let own = v != self.own_slot
+            // Its companion not heard, its FC heard (forwarded to the radio): a capsule from
+            // where its FC says along its velocity for RETURN_LOOKAHEAD_S, GHOST_SLACK_M
+            // wide. An obstacle, not a UAV: its FC does not keep clear of anyone.
+            let fc = (v != self.own_slot && self.peer_view(v, now).is_none())
+                .then(|| self.fc_view(v, now))
+                .flatten();
+            let own = fc.is_none()
+                && v != self.own_slot
                 && last.is_some_and(|s| {
                     now - s.t > self.cfg.extrapolate_max_s
                         && -s.down >= GHOST_MIN_ALT_M
                         && !self.news_fresh(v, now, true)
                         && (self.well_in_range(v, &s) || self.latest_news_ours(v, &s, now))
                 });
-            let report = if own && let Some(s) = last {
+            let report = if let Some(k) = fc {
+                Some(SilentReport {
+                    sysid: self.cfg.slots[v],
+                    segment: (k.pos, k.pos + k.vel * RETURN_LOOKAHEAD_S),
+                    half_width: GHOST_SLACK_M,
+                    since_s: 0.0,
+                    since_news_s: 0.0,
+                    returns: None,
+                })
+            } else if own && let Some(s) = last {
                 // Its last setpoint, if heard with its last position.
                 let cmd = self.last_cmd(v, s.t);
                 let coast = coast_s(self.peer_plan[v].as_ref());

@@ -471,11 +471,9 @@ impl Agent {
                 && let Some(k) = self.peer_view(v, now)
             {
                 self.bystander_buf.push(k);
-            } else if self.peer_view(v, now).is_none()
-                && let Some(k) = self.fc_view(v, now)
-            {
-                // Its companion is silent, its FC heard (`ghosts`): a UAV where its FC is.
-                self.bystander_buf.push(k);
+            } else if self.fc_view(v, now).is_some() {
+                // Its companion not heard, its FC heard: kept clear of as an obstacle where
+                // its FC says (`ghosts`).
             } else if let Some(k) = self.fading(v, now) {
                 // Fallen silent, not yet for the lost timeout (`ghosts`).
                 self.bystander_buf.push(k);

@@ -738,35 +738,47 @@ fn a_silent_companions_vehicle_is_kept_clear_of_where_its_forwarded_fc_says() {
     let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 4.0);
     // Its companion is lost (no news of it)...
     assert!(!a.news_fresh(0, 5.95, true));
-    // ...and while its FC is heard it is a UAV where the FC says, not a capsule; then,
-    // the FC silent too, a capsule from the FC's last position.
+    // ...and as soon as its companion is not heard, an obstacle where its FC says (its FC
+    // keeps clear of no one): a capsule GHOST_SLACK_M wide from there; the FC silent too, the
+    // capsule stays, from the FC's last position.
     let [
         GhostEvent::Silent {
-            segment: (p, _), ..
+            segment: (p, _),
+            half_width,
+            ..
         },
     ] = ev.as_slice()
     else {
         panic!("{ev:?}")
     };
+    assert_eq!(*half_width, GHOST_SLACK_M);
     let st = a.law_state().clone();
     let slot = a.context().desired_slot(&st, 0);
     assert!(
         (p.y - (slot.y + 0.5)).abs() < 0.05,
         "{p:?} against {slot:?}"
     );
-    // The FC heard to the end: never a capsule, and a bystander at the FC's position.
+    assert!(!a.ghosts().is_empty());
+    // The FC heard to the end: the capsule where it says, and it is no UAV of the safety
+    // layer's (neither in the formation nor a bystander).
     let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 100.0);
-    assert!(ev.is_empty() && a.ghosts().is_empty(), "{ev:?}");
+    assert!(
+        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, .. }]),
+        "{ev:?}"
+    );
     assert!(!a.news_fresh(0, 5.95, true));
     let k = a.fc_view(0, 5.95).expect("its FC");
     assert!((k.pos.y - (slot.y + 0.5)).abs() < 0.05, "{k:?}");
-    assert!(
-        a.bystander_buf
-            .iter()
-            .any(|b| (b.pos - k.pos).norm() < 0.01)
-    );
+    assert!(a.ghosts().iter().any(|o| (o.center - k.pos).norm() < 0.5));
+    assert!(a.bystander_buf.iter().all(|b| (b.pos - k.pos).norm() > 1.0));
     // Its FC's frames are not its companion's: they do not keep it from being lost.
     assert!(a.peer_view(0, 5.95).is_none());
+    // The report the others get says the same.
+    let r: Vec<_> = a.silent_reports().collect();
+    assert!(
+        r.len() == 1 && (r[0].segment.0 - k.pos).norm() < 0.5,
+        "{r:?}"
+    );
 }
 
 #[test]
