@@ -101,5 +101,5 @@ fn a_dead_apex_whose_fc_is_still_forwarded_is_kept_clear_of_where_its_fc_says() 
         })
         .fold(f64::INFINITY, f64::min);
     eprintln!("closest to the dead apex: {closest:.2} m");
-    assert!(closest >= 10.0, "{closest}");
+    assert!(closest.is_finite() && closest >= 10.0, "{closest}");
 }

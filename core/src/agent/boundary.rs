@@ -104,7 +104,13 @@ pub(super) enum Bucket {
     Heartbeat = 2,
     /// Everything else (status texts, slot vectors, ...).
     Other = 3,
+    /// Accepted FC positions forwarded to the radio (component 1).
+    FcPosition = 4,
 }
+
+/// How far beyond the position noise an FC position may be from its companion's, heard at
+/// the same time, to vouch for the FC track, m (the companion forwards its FC's positions).
+pub const FC_AGREE_M: f64 = 4.0;
 
 /// Slack on how far a swarm status may put the leader from its sender, m.
 pub const LEADER_SLACK_M: f64 = 100.0;
@@ -166,6 +172,28 @@ impl Agent {
             .filter(|_| self.peer_clocks[slot].on_track(&fit));
         if let (Some(last), Some((_, t))) = (self.peers[slot], seen)
             && now - t <= SENDER_RESTART_S
+            && !reachable(&last, sender_dt, &s.kin, now, self.cfg.peer_max_accel)
+        {
+            return Err(Reject::Implausible);
+        }
+        Ok(fit)
+    }
+
+    /// The order and plausibility checks of a peer's FC position (`clocks`, `identity`)
+    /// against its FC's latest.
+    fn check_fc_position(
+        &mut self,
+        slot: usize,
+        s: &Stamped,
+        time_boot_ms: u32,
+        now: f64,
+    ) -> Result<Fit, Reject> {
+        let fit = self.peer_fc_clocks[slot].classify(time_boot_ms, now)?;
+        let sender_dt = fit
+            .sender_dt
+            .filter(|_| self.peer_fc_clocks[slot].on_track(&fit));
+        if let Some(last) = self.peer_fc[slot]
+            && fit.sender_dt.is_some()
             && !reachable(&last, sender_dt, &s.kin, now, self.cfg.peer_max_accel)
         {
             return Err(Reject::Implausible);
@@ -340,27 +368,38 @@ impl Agent {
             .ok_or(Reject::UnknownPeer)?;
         if header.component_id == COMP_AUTOPILOT {
             // The vehicle's own FC, forwarded to the radio (a router on its companion
-            // board): its position only, as evidence of where the vehicle is (`ghosts`).
-            // Not news of its companion.
-            self.take_token(slot, Bucket::Other, now)?;
-            if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
-                let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
-                let prev = self.peer_fc[slot];
-                check_order(prev.map(|(p, tbm)| (tbm, p.t)), d.time_boot_ms, now)?;
-                if let Some((p, tbm)) = prev
-                    && now - p.t <= SENDER_RESTART_S
-                    && !reachable(
-                        &p,
-                        Some(f64::from(d.time_boot_ms.wrapping_sub(tbm)) / 1000.0),
-                        &s.kin,
-                        now,
-                        self.cfg.peer_max_accel,
-                    )
-                {
-                    return Err(Reject::Implausible);
+            // board): its position only, as evidence of where the vehicle is (`ghosts`),
+            // with its own clocks, plausibility gate and bucket. Not news of its companion;
+            // everything else from it is ignored.
+            let MavMessage::GLOBAL_POSITION_INT(d) = msg else {
+                return Ok(());
+            };
+            let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
+            let r = self.check_fc_position(slot, &s, d.time_boot_ms, now);
+            let fit = match r {
+                Ok(fit) => fit,
+                Err(e) => {
+                    if e != Reject::Duplicate {
+                        self.watch_refusal(slot, None, now);
+                    }
+                    return Err(e);
                 }
-                self.peer_fc[slot] = Some((s, d.time_boot_ms));
+            };
+            self.take_token(slot, Bucket::FcPosition, now)?;
+            if let Commit::TwoClocks { apart_s } =
+                self.peer_fc_clocks[slot].commit(fit, d.time_boot_ms, now)
+            {
+                let a = self.identity[slot].two_clocks(self.cfg.slots[slot], now, apart_s);
+                self.queue_alarm(a);
             }
+            // Vouched for when heard where the companion, heard too, says it is; then for as
+            // long as the FC track goes on.
+            let goes_on = fit.sender_dt.is_some() && self.peer_fc[slot].is_some();
+            let agrees = self.peer_view(slot, now).is_some_and(|k| {
+                (k.pos - s.kin.pos).norm() <= super::identity::POS_NOISE_M + FC_AGREE_M
+            });
+            self.peer_fc_vouched[slot] = agrees || (goes_on && self.peer_fc_vouched[slot]);
+            self.peer_fc[slot] = Some(s);
             return Ok(());
         }
         // Per-sender token buckets on the agent's clock, one per kind of frame
@@ -455,7 +494,20 @@ impl Agent {
                 if v >= self.peers.len() || v == slot || v == self.own_slot {
                     return Err(Reject::BadStatus);
                 }
-                self.relayed_silent[v] = Some((r, now));
+                let from = &mut self.relayed_silent[v];
+                match from.iter_mut().find(|(w, ..)| *w == slot) {
+                    Some(e) => *e = (slot, r, now),
+                    None => {
+                        if from.len() >= super::ghosts::RELAYED_REPORTERS {
+                            // The one heard longest ago makes room.
+                            let old = (0..from.len())
+                                .min_by(|&a, &b| from[a].2.total_cmp(&from[b].2))
+                                .unwrap_or(0);
+                            from.remove(old);
+                        }
+                        from.push((slot, r, now));
+                    }
+                }
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::PLAN_MESSAGE_TYPE => {
                 // What its FC does if its companion dies (`ghosts`).

@@ -6,28 +6,40 @@
 //! position is plausible), every genuine frame after it looks out of order. So the order is
 //! kept per *clock* (a run of `time_boot_ms` values), up to [`MAX_CLOCKS`] per sender:
 //!
-//! - a position is in order when it is newer than the latest accepted one of some clock
-//!   heard within [`SENDER_RESTART_S`]; of several, it continues the one whose elapsed
-//!   sender time best matches our elapsed arrival time;
-//! - a position older than every clock's latest is refused as out of order, and starts a
-//!   candidate clock of its own: the next position that continues it is in order. So a
-//!   second source is heard from its second frame on, whatever the other one's clock says,
-//!   and a reordered frame of one sender is still refused (nothing continues its candidate);
-//! - a time equal to a clock's latest accepted one is a duplicate, unless it continues
-//!   another clock with accepted positions.
+//! - a position belongs to the clock whose latest time it is nearest to, by our elapsed
+//!   time, within [`CLOCK_MATCH_S`] (a radio's jitter); on it, a time not after the latest
+//!   is refused as a duplicate or out of order (a reordered frame);
+//! - a position on no clock heard within [`SENDER_RESTART_S`] is refused as out of order
+//!   (or, far ahead of every clock, as a bad time), and starts a candidate clock: the next
+//!   position that continues it is heard. So a second source is heard from its second frame
+//!   on, whatever the other one's clock says. With every place taken, the candidate takes
+//!   that of the oldest candidate, or else of the youngest accepted clock (never the
+//!   track's): clocks a forger adds cannot push out the sender heard before them.
 //!
 //! Either way every position must still pass the plausibility gate (`identity`) against
 //! the sender's latest accepted state, so two sources under one id can only move the
 //! track within what one vehicle could fly. Two clocks interleaved for
-//! [`TWO_CLOCK_FRAMES`] accepted positions are an identity alarm.
+//! [`TWO_CLOCK_FRAMES`] accepted positions, [`TWO_CLOCKS_MIN_APART_S`] or more apart, are an
+//! identity alarm.
 
 use super::SENDER_RESTART_S;
 use super::boundary::Reject;
 
+/// How far a frame's time may be from a clock's, by our elapsed time, to belong to it, s.
+pub const CLOCK_MATCH_S: f64 = 0.25;
 /// Clocks (accepted or candidate) kept per sender.
 pub const MAX_CLOCKS: usize = 3;
 /// Accepted positions on a second clock, interleaved with another, that raise the alarm.
 pub const TWO_CLOCK_FRAMES: u32 = 5;
+
+/// Two clocks at least this far apart (sender time minus arrival time) are two sources, s:
+/// more than a radio's jitter.
+pub const TWO_CLOCKS_MIN_APART_S: f64 = 0.25;
+
+/// How far a clock's latest time is ahead of its arrival (agent clock), s.
+fn offset(k: &Clock) -> f64 {
+    f64::from(k.last_tbm) / 1000.0 - k.last_t
+}
 
 /// One run of a sender's `time_boot_ms`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,56 +103,61 @@ impl Clocks {
                 sender_dt: None,
             });
         }
-        let mut best: Option<(f64, usize, f64)> = None;
-        let mut bad_time = false;
-        // The latest time of an accepted clock again: a duplicate, unless the frame
-        // continues another accepted clock (a forger's clock ahead can hit the genuine
-        // times exactly).
-        let duplicate = self
+        // The clock this frame's time belongs to: the one whose latest time is nearest to it
+        // by our elapsed time, within CLOCK_MATCH_S (a radio's jitter).
+        let o = f64::from(tbm) / 1000.0 - now;
+        let near = (0..MAX_CLOCKS)
+            .filter_map(|i| self.clocks[i].map(|k| (i, k, (o - offset(&k)).abs())))
+            .filter(|&(.., d)| d < CLOCK_MATCH_S)
+            .min_by(|a, b| a.2.total_cmp(&b.2));
+        if let Some((index, k, _)) = near {
+            if tbm == k.last_tbm {
+                return Err(Reject::Duplicate);
+            }
+            if tbm < k.last_tbm {
+                // A reordered frame of that clock.
+                return Err(Reject::OutOfOrder);
+            }
+            return Ok(Fit {
+                index,
+                sender_dt: Some(f64::from(tbm - k.last_tbm) / 1000.0),
+            });
+        }
+        // A time of its own. Far ahead of the clocks heard (its clock at most twice as fast
+        // as ours, plus 10 s): refused. Else a candidate clock, refused until the next frame
+        // continues it: in a free place, or that of the oldest candidate, or else of the
+        // youngest accepted clock (not the track's), so that clocks a forger adds cannot
+        // push out the sender heard before them.
+        let far = self
             .clocks
             .iter()
             .flatten()
-            .any(|k| k.accepted > 0 && k.last_tbm == tbm);
-        for (i, k) in self.clocks.iter().enumerate() {
-            let Some(k) = k else { continue };
-            if tbm <= k.last_tbm || duplicate && k.accepted == 0 {
-                continue;
-            }
-            let quiet = (now - k.last_t).max(0.0);
-            let sender_dt = f64::from(tbm - k.last_tbm) / 1000.0;
-            // Its clock may run at most twice as fast as ours, plus 10 s of slack.
-            if sender_dt > 2.0 * quiet + 10.0 {
-                bad_time = true;
-                continue;
-            }
-            let mismatch = (sender_dt - quiet).abs();
-            if best.is_none_or(|(m, ..)| mismatch < m) {
-                best = Some((mismatch, i, sender_dt));
-            }
-        }
-        if let Some((_, index, dt)) = best {
-            return Ok(Fit {
-                index,
-                sender_dt: Some(dt),
+            .filter(|k| k.accepted > 0)
+            .all(|k| {
+                let quiet = (now - k.last_t).max(0.0);
+                tbm > k.last_tbm && f64::from(tbm - k.last_tbm) / 1000.0 > 2.0 * quiet + 10.0
             });
-        }
-        if duplicate {
-            return Err(Reject::Duplicate);
-        }
-        if bad_time {
+        if far {
             return Err(Reject::BadTime);
         }
-        // Older than every clock: a candidate clock of its own, in a free place or in that
-        // of the candidate heard longest ago (never over a clock with accepted positions).
-        let free = self.clocks.iter().position(Option::is_none).or_else(|| {
-            (0..MAX_CLOCKS)
-                .filter(|&i| self.clocks[i].is_some_and(|k| k.accepted == 0))
-                .min_by(|&a, &b| {
-                    let t = |i: usize| self.clocks[i].map_or(f64::INFINITY, |k| k.last_t);
-                    t(a).total_cmp(&t(b))
-                })
-        });
-        if let Some(i) = free {
+        let last_t = |i: usize| self.clocks[i].map_or(f64::INFINITY, |k| k.last_t);
+        let born_t = |i: usize| self.clocks[i].map_or(f64::NEG_INFINITY, |k| k.born_t);
+        let count = |i: usize| self.clocks[i].map_or(0, |k| k.accepted);
+        let place = self
+            .clocks
+            .iter()
+            .position(Option::is_none)
+            .or_else(|| {
+                (0..MAX_CLOCKS)
+                    .filter(|&i| count(i) == 0)
+                    .min_by(|&a, &b| last_t(a).total_cmp(&last_t(b)))
+            })
+            .or_else(|| {
+                (0..MAX_CLOCKS)
+                    .filter(|&i| self.track != Some(i))
+                    .max_by(|&a, &b| born_t(a).total_cmp(&born_t(b)))
+            });
+        if let Some(i) = place {
             self.clocks[i] = Some(Clock {
                 last_tbm: tbm,
                 last_t: now,
@@ -174,15 +191,20 @@ impl Clocks {
         if accepted < TWO_CLOCK_FRAMES {
             return Commit::Quiet;
         }
-        // Another clock with accepted positions, fed since this one began: two sources.
-        let offset = |k: &Clock| f64::from(k.last_tbm) / 1000.0 - k.last_t;
+        // Another clock with accepted positions, fed since this one began, and at least
+        // TWO_CLOCKS_MIN_APART_S apart: two sources (closer, a reordered frame's candidate
+        // that the jitter fed).
         let this = offset(&self.clocks[fit.index].expect("just set"));
         self.clocks
             .iter()
             .enumerate()
             .filter(|&(i, _)| i != fit.index)
             .filter_map(|(_, k)| *k)
-            .find(|k| k.accepted > 0 && k.last_t > born_t)
+            .find(|k| {
+                k.accepted > 0
+                    && k.last_t > born_t
+                    && (this - offset(k)).abs() >= TWO_CLOCKS_MIN_APART_S
+            })
             .map_or(Commit::Quiet, |k| Commit::TwoClocks {
                 apart_s: this - offset(&k),
             })
@@ -230,11 +252,14 @@ mod tests {
                 Ok(Commit::Quiet) => {}
                 Err(_) => genuine_refused += 1,
             }
-            offer(&mut c, 1500 + 100 * k, t + 0.05).expect("the forger's frames fit too");
+            let r = offer(&mut c, 1500 + 100 * k, t + 0.05);
+            assert!(
+                r.is_ok() || k == 0,
+                "the forger's frames fit too: {k} {r:?}"
+            );
         }
-        // One genuine frame refused (the one the forger's first frame overtook), then both
-        // are heard.
-        assert_eq!(genuine_refused, 1);
+        // Both are heard: the genuine frames all, the forger's from its second.
+        assert_eq!(genuine_refused, 0);
         let (k, apart) = alarm.expect("two clocks alarm");
         assert!(k <= 8, "{k}");
         assert!((apart + 0.45).abs() < 0.01, "{apart}");
@@ -265,5 +290,46 @@ mod tests {
         }
         assert_eq!(offer(&mut c, 10_100, 1.1), Ok(Commit::Quiet));
         assert!(c.clocks.iter().flatten().filter(|k| k.accepted > 0).count() == 1);
+    }
+
+    #[test]
+    fn three_forged_clocks_ahead_cannot_lock_the_genuine_one_out() {
+        // Copies of the genuine positions on three clocks 3 s, 1.5 s and 0.5 s ahead (a
+        // forger whose frames arrive within CLOCK_MATCH_S of the genuine clock's time is on
+        // that clock: docs/security.md, residual risk).
+        let mut c = Clocks::default();
+        let mut genuine_refused = 0;
+        for k in 0..80u32 {
+            let t = 1.0 + 0.1 * f64::from(k);
+            let g = 1000 + 100 * k;
+            if offer(&mut c, g, t).is_err() {
+                genuine_refused += 1;
+            }
+            for (d, ahead) in [(0.02, 3000), (0.04, 1500), (0.06, 500)] {
+                let _ = offer(&mut c, g + ahead, t + d);
+            }
+        }
+        assert_eq!(genuine_refused, 0, "{genuine_refused} of 80 refused");
+    }
+
+    #[test]
+    fn one_jittery_sender_with_reordered_frames_is_no_alarm() {
+        // 10 Hz with 0-60 ms of arrival jitter, and now and then a frame overtaken.
+        let mut c = Clocks::default();
+        let jitter = [0.0, 0.06, 0.01, 0.05, 0.0, 0.03, 0.06, 0.0, 0.02, 0.04];
+        for k in 0..300u32 {
+            let (a, b) = if k % 17 == 5 { (k + 1, k) } else { (k, k + 1) };
+            for (i, f) in [a, b].into_iter().enumerate() {
+                if i == 1 && k % 17 != 5 {
+                    continue;
+                }
+                let t = 1.0 + 0.1 * f64::from(f) + jitter[f as usize % 10] + 0.001 * i as f64;
+                let r = offer(&mut c, 1000 + 100 * f, t);
+                assert!(
+                    !matches!(r, Ok(Commit::TwoClocks { .. })),
+                    "frame {f}: {r:?}"
+                );
+            }
+        }
     }
 }

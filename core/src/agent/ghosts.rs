@@ -56,6 +56,22 @@ pub const RETURN_MAX_STARTS: usize = 16;
 /// speed takes about this).
 pub const RETURN_LOOKAHEAD_S: f64 = 3.0;
 
+/// A report's return plan: (home, speed m/s, departure s).
+fn return_plan((home, speed, depart_s): (Ne, f64, f64)) -> ReturnPlan {
+    ReturnPlan {
+        home,
+        speed,
+        depart_s,
+    }
+}
+
+/// Peers whose reports of one silent vehicle are kept (`Agent::relayed_ghosts`).
+pub const RELAYED_REPORTERS: usize = 4;
+
+/// A peer's report of a silent vehicle is dropped when not refreshed for this long, s
+/// (reports go out every 2 s; a forged one does not last).
+pub const RELAYED_REPORT_TTL_S: f64 = 10.0;
+
 /// A silent vehicle whose FC returns home: its home, the speed, and when it sets off after
 /// its last frame (setpoint timeout plus the failsafe's hold), s.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -272,64 +288,74 @@ impl Agent {
                     returns: returns.map(|r| (r.home, r.speed, r.depart_s)),
                 })
             } else {
-                self.relayed_ghost(v, now)
+                None
             };
-            if let Some(r) = &report {
+            // From our own evidence, or else every peer's report of it; the freshest is
+            // shared on.
+            let keep: Vec<SilentReport> = match report {
+                Some(r) => vec![r],
+                None => self.relayed_ghosts(v, now),
+            };
+            for r in &keep {
                 let (a, b) = r.segment;
-                let returns = r.returns.map(|(home, speed, depart_s)| ReturnPlan {
-                    home,
-                    speed,
-                    depart_s,
-                });
-                match &returns {
+                match r.returns.map(return_plan) {
                     Some(plan) => {
                         let since = (r.since_s, r.since_news_s);
-                        return_discs((a, b, r.half_width), plan, since, &mut self.ghost_buf)
+                        return_discs((a, b, r.half_width), &plan, since, &mut self.ghost_buf)
                     }
                     None => capsule_discs(a, b, r.half_width, &mut self.ghost_buf),
                 }
-                if !self.ghost_of[v] {
-                    self.ghost_events.push(GhostEvent::Silent {
-                        sysid: r.sysid,
-                        segment: (a, b),
-                        half_width: r.half_width,
-                        returns,
-                    });
-                }
-            } else if self.ghost_of[v] {
-                self.ghost_events.push(GhostEvent::Heard {
+            }
+            let report = keep
+                .iter()
+                .min_by(|a, b| a.since_s.total_cmp(&b.since_s))
+                .copied();
+            match &report {
+                Some(r) if !self.ghost_of[v] => self.ghost_events.push(GhostEvent::Silent {
+                    sysid: r.sysid,
+                    segment: r.segment,
+                    half_width: r.half_width,
+                    returns: r.returns.map(return_plan),
+                }),
+                None if self.ghost_of[v] => self.ghost_events.push(GhostEvent::Heard {
                     sysid: self.cfg.slots[v],
-                });
+                }),
+                _ => {}
             }
             self.ghost_of[v] = report.is_some();
             self.ghost_report[v] = report;
         }
     }
 
-    /// A peer's report of vehicle `v` as silent in the air, brought to `now`, when we have
-    /// no better knowledge of it: no fresh news of it (then the report is dropped: it is
-    /// heard), and no frame of it newer than the report's ([`FADING_NEWS_SLACK_S`]). A
-    /// vehicle whose news reached us through relays only, which carry no position, is kept
-    /// clear of so.
-    fn relayed_ghost(&mut self, v: usize, now: f64) -> Option<SilentReport> {
-        let (r, at) = self.relayed_silent[v]?;
+    /// The peers' reports of vehicle `v` as silent in the air, brought to `now`, when we
+    /// have no better knowledge of it: no fresh news of it (then the reports are dropped: it
+    /// is heard), and no frame of it newer than a report's ([`FADING_NEWS_SLACK_S`]). A
+    /// report not refreshed for [`RELAYED_REPORT_TTL_S`] is dropped. A vehicle whose news
+    /// reached us through relays only, which carry no position, is kept clear of so, from
+    /// every reporter's report (a forged one cannot move a genuine one).
+    fn relayed_ghosts(&mut self, v: usize, now: f64) -> Vec<SilentReport> {
         if v == self.own_slot || self.news_fresh(v, now, true) {
-            self.relayed_silent[v] = None;
-            return None;
+            self.relayed_silent[v].clear();
+            return Vec::new();
         }
-        let age = (now - at).max(0.0);
-        let heard_at = now - (r.since_s + age);
-        if self
-            .last_state(v)
-            .is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S)
-        {
-            return None;
-        }
-        Some(SilentReport {
-            since_s: r.since_s + age,
-            since_news_s: (r.since_news_s + age).min(now - self.news[v].t),
-            ..r
-        })
+        self.relayed_silent[v].retain(|&(_, _, at)| now - at <= RELAYED_REPORT_TTL_S);
+        let last = self.last_state(v);
+        let news_age = now - self.news[v].t;
+        self.relayed_silent[v]
+            .iter()
+            .filter_map(|&(_, r, at)| {
+                let age = (now - at).max(0.0);
+                let heard_at = now - (r.since_s + age);
+                if last.is_some_and(|s| s.t > heard_at + FADING_NEWS_SLACK_S) {
+                    return None;
+                }
+                Some(SilentReport {
+                    since_s: r.since_s + age,
+                    since_news_s: (r.since_news_s + age).min(news_age),
+                    ..r
+                })
+            })
+            .collect()
     }
 
     /// The silent vehicles we keep clear of, as reports for the peers
@@ -339,9 +365,14 @@ impl Agent {
     }
 
     /// Vehicle `v` as its own FC last said (forwarded to the radio), if within the
-    /// extrapolation bound, extrapolated to `now`; only while it is in the air.
+    /// extrapolation bound, extrapolated to `now`; only while it is in the air, and only an
+    /// FC track vouched for (heard where its companion said it was, while that was heard: a
+    /// forged FC track cannot move or remove its capsule).
     pub(super) fn fc_view(&self, v: usize, now: f64) -> Option<Kin> {
-        let (s, _) = self.peer_fc.get(v).copied().flatten()?;
+        let s = self.peer_fc.get(v).copied().flatten()?;
+        if !self.peer_fc_vouched[v] {
+            return None;
+        }
         let age = now - s.t;
         ((0.0..=self.cfg.extrapolate_max_s).contains(&age) && -s.down >= GHOST_MIN_ALT_M).then(
             || Kin {
@@ -354,7 +385,7 @@ impl Agent {
     /// The latest state heard of vehicle `v`: from its companion, or from its FC when that
     /// is newer (its companion died before its FC's frames stopped).
     fn last_state(&self, v: usize) -> Option<super::Stamped> {
-        let fc = self.peer_fc[v].map(|(s, _)| s);
+        let fc = self.peer_fc[v].filter(|_| self.peer_fc_vouched[v]);
         match (self.peers[v], fc) {
             (Some(c), Some(f)) if f.t > c.t => Some(f),
             (c, f) => c.or(f),

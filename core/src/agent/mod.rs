@@ -215,13 +215,19 @@ pub struct Agent {
     /// autopilot component, forwarded to the radio by a router on its companion board), with
     /// its `time_boot_ms`, by slot: where the vehicle is when its companion is silent
     /// (`ghosts`).
-    peer_fc: Vec<Option<(Stamped, u32)>>,
+    peer_fc: Vec<Option<Stamped>>,
+    /// The clocks of each peer's FC positions (`clocks`), and whether its FC track was
+    /// vouched for: heard where its companion said it was, while the companion was heard
+    /// (only such a track is evidence: `ghosts`).
+    peer_fc_clocks: Vec<clocks::Clocks>,
+    peer_fc_vouched: Vec<bool>,
     /// Each silent vehicle's capsule as we keep clear of it, at the latest tick, to share
     /// ([`crate::gossip::SilentReport`]), by slot.
     ghost_report: Vec<Option<crate::gossip::SilentReport>>,
-    /// The latest silent-vehicle report of each vehicle from a peer, with its arrival
-    /// (agent time, s), by the silent vehicle's slot (`ghosts`).
-    relayed_silent: Vec<Option<(crate::gossip::SilentReport, f64)>>,
+    /// The latest silent-vehicle report of each vehicle from each peer that sent one (at
+    /// most `ghosts::RELAYED_REPORTERS`): (reporter's slot, report, arrival, agent time s),
+    /// by the silent vehicle's slot (`ghosts`).
+    relayed_silent: Vec<Vec<(usize, crate::gossip::SilentReport, f64)>>,
     /// This vehicle is ready to fly the formation (in the air at H, commanding).
     ready_since: Option<f64>,
     /// Slots known ready, as a bitmask relayed in our HEARTBEAT's `custom_mode` (slots
@@ -251,7 +257,7 @@ pub struct Agent {
     peer_clocks: Vec<clocks::Clocks>,
     /// Each peer's rate-limit buckets (tokens, agent time of the last refill), by slot and
     /// `boundary::Bucket`.
-    peer_tokens: Vec<[(f64, f64); 4]>,
+    peer_tokens: Vec<[(f64, f64); 5]>,
     /// The watch over each peer's refused positions, by slot.
     identity: Vec<IdentityWatch>,
     /// Each peer's latest swarm status whose leader moved on continuously from the one
@@ -318,8 +324,10 @@ impl Agent {
             peer_plan: vec![None; n],
             ghost_events: Vec::new(),
             peer_fc: vec![None; n],
+            peer_fc_clocks: vec![clocks::Clocks::default(); n],
+            peer_fc_vouched: vec![false; n],
             ghost_report: vec![None; n],
-            relayed_silent: vec![None; n],
+            relayed_silent: vec![Vec::new(); n],
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
@@ -341,7 +349,7 @@ impl Agent {
             own_seen: None,
             peer_seen: vec![None; n],
             peer_clocks: vec![clocks::Clocks::default(); n],
-            peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 4]; n],
+            peer_tokens: vec![[(cfg.peer_burst, f64::NEG_INFINITY); 5]; n],
             identity: vec![IdentityWatch::default(); n],
             status_seen: vec![None; n],
             alarms: Vec::new(),

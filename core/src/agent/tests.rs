@@ -4,7 +4,7 @@ use crate::geo::ne;
 use crate::gossip::NO_NEWS;
 use crate::mission::{Controller, Mission};
 use crate::params::{ChannelParams, LawParams};
-use crate::proto::{COMP_ONBOARD, MavHeader};
+use crate::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavHeader};
 use mavlink::dialects::ardupilotmega::{
     HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
 };
@@ -55,6 +55,10 @@ fn fc() -> MavHeader {
         component_id: COMP_AUTOPILOT,
         sequence: 0,
     }
+}
+/// Our own FC (vehicle 2).
+fn fc_own() -> MavHeader {
+    fc()
 }
 pub(super) fn peer(id: u32) -> MavHeader {
     MavHeader {
@@ -779,6 +783,64 @@ fn a_silent_companions_vehicle_is_kept_clear_of_where_its_forwarded_fc_says() {
         r.len() == 1 && (r[0].segment.0 - k.pos).norm() < 0.5,
         "{r:?}"
     );
+}
+
+#[test]
+fn an_fc_track_that_starts_after_its_companion_fell_silent_is_no_evidence() {
+    // FC positions under vehicle 1's id that were never heard beside its companion's (a
+    // forger's, or a router started late): the capsule from its companion's last state
+    // stays where it was.
+    let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 0.0);
+    let (mut b, _) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 0.0);
+    let fc = MavHeader {
+        component_id: COMP_AUTOPILOT,
+        ..peer(1)
+    };
+    for k in 0..20u32 {
+        let t = 6.0 + 0.01 * f64::from(k);
+        let m = gpi_at(&b, 300.0, 300.0, 90_000 + 10 * k);
+        let _ = b.accept_peer(t, &fc, &m);
+    }
+    assert!(b.fc_view(0, 6.2).is_none());
+    b.handle_fc(6.2, &fc_own(), &gpi_at(&b, 0.0, 0.0, 6200));
+    b.tick(6.2);
+    let evb = b.take_ghost_events();
+    assert!(evb.is_empty(), "{evb:?}");
+    let centre = |x: &Agent| x.ghosts()[0].center;
+    assert!((centre(&a) - centre(&b)).norm() < 1e-6);
+    assert!(matches!(
+        ev.as_slice(),
+        [GhostEvent::Silent { sysid: 1, .. }]
+    ));
+}
+
+#[test]
+fn every_reporters_capsule_is_kept_and_a_report_not_refreshed_lapses() {
+    let (a, _) = fly_past_a_silent_peer(2.0, 100.0, 100.0);
+    let genuine = *a.silent_reports().next().expect("a report");
+    // From vehicle 3, the genuine report; from "vehicle 5", one 400 m away, sent again and
+    // again: both are kept clear of.
+    let mut c = agent5(4);
+    let own = MavHeader {
+        system_id: 4,
+        ..fc()
+    };
+    let mut forged = genuine;
+    forged.segment = (ne(400.0, 400.0), ne(400.0, 400.0));
+    c.handle_fc(10.0, &own, &gpi_at(&c, 500.0, 500.0, 10_000));
+    assert_eq!(c.accept_peer(10.0, &peer(3), &genuine.to_message()), Ok(()));
+    for k in 0..10 {
+        let t = 10.0 + 0.01 * f64::from(k);
+        assert_eq!(c.accept_peer(t, &peer(5), &forged.to_message()), Ok(()));
+    }
+    c.tick(10.1);
+    let covered = |c: &Agent, p: Ne| c.ghosts().iter().any(|o| (o.center - p).norm() <= o.radius);
+    assert!(covered(&c, genuine.segment.0) && covered(&c, ne(400.0, 400.0)));
+    // Not refreshed for RELAYED_REPORT_TTL_S: gone.
+    let t = 10.2 + crate::agent::ghosts::RELAYED_REPORT_TTL_S;
+    c.handle_fc(t, &own, &gpi_at(&c, 500.0, 500.0, (t * 1000.0) as u32));
+    c.tick(t);
+    assert!(c.ghosts().is_empty());
 }
 
 #[test]

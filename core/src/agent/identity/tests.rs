@@ -90,10 +90,14 @@ fn a_forger_beside_us_is_refused_cannot_lock_the_genuine_one_out_and_is_alarmed(
             "genuine frame {k} refused"
         );
         let forged = at(&a, 0.0, 12.0, 0.0, 1500 + 100 * k);
-        assert_eq!(
-            a.accept_peer(t + 0.05, &p, &forged),
-            Err(Reject::Implausible)
-        );
+        // Its own clock (refused at first as out of order), then judged and refused.
+        let r = a.accept_peer(t + 0.05, &p, &forged);
+        let want = if k == 0 {
+            Reject::OutOfOrder
+        } else {
+            Reject::Implausible
+        };
+        assert_eq!(r, Err(want), "{k}");
         alarms.extend(a.take_alarms());
     }
     // The genuine track is intact.
@@ -144,8 +148,12 @@ fn a_forged_clock_cannot_widen_the_reachable_set() {
     a.accept_peer(t, &p, &m).unwrap();
     // Claims 9 s passed (bad_time allows up to 2 x 0.1 + 10 s) to jump 400 m: judged on our
     // 0.1 s (+ LATENCY_SLACK_S), refused.
+    // A time of its own: refused as out of order, and on the clock it starts, judged on our
+    // own time since the track's latest (not the 9 s it claims).
     let m = at(&a, 400.0, 50.0, 10.0, 10_000);
-    assert_eq!(a.accept_peer(1.1, &p, &m), Err(Reject::Implausible));
+    assert_eq!(a.accept_peer(1.1, &p, &m), Err(Reject::OutOfOrder));
+    let m = at(&a, 401.0, 50.0, 10.0, 10_100);
+    assert_eq!(a.accept_peer(1.2, &p, &m), Err(Reject::Implausible));
 }
 
 #[test]
@@ -206,11 +214,13 @@ fn a_copy_with_its_clock_ahead_cannot_shut_the_genuine_stream_out() {
         refused += u32::from(a.accept_peer(t, &p, &m).is_err());
         let tf = t + 0.05;
         let copy = at(&a, 10.0 * (tf - 1.0), 50.0, 10.0, 1500 + 100 * k);
-        assert_eq!(a.accept_peer(tf, &p, &copy), Ok(()), "copy {k}");
+        let r = a.accept_peer(tf, &p, &copy);
+        assert!(r.is_ok() || k == 0, "copy {k}: {r:?}");
         alarms.extend(a.take_alarms());
     }
-    // One genuine frame refused (the one the copy overtook first); the track is true.
-    assert_eq!(refused, 1);
+    // Every genuine frame heard (the copy's first was refused, starting its clock); the
+    // track is true.
+    assert_eq!(refused, 0);
     assert_eq!(a.rejects.out_of_order, 1);
     let v = a.peer_view(2, 4.95).unwrap();
     assert!((v.pos.x - 39.5).abs() < 1.0, "{v:?}");
@@ -239,7 +249,7 @@ fn a_drifting_copy_on_a_clock_ahead_cannot_drag_the_track_away() {
             let v = a.peer_view(2, t).unwrap();
             assert!((v.pos.y - 50.0).abs() < 0.5, "k {k}: {v:?}");
         } else {
-            assert_eq!(k, 1, "only the overtaken frame is refused: {r:?}");
+            panic!("genuine frame {k} refused: {r:?}");
         }
         let tf = t + 0.05;
         let drift = 3.0 * f64::from(k) * 0.1;
