@@ -181,12 +181,13 @@ impl Clocks {
             _ => now,
         };
         let accepted = self.clocks[fit.index].map_or(0, |k| k.accepted) + 1;
-        self.clocks[fit.index] = Some(Clock {
+        let clock = Clock {
             last_tbm: tbm,
             last_t: now,
             born_t,
             accepted,
-        });
+        };
+        self.clocks[fit.index] = Some(clock);
         self.track = Some(fit.index);
         if accepted < TWO_CLOCK_FRAMES {
             return Commit::Quiet;
@@ -194,7 +195,7 @@ impl Clocks {
         // Another clock with accepted positions, fed since this one began, and at least
         // TWO_CLOCKS_MIN_APART_S apart: two sources (closer, a reordered frame's candidate
         // that the jitter fed).
-        let this = offset(&self.clocks[fit.index].expect("just set"));
+        let this = offset(&clock);
         self.clocks
             .iter()
             .enumerate()
