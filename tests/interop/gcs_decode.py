@@ -277,6 +277,9 @@ def main():
                 probed.add(sysid)
                 send(conn.mav.command_long_encode(sysid, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), addr)
 
+    def probe_pending():
+        return a.probe_arm and any(armed_seen.get(s, [False])[-1] is True for s in probed)
+
     t_start = time.time()
     log("gcs_decode: listening on 127.0.0.1:%d" % a.port)
     next_hb = 0.0
@@ -287,7 +290,12 @@ def main():
                 break
         elif st["t_first"] is None and now - t_start > a.timeout:
             break
-        elif st["t_first"] is not None and now - st["t_first"] > a.seconds:
+        elif st["t_first"] is not None and now - st["t_first"] > a.seconds and not (
+            probe_pending() and now - st["t_first"] <= a.timeout
+        ):
+            # With --probe-arm, on while a probed vehicle is still seen armed (until PX4's
+            # preflight disarm), within --timeout: on a loaded machine the SITL runs slower
+            # than its speedup, and the window alone once ended just before the disarm.
             break
         if now >= next_hb and not peer:
             next_hb = now + 1.0
