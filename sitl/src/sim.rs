@@ -54,17 +54,21 @@ use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
 use crate::spoofer::{Spoofer, Truth};
 use crate::vehicle::Vehicle;
-use cmufc_core::companion::{
-    Companion, CompanionConfig, CompanionStats, Dest, Link, LinkCounters, Transmit,
-};
+use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Link, Transmit};
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
-use cmufc_core::signing::{AuthStats, Signer, SigningKey, Verifier};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
+use cmufc_core::signing::AuthStats;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use signing::{RadioSigning, link_counters, sign_into, signing_ts};
+pub use signing::{SIGNING_BASE_TS, SIM_KEY};
+
+mod frames;
+mod signing;
+use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -80,19 +84,6 @@ pub const RECONNECT_BOUND_S: f64 = 20.0;
 /// A silent vehicle below this height has landed (its FC's Land or Return): it leaves the
 /// safety metrics, m.
 pub const LANDED_M: f64 = 1.0;
-
-/// The formation key of a signed run (`[sim] signing`): a constant, so runs are
-/// deterministic.
-pub const SIM_KEY: [u8; 32] = *b"cmufc lockstep sim formation key";
-
-/// The signing clock at sim time 0, signing units (10 µs since 2015): 2027-01-16. The
-/// clock is this plus the sim time.
-pub const SIGNING_BASE_TS: u64 = 38_000_000_000_000;
-
-/// The signing clock at sim time `t_us`.
-fn signing_ts(t_us: u64) -> u64 {
-    SIGNING_BASE_TS + t_us / 10
-}
 
 /// What the radio's signature checks and the forgers did in a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -144,82 +135,6 @@ pub struct SimResult {
     pub companions: Vec<CompanionConfig>,
     /// The forgers' frames and the signature checks.
     pub link: LinkTally,
-}
-
-/// The radio's signing in a run with `[sim] signing` (module documentation).
-struct RadioSigning {
-    key: SigningKey,
-    /// Signs each vehicle's peer frames, by slot.
-    signers: Vec<Signer>,
-    /// Checks what each vehicle receives, by slot.
-    verifiers: Vec<Verifier>,
-    /// The checks of verifiers a daemon restart replaced.
-    before: AuthStats,
-    /// The counters each companion was last handed (and its log holds), by slot.
-    fed: Vec<LinkCounters>,
-}
-
-impl RadioSigning {
-    fn new(sysids: &[u8]) -> Self {
-        let key = SigningKey::from_bytes(SIM_KEY);
-        Self {
-            signers: sysids
-                .iter()
-                .map(|&id| Signer::new(key.clone(), id, SIGNING_BASE_TS))
-                .collect(),
-            verifiers: sysids
-                .iter()
-                .map(|_| Verifier::new(key.clone(), SIGNING_BASE_TS))
-                .collect(),
-            before: AuthStats::default(),
-            fed: vec![LinkCounters::default(); sysids.len()],
-            key,
-        }
-    }
-
-    /// Vehicle `k`'s daemon started afresh: a new verifier, which knows the time its
-    /// predecessor knew (the daemon's persisted timestamp); the signer's timestamps rise
-    /// on regardless, as the persisted one makes them.
-    fn restart(&mut self, k: usize) {
-        let floor = self.verifiers[k].newest();
-        let old = std::mem::replace(
-            &mut self.verifiers[k],
-            Verifier::new(self.key.clone(), floor),
-        );
-        add_auth(&mut self.before, &old.stats);
-        self.fed[k] = LinkCounters::default();
-    }
-
-    /// Every check so far.
-    fn total(&self) -> AuthStats {
-        let mut a = self.before;
-        for v in &self.verifiers {
-            add_auth(&mut a, &v.stats);
-        }
-        a
-    }
-}
-
-/// Adds `b`'s counts to `a`.
-fn add_auth(a: &mut AuthStats, b: &AuthStats) {
-    a.verified += b.verified;
-    a.unsigned += b.unsigned;
-    a.bad_signature += b.bad_signature;
-    a.replayed += b.replayed;
-    for (x, y) in a.refused_from.iter_mut().zip(b.refused_from) {
-        *x |= y;
-    }
-}
-
-/// The peer-link counters a companion reads before its pass, built as the daemon builds
-/// them from its peer link (`src/daemon.rs`): here its receiver's signature checks (the
-/// simulated radio corrupts no frame, so no CRC errors).
-fn link_counters(verifier: &Verifier) -> LinkCounters {
-    LinkCounters {
-        auth: verifier.stats,
-        ..Default::default()
-    }
-    .logged()
 }
 
 /// Which link a logged frame crossed, seen from the vehicle whose log it goes into.
@@ -808,27 +723,6 @@ pub fn run_logged(
     })
 }
 
-/// One forged frame, heard by its target vehicle `j`: through its verifier (`Some` on a
-/// signed network), into its log and its companion.
-fn forged_to(
-    comp: &mut Companion,
-    verifier: Option<&mut Verifier>,
-    log: &mut dyn FrameLog,
-    j: usize,
-    t_us: u64,
-    bytes: &[u8],
-) {
-    if let Some(v) = verifier
-        && v.verify(bytes, signing_ts(t_us)).is_err()
-    {
-        return;
-    }
-    log.record(j, t_us, LogLink::PeerIn, bytes);
-    if let Ok((fr, _)) = proto::decode(bytes) {
-        let _ = comp.handle(t_us as f64 / 1e6, Link::Peers, &fr.header, &fr.msg);
-    }
-}
-
 /// The companion configuration of slot `k` in a lockstep run: the daemon's defaults, with
 /// the scenario's rates, H and arrival radius. The sim has no pilot: the companion arms.
 fn companion_config(sc: &Scenario, r: &Resolved, k: usize, logging: bool) -> CompanionConfig {
@@ -857,75 +751,6 @@ fn count_repairs(
     for _ in was.disagreements..now.disagreements {
         tally.disagreed(k);
     }
-}
-
-/// Sequence numbers of one companion's links (the daemon has one per link) and of its
-/// FC.
-#[derive(Debug, Clone, Copy, Default)]
-struct Seqs {
-    fc: u8,
-    to_fc: u8,
-    to_peers: u8,
-    decisions: u8,
-}
-
-/// Logs the `BOOT` decision of a companion (re)started at `t_us`: a replay starts a fresh
-/// companion there.
-fn log_boot(log: &mut dyn FrameLog, buf: &mut Vec<u8>, sysid: u8, k: usize, t_us: u64) {
-    let mut s = 0u8;
-    let boot = cmufc_core::tlog::Decision::Boot.to_msg((t_us / 1000) as u32);
-    encode_into(buf, sysid, COMP_ONBOARD, &mut s, &boot);
-    log.record(k, t_us, LogLink::Decision, buf);
-}
-
-/// One FC message to its companion, as bytes over the FC link (and into the log).
-fn fc_to_companion(
-    c: &mut Companion,
-    seq: &mut Seqs,
-    log: &mut dyn FrameLog,
-    buf: &mut Vec<u8>,
-    k: usize,
-    t_us: u64,
-    msg: &MavMessage,
-) {
-    encode_into(buf, c.sysid(), COMP_AUTOPILOT, &mut seq.fc, msg);
-    log.record(k, t_us, LogLink::FcIn, buf);
-    if let Ok((f, _)) = proto::decode(buf) {
-        let _ = c.handle(t_us as f64 / 1e6, Link::Fc, &f.header, &f.msg);
-    }
-}
-
-/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `comp`), and advances
-/// that sender's sequence number.
-fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, msg: &MavMessage) {
-    buf.clear();
-    let h = MavHeader {
-        system_id: u32::from(sysid),
-        component_id: comp,
-        sequence: *seq,
-    };
-    *seq = seq.wrapping_add(1);
-    proto::encode(h, msg, buf);
-}
-
-/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `COMP_ONBOARD`),
-/// signed by `signer` at signing time `now_ts`, and advances the sequence number.
-fn sign_into(
-    buf: &mut Vec<u8>,
-    signer: &mut Signer,
-    sysid: u8,
-    now_ts: u64,
-    seq: &mut u8,
-    msg: &MavMessage,
-) {
-    buf.clear();
-    let h = MavHeader {
-        system_id: u32::from(sysid),
-        component_id: COMP_ONBOARD,
-        sequence: *seq,
-    };
-    *seq = seq.wrapping_add(1);
-    signer.encode(h, msg, now_ts, buf);
 }
 
 /// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.

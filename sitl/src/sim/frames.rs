@@ -1,0 +1,77 @@
+//! The encoded MAVLink between the simulator's FCs, companions and radio: sequence
+//! numbers, the frames into a companion (and its log), and the encoder.
+
+use super::{FrameLog, LogLink};
+use cmufc_core::companion::{Companion, Link};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::signing::Verifier;
+
+/// One forged frame, heard by its target vehicle `j`: through its verifier (`Some` on a
+/// signed network), into its log and its companion.
+pub(super) fn forged_to(
+    comp: &mut Companion,
+    verifier: Option<&mut Verifier>,
+    log: &mut dyn FrameLog,
+    j: usize,
+    t_us: u64,
+    bytes: &[u8],
+) {
+    if let Some(v) = verifier
+        && v.verify(bytes, super::signing_ts(t_us)).is_err()
+    {
+        return;
+    }
+    log.record(j, t_us, LogLink::PeerIn, bytes);
+    if let Ok((fr, _)) = proto::decode(bytes) {
+        let _ = comp.handle(t_us as f64 / 1e6, Link::Peers, &fr.header, &fr.msg);
+    }
+}
+
+/// Sequence numbers of one companion's links (the daemon has one per link) and of its
+/// FC.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Seqs {
+    pub(super) fc: u8,
+    pub(super) to_fc: u8,
+    pub(super) to_peers: u8,
+    pub(super) decisions: u8,
+}
+
+/// Logs the `BOOT` decision of a companion (re)started at `t_us`: a replay starts a fresh
+/// companion there.
+pub(super) fn log_boot(log: &mut dyn FrameLog, buf: &mut Vec<u8>, sysid: u8, k: usize, t_us: u64) {
+    let mut s = 0u8;
+    let boot = cmufc_core::tlog::Decision::Boot.to_msg((t_us / 1000) as u32);
+    encode_into(buf, sysid, COMP_ONBOARD, &mut s, &boot);
+    log.record(k, t_us, LogLink::Decision, buf);
+}
+
+/// One FC message to its companion, as bytes over the FC link (and into the log).
+pub(super) fn fc_to_companion(
+    c: &mut Companion,
+    seq: &mut Seqs,
+    log: &mut dyn FrameLog,
+    buf: &mut Vec<u8>,
+    k: usize,
+    t_us: u64,
+    msg: &MavMessage,
+) {
+    encode_into(buf, c.sysid(), COMP_AUTOPILOT, &mut seq.fc, msg);
+    log.record(k, t_us, LogLink::FcIn, buf);
+    if let Ok((f, _)) = proto::decode(buf) {
+        let _ = c.handle(t_us as f64 / 1e6, Link::Fc, &f.header, &f.msg);
+    }
+}
+
+/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `comp`), and advances
+/// that sender's sequence number.
+pub(super) fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, msg: &MavMessage) {
+    buf.clear();
+    let h = MavHeader {
+        system_id: u32::from(sysid),
+        component_id: comp,
+        sequence: *seq,
+    };
+    *seq = seq.wrapping_add(1);
+    proto::encode(h, msg, buf);
+}
