@@ -115,6 +115,12 @@ pub const FC_AGREE_M: f64 = 4.0;
 /// Slack on how far a swarm status may put the leader from its sender, m.
 pub const LEADER_SLACK_M: f64 = 100.0;
 
+/// Whether a sender's clock ran `sender_dt` s while ours ran `quiet` s: at most twice as
+/// fast, plus 10 s of slack.
+pub(super) fn too_far_ahead(sender_dt: f64, quiet: f64) -> bool {
+    sender_dt > 2.0 * quiet.max(0.0) + 10.0
+}
+
 /// The ordering check of the own FC's `time_boot_ms` (a peer's has one per clock,
 /// `clocks`): `prev` is the (time_boot_ms, agent time) of its latest accepted position.
 pub(super) fn check_order(
@@ -136,8 +142,7 @@ pub(super) fn check_order(
     if time_boot_ms < last {
         return Err(Reject::OutOfOrder);
     }
-    // Its clock may run at most twice as fast as ours, plus 10 s of slack.
-    if f64::from(time_boot_ms - last) > 1000.0 * (2.0 * quiet.max(0.0) + 10.0) {
+    if too_far_ahead(f64::from(time_boot_ms - last) / 1000.0, quiet) {
         return Err(Reject::BadTime);
     }
     Ok(())
@@ -231,6 +236,31 @@ impl Agent {
             self.cfg.peer_max_accel,
         );
         self.queue_alarm(a);
+    }
+
+    /// A position check's result, its refusals (but duplicates) fed to `slot`'s identity
+    /// watch with the `position` refused, if any.
+    fn watched(
+        &mut self,
+        slot: usize,
+        r: Result<Fit, Reject>,
+        position: Option<(&Stamped, u32)>,
+        now: f64,
+    ) -> Result<Fit, Reject> {
+        if let Err(e) = r
+            && e != Reject::Duplicate
+        {
+            self.watch_refusal(slot, position, now);
+        }
+        r
+    }
+
+    /// Two interleaved clocks under `slot`'s identity (`clocks`) raise its alarm.
+    fn watch_commit(&mut self, slot: usize, c: Commit, now: f64) {
+        if let Commit::TwoClocks { apart_s } = c {
+            let a = self.identity[slot].two_clocks(self.cfg.slots[slot], now, apart_s);
+            self.queue_alarm(a);
+        }
     }
 
     /// Queues an identity alarm for the companion, counting the new ones.
@@ -376,22 +406,10 @@ impl Agent {
             };
             let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
             let r = self.check_fc_position(slot, &s, d.time_boot_ms, now);
-            let fit = match r {
-                Ok(fit) => fit,
-                Err(e) => {
-                    if e != Reject::Duplicate {
-                        self.watch_refusal(slot, None, now);
-                    }
-                    return Err(e);
-                }
-            };
+            let fit = self.watched(slot, r, None, now)?;
             self.take_token(slot, Bucket::FcPosition, now)?;
-            if let Commit::TwoClocks { apart_s } =
-                self.peer_fc_clocks[slot].commit(fit, d.time_boot_ms, now)
-            {
-                let a = self.identity[slot].two_clocks(self.cfg.slots[slot], now, apart_s);
-                self.queue_alarm(a);
-            }
+            let c = self.peer_fc_clocks[slot].commit(fit, d.time_boot_ms, now);
+            self.watch_commit(slot, c, now);
             // Vouched for when heard where the companion, heard too, says it is; then for as
             // long as the FC track goes on.
             let goes_on = fit.sender_dt.is_some() && self.peer_fc[slot].is_some();
@@ -415,22 +433,11 @@ impl Agent {
         match msg {
             MavMessage::GLOBAL_POSITION_INT(d) => {
                 let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
-                let fit = match self.check_peer_position(slot, &s, d.time_boot_ms, now) {
-                    Ok(fit) => fit,
-                    Err(e) => {
-                        if e != Reject::Duplicate {
-                            self.watch_refusal(slot, Some((&s, d.time_boot_ms)), now);
-                        }
-                        return Err(e);
-                    }
-                };
+                let r = self.check_peer_position(slot, &s, d.time_boot_ms, now);
+                let fit = self.watched(slot, r, Some((&s, d.time_boot_ms)), now)?;
                 self.take_token(slot, Bucket::Position, now)?;
-                if let Commit::TwoClocks { apart_s } =
-                    self.peer_clocks[slot].commit(fit, d.time_boot_ms, now)
-                {
-                    let a = self.identity[slot].two_clocks(self.cfg.slots[slot], now, apart_s);
-                    self.queue_alarm(a);
-                }
+                let c = self.peer_clocks[slot].commit(fit, d.time_boot_ms, now);
+                self.watch_commit(slot, c, now);
                 let restart = self.peer_seen[slot].is_none_or(|(_, t)| now - t > SENDER_RESTART_S);
                 let a_max = self.cfg.peer_max_accel;
                 if restart && self.identity[slot].continues(&s, d.time_boot_ms, now, a_max) {

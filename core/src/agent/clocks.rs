@@ -23,7 +23,7 @@
 //! identity alarm.
 
 use super::SENDER_RESTART_S;
-use super::boundary::Reject;
+use super::boundary::{Reject, too_far_ahead};
 
 /// How far a frame's time may be from a clock's, by our elapsed time, to belong to it, s.
 pub const CLOCK_MATCH_S: f64 = 0.25;
@@ -135,7 +135,7 @@ impl Clocks {
             .filter(|k| k.accepted > 0)
             .all(|k| {
                 let quiet = (now - k.last_t).max(0.0);
-                tbm > k.last_tbm && f64::from(tbm - k.last_tbm) / 1000.0 > 2.0 * quiet + 10.0
+                tbm > k.last_tbm && too_far_ahead(f64::from(tbm - k.last_tbm) / 1000.0, quiet)
             });
         if far {
             return Err(Reject::BadTime);
