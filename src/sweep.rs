@@ -5,6 +5,8 @@
 //! interferer power, start jitter) and runs the lockstep simulator without field logs or
 //! plots. Runs are independent, so the results depend only on the seeds, never on the
 //! number of jobs or on which thread ran what: `sweep.json` holds no wall times.
+//! `runs.jsonl` beside it holds one line per run, in controller and seed order, so that a
+//! single seed (say, one that lost a link) can be found and flown again with `cmufc sim`.
 
 use anyhow::Context;
 use cmufc_core::mission::Controller;
@@ -90,6 +92,27 @@ pub struct RunFigures {
     pub max_reconnect_s: f64,
     /// Identity alarms raised and safety-push holds begun, summed over vehicles.
     pub alarms: (u64, u64),
+}
+
+impl RunOutcome {
+    /// One line of `runs.jsonl`: the seed, the controller and the figures, or the error.
+    pub fn json_line(&self, controller: Controller) -> serde_json::Value {
+        let mut v = serde_json::json!({ "controller": controller.name(), "seed": self.seed });
+        if let Some(f) = &self.figures {
+            v["reached_target"] = f.reached_target.into();
+            v["violations"] = f.violations.into();
+            v["min_uav_distance_m"] = f.min_uav_distance_m.into();
+            v["min_obstacle_clearance_m"] = f.min_obstacle_clearance_m.into();
+            v["connected_fraction"] = f.connected_fraction.into();
+            v["max_reconnect_s"] = f.max_reconnect_s.into();
+            v["identity_alarms"] = f.alarms.0.into();
+            v["push_holds"] = f.alarms.1.into();
+            v["failure"] = f.failure().into();
+        } else {
+            v["failure"] = self.error.clone().into();
+        }
+        v
+    }
 }
 
 impl RunFigures {
@@ -334,6 +357,15 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     let path = out.join("sweep.json");
     std::fs::write(&path, serde_json::to_string_pretty(&stats)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
+    let mut lines = String::new();
+    for (c, outcomes) in &per {
+        for o in outcomes {
+            lines += &(serde_json::to_string(&o.json_line(*c))? + "\n");
+        }
+    }
+    let runs_path = out.join("runs.jsonl");
+    std::fs::write(&runs_path, lines)
+        .with_context(|| format!("writing {}", runs_path.display()))?;
 
     println!(
         "{}: seeds {first}..{end} ({} runs per controller), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
@@ -348,7 +380,11 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     let names: Vec<&str> = controllers.iter().map(|c| c.name()).collect();
     print_table(&names, &order);
     println!();
-    println!("sweep.json in {}", path.display());
+    println!(
+        "sweep.json in {}, one line per run in {}",
+        path.display(),
+        runs_path.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -480,5 +516,27 @@ mod tests {
         let seeds: Vec<u64> = s.failed.iter().map(|f| f.seed).collect();
         assert_eq!(seeds, [7, 8]);
         assert_eq!(s.failed[1].reason, "no layout: x");
+    }
+
+    #[test]
+    fn a_run_line_carries_the_seed_and_its_figures_or_its_error() {
+        let ok = RunOutcome {
+            seed: 9,
+            figures: Some(figs(true, 0, 0.97, 2.5)),
+            error: None,
+        };
+        let v = ok.json_line(Controller::Cmufc);
+        assert_eq!(v["seed"], 9);
+        assert_eq!(v["controller"], "cmufc");
+        assert_eq!(v["connected_fraction"], 0.97);
+        assert!(v["failure"].is_null());
+        let bad = RunOutcome {
+            seed: 3,
+            figures: None,
+            error: Some("no layout: x".into()),
+        };
+        let v = bad.json_line(Controller::Apf);
+        assert_eq!(v["failure"], "no layout: x");
+        assert!(v.get("connected_fraction").is_none());
     }
 }
