@@ -34,6 +34,8 @@ use std::sync::Arc;
 const LEADER_DECEL: f64 = 0.6;
 /// Largest change of the leader's speed, m/s^2.
 const LEADER_ACCEL: f64 = 1.0;
+/// Spacing of the samples of the formation's heading that find the turns ahead, metres.
+const TURN_STEP_M: f64 = 5.0;
 /// Interval between refreshes of the look-ahead part of the scale target, seconds.
 const LOOKAHEAD_PERIOD: f64 = 0.25;
 /// Time the smallest formation must fit again before an escape ends, seconds.
@@ -317,6 +319,28 @@ pub struct StepOutput {
     pub push_hold: bool,
 }
 
+/// How the designed links fit their ranges (§3.14).
+#[derive(Debug, Clone, Copy)]
+struct LinkFit {
+    /// Largest scale at which every designed link, at its designed length, is within
+    /// `scale_margin` of min(R_c,a, R_c,b).
+    design: f64,
+    /// The same with each link's length as flown: its excess over the designed length at
+    /// the current scale (a vehicle behind its slot) is taken off the range first.
+    flown: f64,
+    /// Largest |p_a - p_b| / min(R_c,a, R_c,b).
+    stretch: f64,
+}
+
+impl LinkFit {
+    /// No link known (the baseline, which keeps s = 1).
+    const UNCONSTRAINED: Self = Self {
+        design: f64::INFINITY,
+        flown: f64::INFINITY,
+        stretch: 0.0,
+    };
+}
+
 impl LawContext {
     fn point_ext(route: &Route, s: f64) -> Ne {
         let l = route.length();
@@ -338,9 +362,9 @@ impl LawContext {
         leader + self.formation.slot_offset_ne(k, scale, heading)
     }
 
-    /// Ratio `margin * min(R_c,a, R_c,b) / L_ab` minimised over designed links whose ends
-    /// are both below `n` and known (`pos(k)` is None for unknown), or +inf.
-    fn fit_ratio(&self, n: usize, pos: impl Fn(usize) -> Option<Ne>) -> f64 {
+    /// How the designed links whose ends are both below `n` and known (`pos(k)` is None for
+    /// unknown) fit their ranges, with the formation at `scale`.
+    fn link_fit(&self, n: usize, scale: f64, pos: impl Fn(usize) -> Option<Ne>) -> LinkFit {
         let mut rc = [f64::NAN; 64];
         let mut rc_vec = Vec::new();
         let rcs: &mut [f64] = if n <= rc.len() {
@@ -350,7 +374,11 @@ impl LawContext {
             &mut rc_vec
         };
         let margin = self.mission.law.scale_margin;
-        let mut ratio = f64::INFINITY;
+        let mut fit = LinkFit {
+            design: f64::INFINITY,
+            flown: f64::INFINITY,
+            stretch: 0.0,
+        };
         for (&(a, b), &len) in self
             .formation
             .links()
@@ -369,9 +397,42 @@ impl LawContext {
             if rcs[b].is_nan() {
                 rcs[b] = self.comm_range(pb);
             }
-            ratio = ratio.min(margin * rcs[a].min(rcs[b]) / len.max(1e-9));
+            let (rc, len) = (rcs[a].min(rcs[b]).max(1e-9), len.max(1e-9));
+            let d = (pa - pb).norm();
+            let excess = (d - scale * len).max(0.0);
+            fit.design = fit.design.min(margin * rc / len);
+            fit.flown = fit.flown.min((margin * rc - excess) / len);
+            fit.stretch = fit.stretch.max(d / rc);
         }
-        ratio
+        fit
+    }
+
+    /// Fastest leader speed at progress `s` from which it can brake at `LEADER_DECEL` to
+    /// each turn ahead's own limit, m/s. A turn at `s'` rotates the formation by
+    /// kappa = |d heading / d sigma| (rad/m); a slot r from the leader then accelerates at
+    /// about v^2 kappa (1 + kappa r), which `[law] turn_accel` bounds (§3.13).
+    fn turn_speed(&self, route: &Route, s: f64, scale: f64) -> f64 {
+        let a = self.mission.law.turn_accel;
+        let cruise = self.mission.law.cruise_speed;
+        let r = self.formation.radius() * scale;
+        let reach = cruise * cruise / (2.0 * LEADER_DECEL);
+        let steps = (reach / TURN_STEP_M).ceil() as usize;
+        let mut limit = f64::INFINITY;
+        let mut h0 = self.heading_at(route, s, scale);
+        for j in 0..=steps {
+            let d = j as f64 * TURN_STEP_M;
+            let h1 = self.heading_at(route, s + d + TURN_STEP_M, scale);
+            let dh = (h1 - h0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            h0 = h1;
+            let kappa = dh.abs() / TURN_STEP_M;
+            if kappa < 1e-6 {
+                continue;
+            }
+            let v_turn_sq = a / (kappa * (1.0 + kappa * r));
+            limit = limit.min((v_turn_sq + 2.0 * LEADER_DECEL * d).sqrt());
+        }
+        limit
     }
 
     fn near_obstacle(&self, p: Ne) -> bool {
@@ -411,17 +472,20 @@ impl LawContext {
                 lag = lag.max((s.pos - slot).norm());
             }
         }
-        let fit_now = if cmufc {
-            self.fit_ratio(inp.swarm.len(), |k| inp.swarm[k].map(|s| s.pos))
+        let links_now = if cmufc {
+            self.link_fit(inp.swarm.len(), st.scale, |k| inp.swarm[k].map(|s| s.pos))
         } else {
-            f64::INFINITY
+            LinkFit::UNCONSTRAINED
         };
+        let (fit_now, stretch) = (links_now.design, links_now.stretch);
         let infeasible = cmufc && fit_now < self.s_min && !self.interferers.is_empty();
 
         let lag_factor = if inp.straggler {
             1.0
         } else {
-            ((law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m)).clamp(0.0, 1.0)
+            let by_lag = (law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m);
+            let by_stretch = (1.0 - stretch) / (1.0 - law.stretch_slow);
+            by_lag.min(by_stretch).clamp(0.0, 1.0)
         };
         let remaining = route.length() - st.sigma;
         let mut v_target = if inp.hold_leader {
@@ -430,6 +494,9 @@ impl LawContext {
             law.cruise_speed * lag_factor
         };
         v_target = v_target.min((2.0 * LEADER_DECEL * remaining.max(0.0)).sqrt());
+        if cmufc && st.escape.is_none() {
+            v_target = v_target.min(self.turn_speed(&route, st.sigma, st.scale));
+        }
         let dv = (v_target - st.leader_speed).clamp(-LEADER_ACCEL * dt, LEADER_ACCEL * dt);
         st.leader_speed = (st.leader_speed + dv).max(0.0);
 
@@ -507,7 +574,7 @@ impl LawContext {
                         compact |= self.near_obstacle(q);
                         *slot = Some(q);
                     }
-                    bound = bound.min(self.fit_ratio(pos.len(), |k| pos[k]));
+                    bound = bound.min(self.link_fit(pos.len(), st.scale, |k| pos[k]).design);
                 }
                 st.lookahead_bound = bound;
                 st.lookahead_compact = compact;
@@ -518,7 +585,7 @@ impl LawContext {
                     .iter()
                     .flatten()
                     .any(|s| self.near_obstacle(s.pos));
-            scale_target = fit_now.min(st.lookahead_bound).min(1.0);
+            scale_target = links_now.flown.min(st.lookahead_bound).min(1.0);
             if compact_now {
                 scale_target = self.s_min;
             }

@@ -97,6 +97,14 @@ pub struct LawParams {
     pub lag_slow_m: f64,
     /// Formation lag at which the leader stops, metres. Default 60.
     pub lag_stop_m: f64,
+    /// Largest slot acceleration the leader's speed allows in the formation's turns, m/s^2:
+    /// the leader slows ahead of a turn so that every slot's v^2 kappa (1 + kappa r) stays
+    /// within it (docs/algorithm.md §3.13). Default 1.
+    pub turn_accel: f64,
+    /// Stretch of a designed link, its length over min(R_c,a, R_c,b), at which the leader
+    /// starts to slow; it stops at a stretch of 1, where the link is lost. Default 0.85.
+    /// Range (0, 1).
+    pub stretch_slow: f64,
     /// Margin on R_c for adaptive scaling: the longest designed link is kept under
     /// `scale_margin * min R_c`. Default 0.8. Range (0, 1].
     pub scale_margin: f64,
@@ -140,6 +148,8 @@ impl Default for LawParams {
             cruise_speed: 10.0,
             lag_slow_m: 15.0,
             lag_stop_m: 60.0,
+            turn_accel: 1.0,
+            stretch_slow: 0.85,
             scale_margin: 0.8,
             lookahead_s: 12.0,
             shrink_rate: 12.0,
@@ -238,6 +248,8 @@ impl LawParams {
             1e4,
             false,
         )?;
+        check(&k("turn_accel"), self.turn_accel, 0.0, 100.0, false)?;
+        check(&k("stretch_slow"), self.stretch_slow, 0.0, 0.999, false)?;
         check(&k("scale_margin"), self.scale_margin, 0.0, 1.0, false)?;
         check(&k("lookahead_s"), self.lookahead_s, 0.0, 120.0, true)?;
         check(&k("shrink_rate"), self.shrink_rate, 0.0, 1e3, false)?;

@@ -310,3 +310,97 @@ fn a_held_vehicle_stays_but_flies_back_toward_its_slot_and_clear_of_a_silent_dis
     let out = step(&[], &[disc]);
     assert!(out.vel_cmd.y < -0.1, "{out:?}");
 }
+
+#[test]
+fn the_leader_slows_ahead_of_a_turn_so_that_the_slots_can_follow() {
+    let mut m = mission(Controller::Cmufc);
+    m.obstacles.clear();
+    m.interferers.clear();
+    let ctx = LawContext::new(&m).unwrap();
+    let a = m.law.turn_accel;
+    // A straight route: no limit anywhere.
+    let straight = Route::new(vec![ne(0.0, 0.0), ne(0.0, 1000.0)]);
+    assert!(ctx.turn_speed(&straight, 100.0, 1.0).is_infinite());
+    // A right-angle corner 500 m down the route.
+    let corner = Route::new(vec![ne(0.0, 0.0), ne(0.0, 500.0), ne(500.0, 500.0)]);
+    let far = ctx.turn_speed(&corner, 0.0, 1.0);
+    assert!(far > m.law.cruise_speed, "{far}");
+    let at = (300..520)
+        .map(|s| ctx.turn_speed(&corner, s as f64, 1.0))
+        .fold(f64::INFINITY, f64::min);
+    // The slowest is the formula's at the fastest turn of the heading: towards a route
+    // point one chord c = 1.5 r ahead (r the formation radius), across a right angle
+    // theta = atan((c - x) / x), which turns fastest at x = c / 2, by 2 / c rad/m.
+    let r = ctx.formation.radius();
+    let kappa = 2.0 / (1.5 * r).max(30.0);
+    let v_floor = (a / (kappa * (1.0 + kappa * r))).sqrt();
+    assert!(at < m.law.cruise_speed, "{at}");
+    assert!(
+        (at - v_floor).abs() < 0.15 * v_floor,
+        "{at} against {v_floor}"
+    );
+}
+
+#[test]
+fn a_link_stretched_to_its_range_stops_the_leader() {
+    let mut m = mission(Controller::Cmufc);
+    m.obstacles.clear();
+    // The moved vehicle is also off its slot: let the lag not slow the leader here.
+    m.law.lag_slow_m = 1e4 - 1.0;
+    m.law.lag_stop_m = 1e4;
+    let ctx = LawContext::new(&m).unwrap();
+    let run = |stretch_to: Option<f64>| {
+        let mut st = LawState::new(&ctx);
+        let mut swarm = in_slots(&ctx, &st);
+        if let Some(f) = stretch_to {
+            // Slot 3 (on link 1-3) moved straight away from slot 1 until the link is
+            // f times min(R_c).
+            let (a, b) = (swarm[1].unwrap().pos, swarm[3].unwrap().pos);
+            let rc = ctx.comm_range(a).min(ctx.comm_range(b));
+            swarm[3].as_mut().unwrap().pos = a + (b - a) / (b - a).norm() * (f * rc);
+        }
+        let mut inp = StepInput {
+            dt: 0.05,
+            own_slot: 0,
+            swarm: &swarm,
+            hold_leader: false,
+            slot_bias: Ne::zeros(),
+            straggler: false,
+            bystanders: &[],
+            ghosts: &[],
+        };
+        for _ in 0..300 {
+            ctx.step(&mut st, &inp);
+            inp.swarm = &swarm;
+        }
+        st.leader_speed
+    };
+    let free = run(None);
+    assert!(free > 9.0, "{free}");
+    assert!(run(Some(1.02)) < 1e-9);
+    let slowed = run(Some(0.5 * (1.0 + m.law.stretch_slow)));
+    assert!(slowed > 0.0 && slowed < free, "{slowed} vs {free}");
+}
+
+#[test]
+fn a_link_flown_longer_than_designed_shrinks_the_formation() {
+    // No interferer: every link has the same range, so the lagging one decides.
+    let mut m = mission(Controller::Cmufc);
+    m.interferers.clear();
+    let ctx = LawContext::new(&m).unwrap();
+    let st = LawState::new(&ctx);
+    let mut swarm: Vec<Option<Ne>> = in_slots(&ctx, &st)
+        .iter()
+        .map(|k| k.map(|k| k.pos))
+        .collect();
+    let n = swarm.len();
+    let exact = ctx.link_fit(n, 1.0, |k| swarm[k]);
+    assert!((exact.design - exact.flown).abs() < 1e-9, "{exact:?}");
+    // Slot 4 lags 20 m straight behind its place: its link is 20 m long at most.
+    let back = -ctx.route.tangent_at(0.0) * 20.0;
+    swarm[4] = swarm[4].map(|p| p + back);
+    let lagging = ctx.link_fit(n, 1.0, |k| swarm[k]);
+    assert_eq!(lagging.design, exact.design);
+    assert!(lagging.flown < exact.design, "{lagging:?}");
+    assert!(lagging.flown >= exact.design - 20.0 / ctx.formation.longest_link() - 1e-9);
+}
