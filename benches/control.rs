@@ -61,6 +61,7 @@ fn mission(uavs: usize, shape: Shape) -> Mission {
         controller: Controller::Cmufc,
         law: LawParams::default(),
         channel: ChannelParams::default(),
+        homes: Vec::new(),
     }
 }
 
@@ -99,6 +100,7 @@ fn step_bench(label: &str, m: &Mission) {
                     straggler: false,
                     bystanders: &[],
                     ghosts: &[],
+                    assembly: None,
                 },
             );
             std::hint::black_box(out);

@@ -182,6 +182,11 @@ pub struct MissionConfig {
     /// Known ground interferers.
     #[serde(default)]
     pub interferers: Vec<InterfererConfig>,
+    /// Where each vehicle takes off, [north, east] metres, in the order of `vehicles`;
+    /// they then assemble into the formation at H (docs/algorithm.md §3.23). Empty
+    /// (default): each takes off beneath its start slot.
+    #[serde(default)]
+    pub homes: Vec<[f64; 2]>,
 }
 fn default_shape() -> Shape {
     Shape::V
@@ -604,6 +609,7 @@ impl DaemonConfig {
             controller: m.controller,
             law: self.law.clone(),
             channel: self.channel.clone(),
+            homes: m.homes.iter().map(|h| ne(h[0], h[1])).collect(),
         }
     }
 }

@@ -18,7 +18,8 @@ use crate::endpoint::Endpoint;
 use cmufc_core::formation::Formation;
 use cmufc_core::geo::Ne;
 use cmufc_sitl::scenario::{
-    InterfererSpec, ObstacleSpec, Resolved, Sample, Scenario, SimSpec, SwarmSpec, VehicleSpec,
+    Homes, InterfererSpec, ObstacleSpec, Resolved, Sample, Scenario, SimSpec, SwarmSpec,
+    VehicleSpec,
 };
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -269,6 +270,12 @@ impl Fleet {
                 arrival_radius_m: m.arrival_radius_m,
                 first_sysid: m.vehicles[0],
                 start_jitter_m: 0.0,
+                homes: if m.homes.is_empty() {
+                    Homes::default()
+                } else {
+                    Homes::Points(m.homes.clone())
+                },
+                home_spacing_m: 20.0,
             },
             obstacles: m
                 .obstacles
@@ -315,9 +322,13 @@ impl Fleet {
         );
         let d = mission.target - mission.start;
         let heading0 = d.y.atan2(d.x);
-        let spawn: Vec<Ne> = (0..mission.uavs)
-            .map(|k| mission.start + f.slot_offset_ne(k, 1.0, heading0))
-            .collect();
+        let spawn: Vec<Ne> = if mission.homes.is_empty() {
+            (0..mission.uavs)
+                .map(|k| mission.start + f.slot_offset_ne(k, 1.0, heading0))
+                .collect()
+        } else {
+            mission.homes.clone()
+        };
         Resolved {
             mission,
             spawn,

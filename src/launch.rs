@@ -145,6 +145,7 @@ pub fn sitl_configs(
                         power_dbm: i.power_dbm,
                     })
                     .collect(),
+                homes: m.homes.iter().map(|h| [h.x, h.y]).collect(),
             },
             rates: Rates::default(),
             timeouts: Timeouts::default(),

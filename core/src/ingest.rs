@@ -103,6 +103,7 @@ pub mod fuzzing {
                 controller: Controller::Cmufc,
                 law: LawParams::default(),
                 channel: ChannelParams::default(),
+                homes: Vec::new(),
             };
             Arc::new(LawContext::new(&m).expect("the harness mission is valid"))
         })

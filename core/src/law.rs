@@ -66,9 +66,24 @@ pub struct LawContext {
     pub route_fallback: bool,
     /// Smallest scale, s_min = min_spacing / spacing.
     pub s_min: f64,
+    /// The assembly from `mission.homes` to the start slots, when there are homes.
+    pub assembly: Option<AssemblyPlan>,
     sapf: SapfGains,
     cons: ConsensusGains,
     safety: SafetyParams,
+}
+
+/// The assembly from the homes to the start slots (`crate::assembly`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AssemblyPlan {
+    /// Each slot's home, local NE metres.
+    pub homes: Vec<Ne>,
+    /// Each slot at the start (leader at the route's start, scale 1), local NE metres.
+    pub slots: Vec<Ne>,
+    /// How long the assembly takes, s.
+    pub duration_s: f64,
+    /// The least distance two vehicles come to on its lines, metres.
+    pub clearance_m: f64,
 }
 
 /// Errors building a [`LawContext`].
@@ -103,6 +118,7 @@ impl LawContext {
             route: Arc::new(Route::new(vec![mission.start, mission.target])),
             route_fallback: false,
             s_min,
+            assembly: None,
             sapf: SapfGains {
                 k_att: law.k_att,
                 k_rep: law.k_rep,
@@ -130,7 +146,66 @@ impl LawContext {
                 None => ctx.route_fallback = true,
             }
         }
+        if !mission.homes.is_empty() {
+            ctx.assembly = Some(ctx.assembly_plan()?);
+        }
         Ok(ctx)
+    }
+
+    /// Each slot at the start of the route, at scale 1, local NE metres.
+    pub fn start_slots(&self) -> Vec<Ne> {
+        let h = self.heading_at(&self.route, 0.0, 1.0);
+        let lp = self.route.point_at(0.0);
+        (0..self.formation.len())
+            .map(|k| self.slot(lp, k, 1.0, h))
+            .collect()
+    }
+
+    /// Checks the homes against the start slots: one per slot, in an order whose lines do
+    /// not cross, and far enough apart that the lines keep l_min.
+    fn assembly_plan(&self) -> Result<AssemblyPlan, LawError> {
+        let bad = |reason: String| {
+            LawError::Mission(crate::params::ParamError {
+                key: "homes".into(),
+                reason,
+            })
+        };
+        let homes = self.mission.homes.clone();
+        let slots = self.start_slots();
+        if homes.len() != slots.len() {
+            return Err(bad(format!(
+                "{} homes for {} vehicles: give one per vehicle, in slot order",
+                homes.len(),
+                slots.len()
+            )));
+        }
+        if homes.iter().any(|h| !(h.x.is_finite() && h.y.is_finite())) {
+            return Err(bad("must be finite".into()));
+        }
+        if let Some((a, b)) = crate::assembly::crossing_pair(&homes, &slots) {
+            return Err(bad(format!(
+                "the homes of slots {a} and {b} are in crossing order for the assembly: swap them"
+            )));
+        }
+        let clearance_m = crate::assembly::clearance_bound(&homes, &slots);
+        let l_min = self.mission.law.l_min;
+        if clearance_m < l_min {
+            return Err(bad(format!(
+                "the assembly could bring two vehicles within {clearance_m:.1} m, below l_min = {l_min} m: set the homes at least {:.1} m apart",
+                l_min * std::f64::consts::SQRT_2
+            )));
+        }
+        let longest = homes
+            .iter()
+            .zip(&slots)
+            .map(|(h, g)| (g - h).norm())
+            .fold(0.0, f64::max);
+        Ok(AssemblyPlan {
+            duration_s: crate::assembly::duration_s(longest),
+            homes,
+            slots,
+            clearance_m,
+        })
     }
 
     /// The planner's request from `start` to the mission target: obstacles inflated by the
@@ -181,6 +256,16 @@ impl LawContext {
     fn is_cmufc(&self) -> bool {
         self.mission.controller == Controller::Cmufc
     }
+}
+
+/// Where the assembly from the homes is (`crate::assembly`): each slot's reference is
+/// `home + beta (start slot - home)`, moving at `rate (start slot - home)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Assembly {
+    /// The shared fraction of the way, 0 to 1.
+    pub beta: f64,
+    /// Its rate, 1/s.
+    pub rate: f64,
 }
 
 /// The law's memory between steps. Every UAV's copy evolves the same way from the same
@@ -285,6 +370,9 @@ pub struct StepInput<'a> {
     /// silent vehicle pushed formations apart in the narrow ways between the obstacles
     /// (docs/algorithm.md §3.22).
     pub ghosts: &'a [Obstacle],
+    /// The assembly from the homes, while it runs (the leader is then held): the slots
+    /// are on their lines from the homes instead of in the formation.
+    pub assembly: Option<Assembly>,
 }
 
 /// One step's output and the decisions behind it (for logs and metrics).
@@ -602,19 +690,37 @@ impl LawContext {
         }
 
         // --- 3. Slot, Eq. 14, 17, 18-20 ---
-        let slot_pos = self.slot(leader_pos, inp.own_slot, st.scale, heading) + inp.slot_bias;
+        // While assembling, slot k is at r_k = h_k + beta (g_k - h_k) on its line from its
+        // home h_k to its start slot g_k.
+        let assembling = inp.assembly.zip(self.assembly.as_ref());
+        let on_line = |k: usize| {
+            assembling.and_then(|(a, plan)| {
+                let (h, g) = (*plan.homes.get(k)?, *plan.slots.get(k)?);
+                Some((h + (g - h) * a.beta, (g - h) * a.rate))
+            })
+        };
+        let own_line = on_line(inp.own_slot);
+        let slot_pos = match own_line {
+            Some((r, _)) => r,
+            None => self.slot(leader_pos, inp.own_slot, st.scale, heading),
+        } + inp.slot_bias;
         let off = slot_pos - leader_pos - inp.slot_bias;
         // A slot in a silent vehicle's disc waits at its edge: the vehicle goes round the
         // disc instead of pressing into the safety layer, and its lag stays small, so the
         // leader does not stop for it.
         let slot_pos = clear_of(slot_pos, inp.ghosts, self.safety.stand_off);
-        let slot_vel = leader_vel
-            + if st.scale > 0.0 {
-                off * (st.scale_rate / st.scale)
-            } else {
-                Ne::zeros()
+        let slot_vel = match own_line {
+            Some((_, v)) => v,
+            None => {
+                leader_vel
+                    + if st.scale > 0.0 {
+                        off * (st.scale_rate / st.scale)
+                    } else {
+                        Ne::zeros()
+                    }
+                    + heading_rate * rot90(off)
             }
-            + heading_rate * rot90(off);
+        };
         let own_rc = own.map(|o| self.comm_range(o.pos)).unwrap_or(f64::NAN);
         let Some(me) = own else {
             // Without our own state nothing can be computed: hold (the agent owns the
@@ -653,13 +759,18 @@ impl LawContext {
             let Some(sj) = inp.swarm.get(j).copied().flatten() else {
                 continue;
             };
+            let desired_offset = match (own_line, on_line(j)) {
+                (Some((ri, _)), Some((rj, _))) => ri - rj,
+                _ => {
+                    self.formation
+                        .slot_offset_ne(inp.own_slot, st.scale, heading)
+                        - self.formation.slot_offset_ne(j, st.scale, heading)
+                }
+            };
             let nb = Neighbour {
                 pos: sj.pos,
                 vel: sj.vel,
-                desired_offset: self
-                    .formation
-                    .slot_offset_ne(inp.own_slot, st.scale, heading)
-                    - self.formation.slot_offset_ne(j, st.scale, heading),
+                desired_offset,
             };
             if nn < neigh.len() {
                 neigh[nn] = nb;

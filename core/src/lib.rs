@@ -27,6 +27,7 @@
 //! - [`companion`]: the whole vehicle, sans IO: session, agent and the supervisor policy.
 
 pub mod agent;
+pub mod assembly;
 pub mod braking;
 pub mod channel;
 pub mod commands;

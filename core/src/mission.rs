@@ -63,6 +63,11 @@ pub struct Mission {
     pub law: LawParams,
     /// Channel parameters.
     pub channel: ChannelParams,
+    /// Where each slot's vehicle takes off, in slot order, local NE metres; then it
+    /// assembles into the formation (`crate::assembly`). Empty: each takes off beneath its
+    /// start slot, and there is nothing to assemble.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub homes: Vec<Ne>,
 }
 
 impl Mission {

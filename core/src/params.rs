@@ -102,7 +102,7 @@ pub struct LawParams {
     /// within it (docs/algorithm.md §3.13). Default 1.
     pub turn_accel: f64,
     /// Stretch of a designed link, its length over min(R_c,a, R_c,b), at which the leader
-    /// starts to slow; it stops at a stretch of 1, where the link is lost. Default 0.85.
+    /// starts to slow; it stops at a stretch of 1, where the link is lost. Default 0.7.
     /// Range (0, 1).
     pub stretch_slow: f64,
     /// Margin on R_c for adaptive scaling: the longest designed link is kept under
@@ -149,7 +149,7 @@ impl Default for LawParams {
             lag_slow_m: 15.0,
             lag_stop_m: 60.0,
             turn_accel: 1.0,
-            stretch_slow: 0.85,
+            stretch_slow: 0.7,
             scale_margin: 0.8,
             lookahead_s: 12.0,
             shrink_rate: 12.0,

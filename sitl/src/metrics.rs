@@ -598,6 +598,7 @@ mod tests {
             controller: Controller::Cmufc,
             law: LawParams::default(),
             channel: ChannelParams::default(),
+            homes: Vec::new(),
         }
     }
 

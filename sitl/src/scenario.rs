@@ -124,6 +124,43 @@ pub struct SwarmSpec {
     /// Random offset of each vehicle from its start slot, metres (0 = exactly in slot).
     #[serde(default)]
     pub start_jitter_m: f64,
+    /// Where the vehicles take off: beneath their start slots (default), or from homes
+    /// that they assemble from (docs/algorithm.md §3.23).
+    #[serde(default)]
+    pub homes: Homes,
+    /// Spacing of a "row" or "grid" of homes, metres. Default 20.
+    #[serde(default = "default_home_spacing")]
+    pub home_spacing_m: f64,
+}
+
+/// `[swarm] homes`: "slots", "row", "grid", or explicit [[north, east], ...] points.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Homes {
+    /// A layout by name.
+    Layout(HomeLayout),
+    /// One [north, east] point per vehicle, metres; ordered to slots for the assembly.
+    Points(Vec<[f64; 2]>),
+}
+impl Default for Homes {
+    fn default() -> Self {
+        Homes::Layout(HomeLayout::Slots)
+    }
+}
+
+/// A named layout of homes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HomeLayout {
+    /// Beneath the start slots (no assembly).
+    Slots,
+    /// A row through `start`, across the route, `home_spacing_m` apart.
+    Row,
+    /// A grid centred on `start`, `home_spacing_m` apart.
+    Grid,
+}
+fn default_home_spacing() -> f64 {
+    20.0
 }
 fn default_shape() -> Shape {
     Shape::V
@@ -431,6 +468,18 @@ impl Scenario {
             ));
         }
         let sw = &self.swarm;
+        if !(sw.home_spacing_m.is_finite() && sw.home_spacing_m > 0.0) {
+            return Err("swarm.home_spacing_m: must be > 0".into());
+        }
+        if let Homes::Points(p) = &sw.homes
+            && p.len() != sw.uavs
+        {
+            return Err(format!(
+                "swarm.homes: {} points for {} vehicles",
+                p.len(),
+                sw.uavs
+            ));
+        }
         if !(1..=255).contains(&sw.uavs) {
             return Err(format!("swarm.uavs: {} is outside [1, 255]", sw.uavs));
         }
@@ -528,6 +577,23 @@ impl Scenario {
             .map_err(|e| e.to_string())
     }
 
+    /// The homes `[swarm] homes` asks for, in no particular order; None beneath the slots.
+    fn homes(&self, heading0: f64) -> Option<Vec<Ne>> {
+        let sw = &self.swarm;
+        let start = ne(sw.start[0], sw.start[1]);
+        use cmufc_core::assembly::{grid, row};
+        match &sw.homes {
+            Homes::Layout(HomeLayout::Slots) => None,
+            Homes::Layout(HomeLayout::Row) => {
+                Some(row(sw.uavs, sw.home_spacing_m, start, heading0))
+            }
+            Homes::Layout(HomeLayout::Grid) => {
+                Some(grid(sw.uavs, sw.home_spacing_m, start, heading0))
+            }
+            Homes::Points(p) => Some(p.iter().map(|h| ne(h[0], h[1])).collect()),
+        }
+    }
+
     fn mission_skeleton(
         &self,
         obstacles: Vec<Obstacle>,
@@ -551,6 +617,7 @@ impl Scenario {
             controller,
             law: self.law.clone(),
             channel: self.channel.clone(),
+            homes: Vec::new(),
         }
     }
 
@@ -650,6 +717,17 @@ impl Scenario {
                 let d = target - start;
                 d.y.atan2(d.x)
             };
+            if let Some(mut homes) = self.homes(heading0) {
+                cmufc_core::assembly::order_homes(&mut homes, &ctx.start_slots());
+                let mut mission = self.mission_skeleton(obstacles, interferers, controller);
+                mission.homes = homes.clone();
+                return Ok(Resolved {
+                    mission,
+                    spawn: homes,
+                    sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
+                    seed,
+                });
+            }
             let spawn = (0..sw.uavs)
                 .map(|k| {
                     let jitter = if sw.start_jitter_m > 0.0 {

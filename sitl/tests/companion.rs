@@ -85,6 +85,7 @@ fn mission(uavs: usize) -> Mission {
         controller: Controller::Cmufc,
         law: LawParams::default(),
         channel: ChannelParams::default(),
+        homes: Vec::new(),
     }
 }
 

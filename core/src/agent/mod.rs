@@ -12,6 +12,7 @@
 use crate::geo::{GeoOrigin, Ne};
 use crate::gossip::SwarmStatus;
 use crate::kin::Kin;
+use crate::law::Assembly;
 use crate::law::{LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavMessage};
 use crate::repair::Assignment;
@@ -235,6 +236,10 @@ pub struct Agent {
     peer_ready: Vec<Option<(u32, f64)>>,
     /// The start gate has opened: the leader moves.
     started: bool,
+    /// When the assembly from the homes began, agent time s: the start gate opened with
+    /// every vehicle at H above its home (`crate::assembly`). None without homes, before
+    /// the gate, and when we joined a formation already started.
+    assembly_from: Option<f64>,
     /// Whether each peer's own latest companion HEARTBEAT said ACTIVE (it flies the
     /// formation), by slot; None before its first.
     peer_flying: Vec<Option<bool>>,
@@ -331,6 +336,7 @@ impl Agent {
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
+            assembly_from: None,
             peer_flying: vec![None; n],
             news: vec![News::NONE; n],
             peer_status: vec![None; n],
@@ -457,7 +463,9 @@ impl Agent {
         };
         let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
         self.last_tick = Some(now);
-        let hold_leader = !self.update_start_gate(now);
+        let gate_open = self.update_start_gate(now);
+        let assembly = self.assembly_progress(now);
+        let hold_leader = !gate_open || assembly.is_some();
         self.update_assignment(now);
         for s in 0..self.swarm_buf.len() {
             self.swarm_buf[s] = match self.repair.assignment.occupant[s] {
@@ -501,6 +509,7 @@ impl Agent {
                 straggler,
                 bystanders: &self.bystander_buf,
                 ghosts: &self.ghost_buf,
+                assembly,
             },
         );
         // Altitude hold at H: NED down target = -H (origin altitude is the ground datum).
@@ -525,6 +534,24 @@ impl Agent {
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         };
         TickResult::Setpoint(sp, out)
+    }
+
+    /// Where the assembly from the homes is at `now`: beta = 0 (above the home) until the
+    /// start gate opens, then the shared fraction of the way to the start slot, and None
+    /// once it is done, without homes, or after joining a started formation.
+    fn assembly_progress(&self, now: f64) -> Option<Assembly> {
+        let plan = self.ctx.assembly.as_ref()?;
+        let (beta, rate) = match (self.started, self.assembly_from) {
+            (false, _) => (0.0, 0.0),
+            (true, Some(t0)) => crate::assembly::beta(now - t0, plan.duration_s),
+            (true, None) => return None,
+        };
+        (beta < 1.0).then_some(Assembly { beta, rate })
+    }
+
+    /// True while the formation assembles from its homes (the leader waits).
+    pub fn assembling(&self, now: f64) -> bool {
+        self.assembly_progress(now).is_some()
     }
 
     /// What the agent publishes to its peers: its own position, as `GLOBAL_POSITION_INT`

@@ -78,6 +78,9 @@ impl Agent {
         };
         if all || now - since >= self.cfg.start_gate_timeout_s {
             self.started = true;
+            if self.ctx.assembly.is_some() {
+                self.assembly_from = Some(now);
+            }
         }
         self.started
     }

@@ -29,6 +29,7 @@ fn mission(controller: Controller) -> Mission {
         controller,
         law: LawParams::default(),
         channel: ChannelParams::default(),
+        homes: Vec::new(),
     }
 }
 
@@ -65,6 +66,7 @@ fn held_leader_step(
             straggler: false,
             bystanders,
             ghosts,
+            assembly: None,
         },
     )
 }
@@ -85,6 +87,7 @@ fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
             straggler: false,
             bystanders: &[],
             ghosts: &[],
+            assembly: None,
         },
     );
     // One step of at most a_formation from rest.
@@ -134,6 +137,7 @@ fn without_own_state_the_law_holds() {
             straggler: false,
             bystanders: &[],
             ghosts: &[],
+            assembly: None,
         },
     );
     assert_eq!(out.vel_cmd, Ne::zeros());
@@ -162,6 +166,7 @@ fn scale_shrinks_near_the_interferer_at_the_rate_limit() {
                 straggler: false,
                 bystanders: &[],
                 ghosts: &[],
+                assembly: None,
             },
         ));
     }
@@ -192,6 +197,7 @@ fn baseline_keeps_scale_one_and_a_straight_route() {
             straggler: false,
             bystanders: &[],
             ghosts: &[],
+            assembly: None,
         },
     );
     assert_eq!(out.scale, 1.0);
@@ -222,6 +228,7 @@ fn escapes_down_the_interference_gradient_when_even_the_smallest_formation_does_
             straggler: false,
             bystanders: &[],
             ghosts: &[],
+            assembly: None,
         },
     );
     // Then the leader leaves the route, away from the source (which is to the north).
@@ -244,7 +251,7 @@ proptest! {
         let mut st = LawState::new(&ctx);
         let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
         let v0 = swarm[own].unwrap().vel;
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[] });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
         // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -254,7 +261,7 @@ proptest! {
 
         let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
         let mut st = LawState::new(&ctx);
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[] });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
     }
@@ -368,6 +375,7 @@ fn a_link_stretched_to_its_range_stops_the_leader() {
             straggler: false,
             bystanders: &[],
             ghosts: &[],
+            assembly: None,
         };
         for _ in 0..300 {
             ctx.step(&mut st, &inp);

@@ -27,6 +27,7 @@ fn open_v(uavs: usize, spacing_m: f64, target_m: f64) -> Arc<LawContext> {
         controller: Controller::Cmufc,
         law: LawParams::default(),
         channel: ChannelParams::default(),
+        homes: Vec::new(),
     };
     Arc::new(LawContext::new(&m).unwrap())
 }
