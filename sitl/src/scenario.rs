@@ -721,6 +721,11 @@ impl Scenario {
                 cmufc_core::assembly::order_homes(&mut homes, &ctx.start_slots());
                 let mut mission = self.mission_skeleton(obstacles, interferers, controller);
                 mission.homes = homes.clone();
+                // The homes against l_min, with the route the vehicles will fly.
+                LawContext::new(&mission).map_err(|e| ScenarioError::Invalid {
+                    file: path.to_path_buf(),
+                    message: format!("swarm.{e}"),
+                })?;
                 return Ok(Resolved {
                     mission,
                     spawn: homes,

@@ -24,6 +24,7 @@ fn tempdir(tag: &str) -> PathBuf {
     d
 }
 
+mod assembly;
 mod cli;
 mod cli_polish;
 mod paper_scenarios;
