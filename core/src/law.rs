@@ -414,7 +414,8 @@ struct LinkFit {
     /// `scale_margin` of min(R_c,a, R_c,b).
     design: f64,
     /// The same with each link's length as flown: its excess over the designed length at
-    /// the current scale (a vehicle behind its slot) is taken off the range first.
+    /// the current scale (a vehicle behind its slot) is taken off the range first, for
+    /// the links still within their range.
     flown: f64,
     /// Largest |p_a - p_b| / min(R_c,a, R_c,b).
     stretch: f64,
@@ -487,7 +488,13 @@ impl LawContext {
             }
             let (rc, len) = (rcs[a].min(rcs[b]).max(1e-9), len.max(1e-9));
             let d = (pa - pb).norm();
-            let excess = (d - scale * len).max(0.0);
+            // A link already beyond its range (a vehicle leaving, or lost) is not helped
+            // by a smaller formation: only a link still up counts its excess.
+            let excess = if d <= rc {
+                (d - scale * len).max(0.0)
+            } else {
+                0.0
+            };
             fit.design = fit.design.min(margin * rc / len);
             fit.flown = fit.flown.min((margin * rc - excess) / len);
             fit.stretch = fit.stretch.max(d / rc);
