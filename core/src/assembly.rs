@@ -16,9 +16,9 @@
 
 use crate::geo::Ne;
 
-/// Speed of the fastest vehicle's assembly reference, at mid-way, m/s (a third of what the
-/// realistic vehicles brake from in a second: docs/algorithm.md §3.21).
-pub const ASSEMBLY_PEAK_SPEED: f64 = 3.0;
+/// Peak speed of the fastest vehicle's assembly reference, as a fraction of the leader's
+/// cruise speed: half of it leaves the vehicles the other half to correct their tracking.
+pub const ASSEMBLY_SPEED_FRACTION: f64 = 0.5;
 
 /// Orders `homes` (one per slot, in slot order) so that every pair of slots satisfies
 /// `(h_a - h_b) . (g_a - g_b) >= 0` for the slot positions `goals`: swaps of two homes
@@ -72,10 +72,11 @@ pub fn clearance_bound(homes: &[Ne], goals: &[Ne]) -> f64 {
     d / std::f64::consts::SQRT_2
 }
 
-/// How long the assembly takes when the longest line is `longest_m` metres, s: the
-/// smoothstep profile below peaks at 1.5 times its mean speed.
-pub fn duration_s(longest_m: f64) -> f64 {
-    (1.5 * longest_m.max(0.0) / ASSEMBLY_PEAK_SPEED).max(1.0)
+/// How long the assembly takes when the longest line is `longest_m` metres and its
+/// reference may peak at `peak_mps`, s: the smoothstep profile below peaks at 1.5 times its
+/// mean speed.
+pub fn duration_s(longest_m: f64, peak_mps: f64) -> f64 {
+    (1.5 * longest_m.max(0.0) / peak_mps.max(0.1)).max(1.0)
 }
 
 /// The shared fraction of the way at `elapsed` seconds of an assembly of `duration`
@@ -163,14 +164,14 @@ mod tests {
 
     #[test]
     fn beta_starts_and_ends_at_rest_and_runs_for_its_duration() {
-        let t = duration_s(60.0);
+        let t = duration_s(60.0, 3.0);
         assert!((t - 30.0).abs() < 1e-9);
         assert_eq!(beta(0.0, t), (0.0, 0.0));
         assert_eq!(beta(t, t), (1.0, 0.0));
         let (b, r) = beta(t / 2.0, t);
         assert!((b - 0.5).abs() < 1e-12);
         // The longest line's reference peaks at the peak speed.
-        assert!((r * 60.0 - ASSEMBLY_PEAK_SPEED).abs() < 1e-9, "{r}");
+        assert!((r * 60.0 - 3.0).abs() < 1e-9, "{r}");
     }
 
     #[test]

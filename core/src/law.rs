@@ -201,7 +201,10 @@ impl LawContext {
             .map(|(h, g)| (g - h).norm())
             .fold(0.0, f64::max);
         Ok(AssemblyPlan {
-            duration_s: crate::assembly::duration_s(longest),
+            duration_s: crate::assembly::duration_s(
+                longest,
+                crate::assembly::ASSEMBLY_SPEED_FRACTION * self.mission.law.cruise_speed,
+            ),
             homes,
             slots,
             clearance_m,

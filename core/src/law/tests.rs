@@ -412,3 +412,66 @@ fn a_link_flown_longer_than_designed_shrinks_the_formation() {
     assert!(lagging.flown < exact.design, "{lagging:?}");
     assert!(lagging.flown >= exact.design - 20.0 / ctx.formation.longest_link() - 1e-9);
 }
+
+#[test]
+fn an_assembling_slot_is_on_its_line_from_its_home_and_the_neighbours_agree() {
+    let mut m = mission(Controller::Cmufc);
+    m.obstacles.clear();
+    m.interferers.clear();
+    let probe = LawContext::new(&m).unwrap();
+    let goals = probe.start_slots();
+    m.homes = crate::assembly::row(5, 20.0, ne(-150.0, 0.0), 0.0);
+    crate::assembly::order_homes(&mut m.homes, &goals);
+    let ctx = LawContext::new(&m).unwrap();
+    let plan = ctx.assembly.clone().unwrap();
+    for beta in [0.0, 0.5] {
+        // Every vehicle on its reference, moving with it.
+        let rate = 0.02;
+        let swarm: Vec<Option<Kin>> = (0..5)
+            .map(|k| {
+                let (h, g) = (plan.homes[k], plan.slots[k]);
+                Some(Kin {
+                    pos: h + (g - h) * beta,
+                    vel: (g - h) * rate,
+                })
+            })
+            .collect();
+        let mut st = LawState::new(&ctx);
+        st.v_ref = swarm[2].map(|k| k.vel);
+        let out = ctx.step(
+            &mut st,
+            &StepInput {
+                dt: 0.05,
+                own_slot: 2,
+                swarm: &swarm,
+                hold_leader: true,
+                slot_bias: Ne::zeros(),
+                straggler: false,
+                bystanders: &[],
+                ghosts: &[],
+                assembly: Some(Assembly { beta, rate }),
+            },
+        );
+        let want = plan.homes[2] + (plan.slots[2] - plan.homes[2]) * beta;
+        assert!((out.slot_pos - want).norm() < 1e-9, "{beta}: {out:?}");
+        // On its line at its speed, with the neighbours on theirs: nothing to correct.
+        let v = swarm[2].unwrap().vel;
+        assert!(
+            (out.vel_cmd - v).norm() < 0.05,
+            "{beta}: {out:?} against {v:?}"
+        );
+    }
+    // Without the assembly its slot is the start slot, the end of its line.
+    let swarm: Vec<Option<Kin>> = plan
+        .homes
+        .iter()
+        .map(|&pos| {
+            Some(Kin {
+                pos,
+                vel: Ne::zeros(),
+            })
+        })
+        .collect();
+    let out = held_leader_step(&ctx, &mut LawState::new(&ctx), &swarm, &[], &[]);
+    assert!((out.slot_pos - plan.slots[0]).norm() < 1e-6, "{out:?}");
+}
