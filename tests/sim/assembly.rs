@@ -67,8 +67,7 @@ fn homes_too_close_for_l_min_are_refused_with_the_spacing_needed() {
     let (sc, p) = scenario("homes = \"row\"\nhome_spacing_m = 8");
     let e = sc
         .resolve(sc.seed, Controller::Cmufc, &p)
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     assert!(e.contains("swarm.") && e.contains("homes"), "{e}");
     assert!(e.contains("at least 14.1 m apart"), "{e}");
@@ -80,9 +79,6 @@ fn explicit_homes_of_the_wrong_count_are_refused() {
     let text = std::fs::read_to_string(&p)
         .unwrap()
         .replace("[swarm]\n", "[swarm]\nhomes = [[0, 0], [0, 30]]\n");
-    let e = Scenario::parse(&text, &p)
-        .err()
-        .expect("refused")
-        .to_string();
+    let e = Scenario::parse(&text, &p).expect_err("refused").to_string();
     assert!(e.contains("swarm.homes: 2 points for 5 vehicles"), "{e}");
 }
