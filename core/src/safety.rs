@@ -10,9 +10,7 @@
 //! response lag. Another UAV moving away at `u` may brake at any moment, as hard as `a_o`
 //! (its failsafe's brake can be harder than ours), so its speed away counts only as far as
 //! its own stop does: `sqrt(u^2 a_b / a_o + 2 a_b g)`, not `u + sqrt(2 a_b g)`
-//! (docs/algorithm.md §3.16). Another on a course that crosses ours within the stand-off
-//! in the next 10 s adds a velocity-obstacle half-plane that opens the closest approach
-//! ([`crossing_plane`]).
+//! (docs/algorithm.md §3.16).
 
 use crate::geo::Ne;
 use crate::sapf::Obstacle;
@@ -56,39 +54,6 @@ fn allowed_closing(p: &SafetyParams, g: f64) -> f64 {
     }
 }
 
-/// The half-plane that turns us off a crossing course, or None: another UAV at `r` from us
-/// (metres), moving at `w` relative to us (m/s), that on both courses would pass within
-/// the stand-off in 0.5 to 10 s.
-/// Its closest approach r* = r + w t* (t* = -r.w / |w|^2) moves by -dv t* when we change
-/// our velocity by dv, so v . m <= vel . m - (stand_off - |r*|) / t*, with m = r* / |r*|,
-/// opens it to the stand-off: a velocity-obstacle step. The barrier along the line of
-/// sight only backs away from where the other is now, which against a fast crossing one
-/// (a vehicle forced off its course) can be alongside it (docs/algorithm.md §3.16).
-fn crossing_plane(p: &SafetyParams, r: Ne, w: Ne, vel: Ne) -> Option<(Ne, f64)> {
-    let w2 = w.norm_squared();
-    if w2 < 1e-6 {
-        return None;
-    }
-    let t = -r.dot(&w) / w2;
-    if !(t > CROSSING_MIN_T_S && t <= CROSSING_HORIZON_S) {
-        return None;
-    }
-    let r_star = r + w * t;
-    let d_star = r_star.norm();
-    if d_star >= p.stand_off || d_star < 1e-6 {
-        return None;
-    }
-    let m = r_star / d_star;
-    Some((m, vel.dot(&m) - (p.stand_off - d_star) / t))
-}
-
-/// Longest look-ahead of [`crossing_plane`], s: long enough for a vehicle that brakes at
-/// 2.5 m/s^2 after a 1.5 s lag to move the stand-off aside (paper-repair on the ArduCopter
-/// model: 4 s let a forced vehicle through at 7 m, 10 s kept 14 m).
-const CROSSING_HORIZON_S: f64 = 10.0;
-/// Closest approaches sooner than this are the line-of-sight barrier's alone, s.
-const CROSSING_MIN_T_S: f64 = 0.5;
-
 /// What the filter made of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Filtered {
@@ -127,17 +92,13 @@ pub fn filter_report(
 ) -> Filtered {
     // Active half-planes v . n <= b: the other UAVs (at most MAX_UAV_HAZARDS, the nearest:
     // the caller passes them nearest first or fewer) and every obstacle in the horizon.
-    let mut planes: [(Ne, f64); 2 * MAX_UAV_HAZARDS] = [(Ne::zeros(), 0.0); 2 * MAX_UAV_HAZARDS];
+    let mut planes: [(Ne, f64); MAX_UAV_HAZARDS] = [(Ne::zeros(), 0.0); MAX_UAV_HAZARDS];
     let mut k = 0;
-    for o in others.iter().take(MAX_UAV_HAZARDS) {
+    for o in others {
         let d_vec = o.pos - pos;
         let d = d_vec.norm();
-        if d > p.horizon || d < 1e-6 {
+        if d > p.horizon || d < 1e-6 || k == planes.len() {
             continue;
-        }
-        if let Some(plane) = crossing_plane(p, d_vec, o.vel - vel, vel) {
-            planes[k] = plane;
-            k += 1;
         }
         let n = d_vec / d;
         let closing = (vel - o.vel).dot(&n).max(0.0);
@@ -251,41 +212,6 @@ mod tests {
     }
 
     #[test]
-    fn a_vehicle_crossing_our_course_turns_us_off_it_before_it_is_near() {
-        // It is 74 m north-east of us, flying south at 10 m/s; we fly east at 10 m/s. On
-        // both courses it would pass 3.5 m from us in 5.25 s.
-        let p = SafetyParams {
-            brake: 2.5,
-            lag_s: 1.5,
-            ..P
-        };
-        let (me, vel) = (ne(0.0, 0.0), ne(0.0, 10.0));
-        let other = OtherUav {
-            pos: ne(55.0, 50.0),
-            vel: ne(-10.0, 0.0),
-        };
-        let miss = |v: Ne| {
-            let (r, w) = (other.pos - me, other.vel - v);
-            let t = (-r.dot(&w) / w.norm_squared()).max(0.0);
-            (r + w * t).norm()
-        };
-        assert!((miss(vel) - 3.54).abs() < 0.01);
-        let (m, b) = crossing_plane(&p, other.pos - me, other.vel - vel, vel).expect("a crossing");
-        let out = filter(&p, me, vel, vel, &[other], &[]);
-        assert!(out.dot(&m) <= b + 1e-9, "{out:?}");
-        // On the new course it passes beyond the stand-off, less what turning the course
-        // also moves the time of the closest approach.
-        assert!(miss(out) >= 0.9 * p.stand_off, "{} m: {out:?}", miss(out));
-        // A neighbour flying our course beside us is no crossing.
-        let beside = ne(20.0, 0.0);
-        assert_eq!(crossing_plane(&p, beside, ne(0.0, 0.0), vel), None);
-        assert_eq!(
-            filter(&p, me, vel, vel, &[OtherUav { pos: beside, vel }], &[]),
-            vel
-        );
-    }
-
-    #[test]
     fn one_moving_away_may_brake_so_its_speed_counts_only_as_far_as_its_stop() {
         // 30 m ahead, moving away at 6 m/s: gap beyond the stand-off 16 m. Were it to keep
         // its speed, 6 + 16 = 22 m/s toward it would do; it may stop, so only
@@ -306,26 +232,6 @@ mod tests {
     }
 
     proptest! {
-        /// A velocity within the crossing plane opens the closest approach (at the same
-        /// time to it) to at least the stand-off.
-        #[test]
-        fn the_crossing_plane_opens_the_closest_approach_to_the_stand_off(
-            rx in -60.0..60.0f64, ry in -60.0..60.0f64,
-            wx in -15.0..15.0f64, wy in -15.0..15.0f64,
-            vx in -10.0..10.0f64, vy in -10.0..10.0f64,
-            cut in 0.0..5.0f64,
-        ) {
-            let (r, w, vel) = (ne(rx, ry), ne(wx, wy), ne(vx, vy));
-            if let Some((m, b)) = crossing_plane(&P, r, w, vel) {
-                let t = -r.dot(&w) / w.norm_squared();
-                // Any velocity on or inside the plane: the plane's point less `cut`.
-                let v_new = vel - m * (vel.dot(&m) - b + cut);
-                prop_assert!(v_new.dot(&m) <= b + 1e-9);
-                let r_new = r + (w + vel - v_new) * t;
-                prop_assert!(r_new.norm() >= P.stand_off - 1e-6);
-            }
-        }
-
         /// Following one that moves away and then brakes at a_o, a vehicle that flies the
         /// filter (no lag) at a_b <= a_o never comes within the stand-off of it.
         #[test]
