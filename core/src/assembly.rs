@@ -15,6 +15,66 @@
 //! Pure: positions in local NE metres, time in seconds, as inputs.
 
 use crate::geo::Ne;
+use crate::params::{LawParams, ParamError};
+
+/// The assembly from the homes to the start slots, as every vehicle flies it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AssemblyPlan {
+    /// Each slot's home, local NE metres.
+    pub homes: Vec<Ne>,
+    /// Each slot at the start (leader at the route's start, scale 1), local NE metres.
+    pub slots: Vec<Ne>,
+    /// How long the assembly takes, s.
+    pub duration_s: f64,
+    /// The least distance two vehicles come to on its lines, metres.
+    pub clearance_m: f64,
+}
+
+impl AssemblyPlan {
+    /// The assembly from `homes` to the start `slots` (one each, in slot order), refused
+    /// unless the homes are in an order whose lines do not cross and far enough apart that
+    /// the lines keep `law.l_min`.
+    pub fn new(homes: Vec<Ne>, slots: Vec<Ne>, law: &LawParams) -> Result<Self, ParamError> {
+        let bad = |reason: String| ParamError {
+            key: "homes".into(),
+            reason,
+        };
+        if homes.len() != slots.len() {
+            return Err(bad(format!(
+                "{} homes for {} vehicles: give one per vehicle, in slot order",
+                homes.len(),
+                slots.len()
+            )));
+        }
+        if homes.iter().any(|h| !(h.x.is_finite() && h.y.is_finite())) {
+            return Err(bad("must be finite".into()));
+        }
+        if let Some((a, b)) = crossing_pair(&homes, &slots) {
+            return Err(bad(format!(
+                "the homes of slots {a} and {b} are in crossing order for the assembly: swap them"
+            )));
+        }
+        let clearance_m = clearance_bound(&homes, &slots);
+        let l_min = law.l_min;
+        if clearance_m < l_min {
+            return Err(bad(format!(
+                "the assembly could bring two vehicles within {clearance_m:.1} m, below l_min = {l_min} m: set the homes at least {:.1} m apart",
+                l_min * std::f64::consts::SQRT_2
+            )));
+        }
+        let longest = homes
+            .iter()
+            .zip(&slots)
+            .map(|(h, g)| (g - h).norm())
+            .fold(0.0, f64::max);
+        Ok(AssemblyPlan {
+            duration_s: duration_s(longest, ASSEMBLY_SPEED_FRACTION * law.cruise_speed),
+            homes,
+            slots,
+            clearance_m,
+        })
+    }
+}
 
 /// Peak speed of the fastest vehicle's assembly reference, as a fraction of the leader's
 /// cruise speed: half of it leaves the vehicles the other half to correct their tracking.

@@ -30,6 +30,11 @@ use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter_report};
 use crate::sapf::{Obstacle, SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
 
+pub use crate::assembly::AssemblyPlan;
+use fit::LinkFit;
+
+mod fit;
+
 /// Deceleration of the virtual leader when it approaches the target, m/s^2.
 const LEADER_DECEL: f64 = 0.6;
 /// Largest change of the leader's speed, m/s^2.
@@ -71,19 +76,6 @@ pub struct LawContext {
     sapf: SapfGains,
     cons: ConsensusGains,
     safety: SafetyParams,
-}
-
-/// The assembly from the homes to the start slots (`crate::assembly`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct AssemblyPlan {
-    /// Each slot's home, local NE metres.
-    pub homes: Vec<Ne>,
-    /// Each slot at the start (leader at the route's start, scale 1), local NE metres.
-    pub slots: Vec<Ne>,
-    /// How long the assembly takes, s.
-    pub duration_s: f64,
-    /// The least distance two vehicles come to on its lines, metres.
-    pub clearance_m: f64,
 }
 
 /// Errors building a [`LawContext`].
@@ -147,68 +139,14 @@ impl LawContext {
             }
         }
         if !mission.homes.is_empty() {
-            ctx.assembly = Some(ctx.assembly_plan()?);
+            let slots = ctx.start_slots();
+            ctx.assembly = Some(AssemblyPlan::new(
+                mission.homes.clone(),
+                slots,
+                &mission.law,
+            )?);
         }
         Ok(ctx)
-    }
-
-    /// Each slot at the start of the route, at scale 1, local NE metres.
-    pub fn start_slots(&self) -> Vec<Ne> {
-        let h = self.heading_at(&self.route, 0.0, 1.0);
-        let lp = self.route.point_at(0.0);
-        (0..self.formation.len())
-            .map(|k| self.slot(lp, k, 1.0, h))
-            .collect()
-    }
-
-    /// Checks the homes against the start slots: one per slot, in an order whose lines do
-    /// not cross, and far enough apart that the lines keep l_min.
-    fn assembly_plan(&self) -> Result<AssemblyPlan, LawError> {
-        let bad = |reason: String| {
-            LawError::Mission(crate::params::ParamError {
-                key: "homes".into(),
-                reason,
-            })
-        };
-        let homes = self.mission.homes.clone();
-        let slots = self.start_slots();
-        if homes.len() != slots.len() {
-            return Err(bad(format!(
-                "{} homes for {} vehicles: give one per vehicle, in slot order",
-                homes.len(),
-                slots.len()
-            )));
-        }
-        if homes.iter().any(|h| !(h.x.is_finite() && h.y.is_finite())) {
-            return Err(bad("must be finite".into()));
-        }
-        if let Some((a, b)) = crate::assembly::crossing_pair(&homes, &slots) {
-            return Err(bad(format!(
-                "the homes of slots {a} and {b} are in crossing order for the assembly: swap them"
-            )));
-        }
-        let clearance_m = crate::assembly::clearance_bound(&homes, &slots);
-        let l_min = self.mission.law.l_min;
-        if clearance_m < l_min {
-            return Err(bad(format!(
-                "the assembly could bring two vehicles within {clearance_m:.1} m, below l_min = {l_min} m: set the homes at least {:.1} m apart",
-                l_min * std::f64::consts::SQRT_2
-            )));
-        }
-        let longest = homes
-            .iter()
-            .zip(&slots)
-            .map(|(h, g)| (g - h).norm())
-            .fold(0.0, f64::max);
-        Ok(AssemblyPlan {
-            duration_s: crate::assembly::duration_s(
-                longest,
-                crate::assembly::ASSEMBLY_SPEED_FRACTION * self.mission.law.cruise_speed,
-            ),
-            homes,
-            slots,
-            clearance_m,
-        })
     }
 
     /// The planner's request from `start` to the mission target: obstacles inflated by the
@@ -410,29 +348,6 @@ pub struct StepOutput {
     pub push_hold: bool,
 }
 
-/// How the designed links fit their ranges (§3.14).
-#[derive(Debug, Clone, Copy)]
-struct LinkFit {
-    /// Largest scale at which every designed link, at its designed length, is within
-    /// `scale_margin` of min(R_c,a, R_c,b).
-    design: f64,
-    /// The same with each link's length as flown: its excess over the designed length at
-    /// the current scale (a vehicle behind its slot) is taken off the range first, for
-    /// the links still within their range.
-    flown: f64,
-    /// Largest |p_a - p_b| / min(R_c,a, R_c,b).
-    stretch: f64,
-}
-
-impl LinkFit {
-    /// No link known (the baseline, which keeps s = 1).
-    const UNCONSTRAINED: Self = Self {
-        design: f64::INFINITY,
-        flown: f64::INFINITY,
-        stretch: 0.0,
-    };
-}
-
 impl LawContext {
     fn point_ext(route: &Route, s: f64) -> Ne {
         let l = route.length();
@@ -452,85 +367,6 @@ impl LawContext {
 
     fn slot(&self, leader: Ne, k: usize, scale: f64, heading: f64) -> Ne {
         leader + self.formation.slot_offset_ne(k, scale, heading)
-    }
-
-    /// How the designed links whose ends are both below `n` and known (`pos(k)` is None for
-    /// unknown) fit their ranges, with the formation at `scale`.
-    fn link_fit(&self, n: usize, scale: f64, pos: impl Fn(usize) -> Option<Ne>) -> LinkFit {
-        let mut rc = [f64::NAN; 64];
-        let mut rc_vec = Vec::new();
-        let rcs: &mut [f64] = if n <= rc.len() {
-            &mut rc[..n]
-        } else {
-            rc_vec.resize(n, f64::NAN);
-            &mut rc_vec
-        };
-        let margin = self.mission.law.scale_margin;
-        let mut fit = LinkFit {
-            design: f64::INFINITY,
-            flown: f64::INFINITY,
-            stretch: 0.0,
-        };
-        for (&(a, b), &len) in self
-            .formation
-            .links()
-            .iter()
-            .zip(self.formation.link_lengths())
-        {
-            if a >= n || b >= n {
-                continue;
-            }
-            let (Some(pa), Some(pb)) = (pos(a), pos(b)) else {
-                continue;
-            };
-            if rcs[a].is_nan() {
-                rcs[a] = self.comm_range(pa);
-            }
-            if rcs[b].is_nan() {
-                rcs[b] = self.comm_range(pb);
-            }
-            let (rc, len) = (rcs[a].min(rcs[b]).max(1e-9), len.max(1e-9));
-            let d = (pa - pb).norm();
-            // A link already beyond its range (a vehicle leaving, or lost) is not helped
-            // by a smaller formation: only a link still up counts its excess.
-            let excess = if d <= rc {
-                (d - scale * len).max(0.0)
-            } else {
-                0.0
-            };
-            fit.design = fit.design.min(margin * rc / len);
-            fit.flown = fit.flown.min((margin * rc - excess) / len);
-            fit.stretch = fit.stretch.max(d / rc);
-        }
-        fit
-    }
-
-    /// Fastest leader speed at progress `s` from which it can brake at `LEADER_DECEL` to
-    /// each turn ahead's own limit, m/s. A turn at `s'` rotates the formation by
-    /// kappa = |d heading / d sigma| (rad/m); a slot r from the leader then accelerates at
-    /// about v^2 kappa (1 + kappa r), which `[law] turn_accel` bounds (§3.13).
-    fn turn_speed(&self, route: &Route, s: f64, scale: f64) -> f64 {
-        let a = self.mission.law.turn_accel;
-        let cruise = self.mission.law.cruise_speed;
-        let r = self.formation.radius() * scale;
-        let reach = cruise * cruise / (2.0 * LEADER_DECEL);
-        let steps = (reach / TURN_STEP_M).ceil() as usize;
-        let mut limit = f64::INFINITY;
-        let mut h0 = self.heading_at(route, s, scale);
-        for j in 0..=steps {
-            let d = j as f64 * TURN_STEP_M;
-            let h1 = self.heading_at(route, s + d + TURN_STEP_M, scale);
-            let dh = (h1 - h0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI;
-            h0 = h1;
-            let kappa = dh.abs() / TURN_STEP_M;
-            if kappa < 1e-6 {
-                continue;
-            }
-            let v_turn_sq = a / (kappa * (1.0 + kappa * r));
-            limit = limit.min((v_turn_sq + 2.0 * LEADER_DECEL * d).sqrt());
-        }
-        limit
     }
 
     fn near_obstacle(&self, p: Ne) -> bool {

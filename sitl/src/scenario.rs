@@ -16,6 +16,9 @@ use cmufc_core::sapf::Obstacle;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Deserializer, Serialize};
+
+mod homes;
+pub use homes::{HomeLayout, Homes};
 use std::path::{Path, PathBuf};
 
 /// A value that is either fixed or sampled uniformly from `[lo, hi]`.
@@ -133,32 +136,6 @@ pub struct SwarmSpec {
     pub home_spacing_m: f64,
 }
 
-/// `[swarm] homes`: "slots", "row", "grid", or explicit [[north, east], ...] points.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum Homes {
-    /// A layout by name.
-    Layout(HomeLayout),
-    /// One [north, east] point per vehicle, metres; ordered to slots for the assembly.
-    Points(Vec<[f64; 2]>),
-}
-impl Default for Homes {
-    fn default() -> Self {
-        Homes::Layout(HomeLayout::Slots)
-    }
-}
-
-/// A named layout of homes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum HomeLayout {
-    /// Beneath the start slots (no assembly).
-    Slots,
-    /// A row through `start`, across the route, `home_spacing_m` apart.
-    Row,
-    /// A grid centred on `start`, `home_spacing_m` apart.
-    Grid,
-}
 fn default_home_spacing() -> f64 {
     20.0
 }
@@ -575,23 +552,6 @@ impl Scenario {
         self.mission_skeleton(Vec::new(), Vec::new(), Controller::Cmufc)
             .validate()
             .map_err(|e| e.to_string())
-    }
-
-    /// The homes `[swarm] homes` asks for, in no particular order; None beneath the slots.
-    fn homes(&self, heading0: f64) -> Option<Vec<Ne>> {
-        let sw = &self.swarm;
-        let start = ne(sw.start[0], sw.start[1]);
-        use cmufc_core::assembly::{grid, row};
-        match &sw.homes {
-            Homes::Layout(HomeLayout::Slots) => None,
-            Homes::Layout(HomeLayout::Row) => {
-                Some(row(sw.uavs, sw.home_spacing_m, start, heading0))
-            }
-            Homes::Layout(HomeLayout::Grid) => {
-                Some(grid(sw.uavs, sw.home_spacing_m, start, heading0))
-            }
-            Homes::Points(p) => Some(p.iter().map(|h| ne(h[0], h[1])).collect()),
-        }
     }
 
     fn mission_skeleton(
