@@ -555,3 +555,43 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
 }
 
 mod ghosts;
+
+#[test]
+fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
+    // Three vehicles in a row 20 m apart, 100 m short of the start.
+    let mut m = open_v(3, 40.0, 500.0).mission.clone();
+    let probe = LawContext::new(&m).unwrap();
+    m.homes = crate::assembly::row(3, 20.0, ne(0.0, -100.0), std::f64::consts::FRAC_PI_2);
+    crate::assembly::order_homes(&mut m.homes, &probe.start_slots());
+    let ctx = Arc::new(LawContext::new(&m).unwrap());
+    let plan = ctx.assembly.clone().unwrap();
+    let mut a = Agent::new(ctx, AgentConfig::new(2, vec![1, 2, 3])).unwrap();
+    let home = plan.homes[1];
+    let own = gpi(&a, home.x, home.y, 0);
+    // Before the gate: held above its home.
+    a.set_ready(0.0, true);
+    a.handle_fc(1.0, &fc(), &own);
+    let TickResult::Setpoint(_, out) = a.tick(1.0) else {
+        panic!("a setpoint")
+    };
+    assert!(a.assembling(1.0) && !a.started());
+    assert!((out.slot_pos - home).norm() < 1e-9, "{out:?}");
+    // The gate opens (its timeout: the peers are silent here): the assembly starts there,
+    // the leader waits through it, then flies.
+    let gate = AgentConfig::new(2, vec![1, 2, 3]).start_gate_timeout_s;
+    a.handle_fc(gate, &fc(), &own);
+    a.tick(gate);
+    assert!(a.started() && a.assembling(gate));
+    let t = gate + plan.duration_s / 2.0;
+    a.handle_fc(t, &fc(), &own);
+    let TickResult::Setpoint(_, out) = a.tick(t) else {
+        panic!("a setpoint")
+    };
+    let half = home + (plan.slots[1] - home) * 0.5;
+    assert!((out.slot_pos - half).norm() < 1e-6, "{out:?}");
+    assert!(out.leader_pos.norm() < 1e-6, "the leader waits: {out:?}");
+    let done = gate + plan.duration_s + 0.1;
+    a.handle_fc(done, &fc(), &own);
+    a.tick(done);
+    assert!(!a.assembling(done));
+}
