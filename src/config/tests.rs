@@ -42,6 +42,11 @@ fn full_config() -> DaemonConfig {
             power_dbm: 20.0,
         });
     }
+    if c.mission.homes.is_empty() {
+        c.mission.homes = (0..c.mission.vehicles.len())
+            .map(|k| [20.0 * k as f64, -100.0])
+            .collect();
+    }
     // Every [signing] key, so that each is written.
     c.signing = SigningSection {
         key_file: Some("/etc/cmufc/formation.key".into()),
