@@ -78,9 +78,11 @@ fn five_forgers_at_once_are_refused_alarmed_and_change_nothing() {
         a.connected_fraction >= c.connected_fraction - 0.01,
         "{a:#?}"
     );
-    // And every vehicle flew within a few metres of its clean path (5.76 m at most
-    // measured, against 20-60 m spacing: the attacked flight is not the clean one to the
-    // bit).
+    // And every vehicle flew within a few metres of its clean path, against a formation
+    // 88 m apart at its closest: the attacked flight is not the clean one to the bit. 9.48 m
+    // at most measured (7.98 m across the track), since the leader also slows for the links'
+    // stretch and so answers a frame refused or a position extrapolated a little later
+    // (docs/algorithm.md §3.13); 5.76 m before that.
     let worst = clean
         .trace
         .iter()
@@ -92,7 +94,7 @@ fn five_forgers_at_once_are_refused_alarmed_and_change_nothing() {
         .fold(0.0, f64::max);
     eprintln!("worst deviation from the clean flight: {worst:.2} m");
     assert!(
-        worst < 8.0,
+        worst < 12.0,
         "a vehicle flew {worst:.1} m off its clean path"
     );
 }
