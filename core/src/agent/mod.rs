@@ -12,8 +12,7 @@
 use crate::geo::{GeoOrigin, Ne};
 use crate::gossip::SwarmStatus;
 use crate::kin::Kin;
-use crate::law::Assembly;
-use crate::law::{LawContext, LawState, StepInput, StepOutput};
+use crate::law::{Assembly, LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavMessage};
 use crate::repair::Assignment;
 use mavlink::dialects::ardupilotmega::{
