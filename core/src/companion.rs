@@ -148,6 +148,8 @@ struct Supervisor {
     position_pending: bool,
     last_pass: Option<f64>,
     was_ready: bool,
+    /// The own position was compared with the configured home (`[mission] homes`).
+    home_checked: bool,
     arrived_since: Option<f64>,
     arrival_announced: bool,
     last_peer_heard: Option<f64>,
@@ -433,6 +435,21 @@ impl Companion {
             self.sup.last_phase = Some(self.session.phase().clone());
         }
         let flying = matches!(self.session.phase(), Phase::Flying);
+        if !self.sup.home_checked
+            && let Some((off, tol)) = self.agent.home_offset()
+        {
+            // Once, at the first own position: the assembly's bound holds only for vehicles
+            // set down at their homes.
+            self.sup.home_checked = true;
+            if off > tol {
+                self.event(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!(
+                        "set down {off:.1} m from its home in [mission] homes: the assembly keeps l_min only within {tol:.1} m"
+                    ),
+                );
+            }
+        }
         self.agent.set_ready(now, flying);
         if flying != self.sup.was_ready {
             self.sup.was_ready = flying;

@@ -548,6 +548,17 @@ impl Agent {
         (beta < 1.0).then_some(Assembly { beta, rate })
     }
 
+    /// How far this vehicle is from its home in the mission, and how far it may be for the
+    /// assembly's lines to keep l_min, metres: half the bound's margin over l_min, so that
+    /// two vehicles both that far off still keep it. None without homes or own position.
+    pub fn home_offset(&self) -> Option<(f64, f64)> {
+        let plan = self.ctx.assembly.as_ref()?;
+        let own = self.own?;
+        let home = *plan.homes.get(self.own_slot)?;
+        let tol = (plan.clearance_m - self.ctx.mission.law.l_min).max(0.0) / 2.0;
+        Some(((own.kin.pos - home).norm(), tol))
+    }
+
     /// True while the formation assembles from its homes (the leader waits).
     pub fn assembling(&self, now: f64) -> bool {
         self.assembly_progress(now).is_some()

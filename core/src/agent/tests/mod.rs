@@ -576,6 +576,9 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     };
     assert!(a.assembling(1.0) && !a.started());
     assert!((out.slot_pos - home).norm() < 1e-9, "{out:?}");
+    // Set down at its home; within the tolerance: half of (20 / sqrt 2 - l_min).
+    let (off, tol) = a.home_offset().unwrap();
+    assert!(off < 0.01 && (tol - (20.0 / 2f64.sqrt() - 10.0) / 2.0).abs() < 1e-9);
     // The gate opens (its timeout: the peers are silent here): the assembly starts there,
     // the leader waits through it, then flies.
     let gate = AgentConfig::new(2, vec![1, 2, 3]).start_gate_timeout_s;
@@ -594,4 +597,10 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     a.handle_fc(done, &fc(), &own);
     a.tick(done);
     assert!(!a.assembling(done));
+    // A vehicle set down 5 m from its home is beyond it.
+    let mut b = Agent::new(a.ctx.clone(), AgentConfig::new(2, vec![1, 2, 3])).unwrap();
+    let off_home = gpi(&b, home.x + 5.0, home.y, 0);
+    b.handle_fc(1.0, &fc(), &off_home);
+    let (off, tol) = b.home_offset().unwrap();
+    assert!((off - 5.0).abs() < 0.1 && off > tol, "{off} {tol}");
 }
