@@ -150,6 +150,8 @@ struct Supervisor {
     was_ready: bool,
     /// The own position was compared with the configured home (`[mission] homes`).
     home_checked: bool,
+    /// The formation was assembling from its homes at the last pass (after the gate).
+    was_assembling: bool,
     arrived_since: Option<f64>,
     arrival_announced: bool,
     last_peer_heard: Option<f64>,
@@ -451,6 +453,18 @@ impl Companion {
             }
         }
         self.agent.set_ready(now, flying);
+        let assembling = self.agent.started() && self.agent.assembling(now);
+        if assembling != self.sup.was_assembling {
+            self.sup.was_assembling = assembling;
+            let text = match (assembling, self.agent.context().assembly.as_ref()) {
+                (true, Some(p)) => format!(
+                    "assembling from homes: {:.0} s, >= {:.1} m apart",
+                    p.duration_s, p.clearance_m
+                ),
+                _ => "assembled: the leader starts".to_string(),
+            };
+            self.event(MavSeverity::MAV_SEVERITY_NOTICE, text);
+        }
         if flying != self.sup.was_ready {
             self.sup.was_ready = flying;
             self.decision(Decision::Ready(flying).to_msg(ms(now)));
