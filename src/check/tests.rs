@@ -395,3 +395,43 @@ fn check_mode_names() {
     assert_eq!(mode_name(MAV_AUTOPILOT_ARDUPILOTMEGA, 4), "GUIDED");
     assert_eq!(mode_name(MAV_AUTOPILOT_ARDUPILOTMEGA, 0), "STABILIZE");
 }
+
+#[test]
+fn check_compares_the_position_with_the_home_when_there_are_homes() {
+    let (mut c, a, now) = (cfg(), args(), Instant::now());
+    let probe = cmufc_core::law::LawContext::new(&c.mission()).unwrap();
+    let n = c.mission.vehicles.len();
+    let d = probe.mission.target - probe.mission.start;
+    let mut homes = cmufc_core::assembly::row(n, 20.0, probe.mission.start, d.y.atan2(d.x));
+    cmufc_core::assembly::order_homes(&mut homes, &probe.start_slots());
+    c.mission.homes = homes.iter().map(|h| [h.x, h.y]).collect();
+    let k = c
+        .mission
+        .vehicles
+        .iter()
+        .position(|&v| v == c.sysid)
+        .unwrap();
+    let at = |fc: &mut FcObs, north: f64, east: f64| {
+        let (lat, lon, alt) = c.mission.origin.to_mavlink_int([north, east, 0.0]);
+        if let Some((_, g)) = fc.fix.as_mut() {
+            (g.lat, g.lon, g.alt) = (lat, lon, alt);
+        }
+    };
+    let (mut fc, peers, log) = healthy(&c, now);
+    at(&mut fc, homes[k].x + 1.0, homes[k].y);
+    let items = eval(&c, &a, &fc, &peers, &log, now);
+    assert_eq!(status(&items, "home"), Status::Ok, "{}", render(&items));
+    assert!(
+        render(&items).contains("1.0 m from its home"),
+        "{}",
+        render(&items)
+    );
+    at(&mut fc, homes[k].x + 5.0, homes[k].y);
+    let items = eval(&c, &a, &fc, &peers, &log, now);
+    assert_eq!(status(&items, "home"), Status::Warn, "{}", render(&items));
+    assert!(
+        render(&items).contains("set it down at its home"),
+        "{}",
+        render(&items)
+    );
+}

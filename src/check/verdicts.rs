@@ -268,6 +268,10 @@ pub(super) fn fc_items(o: &Observed) -> Vec<Item> {
         }
     });
 
+    if !cfg.mission.homes.is_empty() {
+        out.push(home_item(cfg, fc));
+    }
+
     // Streams at the configured rate.
     let want = cfg.rates.fc_position_hz;
     let pass = want * RATE_TOLERANCE;
@@ -540,6 +544,46 @@ pub(super) fn signing_item(o: &Observed) -> Item {
         }
     }
     item("signing", status, d)
+}
+
+/// Where the vehicle stands against its home in `[mission] homes`: the assembly's bound
+/// holds for vehicles within half its margin over l_min of their homes (algorithm.md §3.23).
+fn home_item(cfg: &DaemonConfig, fc: &FcObs) -> Item {
+    let Some((_, d)) = &fc.fix else {
+        return item("home", Status::Skip, "no position");
+    };
+    let k = cfg.mission.vehicles.iter().position(|&v| v == cfg.sysid);
+    let Some(h) = k.and_then(|k| cfg.mission.homes.get(k)) else {
+        return item(
+            "home",
+            Status::Fail,
+            "no home for this vehicle in [mission] homes",
+        );
+    };
+    let plan = match cmufc_core::law::LawContext::new(&cfg.mission()) {
+        Ok(ctx) => ctx.assembly,
+        Err(e) => return item("home", Status::Fail, e.to_string()),
+    };
+    let Some(plan) = plan else {
+        return item("home", Status::Skip, "no assembly");
+    };
+    let ned = cfg.mission.origin.from_mavlink_int(d.lat, d.lon, d.alt);
+    let off = (ned[0] - h[0]).hypot(ned[1] - h[1]);
+    let tol = (plan.clearance_m - cfg.law.l_min).max(0.0) / 2.0;
+    let mut s = format!(
+        "{off:.1} m from its home (N {:.0}, E {:.0}); the assembly allows {tol:.1} m",
+        h[0], h[1]
+    );
+    let status = if f64::from(d.relative_alt) * 1e-3 > 2.0 {
+        s += ": in the air, not checked";
+        Status::Skip
+    } else if off <= tol {
+        Status::Ok
+    } else {
+        s += ": set it down at its home, or correct [mission] homes";
+        Status::Warn
+    };
+    item("home", status, s)
 }
 
 pub(super) fn fence_item(o: &Observed) -> Item {
