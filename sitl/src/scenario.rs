@@ -677,36 +677,32 @@ impl Scenario {
                 let d = target - start;
                 d.y.atan2(d.x)
             };
-            if let Some(mut homes) = self.homes(heading0) {
+            let mut mission = self.mission_skeleton(obstacles, interferers, controller);
+            let spawn = if let Some(mut homes) = self.homes(heading0) {
                 cmufc_core::assembly::order_homes(&mut homes, &ctx.start_slots());
-                let mut mission = self.mission_skeleton(obstacles, interferers, controller);
                 mission.homes = homes.clone();
                 // The homes against l_min, with the route the vehicles will fly.
                 LawContext::new(&mission).map_err(|e| ScenarioError::Invalid {
                     file: path.to_path_buf(),
                     message: format!("swarm.{e}"),
                 })?;
-                return Ok(Resolved {
-                    mission,
-                    spawn: homes,
-                    sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
-                    seed,
-                });
-            }
-            let spawn = (0..sw.uavs)
-                .map(|k| {
-                    let jitter = if sw.start_jitter_m > 0.0 {
-                        let a = rng.random_range(0.0..std::f64::consts::TAU);
-                        let r = rng.random_range(0.0..sw.start_jitter_m);
-                        ne(r * a.cos(), r * a.sin())
-                    } else {
-                        Ne::zeros()
-                    };
-                    start + f.slot_offset_ne(k, 1.0, heading0) + jitter
-                })
-                .collect();
+                homes
+            } else {
+                (0..sw.uavs)
+                    .map(|k| {
+                        let jitter = if sw.start_jitter_m > 0.0 {
+                            let a = rng.random_range(0.0..std::f64::consts::TAU);
+                            let r = rng.random_range(0.0..sw.start_jitter_m);
+                            ne(r * a.cos(), r * a.sin())
+                        } else {
+                            Ne::zeros()
+                        };
+                        start + f.slot_offset_ne(k, 1.0, heading0) + jitter
+                    })
+                    .collect()
+            };
             return Ok(Resolved {
-                mission: self.mission_skeleton(obstacles, interferers, controller),
+                mission,
                 spawn,
                 sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
                 seed,

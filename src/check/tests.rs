@@ -418,20 +418,14 @@ fn check_compares_the_position_with_the_home_when_there_are_homes() {
         }
     };
     let (mut fc, peers, log) = healthy(&c, now);
-    at(&mut fc, homes[k].x + 1.0, homes[k].y);
-    let items = eval(&c, &a, &fc, &peers, &log, now);
-    assert_eq!(status(&items, "home"), Status::Ok, "{}", render(&items));
-    assert!(
-        render(&items).contains("1.0 m from its home"),
-        "{}",
-        render(&items)
-    );
-    at(&mut fc, homes[k].x + 5.0, homes[k].y);
-    let items = eval(&c, &a, &fc, &peers, &log, now);
-    assert_eq!(status(&items, "home"), Status::Warn, "{}", render(&items));
-    assert!(
-        render(&items).contains("set it down at its home"),
-        "{}",
-        render(&items)
-    );
+    for (off, want, says) in [
+        (1.0, Status::Ok, "1.0 m from its home"),
+        (5.0, Status::Warn, "set it down at its home"),
+    ] {
+        at(&mut fc, homes[k].x + off, homes[k].y);
+        let items = eval(&c, &a, &fc, &peers, &log, now);
+        let text = render(&items);
+        assert_eq!(status(&items, "home"), want, "{text}");
+        assert!(text.contains(says), "{text}");
+    }
 }

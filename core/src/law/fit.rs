@@ -55,11 +55,7 @@ impl LawContext {
             &mut rc_vec
         };
         let margin = self.mission.law.scale_margin;
-        let mut fit = LinkFit {
-            design: f64::INFINITY,
-            flown: f64::INFINITY,
-            stretch: 0.0,
-        };
+        let mut fit = LinkFit::UNCONSTRAINED;
         for (&(a, b), &len) in self
             .formation
             .links()

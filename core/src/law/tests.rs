@@ -46,6 +46,22 @@ fn in_slots(ctx: &LawContext, st: &LawState) -> Vec<Option<Kin>> {
         .collect()
 }
 
+/// A 0.05 s step's input for the vehicle in `own_slot` beside `swarm`: the leader free, no
+/// bias, bystanders, silent vehicles or assembly.
+fn input(swarm: &[Option<Kin>], own_slot: usize) -> StepInput<'_> {
+    StepInput {
+        dt: 0.05,
+        own_slot,
+        swarm,
+        hold_leader: false,
+        slot_bias: Ne::zeros(),
+        straggler: false,
+        bystanders: &[],
+        ghosts: &[],
+        assembly: None,
+    }
+}
+
 /// One 0.05 s step of UAV 1 (slot 0) with the leader held, beside `bystanders` and the
 /// silent vehicles' discs `ghosts`.
 fn held_leader_step(
@@ -55,20 +71,13 @@ fn held_leader_step(
     bystanders: &[Kin],
     ghosts: &[Obstacle],
 ) -> StepOutput {
-    ctx.step(
-        st,
-        &StepInput {
-            dt: 0.05,
-            own_slot: 0,
-            swarm,
-            hold_leader: true,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders,
-            ghosts,
-            assembly: None,
-        },
-    )
+    let inp = StepInput {
+        hold_leader: true,
+        bystanders,
+        ghosts,
+        ..input(swarm, 0)
+    };
+    ctx.step(st, &inp)
 }
 
 #[test]
@@ -76,20 +85,7 @@ fn in_formation_at_rest_the_leader_starts_and_the_command_is_gentle() {
     let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
     let mut st = LawState::new(&ctx);
     let swarm = in_slots(&ctx, &st);
-    let out = ctx.step(
-        &mut st,
-        &StepInput {
-            dt: 0.05,
-            own_slot: 0,
-            swarm: &swarm,
-            hold_leader: false,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders: &[],
-            ghosts: &[],
-            assembly: None,
-        },
-    );
+    let out = ctx.step(&mut st, &input(&swarm, 0));
     // One step of at most a_formation from rest.
     assert!(out.vel_cmd.norm() <= 4.0 * 0.05 + 1e-9, "{out:?}");
     assert!(st.sigma > 0.0 && out.lag < 1e-6);
@@ -126,20 +122,7 @@ fn without_own_state_the_law_holds() {
     let mut st = LawState::new(&ctx);
     let mut swarm = in_slots(&ctx, &st);
     swarm[2] = None;
-    let out = ctx.step(
-        &mut st,
-        &StepInput {
-            dt: 0.05,
-            own_slot: 2,
-            swarm: &swarm,
-            hold_leader: false,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders: &[],
-            ghosts: &[],
-            assembly: None,
-        },
-    );
+    let out = ctx.step(&mut st, &input(&swarm, 2));
     assert_eq!(out.vel_cmd, Ne::zeros());
 }
 
@@ -155,20 +138,7 @@ fn scale_shrinks_near_the_interferer_at_the_rate_limit() {
     // When the law steps for 1 s
     let mut last = None;
     for _ in 0..20 {
-        last = Some(ctx.step(
-            &mut st,
-            &StepInput {
-                dt: 0.05,
-                own_slot: 0,
-                swarm: &swarm,
-                hold_leader: false,
-                slot_bias: Ne::zeros(),
-                straggler: false,
-                bystanders: &[],
-                ghosts: &[],
-                assembly: None,
-            },
-        ));
+        last = Some(ctx.step(&mut st, &input(&swarm, 0)));
     }
     let out = last.unwrap();
     // Then it aims below nominal and shrank at most shrink_rate / longest link per second.
@@ -186,20 +156,7 @@ fn baseline_keeps_scale_one_and_a_straight_route() {
     assert_eq!(ctx.route.points.len(), 2);
     let mut st = LawState::new(&ctx);
     let swarm = in_slots(&ctx, &st);
-    let out = ctx.step(
-        &mut st,
-        &StepInput {
-            dt: 0.05,
-            own_slot: 1,
-            swarm: &swarm,
-            hold_leader: false,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders: &[],
-            ghosts: &[],
-            assembly: None,
-        },
-    );
+    let out = ctx.step(&mut st, &input(&swarm, 1));
     assert_eq!(out.scale, 1.0);
     assert!(!out.safety_active);
 }
@@ -217,20 +174,7 @@ fn escapes_down_the_interference_gradient_when_even_the_smallest_formation_does_
     let ctx = LawContext::new(&m).unwrap();
     let mut st = LawState::new(&ctx);
     let swarm = in_slots(&ctx, &st);
-    let out = ctx.step(
-        &mut st,
-        &StepInput {
-            dt: 0.05,
-            own_slot: 0,
-            swarm: &swarm,
-            hold_leader: false,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders: &[],
-            ghosts: &[],
-            assembly: None,
-        },
-    );
+    let out = ctx.step(&mut st, &input(&swarm, 0));
     // Then the leader leaves the route, away from the source (which is to the north).
     assert!(out.escaping);
     let lp = st.escape.unwrap();
@@ -366,17 +310,7 @@ fn a_link_stretched_to_its_range_stops_the_leader() {
             let rc = ctx.comm_range(a).min(ctx.comm_range(b));
             swarm[3].as_mut().unwrap().pos = a + (b - a) / (b - a).norm() * (f * rc);
         }
-        let mut inp = StepInput {
-            dt: 0.05,
-            own_slot: 0,
-            swarm: &swarm,
-            hold_leader: false,
-            slot_bias: Ne::zeros(),
-            straggler: false,
-            bystanders: &[],
-            ghosts: &[],
-            assembly: None,
-        };
+        let mut inp = input(&swarm, 0);
         for _ in 0..300 {
             ctx.step(&mut st, &inp);
             inp.swarm = &swarm;
@@ -441,15 +375,9 @@ fn an_assembling_slot_is_on_its_line_from_its_home_and_the_neighbours_agree() {
         let out = ctx.step(
             &mut st,
             &StepInput {
-                dt: 0.05,
-                own_slot: 2,
-                swarm: &swarm,
                 hold_leader: true,
-                slot_bias: Ne::zeros(),
-                straggler: false,
-                bystanders: &[],
-                ghosts: &[],
                 assembly: Some(Assembly { beta, rate }),
+                ..input(&swarm, 2)
             },
         );
         let want = plan.homes[2] + (plan.slots[2] - plan.homes[2]) * beta;
