@@ -99,6 +99,8 @@ fn step_bench(label: &str, m: &Mission) {
                     slot_bias: Ne::zeros(),
                     straggler: false,
                     bystanders: &[],
+                    swarm_acc: &[],
+                    bystander_acc: &[],
                     ghosts: &[],
                     assembly: None,
                 },

@@ -169,6 +169,8 @@ struct Supervisor {
     /// Held by the bound on the safety layer's push (`crate::push`), and when that was
     /// last announced.
     push_held: bool,
+    /// Whether the agent said at the latest tick that our vehicle is adrift.
+    was_adrift: bool,
     last_push_alarm: Option<f64>,
     /// When the refusals last went to the GCS, and what they were then.
     last_refusal_text: Option<f64>,
@@ -574,6 +576,7 @@ impl Companion {
         self.session.note_setpoint_sent(now);
         self.stats.setpoints += 1;
         self.push_report(now, &out);
+        self.adrift_report(now);
         self.sup.last_out = Some(out);
         self.sup.last_fresh_tick = Some(now);
         self.arrival(now, &out);
@@ -637,8 +640,9 @@ impl Companion {
     fn send(&mut self, dest: Dest, msg: MavMessage) {
         if let (Dest::Fc, MavMessage::SET_POSITION_TARGET_LOCAL_NED(d)) = (dest, &msg) {
             let t = f64::from(d.time_boot_ms) / 1000.0;
-            self.response
-                .sent(t, Ne::new(f64::from(d.vx), f64::from(d.vy)));
+            let v = Ne::new(f64::from(d.vx), f64::from(d.vy));
+            self.response.sent(t, v);
+            self.agent.note_setpoint(t, v);
             self.sup.last_cmd = Some(([d.vx, d.vy, d.vz], t));
         }
         self.out.push_back(Transmit { dest, msg });

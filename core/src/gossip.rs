@@ -9,7 +9,7 @@
 //! | bytes | field |
 //! |---|---|
 //! | 0 | version (1) |
-//! | 1 | flags: bit 0 = the formation has started, bit 1 = the sender flies it |
+//! | 1 | flags: bit 0 = the formation has started, bit 1 = the sender flies it, bit 2 = its vehicle is adrift (does not follow its setpoints) |
 //! | 2-3 | assignment epoch (u16, wraps) |
 //! | 4-7 | leader progress sigma along the route, m (f32) |
 //! | 8-11 | leader speed, m/s (f32) |
@@ -44,6 +44,9 @@ pub struct SwarmStatus {
     /// The sender flies the formation (its session is Flying: not holding for a pilot, not
     /// ended, not lost its FC).
     pub flying: bool,
+    /// The sender's vehicle does not follow its setpoints (`follow`): it is pushed off
+    /// course, and its acceleration is taken to last.
+    pub adrift: bool,
     /// Assignment epoch.
     pub epoch: u16,
     /// Leader progress along the route, m.
@@ -86,7 +89,7 @@ impl SwarmStatus {
             .min(MAX_VEHICLES);
         let mut p = [0u8; 249];
         p[0] = VERSION;
-        p[1] = u8::from(self.started) | u8::from(self.flying) << 1;
+        p[1] = u8::from(self.started) | u8::from(self.flying) << 1 | u8::from(self.adrift) << 2;
         p[2..4].copy_from_slice(&self.epoch.to_le_bytes());
         p[4..8].copy_from_slice(&self.sigma.to_le_bytes());
         p[8..12].copy_from_slice(&self.speed.to_le_bytes());
@@ -128,6 +131,7 @@ impl SwarmStatus {
         Ok(Self {
             started: p[1] & 1 != 0,
             flying: p[1] & 2 != 0,
+            adrift: p[1] & 4 != 0,
             epoch: u16::from_le_bytes([p[2], p[3]]),
             sigma,
             speed,
@@ -376,6 +380,7 @@ mod tests {
         SwarmStatus {
             started: true,
             flying: true,
+            adrift: false,
             epoch: 3,
             sigma: 412.5,
             speed: 9.75,

@@ -197,9 +197,11 @@ pub mod fuzzing {
                         // A swarm status (core/src/gossip.rs): mostly well formed, with
                         // any floats, epochs, ages and occupants the input holds.
                         let f = |i: &mut Input| f32::from_le_bytes(i.u32().to_le_bytes());
+                        let flags = inp.u8();
                         let st = crate::gossip::SwarmStatus {
-                            started: inp.u8() & 1 == 1,
+                            started: flags & 1 == 1,
                             flying: true,
+                            adrift: flags & 2 == 2,
                             epoch: inp.u16(),
                             sigma: f(&mut inp),
                             speed: f(&mut inp),

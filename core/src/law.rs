@@ -26,7 +26,7 @@ use crate::mission::{Controller, Mission};
 use crate::planner::{PlanRequest, Route, plan};
 use crate::push::PushBound;
 use crate::repair::Layering;
-use crate::safety::{MAX_UAV_HAZARDS, OtherUav, SafetyParams, filter_report};
+use crate::safety::{OtherUav, SafetyParams, filter_report, nearest_hazards};
 use crate::sapf::{Obstacle, SapfGains, attractive_force, repulsion_sum};
 use std::sync::Arc;
 
@@ -129,6 +129,8 @@ impl LawContext {
                 lag_s: law.safety_lag_s,
                 horizon: 80.0,
                 other_brake: law.safety_brake,
+                predict_s: 0.0,
+                predict_dv: law.v_max,
             },
             mission: mission.clone(),
         };
@@ -305,6 +307,11 @@ pub struct StepInput<'a> {
     /// formation: a pilot or the FC has them) but are still heard: the safety layer keeps
     /// l_min from them too. They take no part in the formation.
     pub bystanders: &'a [Kin],
+    /// Acceleration the safety layer takes to last of the vehicle in each slot, NED m/s^2
+    /// (zero for one that flies the formation; `follow`); missing entries are zero.
+    pub swarm_acc: &'a [Ne],
+    /// The same for each of `bystanders`, NED m/s^2; missing entries are zero.
+    pub bystander_acc: &'a [Ne],
     /// Vehicles silent in the air, as discs covering where they can be
     /// (`agent::capsule_discs`): the safety layer keeps clear of them like obstacles, and a
     /// slot inside one waits at its edge. Not in the SAPF (Eq. 18): a repulsion around a
@@ -655,43 +662,28 @@ impl LawContext {
         let mut vel_cmd = v_ref;
         let mut safety_active = false;
         if cmufc {
-            // The nearest MAX_UAV_HAZARDS other vehicles in the horizon, nearest first.
-            let mut others = [OtherUav {
-                pos: Ne::zeros(),
-                vel: Ne::zeros(),
-            }; MAX_UAV_HAZARDS];
-            let mut dist = [f64::INFINITY; MAX_UAV_HAZARDS];
-            let mut no = 0;
-            let members = inp
-                .swarm
-                .iter()
-                .enumerate()
+            // The nearest MAX_UAV_HAZARDS other vehicles in the horizon, nearest first, with
+            // the accelerations the agent says last.
+            let acc_of = |acc: &[Ne], k: usize| acc.get(k).copied().unwrap_or_else(Ne::zeros);
+            let other = |s: Kin, acc: Ne| OtherUav {
+                pos: s.pos,
+                vel: s.vel,
+                acc,
+            };
+            let members = (inp.swarm.iter().enumerate())
                 .filter(|&(k, _)| k != inp.own_slot)
-                .filter_map(|(_, s)| *s);
-            for s in members.chain(inp.bystanders.iter().copied()) {
-                let d = (s.pos - me.pos).norm();
-                if d >= self.safety.horizon || (no == others.len() && d >= dist[no - 1]) {
-                    continue;
-                }
-                // Insertion into the sorted list, the farthest falling off when full.
-                let mut j = no.min(others.len() - 1);
-                while j > 0 && dist[j - 1] > d {
-                    dist[j] = dist[j - 1];
-                    others[j] = others[j - 1];
-                    j -= 1;
-                }
-                dist[j] = d;
-                others[j] = OtherUav {
-                    pos: s.pos,
-                    vel: s.vel,
-                };
-                no = (no + 1).min(others.len());
-            }
+                .filter_map(|(k, s)| s.map(|s| other(s, acc_of(inp.swarm_acc, k))));
+            let bystanders = (inp.bystanders.iter().enumerate())
+                .map(|(k, &s)| other(s, acc_of(inp.bystander_acc, k)));
+            let (others, no) =
+                nearest_hazards(me.pos, self.safety.horizon, members.chain(bystanders));
             // Another may brake as hard as `[law]` says a vehicle can, or as we do.
             let safety = SafetyParams {
                 brake: st.braking.brake,
                 lag_s: st.braking.lag_s,
                 other_brake: self.safety.brake.max(st.braking.brake),
+                // Our answer to another's acceleration: the lag, then a stop from v_max.
+                predict_s: st.braking.lag_s + law.v_max / st.braking.brake.max(0.1),
                 ..self.safety
             };
             let f = filter_report(

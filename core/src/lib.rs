@@ -35,6 +35,7 @@ pub mod companion;
 pub mod consensus;
 pub mod fc_session;
 pub mod fence;
+pub mod follow;
 pub mod formation;
 pub mod geo;
 pub mod gossip;

@@ -33,7 +33,16 @@ pub struct SafetyParams {
     pub other_brake: f64,
     /// Hazards farther than this are ignored, metres.
     pub horizon: f64,
+    /// How long another UAV's acceleration relative to ours is taken to last, seconds: the
+    /// time we need to answer and stop (0 = its velocity only).
+    pub predict_s: f64,
+    /// The most that acceleration may change its velocity relative to ours, m/s.
+    pub predict_dv: f64,
 }
+
+/// Relative acceleration taken for noise and ignored, m/s^2 (a peer's estimate from its
+/// reported velocities is good to about 0.6 m/s^2; a formation's turn stays under it).
+pub const ACCEL_DEADBAND: f64 = 0.5;
 
 /// Another UAV as the filter sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +51,73 @@ pub struct OtherUav {
     pub pos: Ne,
     /// Velocity, m/s.
     pub vel: Ne,
+    /// Its acceleration, taken to last (`predict_s`), m/s^2: zero for a vehicle that flies
+    /// the formation (it answers its own filter), its estimate for one adrift (`follow`).
+    pub acc: Ne,
+}
+
+impl OtherUav {
+    /// The change of its velocity relative to ours over the next `p.predict_s`, m/s: its
+    /// relative acceleration beyond [`ACCEL_DEADBAND`], kept up to at most `p.predict_dv`,
+    /// if so it comes within the stand-off of `pos` (both velocities otherwise kept); zero if
+    /// it passes clear.
+    fn predicted_dv(&self, p: &SafetyParams, pos: Ne, vel: Ne) -> Ne {
+        let a = self.acc.norm();
+        if a <= ACCEL_DEADBAND || p.predict_s <= 0.0 {
+            return Ne::zeros();
+        }
+        let acc = self.acc * ((a - ACCEL_DEADBAND) / a);
+        let (r0, w) = (self.pos - pos, self.vel - vel);
+        let steps = (p.predict_s / PREDICT_STEP_S).ceil().max(1.0) as usize;
+        let dt = p.predict_s / steps as f64;
+        let meets = (1..=steps).any(|k| {
+            let t = k as f64 * dt;
+            let dv = (acc * t).cap_magnitude(p.predict_dv);
+            (r0 + w * t + dv * (0.5 * t)).norm() < p.stand_off
+        });
+        if meets {
+            (acc * p.predict_s).cap_magnitude(p.predict_dv)
+        } else {
+            Ne::zeros()
+        }
+    }
+}
+
+/// Time step of the look along another UAV's predicted path, seconds.
+const PREDICT_STEP_S: f64 = 0.5;
+
+/// The nearest [`MAX_UAV_HAZARDS`] of `candidates` within `horizon` metres of `me`,
+/// nearest first, and how many there are.
+pub fn nearest_hazards(
+    me: Ne,
+    horizon: f64,
+    candidates: impl Iterator<Item = OtherUav>,
+) -> ([OtherUav; MAX_UAV_HAZARDS], usize) {
+    let none = OtherUav {
+        pos: Ne::zeros(),
+        vel: Ne::zeros(),
+        acc: Ne::zeros(),
+    };
+    let mut out = [none; MAX_UAV_HAZARDS];
+    let mut dist = [f64::INFINITY; MAX_UAV_HAZARDS];
+    let mut n = 0;
+    for o in candidates {
+        let d = (o.pos - me).norm();
+        if d >= horizon || (n == out.len() && d >= dist[n - 1]) {
+            continue;
+        }
+        // Insertion into the sorted list, the farthest falling off when full.
+        let mut j = n.min(out.len() - 1);
+        while j > 0 && dist[j - 1] > d {
+            dist[j] = dist[j - 1];
+            out[j] = out[j - 1];
+            j -= 1;
+        }
+        dist[j] = d;
+        out[j] = o;
+        n = (n + 1).min(out.len());
+    }
+    (out, n)
 }
 
 /// Largest allowed closing speed at gap `g` metres beyond the stand-off, m/s.
@@ -101,11 +177,13 @@ pub fn filter_report(
             continue;
         }
         let n = d_vec / d;
-        let closing = (vel - o.vel).dot(&n).max(0.0);
+        // Accelerating toward us, it is taken to keep coming (`predict_s`): a vehicle
+        // pushed off course at 3 m/s^2 gains 10 m/s toward us before we could stop.
+        let u = o.vel.dot(&n) + o.predicted_dv(p, pos, vel).dot(&n).min(0.0);
+        let closing = (vel.dot(&n) - u).max(0.0);
         let g = d - p.stand_off - p.lag_s * closing;
         // Its speed away from us, m/s. Moving away, it may stop within u^2 / 2a_o: we may
         // close at most as fast as we can stop (at a_b) at the stand-off behind it.
-        let u = o.vel.dot(&n);
         let b = if u > 0.0 && g >= 0.0 {
             (u * u * p.brake / p.other_brake.max(p.brake) + 2.0 * p.brake * g).sqrt()
         } else {
@@ -161,6 +239,8 @@ mod tests {
         lag_s: 0.0,
         horizon: 80.0,
         other_brake: 8.0,
+        predict_s: 0.0,
+        predict_dv: 0.0,
     };
 
     #[test]
@@ -188,6 +268,7 @@ mod tests {
         let other = OtherUav {
             pos: ne(10.0, 0.0),
             vel: ne(0.0, 0.0),
+            acc: ne(0.0, 0.0),
         };
         let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(3.0, 0.0), &[other], &[]);
         assert!(v.x < 0.0, "{v:?}");
@@ -201,6 +282,7 @@ mod tests {
             .map(|k| OtherUav {
                 pos: ne(-20.0 + k as f64, -60.0),
                 vel: ne(0.0, 0.0),
+                acc: ne(0.0, 0.0),
             })
             .collect();
         let o = Obstacle {
@@ -219,6 +301,7 @@ mod tests {
         let other = OtherUav {
             pos: ne(30.0, 0.0),
             vel: ne(6.0, 0.0),
+            acc: ne(0.0, 0.0),
         };
         let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 0.0), &[other], &[]);
         assert!((v.x - 292f64.sqrt()).abs() < 1e-9, "{v:?}");
@@ -229,6 +312,75 @@ mod tests {
         };
         let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(25.0, 0.0), &[other], &[]);
         assert!((v.x - 10.0).abs() < 1e-9, "{v:?}");
+    }
+
+    /// paper-repair on ArduCopter at 101 s: we cruise east at 10 m/s; a neighbour 25 m to
+    /// our left and 32 m ahead is pushed to 10.3 m/s south, gaining 3 m/s^2, across our
+    /// way. We change velocity at 2.5 m/s^2 and keep flying east unless the filter says.
+    /// Returns the closest approach, metres.
+    fn crossing(acc_known: bool) -> f64 {
+        let p = SafetyParams {
+            brake: 2.5,
+            predict_s: 10.3 / 2.5,
+            predict_dv: 10.3,
+            ..P
+        };
+        let (mut me, mut vel) = (ne(0.0, 0.0), ne(0.0, 10.0));
+        let (mut it, mut vit) = (ne(25.0, 32.0), ne(0.5, 9.2));
+        let dt = 0.05;
+        let mut closest = f64::INFINITY;
+        for _ in 0..400 {
+            let to = ne(-10.3, 0.0) - vit;
+            let a_it = if to.norm() > 1e-9 {
+                to * (3.0f64.min(to.norm() / dt) / to.norm())
+            } else {
+                Ne::zeros()
+            };
+            let acc = if acc_known { a_it } else { Ne::zeros() };
+            let other = OtherUav {
+                pos: it,
+                vel: vit,
+                acc,
+            };
+            let v = filter(&p, me, vel, ne(0.0, 10.0), &[other], &[]);
+            vel += (v - vel).cap_magnitude(2.5 * dt);
+            me += vel * dt;
+            vit += a_it * dt;
+            it += vit * dt;
+            closest = closest.min((it - me).norm());
+        }
+        closest
+    }
+
+    #[test]
+    fn one_pushed_across_our_way_is_avoided_only_if_its_acceleration_is_taken_to_last() {
+        let (blind, told) = (crossing(false), crossing(true));
+        assert!(blind < 10.0, "without its acceleration: {blind:.2} m");
+        assert!(told >= 10.0, "with it: {told:.2} m");
+    }
+
+    #[test]
+    fn an_acceleration_that_passes_clear_changes_nothing() {
+        let p = SafetyParams {
+            predict_s: 4.0,
+            predict_dv: 10.0,
+            ..P
+        };
+        // 40 m off to the side, accelerating along its way, parallel to ours.
+        let other = OtherUav {
+            pos: ne(0.0, 40.0),
+            vel: ne(10.0, 0.0),
+            acc: ne(3.0, 0.0),
+        };
+        let v = filter(
+            &p,
+            ne(0.0, 0.0),
+            ne(10.0, 0.0),
+            ne(10.0, 2.0),
+            &[other],
+            &[],
+        );
+        assert_eq!(v, ne(10.0, 2.0));
     }
 
     proptest! {
@@ -245,7 +397,7 @@ mod tests {
             let (mut it, mut vit) = (d, u);
             let dt = 0.01;
             for _ in 0..4000 {
-                let other = OtherUav { pos: ne(it, 0.0), vel: ne(vit, 0.0) };
+                let other = OtherUav { pos: ne(it, 0.0), vel: ne(vit, 0.0), acc: ne(0.0, 0.0) };
                 let v = filter(&p, ne(me, 0.0), ne(vel, 0.0), ne(20.0, 0.0), &[other], &[]);
                 // We change speed at a_b at most, as the filter assumes.
                 vel += (v.x - vel).clamp(-a_b * dt, a_b * dt);
@@ -263,7 +415,7 @@ mod tests {
             d in 15.0..79.0f64, vx in -30.0..30.0f64, vy in -30.0..30.0f64, ang in 0.0..std::f64::consts::TAU
         ) {
             let n = ne(ang.cos(), ang.sin());
-            let other = OtherUav { pos: d * n, vel: ne(0.0, 0.0) };
+            let other = OtherUav { pos: d * n, vel: ne(0.0, 0.0), acc: ne(0.0, 0.0) };
             let v = filter(&P, ne(0.0, 0.0), ne(0.0, 0.0), ne(vx, vy), &[other], &[]);
             prop_assert!(v.dot(&n) <= (2.0 * 8.0 * (d - 14.0)).sqrt() + 1e-9);
         }

@@ -98,6 +98,9 @@ pub enum Decision {
     /// `PUSH_HOLD` (0/1): a hold by the bound on the safety layer's push began (1) or
     /// ended (0).
     PushHold(bool),
+    /// `ADRIFT` (0/1): the vehicle stopped (1) or went back to (0) following its setpoints
+    /// (`follow`).
+    Adrift(bool),
     /// `ID_ALARM`: an identity alarm about this system id began.
     IdAlarm(u8),
     /// `ID_CLEAR`: the identity alarm about this system id ended.
@@ -144,6 +147,7 @@ impl Decision {
             Brake(x) => ("BRAKE".into(), x),
             BrakeLag(x) => ("BRAKE_LAG".into(), x),
             PushHold(b) => ("PUSH_HOLD".into(), flag(b)),
+            Adrift(b) => ("ADRIFT".into(), flag(b)),
             IdAlarm(id) => ("ID_ALARM".into(), f64::from(id)),
             IdClear(id) => ("ID_CLEAR".into(), f64::from(id)),
             Silent(id) => ("SILENT".into(), f64::from(id)),
@@ -190,6 +194,7 @@ impl Decision {
             "BRAKE" => Brake(value),
             "BRAKE_LAG" => BrakeLag(value),
             "PUSH_HOLD" => PushHold(on),
+            "ADRIFT" => Adrift(on),
             "ID_ALARM" => IdAlarm(value as u8),
             "ID_CLEAR" => IdClear(value as u8),
             "SILENT" => Silent(value as u8),

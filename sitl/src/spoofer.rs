@@ -166,6 +166,7 @@ impl Spoofer {
                     let st = SwarmStatus {
                         started: true,
                         flying: true,
+                        adrift: false,
                         epoch: 7,
                         sigma: w.route_length_m as f32,
                         speed: 0.0,

@@ -142,6 +142,29 @@ fn a_cut_off_but_alive_uav_is_brought_back() {
     }
 }
 
+/// paper-repair on the fitted vehicles: UAV 3, pushed south at up to 10.3 m/s and 3 m/s^2,
+/// crosses the way of UAV 5. Its companion sees that it does not follow its setpoints and
+/// says so; UAV 5 takes its acceleration to last and keeps l_min (before: 3.00 m on
+/// ArduCopter, docs/algorithm.md §3.24).
+#[test]
+fn a_push_across_a_neighbours_way_keeps_l_min_on_the_fitted_vehicles() {
+    for (autopilot, model) in [
+        (Autopilot::ArduPilot, "arducopter"),
+        (Autopilot::Px4, "px4"),
+    ] {
+        let (mut sc, p) = scenario("paper-repair", "");
+        sc.sim.autopilot = autopilot;
+        sc.vehicle.model = serde_json::from_value(serde_json::json!(model)).unwrap();
+        let s = sim(&sc, &p).summary;
+        assert!(s.reached_target, "{model}: {s:#?}");
+        assert_eq!(s.uav_distance_violations, 0, "{model}: {s:#?}");
+        assert!(
+            s.max_reconnect_s > 0.0,
+            "{model}: the push must break connectivity"
+        );
+    }
+}
+
 #[test]
 fn link_cut_packet_loss_fc_drop_and_gps_noise_are_survived() {
     // ArduPilot: a 2 s FC link drop is shorter than GUID_TIMEOUT (3 s) and the FC heartbeat

@@ -356,6 +356,8 @@ impl Agent {
         if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
             let s = self.validate_gpi(d, now).ok_or(Reject::BadValue)?;
             check_order(self.own_seen, d.time_boot_ms, now)?;
+            let a_max = self.cfg.peer_max_accel;
+            self.accel[self.own_slot].update(s.kin.vel, d.time_boot_ms, a_max);
             self.own = Some(s);
             self.own_seen = Some((d.time_boot_ms, now));
             self.last_gpi = Some(d.clone());
@@ -444,6 +446,7 @@ impl Agent {
                     // A fresh start on the stream refused so far: it is the track now.
                     self.identity[slot].restarted();
                 }
+                self.accel[slot].update(s.kin.vel, d.time_boot_ms, a_max);
                 self.peers[slot] = Some(s);
                 self.peer_seen[slot] = Some((d.time_boot_ms, now));
                 self.peer_heard_from[slot] = self.own.map(|o| o.kin.pos);
@@ -490,6 +493,9 @@ impl Agent {
                     return Err(Reject::Implausible);
                 }
                 self.take_token(slot, Bucket::Status, now)?;
+                if st.adrift {
+                    self.peer_adrift[slot] = now;
+                }
                 self.handle_status(now, slot, st);
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::SILENT_MESSAGE_TYPE => {

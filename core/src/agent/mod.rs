@@ -11,7 +11,7 @@
 
 use crate::geo::{GeoOrigin, Ne};
 use crate::gossip::SwarmStatus;
-use crate::kin::Kin;
+use crate::kin::{AccelEstimate, Kin};
 use crate::law::{Assembly, LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavMessage};
 use crate::repair::Assignment;
@@ -193,6 +193,16 @@ pub struct Agent {
     /// The most recent own GLOBAL_POSITION_INT as received (for re-publishing to peers).
     last_gpi: Option<GLOBAL_POSITION_INT_DATA>,
     swarm_buf: Vec<Option<Kin>>,
+    /// Each vehicle's acceleration, from the velocities it reports (own included), by slot.
+    accel: Vec<AccelEstimate>,
+    /// `accel` of the occupant of each slot, and of each bystander, for the safety layer.
+    swarm_acc_buf: Vec<Ne>,
+    bystander_acc_buf: Vec<Ne>,
+    /// Whether our vehicle follows its setpoints, and whether it did at the latest tick.
+    follow: crate::follow::FollowWatch,
+    adrift: bool,
+    /// When each peer last said it was adrift (its swarm status), agent time.
+    peer_adrift: Vec<f64>,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
     /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
@@ -320,6 +330,12 @@ impl Agent {
             rejects: Rejects::default(),
             last_gpi: None,
             swarm_buf: vec![None; n],
+            accel: vec![AccelEstimate::default(); n],
+            swarm_acc_buf: vec![Ne::zeros(); n],
+            bystander_acc_buf: Vec::new(),
+            follow: crate::follow::FollowWatch::default(),
+            adrift: false,
+            peer_adrift: vec![f64::NEG_INFINITY; n],
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
@@ -446,6 +462,28 @@ impl Agent {
         })
     }
 
+    /// The acceleration of vehicle `v` the safety layer takes to last, m/s^2: its estimate
+    /// while it says it is adrift (within the last second), otherwise zero: one that flies
+    /// the formation answers its own safety layer, and its manoeuvres are not threats.
+    fn drift_accel(&self, v: usize, now: f64) -> Ne {
+        if (0.0..=1.0).contains(&(now - self.peer_adrift[v])) {
+            self.accel[v].get()
+        } else {
+            Ne::zeros()
+        }
+    }
+
+    /// A horizontal velocity setpoint `v` (NED, m/s) went to the FC at `t`: whatever sent
+    /// it (the law's, fenced or not, a hold, a brake), what the vehicle should follow.
+    pub fn note_setpoint(&mut self, t: f64, v: Ne) {
+        self.follow.sent(t, v);
+    }
+
+    /// Whether our vehicle did not follow its setpoints at the latest tick (`follow`).
+    pub fn adrift(&self) -> bool {
+        self.adrift
+    }
+
     /// One control tick at `now`.
     pub fn tick(&mut self, now: f64) -> TickResult {
         for (slot, w) in self.identity.iter_mut().enumerate() {
@@ -462,12 +500,15 @@ impl Agent {
         };
         let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
         self.last_tick = Some(now);
+        self.adrift = (self.follow).observe(now, own.kin.vel, self.accel[self.own_slot].get());
         let gate_open = self.update_start_gate(now);
         let assembly = self.assembly_progress(now);
         let hold_leader = !gate_open || assembly.is_some();
         self.update_assignment(now);
         for s in 0..self.swarm_buf.len() {
-            self.swarm_buf[s] = match self.repair.assignment.occupant[s] {
+            let occupant = self.repair.assignment.occupant[s];
+            self.swarm_acc_buf[s] = occupant.map_or(Ne::zeros(), |v| self.drift_accel(v, now));
+            self.swarm_buf[s] = match occupant {
                 Some(v) if v == self.own_slot => Some(own.kin),
                 Some(v) => self.peer_view(v, now),
                 None => None,
@@ -478,6 +519,7 @@ impl Agent {
         // still be in the air, held by its FC or flown by its pilot: while we hear it, the
         // safety layer keeps clear of it.
         self.bystander_buf.clear();
+        self.bystander_acc_buf.clear();
         for v in 0..self.peers.len() {
             if v == self.own_slot {
                 continue;
@@ -486,12 +528,14 @@ impl Agent {
                 && let Some(k) = self.peer_view(v, now)
             {
                 self.bystander_buf.push(k);
+                self.bystander_acc_buf.push(self.drift_accel(v, now));
             } else if self.fc_view(v, now).is_some() {
                 // Its companion not heard, its FC heard: kept clear of as an obstacle where
                 // its FC says (`ghosts`).
             } else if let Some(k) = self.fading(v, now) {
                 // Fallen silent, not yet for the lost timeout (`ghosts`).
                 self.bystander_buf.push(k);
+                self.bystander_acc_buf.push(self.drift_accel(v, now));
             }
         }
         let slot = self.assigned_slot();
@@ -507,6 +551,8 @@ impl Agent {
                 slot_bias,
                 straggler,
                 bystanders: &self.bystander_buf,
+                swarm_acc: &self.swarm_acc_buf,
+                bystander_acc: &self.bystander_acc_buf,
                 ghosts: &self.ghost_buf,
                 assembly,
             },

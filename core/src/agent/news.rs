@@ -242,6 +242,7 @@ impl Agent {
             SwarmStatus {
                 started: self.started,
                 flying: self.ready_since.is_some(),
+                adrift: self.adrift,
                 epoch: self.repair.epoch,
                 sigma: self.law.sigma as f32,
                 speed: self.law.leader_speed as f32,

@@ -143,6 +143,31 @@ impl Companion {
         }
     }
 
+    /// Our vehicle stopped or went back to following its setpoints (`crate::follow`): an
+    /// `ADRIFT` record and an announcement at each change.
+    pub(super) fn adrift_report(&mut self, now: f64) {
+        let adrift = self.agent.adrift();
+        if adrift == self.sup.was_adrift {
+            return;
+        }
+        self.sup.was_adrift = adrift;
+        if self.cfg.decisions {
+            self.decision(Decision::Adrift(adrift).to_msg(ms(now)));
+        }
+        let (severity, text) = if adrift {
+            (
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "ADRIFT: accelerating away from its setpoints",
+            )
+        } else {
+            (
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                "following its setpoints again",
+            )
+        };
+        self.event(severity, text.into());
+    }
+
     /// The bound on the safety layer's push (`crate::push`): its start and end as
     /// `PUSH_HOLD` records and announcements, again every `fence.alarm_every_s` while it
     /// lasts.

@@ -57,6 +57,8 @@ fn input(swarm: &[Option<Kin>], own_slot: usize) -> StepInput<'_> {
         slot_bias: Ne::zeros(),
         straggler: false,
         bystanders: &[],
+        swarm_acc: &[],
+        bystander_acc: &[],
         ghosts: &[],
         assembly: None,
     }
@@ -195,7 +197,7 @@ proptest! {
         let mut st = LawState::new(&ctx);
         let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
         let v0 = swarm[own].unwrap().vel;
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[], assembly: None });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
         // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -205,7 +207,7 @@ proptest! {
 
         let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
         let mut st = LawState::new(&ctx);
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], ghosts: &[], assembly: None });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
     }

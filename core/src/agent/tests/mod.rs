@@ -266,6 +266,7 @@ fn a_swarm_status_with_an_absurd_leader_is_refused() {
         SwarmStatus {
             started: true,
             flying: true,
+            adrift: false,
             epoch: 0,
             sigma,
             speed,
@@ -497,6 +498,7 @@ fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
         SwarmStatus {
             started: false,
             flying: true,
+            adrift: false,
             epoch: 0,
             sigma: 0.0,
             speed: 0.0,
