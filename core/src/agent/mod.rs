@@ -46,6 +46,9 @@ use reassign::{RepairState, occupant_bytes, present};
 /// a duplicate.
 pub const SENDER_RESTART_S: f64 = 1.0;
 
+/// A peer's word that it is adrift counts for this long, s (ten of its statuses).
+pub const ADRIFT_NEWS_S: f64 = 1.0;
+
 /// Largest believable distance below or above the mission origin, metres.
 pub const MAX_ALTITUDE_M: f64 = 20_000.0;
 
@@ -463,10 +466,10 @@ impl Agent {
     }
 
     /// The acceleration of vehicle `v` the safety layer takes to last, m/s^2: its estimate
-    /// while it says it is adrift (within the last second), otherwise zero: one that flies
+    /// while it says it is adrift (within [`ADRIFT_NEWS_S`]), otherwise zero: one that flies
     /// the formation answers its own safety layer, and its manoeuvres are not threats.
     fn drift_accel(&self, v: usize, now: f64) -> Ne {
-        if (0.0..=1.0).contains(&(now - self.peer_adrift[v])) {
+        if now - self.peer_adrift[v] <= ADRIFT_NEWS_S {
             self.accel[v].get()
         } else {
             Ne::zeros()

@@ -606,3 +606,70 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     let (off, tol) = b.home_offset().unwrap();
     assert!((off - 5.0).abs() < 0.1 && off > tol, "{off} {tol}");
 }
+
+#[test]
+fn a_vehicle_pushed_off_its_setpoints_says_it_is_adrift_and_a_peer_adrift_counts_its_acceleration()
+{
+    use crate::gossip::SwarmStatus;
+    // Our vehicle, told to hover, accelerates south at 3 m/s^2 (`follow`).
+    let mut a = agent();
+    let status_adrift = |a: &Agent, t: f64| {
+        let Some(MavMessage::V2_EXTENSION(d)) = a.swarm_status(t) else {
+            panic!("no status")
+        };
+        SwarmStatus::from_extension(&d, 3).unwrap().adrift
+    };
+    let mut first = None;
+    for step in 0..30 {
+        let t = f64::from(step) * 0.05;
+        let mut m = gpi_at(&a, -1.5 * t * t, 0.0, (t * 1000.0) as u32);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
+            d.vx = (-300.0 * t) as i16;
+        }
+        a.accept_fc(t, &fc_own(), &m).unwrap();
+        a.tick(t);
+        a.note_setpoint(t, ne(0.0, 0.0));
+        if a.adrift() && first.is_none() {
+            first = Some(t);
+            assert!(status_adrift(&a, t));
+        }
+    }
+    assert!(first.is_some_and(|t| t <= 1.0), "{first:?}");
+
+    // A peer (vehicle 1) heard accelerating north at 3 m/s^2 counts in our safety layer only
+    // while its status says adrift.
+    let mut b = agent();
+    let st = |adrift: bool| {
+        SwarmStatus {
+            started: false,
+            flying: true,
+            adrift,
+            epoch: 0,
+            sigma: 0.0,
+            speed: 0.0,
+            scale: 1.0,
+            ages_ds: vec![0, 0, 0],
+            occupant: vec![0, 1, 2],
+        }
+        .to_message()
+    };
+    for step in 0..20 {
+        let t = f64::from(step) * 0.1;
+        let mut m = gpi_at(&b, 1.5 * t * t, 0.0, (t * 1000.0) as u32);
+        if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
+            d.vx = (300.0 * t) as i16;
+        }
+        b.accept_peer(t, &peer(1), &m).unwrap();
+        b.accept_peer(t, &peer(1), &st(step >= 10)).unwrap();
+        if step == 9 {
+            assert_eq!(b.drift_accel(0, t), Ne::zeros());
+        }
+    }
+    let acc = b.drift_accel(0, 1.9);
+    assert!((acc - ne(3.0, 0.0)).norm() < 0.2, "{acc:?}");
+    assert_eq!(
+        b.drift_accel(0, 3.0),
+        Ne::zeros(),
+        "news of it older than 1 s"
+    );
+}
