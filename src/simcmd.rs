@@ -68,6 +68,15 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         &res.resolved.mission,
         res.resolved.seed,
     )?;
+    let ap = sc.sim.autopilot;
+    let ap_name = match ap {
+        cmufc_sitl::personality::Autopilot::Px4 => "PX4",
+        cmufc_sitl::personality::Autopilot::ArduPilot => "ArduPilot",
+    };
+    println!(
+        "vehicle model {} under the {ap_name} personality ([vehicle] model, [sim] autopilot)",
+        sc.vehicle.model.for_autopilot(ap).name()
+    );
     print_table(&res.summary);
     println!();
     println!("outputs in {}/", out.display());

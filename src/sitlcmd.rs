@@ -310,7 +310,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         vehicles.push(Vehicle::new(
             resolved.sysids[k],
             [p.x, p.y, 0.0],
-            sc.vehicle.clone(),
+            sc.vehicle.for_autopilot(ap),
         ));
         let mut fc = match ap {
             Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
@@ -329,10 +329,11 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         fcs.push(FlightController::new(fc));
     }
     println!(
-        "cmufc sitl: {} ({}), {n} vehicles, {:?}, speedup {}x",
+        "cmufc sitl: {} ({}), {n} vehicles, {:?}, vehicle model {}, speedup {}x",
         sc.name,
         m.controller.name(),
         a.autopilot,
+        sc.vehicle.model.for_autopilot(ap).name(),
         a.speedup
     );
     for (k, e) in endpoints.iter().enumerate() {

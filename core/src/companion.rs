@@ -273,6 +273,10 @@ impl Companion {
         }
         let mut agent = Agent::new(ctx, cfg.agent.clone())?;
         agent.set_braking(braking);
+        let mut fence = fence;
+        if let Some(f) = fence.as_mut() {
+            f.assume(braking.brake, braking.lag_s);
+        }
         let session = FcSession::new(cfg.session.clone());
         Ok(Self {
             cfg,

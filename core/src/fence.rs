@@ -176,8 +176,11 @@ pub struct Fence {
     pub area: Area,
     /// Ceiling, metres above the origin.
     pub ceiling_m: f64,
+    /// The look-ahead's a_b and t_r: `[fence]`'s, or the vehicle's own envelope where that
+    /// is more conservative ([`Fence::assume`]).
     brake: f64,
     reaction: f64,
+    configured: (f64, f64),
     return_mps: f64,
 }
 
@@ -334,6 +337,7 @@ impl Fence {
             ceiling_m,
             brake: cfg.brake_mps2,
             reaction: cfg.reaction_s,
+            configured: (cfg.brake_mps2, cfg.reaction_s),
             return_mps: cfg.return_mps,
         };
         if let (Area::Polygon { .. }, Some(&first), Some(&last)) =
@@ -531,6 +535,20 @@ impl Fence {
         speed.abs() / (2.0 * self.brake) + self.reaction
     }
 
+    /// Takes the vehicle's own braking envelope (deceleration m/s^2, response lag s, as
+    /// the safety layer assumes it: `crate::braking`) into the look-ahead, where it is more
+    /// conservative than `[fence]`'s: a vehicle that stops longer than the fence assumes
+    /// would stop outside it (PX4's slow tail, ArduCopter's jerk limit).
+    pub fn assume(&mut self, brake: f64, lag_s: f64) {
+        let (b, r) = self.configured;
+        self.brake = if brake.is_finite() && brake > 0.0 {
+            b.min(brake)
+        } else {
+            b
+        };
+        self.reaction = if lag_s.is_finite() { r.max(lag_s) } else { r };
+    }
+
     /// Where a vehicle at `p` flying `v` (horizontal, m/s) would stop, local NED, metres.
     pub fn stopping_point(&self, p: Ne, v: Ne) -> Ne {
         p + v * self.lookahead_s(v.norm())
@@ -639,6 +657,22 @@ impl Fence {
             cut_mps: cut,
             breach,
         }
+    }
+
+    /// [`Fence::limit`] for a vehicle at `pos` that flies `vel` now (m/s): the command is
+    /// also held so that the stopping point from where the vehicle's momentum takes it
+    /// during the reaction time, `pos + vel t_r`, stays inside. A vehicle does not answer at
+    /// once (PX4's slow tail keeps a fifth of its speed for seconds), and a command cut at
+    /// the edge does not stop what it already flies. The breach is judged where it is.
+    pub fn limit_moving(&self, pos: Ne, vel: Ne, height_m: f64, v: [f64; 3]) -> Limited {
+        let mut l = self.limit(pos, height_m, v);
+        if !finite(vel) || l.breach.is_some() {
+            return l;
+        }
+        let ahead = self.limit(pos + vel * self.reaction, height_m, l.v);
+        l.v = [ahead.v[0], ahead.v[1], l.v[2]];
+        l.cut_mps = (0..3).map(|i| (l.v[i] - v[i]).powi(2)).sum::<f64>().sqrt();
+        l
     }
 
     /// One line for `cmufc check` and the logs: the corridor's length and width or the

@@ -29,8 +29,12 @@ pub const MAX_SUBSTEP_S: f64 = 0.005;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
-    /// First-order lag under `a_max` (Table 1).
+    /// The fitted model of the autopilot flown: `px4` under the PX4 personality,
+    /// `arducopter` under ArduPilot's ([`ModelKind::for_autopilot`]). The default: a
+    /// result on the idealised vehicle proves nothing about a real one.
     #[default]
+    Auto,
+    /// First-order lag under `a_max` (Table 1).
     Ideal,
     /// ArduCopter's GUIDED velocity control, fitted.
     Arducopter,
@@ -104,13 +108,37 @@ pub const PX4: Px4Params = Px4Params {
     delay_s: 0.15,
 };
 
+impl ModelKind {
+    /// The name a scenario gives it (`[vehicle] model`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Auto => "auto",
+            ModelKind::Ideal => "ideal",
+            ModelKind::Arducopter => "arducopter",
+            ModelKind::Px4 => "px4",
+        }
+    }
+
+    /// The model flown under `autopilot`: `Auto` becomes that autopilot's fitted model.
+    pub fn for_autopilot(self, autopilot: crate::personality::Autopilot) -> Self {
+        use crate::personality::Autopilot;
+        match (self, autopilot) {
+            (ModelKind::Auto, Autopilot::Px4) => ModelKind::Px4,
+            (ModelKind::Auto, Autopilot::ArduPilot) => ModelKind::Arducopter,
+            (k, _) => k,
+        }
+    }
+}
+
 impl Model {
     /// The fitted model of `kind`; `Ideal` takes `tau_s` and `a_max` from the scenario.
+    /// `Auto` not yet resolved ([`ModelKind::for_autopilot`]) is the default personality's,
+    /// PX4.
     pub fn of(kind: ModelKind, tau_s: f64, a_max: f64) -> Self {
         match kind {
             ModelKind::Ideal => Model::Ideal { tau_s, a_max },
             ModelKind::Arducopter => Model::Arducopter(ARDUCOPTER),
-            ModelKind::Px4 => Model::Px4(PX4),
+            ModelKind::Px4 | ModelKind::Auto => Model::Px4(PX4),
         }
     }
 }

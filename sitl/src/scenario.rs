@@ -192,9 +192,10 @@ fn one() -> usize {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VehicleSpec {
-    /// The horizontal response: `ideal` (the first-order lag below, Table 1), or fitted to
-    /// a real autopilot: `arducopter` or `px4` (`dynamics`, docs/algorithm.md §3.20).
-    /// Default `ideal`.
+    /// The horizontal response: fitted to a real autopilot, `arducopter` or `px4`
+    /// (`dynamics`, docs/algorithm.md §3.20), or `ideal` (the first-order lag below, Table
+    /// 1). Default `auto`: the fitted model of the autopilot flown (`[sim] autopilot`,
+    /// `--autopilot`).
     pub model: crate::dynamics::ModelKind,
     /// First-order velocity response time constant, seconds (`ideal`'s horizontal
     /// response, and the vertical one of every model).
@@ -212,6 +213,14 @@ pub struct VehicleSpec {
     pub failsafe: crate::personality::LossAction,
 }
 impl VehicleSpec {
+    /// This vehicle as flown under `autopilot`: `model = "auto"` resolved.
+    pub fn for_autopilot(&self, autopilot: crate::personality::Autopilot) -> Self {
+        Self {
+            model: self.model.for_autopilot(autopilot),
+            ..self.clone()
+        }
+    }
+
     /// The parameters its FC answers (PARAM_REQUEST_READ) with, as `autopilot`: the fitted
     /// models fly the stock configuration ([`crate::personality::stock_params`]); `ideal`
     /// reports what its own figures imply: acceleration `a_max` (PX4: the tilt that
@@ -220,7 +229,7 @@ impl VehicleSpec {
     pub fn fc_params(&self, autopilot: crate::personality::Autopilot) -> Vec<(String, f32)> {
         use crate::dynamics::ModelKind;
         use crate::personality::{Autopilot, stock_params};
-        if self.model != ModelKind::Ideal {
+        if self.model.for_autopilot(autopilot) != ModelKind::Ideal {
             return stock_params(autopilot);
         }
         let tau = self.response_lag_s.max(1e-3);
@@ -254,7 +263,7 @@ impl VehicleSpec {
 impl Default for VehicleSpec {
     fn default() -> Self {
         Self {
-            model: crate::dynamics::ModelKind::Ideal,
+            model: crate::dynamics::ModelKind::Auto,
             response_lag_s: 0.3,
             v_max: 30.0,
             a_max: 30.0,

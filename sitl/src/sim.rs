@@ -229,7 +229,7 @@ pub fn run_logged(
         vehicles.push(Vehicle::new(
             resolved.sysids[k],
             [p.x, p.y, 0.0],
-            sc.vehicle.clone(),
+            sc.vehicle.for_autopilot(spec.autopilot),
         ));
         let mut fc = match spec.autopilot {
             Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),

@@ -233,7 +233,11 @@ mod tests {
 
     #[test]
     fn refuses_a_wrong_frame_and_brakes_after_the_timeout() {
-        let mut v = Vehicle::new(1, [0.0; 3], VehicleSpec::default());
+        let ideal = VehicleSpec {
+            model: ModelKind::Ideal,
+            ..VehicleSpec::default()
+        };
+        let mut v = Vehicle::new(1, [0.0; 3], ideal);
         v.handle(0.0, &sp(5.0, MavFrame::MAV_FRAME_GLOBAL));
         assert_eq!(v.rejected_setpoints, 1);
         v.handle(0.0, &sp(5.0, MavFrame::MAV_FRAME_LOCAL_NED));

@@ -82,7 +82,8 @@ fn five_forgers_at_once_are_refused_alarmed_and_change_nothing() {
     // 88 m apart at its closest: the attacked flight is not the clean one to the bit. 9.48 m
     // at most measured (7.98 m across the track), since the leader also slows for the links'
     // stretch and so answers a frame refused or a position extrapolated a little later
-    // (docs/algorithm.md §3.13); 5.76 m before that.
+    // (docs/algorithm.md §3.13); 5.76 m before that. On the fitted PX4, the default vehicle
+    // since, which answers late and slowly: 12.01 m.
     let worst = clean
         .trace
         .iter()
@@ -94,7 +95,7 @@ fn five_forgers_at_once_are_refused_alarmed_and_change_nothing() {
         .fold(0.0, f64::max);
     eprintln!("worst deviation from the clean flight: {worst:.2} m");
     assert!(
-        worst < 12.0,
+        worst < 15.0,
         "a vehicle flew {worst:.1} m off its clean path"
     );
 }

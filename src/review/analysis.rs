@@ -343,8 +343,10 @@ pub(super) fn analyse(
     }
 
     // Arrival: a "target reached" from every companion, or else (logs of companions that
-    // announce nothing) every vehicle within the arrival radius of its last slot and slower
-    // than ARRIVAL_SPEED from some grid step on. A companion that ended its mission in a
+    // announce nothing, or end before they do: the simulator stops at arrival) the moment
+    // the last vehicle came within the arrival radius of its last slot, each counted from
+    // its first time there, as the simulator counts (a vehicle that arrived holds, and may
+    // drift out while a straggler still flies in; PX4's slow tail still moves at 1 m/s). A companion that ended its mission in a
     // failsafe ("all peers lost") holds wherever it was: that is not an arrival.
     let secs = |t_us: u64| rel(t_us) as f64 / 1e6;
     let failsafe_end = vehicles.iter().any(|v| {
@@ -369,14 +371,10 @@ pub(super) fn analyse(
             .collect();
         finals.and_then(|finals| {
             let r = mission.arrival_radius_m;
-            let holds = |s: usize| {
-                (0..n).all(|k| {
-                    let i = grid.at(s, k);
-                    (grid.pos[i] - finals[k]).norm() <= r && grid.speed[i] < ARRIVAL_SPEED
-                })
-            };
-            let from = (0..steps).rev().find(|&s| !holds(s)).map_or(0, |s| s + 1);
-            (from < steps).then(|| grid.t[from])
+            let first_within =
+                |k: usize| (0..steps).find(|&s| (grid.pos[grid.at(s, k)] - finals[k]).norm() <= r);
+            let last = (0..n).map(first_within).collect::<Option<Vec<_>>>()?;
+            last.into_iter().max().map(|s| grid.t[s])
         })
     };
 

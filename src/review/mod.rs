@@ -61,8 +61,6 @@ pub struct ReviewArgs {
 pub const GRID_HZ: f64 = 20.0;
 /// Period of the review grid, microseconds.
 const GRID_US: i64 = 50_000;
-/// A vehicle counts as stopped below this horizontal speed, m/s.
-const ARRIVAL_SPEED: f64 = 1.0;
 /// Runs of ESCAPE / SAFETY / TICK = 0 closer than this merge into one event, microseconds.
 const MERGE_GAP_US: u64 = 1_000_000;
 /// Largest number of points of one plotted series (longer series are thinned evenly).

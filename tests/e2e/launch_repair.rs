@@ -269,12 +269,34 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
         .expect("the restarted daemon sent setpoints");
     let sp = sp.unwrap();
     let jump = (sp[0] - v[0]).hypot(sp[1] - v[1]);
+    // Unless its safety layer changed it (a `SAFETY` 1 record before the first setpoint:
+    // the vehicle flew on unled and may have closed on a neighbour), and then it only
+    // slows down, as in the lockstep test (tests/sim/repair.rs).
+    let slower = sp[0].hypot(sp[1]) < v[0].hypot(v[1]);
     assert!(
-        jump <= 0.5,
+        jump <= 0.5 || (slower && safety_first(&tlogs[1])),
         "setpoint {sp:?} vs velocity {v:?}: a jump of {jump} m/s, {:.2} s (FC time) after \
          the last position the dead daemon heard, at {v_kill:?}\n{log4}",
         f64::from(t - t_kill) * 1e-3
     );
+}
+
+/// Whether the daemon of `tlog` recorded `SAFETY` 1 (its safety layer changed the command)
+/// before it sent its first velocity setpoint.
+fn safety_first(tlog: &Path) -> bool {
+    use cmufc_core::proto::{DecodeStats, MavMessage};
+    use cmufc_core::tlog::Decision;
+    let bytes = std::fs::read(tlog).unwrap();
+    for r in cmufc_core::tlog::read(&bytes, &mut DecodeStats::default()) {
+        match Decision::from_msg(&r.frame.msg) {
+            Some(Decision::Safety(true)) => return true,
+            _ if matches!(r.frame.msg, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)) => {
+                return false;
+            }
+            _ => {}
+        }
+    }
+    false
 }
 
 /// Per FC position heard by vehicle 4's daemon (a field log): its FC time (ms), its

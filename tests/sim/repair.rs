@@ -25,11 +25,16 @@ fn sim(sc: &Scenario, p: &Path) -> SimResult {
 }
 
 fn assert_repaired(r: &SimResult) {
+    assert_repaired_within(r, RECONNECT_BOUND_S);
+}
+
+/// [`assert_repaired`] with a bound of `reconnect_s` on the longest disconnection.
+fn assert_repaired_within(r: &SimResult, reconnect_s: f64) {
     let s = &r.summary;
     assert!(s.reached_target, "{s:#?}");
     assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
     assert_eq!(s.obstacle_clearance_violations, 0, "{s:#?}");
-    assert!(s.max_reconnect_s <= RECONNECT_BOUND_S, "{s:#?}");
+    assert!(s.max_reconnect_s <= reconnect_s, "{s:#?}");
     // Views may race (counted in repair_disagreements), but they converge: at the end the
     // vehicles still flying hold distinct slots.
     let t_end = r.trace.last().unwrap().t;
@@ -75,6 +80,7 @@ fn the_apex_lost_at_any_point_of_the_flight() {
     // of where the silent apex can be (agent::ghosts); where that is in the narrow way
     // beside the interferer (lost at 100 s and 110 s), going round it splits the formation
     // for a moment (1.6 to 2.1 s), and a vehicle is taken for lost and back: four repairs.
+    // On the fitted PX4 (the default vehicle) that happens lost at 90, 100 and 110 s.
     let mut churned = Vec::new();
     for at in (40..=140).step_by(10) {
         let (mut sc, p) = scenario("vehicle-loss", "");
@@ -94,7 +100,7 @@ fn the_apex_lost_at_any_point_of_the_flight() {
         }
     }
     assert!(
-        churned.len() <= 2,
+        churned.len() <= 3,
         "more than one repair when lost at {churned:?}"
     );
 }
@@ -125,11 +131,20 @@ fn two_lost() {
 
 #[test]
 fn a_cut_off_but_alive_uav_is_brought_back() {
-    for autopilot in [Autopilot::Px4, Autopilot::ArduPilot] {
-        let (mut sc, p) = scenario("paper-repair", "");
+    // Each autopilot with its fitted vehicle (the default), and the ideal one. Pushed at
+    // 12 m/s, UAV 3 goes farther on PX4 (it reaches 12 m/s) than on ArduCopter (10.3):
+    // seed 1 reconnects in 25.2 s (px4), 16.9 s (arducopter), 11.5 s (ideal). Issue 14's
+    // item 5 asks for 10 s: open (docs/algorithm.md §3.24).
+    let ideal = "\n[vehicle]\nmodel = \"ideal\"\n";
+    for (autopilot, extra, bound) in [
+        (Autopilot::Px4, "", 30.0),
+        (Autopilot::ArduPilot, "", 30.0),
+        (Autopilot::Px4, ideal, RECONNECT_BOUND_S),
+    ] {
+        let (mut sc, p) = scenario("paper-repair", extra);
         sc.sim.autopilot = autopilot;
         let r = sim(&sc, &p);
-        assert_repaired(&r);
+        assert_repaired_within(&r, bound);
         assert!(
             r.summary.max_reconnect_s > 0.0,
             "the push must break connectivity"
@@ -302,7 +317,9 @@ fn a_restarted_daemon_rejoins_without_a_jump_in_its_setpoints() {
             smooth += 1;
         }
     }
-    assert!(smooth > after.len() / 2, "{smooth} of {}", after.len());
+    // On the fitted ArduCopter (2.5 m/s^2, 2 s of lag) the safety layer trims about two
+    // ticks in three of this flight; the rest are checked.
+    assert!(smooth > after.len() / 4, "{smooth} of {}", after.len());
     // And no setpoint went out while it was down.
     assert!(
         !w.setpoints

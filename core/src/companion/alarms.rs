@@ -11,7 +11,7 @@ impl Companion {
     pub(super) fn fenced(&self, v: [f64; 3]) -> Option<Limited> {
         let fence = self.fence.as_ref()?;
         let own = self.agent.own_state()?;
-        Some(fence.limit(own.kin.pos, -own.down, v))
+        Some(fence.limit_moving(own.kin.pos, own.kin.vel, -own.down, v))
     }
 
     /// What the fence did to a setpoint just sent: the counters, the `FENCE` and

@@ -36,6 +36,9 @@ impl Companion {
         }
         self.braking = b;
         self.agent.set_braking(b);
+        if let Some(f) = self.fence.as_mut() {
+            f.assume(b.brake, b.lag_s);
+        }
         if self.cfg.decisions {
             self.decision(Decision::Brake(b.brake).to_msg(ms(now)));
             self.decision(Decision::BrakeLag(b.lag_s).to_msg(ms(now)));

@@ -269,3 +269,32 @@ fn bad_configurations_name_their_key() {
     // Off: no fence at all.
     assert_eq!(Fence::new(&FenceConfig::absent(), m), Ok(None));
 }
+
+#[test]
+fn the_vehicles_own_envelope_and_momentum_lengthen_the_look_ahead() {
+    // 80 m north of the route, 20 m inside the edge at 100 m, told 5 m/s north.
+    let mut f = corridor();
+    let (p, v) = (ne(80.0, 500.0), [5.0, 0.0, 0.0]);
+    // [fence]'s 2.5 m/s^2 and 0.5 s: a stop in 7.5 m, so 5 m/s passes.
+    assert_eq!(f.limit(p, 100.0, v).v[0], 5.0);
+    // A vehicle that answers after 2.3 s (PX4's stock figures): 16.5 m, still inside.
+    f.assume(2.5, 2.3);
+    assert_eq!(f.limit(p, 100.0, v).v[0], 5.0);
+    // Already flying north at 6 m/s, it covers 13.8 m of the 20 before a new command
+    // bites: the command is cut to what stops in the rest.
+    let l = f.limit_moving(p, ne(6.0, 0.0), 100.0, v);
+    let rest = 20.0 - 13.8 - EDGE_EPS_M;
+    assert!(
+        (l.v[0] - speed_for_distance(rest, 2.5, 2.3)).abs() < 1e-9,
+        "{l:?}"
+    );
+    assert!(l.cut_mps > 2.5 && l.breach.is_none(), "{l:?}");
+    // Flying away from the edge, nothing changes; a lighter envelope than [fence]'s is
+    // not taken.
+    assert_eq!(f.limit_moving(p, ne(-6.0, 0.0), 100.0, v).v, v);
+    f.assume(50.0, 0.1);
+    assert_eq!(
+        f.limit(p, 100.0, [20.0, 0.0, 0.0]).v,
+        corridor().limit(p, 100.0, [20.0, 0.0, 0.0]).v
+    );
+}
