@@ -133,7 +133,7 @@ fn two_lost() {
 fn a_cut_off_but_alive_uav_is_brought_back() {
     // Each autopilot with its fitted vehicle (the default), and the ideal one. Pushed at
     // 12 m/s, UAV 3 goes farther on PX4 (it reaches 12 m/s) than on ArduCopter (10.3):
-    // seed 1 reconnects in 25.2 s (px4), 16.9 s (arducopter), 11.5 s (ideal). Issue 14's
+    // seed 1 reconnects in 24.7 s (px4), 16.9 s (arducopter), 11.5 s (ideal). Issue 14's
     // item 5 asks for 10 s: open (docs/algorithm.md §3.24).
     let ideal = "\n[vehicle]\nmodel = \"ideal\"\n";
     for (autopilot, extra, bound) in [
