@@ -98,6 +98,7 @@ fn step_bench(label: &str, m: &Mission) {
                     hold_leader: false,
                     slot_bias: Ne::zeros(),
                     straggler: false,
+                    waiting: false,
                     bystanders: &[],
                     swarm_acc: &[],
                     bystander_acc: &[],

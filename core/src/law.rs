@@ -303,6 +303,10 @@ pub struct StepInput<'a> {
     /// keeps going (the others' copies do not wait for it), so that it catches up with
     /// them instead of holding its own copy back.
     pub straggler: bool,
+    /// A vehicle is cut off from us, its last news recent (we may be the one cut off): the
+    /// leader flies at most [`WAIT_FRACTION`] of the cruise speed, so that it can catch up.
+    /// Every copy slows alike, the straggler's too, so that they stay together.
+    pub waiting: bool,
     /// Fresh states of vehicles that hold no slot (taken for lost, or no longer flying the
     /// formation: a pilot or the FC has them) but are still heard: the safety layer keeps
     /// l_min from them too. They take no part in the formation.
@@ -322,6 +326,9 @@ pub struct StepInput<'a> {
     /// are on their lines from the homes instead of in the formation.
     pub assembly: Option<Assembly>,
 }
+
+/// Share of the cruise speed the leader keeps while a vehicle is cut off (`StepInput::waiting`).
+pub const WAIT_FRACTION: f64 = 0.5;
 
 /// One step's output and the decisions behind it (for logs and metrics).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -421,12 +428,13 @@ impl LawContext {
         let (fit_now, stretch) = (links_now.design, links_now.stretch);
         let infeasible = cmufc && fit_now < self.s_min && !self.interferers.is_empty();
 
+        let wait = if inp.waiting { WAIT_FRACTION } else { 1.0 };
         let lag_factor = if inp.straggler {
-            1.0
+            wait
         } else {
             let by_lag = (law.lag_stop_m - lag) / (law.lag_stop_m - law.lag_slow_m);
             let by_stretch = (1.0 - stretch) / (1.0 - law.stretch_slow);
-            by_lag.min(by_stretch).clamp(0.0, 1.0)
+            by_lag.min(by_stretch).min(wait).clamp(0.0, 1.0)
         };
         let remaining = route.length() - st.sigma;
         let mut v_target = if inp.hold_leader {

@@ -132,14 +132,15 @@ fn two_lost() {
 #[test]
 fn a_cut_off_but_alive_uav_is_brought_back() {
     // Each autopilot with its fitted vehicle (the default), and the ideal one. Pushed at
-    // 12 m/s, UAV 3 goes farther on PX4 (it reaches 12 m/s) than on ArduCopter (10.3):
-    // seed 1 reconnects in 24.7 s (px4), 16.9 s (arducopter), 11.5 s (ideal). Issue 14's
-    // item 5 asks for 10 s: open (docs/algorithm.md §3.24).
+    // 12 m/s, UAV 3 goes farther on PX4 (it reaches 12 m/s) than on ArduCopter (10.3); the
+    // leader waits at half speed while it is cut off. Seed 1 reconnects in 10.0 s (px4),
+    // 11.3 s (arducopter), 9.3 s (ideal); issue 14's item 5 asks for 10 s
+    // (docs/algorithm.md §3.24).
     let ideal = "\n[vehicle]\nmodel = \"ideal\"\n";
     for (autopilot, extra, bound) in [
-        (Autopilot::Px4, "", 30.0),
-        (Autopilot::ArduPilot, "", 30.0),
-        (Autopilot::Px4, ideal, RECONNECT_BOUND_S),
+        (Autopilot::Px4, "", 12.0),
+        (Autopilot::ArduPilot, "", 12.0),
+        (Autopilot::Px4, ideal, 10.0),
     ] {
         let (mut sc, p) = scenario("paper-repair", extra);
         sc.sim.autopilot = autopilot;

@@ -544,6 +544,10 @@ impl Agent {
         let slot = self.assigned_slot();
         let slot_bias = self.relay_bias(now, slot);
         let straggler = self.started && self.is_straggler();
+        let window = self.cfg.relay_window_s;
+        let waiting = self.started
+            && (0..self.peers.len())
+                .any(|v| !self.repair.alive[v] && (0.0..=window).contains(&(now - self.news[v].t)));
         let out = self.ctx.step(
             &mut self.law,
             &StepInput {
@@ -553,6 +557,7 @@ impl Agent {
                 hold_leader,
                 slot_bias,
                 straggler,
+                waiting,
                 bystanders: &self.bystander_buf,
                 swarm_acc: &self.swarm_acc_buf,
                 bystander_acc: &self.bystander_acc_buf,

@@ -56,6 +56,7 @@ fn input(swarm: &[Option<Kin>], own_slot: usize) -> StepInput<'_> {
         hold_leader: false,
         slot_bias: Ne::zeros(),
         straggler: false,
+        waiting: false,
         bystanders: &[],
         swarm_acc: &[],
         bystander_acc: &[],
@@ -197,7 +198,7 @@ proptest! {
         let mut st = LawState::new(&ctx);
         let swarm: Vec<Option<Kin>> = ps.iter().map(|&(n, e, vn, ve)| Some(Kin { pos: ne(n, e), vel: ne(vn, ve) })).collect();
         let v0 = swarm[own].unwrap().vel;
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, waiting: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.vel_cmd.x.is_finite() && out.vel_cmd.y.is_finite());
         // Eq. 3 / item 9: from the measured velocity, one step adds at most
@@ -207,7 +208,7 @@ proptest! {
 
         let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
         let mut st = LawState::new(&ctx);
-        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
+        let out = ctx.step(&mut st, &StepInput { dt, own_slot: own, swarm: &swarm, hold_leader: false, slot_bias: Ne::zeros(), straggler: false, waiting: false, bystanders: &[], swarm_acc: &[], bystander_acc: &[], ghosts: &[], assembly: None });
         prop_assert!(out.vel_cmd.norm() <= 30.0 + 1e-9);
         prop_assert!(out.scale >= ctx.s_min - 1e-12 && out.scale <= 1.0);
     }
@@ -404,4 +405,32 @@ fn an_assembling_slot_is_on_its_line_from_its_home_and_the_neighbours_agree() {
         .collect();
     let out = held_leader_step(&ctx, &mut LawState::new(&ctx), &swarm, &[], &[]);
     assert!((out.slot_pos - plan.slots[0]).norm() < 1e-6, "{out:?}");
+}
+
+#[test]
+fn while_a_vehicle_is_cut_off_every_copy_of_the_leader_waits_at_half_the_cruise_speed() {
+    let ctx = LawContext::new(&mission(Controller::Cmufc)).unwrap();
+    let cruise = ctx.mission.law.cruise_speed;
+    for (waiting, straggler) in [(false, false), (true, false), (true, true)] {
+        let mut st = LawState::new(&ctx);
+        for _ in 0..600 {
+            let swarm = in_slots(&ctx, &st);
+            let inp = StepInput {
+                waiting,
+                straggler,
+                ..input(&swarm, 0)
+            };
+            ctx.step(&mut st, &inp);
+        }
+        let v = st.leader_speed;
+        if waiting {
+            assert!(
+                v <= WAIT_FRACTION * cruise + 1e-9,
+                "{waiting} {straggler}: {v}"
+            );
+            assert!(v > 0.4 * cruise, "{waiting} {straggler}: {v}");
+        } else {
+            assert!(v > WAIT_FRACTION * cruise + 1.0, "{v}");
+        }
+    }
 }
