@@ -299,9 +299,9 @@ pub struct StepInput<'a> {
     /// Shift of this UAV's slot, NED metres: zero, except for a repair UAV that reaches
     /// toward a cut-off UAV as a relay (Sec. 3.3).
     pub slot_bias: Ne,
-    /// This UAV is cut off from the majority of the formation: its copy of the leader
-    /// keeps going (the others' copies do not wait for it), so that it catches up with
-    /// them instead of holding its own copy back.
+    /// This UAV is cut off from the majority of the formation: its copy of the leader does
+    /// not slow for lag or stretch (the others' copies do not wait for it on that account),
+    /// so that it catches up with them; `waiting` slows it as it slows every copy.
     pub straggler: bool,
     /// A vehicle is cut off from us, its last news recent (we may be the one cut off): the
     /// leader flies at most [`WAIT_FRACTION`] of the cruise speed, so that it can catch up.

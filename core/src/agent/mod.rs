@@ -503,7 +503,9 @@ impl Agent {
         };
         let dt = self.last_tick.map_or(0.05, |t| now - t).clamp(1e-3, 0.5);
         self.last_tick = Some(now);
-        self.adrift = (self.follow).observe(now, own.kin.vel, self.accel[self.own_slot].get());
+        self.adrift = self
+            .follow
+            .observe(now, own.kin.vel, self.accel[self.own_slot].get());
         let gate_open = self.update_start_gate(now);
         let assembly = self.assembly_progress(now);
         let hold_leader = !gate_open || assembly.is_some();
