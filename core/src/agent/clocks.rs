@@ -6,9 +6,12 @@
 //! position is plausible), every genuine frame after it looks out of order. So the order is
 //! kept per *clock* (a run of `time_boot_ms` values), up to [`MAX_CLOCKS`] per sender:
 //!
-//! - a position belongs to the clock whose latest time it is nearest to, by our elapsed
-//!   time, within [`CLOCK_MATCH_S`] (a radio's jitter); on it, a time not after the latest
-//!   is refused as a duplicate or out of order (a reordered frame);
+//! - a position belongs to a clock when its sender time minus its arrival time (its
+//!   *offset*) is at most [`CLOCK_MATCH_S`] above that clock's *lead* (the greatest offset
+//!   heard on it: its least delayed frame) and at most [`CLOCK_LATE_S`] below it (a frame
+//!   held up in a radio's queue or a busy host). Of the clocks it fits, it takes the one
+//!   whose lead is lowest: a late frame is not a clock ahead. On it, a time not after the
+//!   latest is refused as a duplicate or out of order (a reordered frame);
 //! - a position on no clock heard within [`SENDER_RESTART_S`] is refused as out of order
 //!   (or, far ahead of every clock, as a bad time), and starts a candidate clock: the next
 //!   position that continues it is heard. So a second source is heard from its second frame
@@ -25,20 +28,29 @@
 use super::SENDER_RESTART_S;
 use super::boundary::{Reject, too_far_ahead};
 
-/// How far a frame's time may be from a clock's, by our elapsed time, to belong to it, s.
+/// How far a frame's offset may be above a clock's lead (less delayed than any frame heard
+/// on it) to belong to it, s: a radio's jitter.
 pub const CLOCK_MATCH_S: f64 = 0.25;
+/// How far a frame's offset may be below a clock's lead (held up longer than its least
+/// delayed frame) to belong to it, s. Delay only ever lowers an offset; at 0.25 s a host
+/// stall of 30 ms at 10x speed-up split one sender into two clocks and raised a false
+/// identity alarm (`tests/e2e/launch.rs`).
+pub const CLOCK_LATE_S: f64 = 1.0;
+/// How fast a clock's lead may fall without a frame that restores it, s per s: two
+/// crystals' drift (tens of ppm) with a wide margin.
+const LEAD_DRIFT: f64 = 1e-3;
 /// Clocks (accepted or candidate) kept per sender.
 pub const MAX_CLOCKS: usize = 3;
 /// Accepted positions on a second clock, interleaved with another, that raise the alarm.
 pub const TWO_CLOCK_FRAMES: u32 = 5;
 
-/// Two clocks at least this far apart (sender time minus arrival time) are two sources, s:
-/// more than a radio's jitter.
+/// Two clocks whose leads are at least this far apart are two sources, s: more than a
+/// radio's jitter.
 pub const TWO_CLOCKS_MIN_APART_S: f64 = 0.25;
 
-/// How far a clock's latest time is ahead of its arrival (agent clock), s.
-fn offset(k: &Clock) -> f64 {
-    f64::from(k.last_tbm) / 1000.0 - k.last_t
+/// Sender time minus arrival time (agent clock) of a frame stamped `tbm` at `now`, s.
+fn offset(tbm: u32, now: f64) -> f64 {
+    f64::from(tbm) / 1000.0 - now
 }
 
 /// One run of a sender's `time_boot_ms`.
@@ -52,6 +64,16 @@ struct Clock {
     born_t: f64,
     /// Positions accepted on it.
     accepted: u32,
+    /// The greatest offset heard on it (its least delayed frame), falling at
+    /// [`LEAD_DRIFT`], s.
+    lead: f64,
+}
+
+impl Clock {
+    /// Its lead at `now`.
+    fn lead_at(&self, now: f64) -> f64 {
+        self.lead - LEAD_DRIFT * (now - self.last_t).max(0.0)
+    }
 }
 
 /// Where a position's `time_boot_ms` fits (see [`Clocks::classify`]).
@@ -103,12 +125,13 @@ impl Clocks {
                 sender_dt: None,
             });
         }
-        // The clock this frame's time belongs to: the one whose latest time is nearest to it
-        // by our elapsed time, within CLOCK_MATCH_S (a radio's jitter).
-        let o = f64::from(tbm) / 1000.0 - now;
+        // The clock this frame's time belongs to: of those whose lead is at most
+        // CLOCK_MATCH_S below its offset (a radio's jitter) and at most CLOCK_LATE_S above
+        // it (a frame held up), the one with the lowest lead.
+        let o = offset(tbm, now);
         let near = (0..MAX_CLOCKS)
-            .filter_map(|i| self.clocks[i].map(|k| (i, k, (o - offset(&k)).abs())))
-            .filter(|&(.., d)| d < CLOCK_MATCH_S)
+            .filter_map(|i| self.clocks[i].map(|k| (i, k, k.lead_at(now) - o)))
+            .filter(|&(.., d)| (-CLOCK_MATCH_S..CLOCK_LATE_S).contains(&d))
             .min_by(|a, b| a.2.total_cmp(&b.2));
         if let Some((index, k, _)) = near {
             if tbm == k.last_tbm {
@@ -163,6 +186,7 @@ impl Clocks {
                 last_t: now,
                 born_t: now,
                 accepted: 0,
+                lead: offset(tbm, now),
             });
         }
         Err(Reject::OutOfOrder)
@@ -176,9 +200,10 @@ impl Clocks {
 
     /// The position classified as `fit` was accepted.
     pub(super) fn commit(&mut self, fit: Fit, tbm: u32, now: f64) -> Commit {
-        let born_t = match self.clocks[fit.index] {
-            Some(k) if fit.sender_dt.is_some() => k.born_t,
-            _ => now,
+        let o = offset(tbm, now);
+        let (born_t, lead) = match self.clocks[fit.index] {
+            Some(k) if fit.sender_dt.is_some() => (k.born_t, k.lead_at(now).max(o)),
+            _ => (now, o),
         };
         let accepted = self.clocks[fit.index].map_or(0, |k| k.accepted) + 1;
         let clock = Clock {
@@ -186,6 +211,7 @@ impl Clocks {
             last_t: now,
             born_t,
             accepted,
+            lead,
         };
         self.clocks[fit.index] = Some(clock);
         self.track = Some(fit.index);
@@ -195,7 +221,7 @@ impl Clocks {
         // Another clock with accepted positions, fed since this one began, and at least
         // TWO_CLOCKS_MIN_APART_S apart: two sources (closer, a reordered frame's candidate
         // that the jitter fed).
-        let this = offset(&clock);
+        let this = clock.lead;
         self.clocks
             .iter()
             .enumerate()
@@ -204,10 +230,10 @@ impl Clocks {
             .find(|k| {
                 k.accepted > 0
                     && k.last_t > born_t
-                    && (this - offset(k)).abs() >= TWO_CLOCKS_MIN_APART_S
+                    && (this - k.lead_at(now)).abs() >= TWO_CLOCKS_MIN_APART_S
             })
             .map_or(Commit::Quiet, |k| Commit::TwoClocks {
-                apart_s: this - offset(&k),
+                apart_s: this - k.lead_at(now),
             })
     }
 }
@@ -264,6 +290,24 @@ mod tests {
         let (k, apart) = alarm.expect("two clocks alarm");
         assert!(k <= 8, "{k}");
         assert!((apart + 0.45).abs() < 0.01, "{apart}");
+    }
+
+    #[test]
+    fn one_sender_held_up_in_a_queue_or_a_stall_is_one_clock() {
+        // 10 Hz. Frames 30-49 held up 0.3 s (a queue), 60-69 arrive together at the time of
+        // 69 plus 0.05 s (a stall of 0.95 s), then on time again. Before leads, the queue
+        // started a second clock 0.3 s behind and raised a two-clock alarm (launch e2e).
+        let mut c = Clocks::default();
+        for k in 0..120u32 {
+            let on_time = 1.0 + 0.1 * f64::from(k);
+            let t = match k {
+                30..=49 => on_time + 0.3,
+                60..=69 => 1.0 + 6.9 + 0.05 + 0.001 * f64::from(k - 60),
+                _ => on_time,
+            };
+            assert_eq!(offer(&mut c, 1000 + 100 * k, t), Ok(Commit::Quiet), "{k}");
+        }
+        assert_eq!(c.clocks.iter().flatten().count(), 1);
     }
 
     #[test]
