@@ -34,8 +34,10 @@ pub const CLOCK_MATCH_S: f64 = 0.25;
 /// How far a frame's offset may be below a clock's lead (held up longer than its least
 /// delayed frame) to belong to it, s. Delay only ever lowers an offset; at 0.25 s a host
 /// stall of 30 ms at 10x speed-up split one sender into two clocks and raised a false
-/// identity alarm (`tests/e2e/launch.rs`).
-pub const CLOCK_LATE_S: f64 = 1.0;
+/// identity alarm (`tests/e2e/launch.rs`). At 1 s, the unsigned replay of the attack suite
+/// (`sitl/tests/attacks.rs`) took vehicle 5's identity over at vehicle 3 when the genuine
+/// sender fell silent for 1.05 s (docs/security.md, residual risks).
+pub const CLOCK_LATE_S: f64 = 0.5;
 /// How fast a clock's lead may fall without a frame that restores it, s per s: two
 /// crystals' drift (tens of ppm) with a wide margin.
 const LEAD_DRIFT: f64 = 1e-3;
@@ -294,15 +296,15 @@ mod tests {
 
     #[test]
     fn one_sender_held_up_in_a_queue_or_a_stall_is_one_clock() {
-        // 10 Hz. Frames 30-49 held up 0.3 s (a queue), 60-69 arrive together at the time of
-        // 69 plus 0.05 s (a stall of 0.95 s), then on time again. Before leads, the queue
+        // 10 Hz. Frames 30-49 held up 0.3 s (a queue), 60-64 arrive together at the time of
+        // 64 plus 0.05 s (a stall of 0.45 s), then on time again. Before leads, the queue
         // started a second clock 0.3 s behind and raised a two-clock alarm (launch e2e).
         let mut c = Clocks::default();
         for k in 0..120u32 {
             let on_time = 1.0 + 0.1 * f64::from(k);
             let t = match k {
                 30..=49 => on_time + 0.3,
-                60..=69 => 1.0 + 6.9 + 0.05 + 0.001 * f64::from(k - 60),
+                60..=64 => 1.0 + 6.4 + 0.05 + 0.001 * f64::from(k - 60),
                 _ => on_time,
             };
             assert_eq!(offer(&mut c, 1000 + 100 * k, t), Ok(Commit::Quiet), "{k}");
