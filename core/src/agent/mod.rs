@@ -487,6 +487,23 @@ impl Agent {
         self.adrift
     }
 
+    /// Whether the virtual leader waits for a vehicle at `now` (`StepInput::waiting`): once
+    /// started, while a vehicle is cut off with news younger than `relay_window_s`, or one
+    /// says it is adrift (we or a peer, within [`ADRIFT_NEWS_S`]). The adrift vehicle is
+    /// waited for from its first news, 1 to 2 s into its push, before it is cut off: on
+    /// paper-repair the formation otherwise flew on 5 s more at 6 to 9 m/s, its leader
+    /// slowing at 1 m/s² for the lag (docs/algorithm.md §3.24).
+    pub(super) fn leader_waits(&self, now: f64) -> bool {
+        let window = self.cfg.relay_window_s;
+        self.started
+            && (self.adrift
+                || (0..self.peers.len()).any(|v| {
+                    now - self.peer_adrift[v] <= ADRIFT_NEWS_S
+                        || (!self.repair.alive[v]
+                            && (0.0..=window).contains(&(now - self.news[v].t)))
+                }))
+    }
+
     /// One control tick at `now`.
     pub fn tick(&mut self, now: f64) -> TickResult {
         for (slot, w) in self.identity.iter_mut().enumerate() {
@@ -546,10 +563,7 @@ impl Agent {
         let slot = self.assigned_slot();
         let slot_bias = self.relay_bias(now, slot);
         let straggler = self.started && self.is_straggler();
-        let window = self.cfg.relay_window_s;
-        let waiting = self.started
-            && (0..self.peers.len())
-                .any(|v| !self.repair.alive[v] && (0.0..=window).contains(&(now - self.news[v].t)));
+        let waiting = self.leader_waits(now);
         let out = self.ctx.step(
             &mut self.law,
             &StepInput {

@@ -130,7 +130,13 @@ impl Agent {
         if self.started && st.started && cmufc {
             // Follow the copy of the virtual leader of the vehicle nearest the root that we
             // hear: each follows one closer to the root, so every copy converges on the
-            // root's, hop by hop, also where the root is out of direct range.
+            // root's, hop by hop, also where the root is out of direct range. Where we hear
+            // none closer to the root than we are, follow one that has fresh news of a
+            // vehicle closer to the root than any we hear: it follows that one's copy, hop by
+            // hop. A relay that holds a lower slot than ours is then still our way to the
+            // root's copy (paper-repair: the pushed UAV 3, slot 2, hears only UAV 5, slot 4,
+            // which hears the root; before, UAV 3's copy stood still for its own lag while
+            // the others' ran on, and the two groups flew on side by side out of range).
             let [first, second] = self.heaviest_fresh(now);
             let weight = |v: usize| {
                 self.repair.assignment.slot_of[v]
@@ -139,7 +145,17 @@ impl Agent {
             let ours = weight(self.own_slot);
             let best_other = if first.1 == from { second.0 } else { first.0 };
             let w = weight(from);
-            if w > ours && w >= best_other && self.leader_continuous(now, from, &st) {
+            let fresh_ds = (STATUS_FRESH_S * 10.0) as u8;
+            let relayed = st
+                .ages_ds
+                .iter()
+                .enumerate()
+                .filter(|&(v, &age)| v < self.peers.len() && age <= fresh_ds)
+                .map(|(v, _)| weight(v))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let direct = w > ours && w >= best_other;
+            let via = relayed > ours.max(w).max(best_other);
+            if (direct || via) && self.leader_continuous(now, from, &st) {
                 self.law.follow(
                     f64::from(st.sigma),
                     f64::from(st.speed),

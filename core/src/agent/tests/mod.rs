@@ -673,3 +673,87 @@ fn a_vehicle_pushed_off_its_setpoints_says_it_is_adrift_and_a_peer_adrift_counts
         "news of it older than 1 s"
     );
 }
+
+#[test]
+fn a_relay_in_a_lower_slot_that_hears_the_root_is_followed() {
+    use crate::gossip::SwarmStatus;
+    // Vehicle 3 (slot 2) hears only vehicle 5 (slot 4, lower in the layering), whose
+    // status says it has fresh news of the root (vehicle 1): 5's copy of the leader
+    // follows the root's, so 3's follows 5's. Without news of a vehicle above slot 2 in
+    // 5's status, 3 keeps its own copy (paper-repair, docs/algorithm.md §3.24).
+    let run = |root_age: u8| {
+        let mut a = agent5(3);
+        a.set_ready(0.0, true);
+        let status = |t: f64| {
+            SwarmStatus {
+                started: true,
+                flying: true,
+                adrift: false,
+                epoch: 0,
+                sigma: (50.0 + 8.0 * t) as f32,
+                speed: 8.0,
+                scale: 1.0,
+                ages_ds: vec![root_age, NO_NEWS, 0, NO_NEWS, 0],
+                occupant: vec![0, 1, 2, 3, 4],
+            }
+            .to_message()
+        };
+        let own = a.context().desired_slot(a.law_state(), 2);
+        let fc3 = MavHeader {
+            system_id: 3,
+            component_id: COMP_AUTOPILOT,
+            sequence: 0,
+        };
+        a.handle_fc(0.0, &fc3, &gpi(&a, own.x, own.y, 0));
+        a.handle_peer(0.0, &peer(5), &status(0.0));
+        // The gate opens by joining 5's copy (sigma 50 m); one step moves it on.
+        let _ = a.tick(0.0);
+        let start = a.law_state().sigma;
+        assert!((start - 50.0).abs() < 1.0, "{start}");
+        for step in 1..=30 {
+            let t = f64::from(step) * 0.1;
+            a.handle_peer(t, &peer(5), &status(t));
+        }
+        a.law_state().sigma
+    };
+    let via = run(0);
+    assert!(
+        via > 65.0,
+        "followed the relay to {via} m (its copy at 74 m)"
+    );
+    let alone = run(NO_NEWS);
+    assert!((alone - 50.0).abs() < 1.0, "kept its own copy: {alone} m");
+}
+
+#[test]
+fn the_leader_waits_while_a_peer_says_it_is_adrift() {
+    use crate::gossip::SwarmStatus;
+    let mut a = agent5(2);
+    a.set_ready(0.0, true);
+    let own = a.context().desired_slot(a.law_state(), 1);
+    a.handle_fc(0.0, &fc(), &gpi(&a, own.x, own.y, 0));
+    let status = |adrift: bool| {
+        SwarmStatus {
+            started: true,
+            flying: true,
+            adrift,
+            epoch: 0,
+            sigma: 10.0,
+            speed: 0.0,
+            scale: 1.0,
+            ages_ds: vec![0, 0, 0, 0, 0],
+            occupant: vec![0, 1, 2, 3, 4],
+        }
+        .to_message()
+    };
+    a.handle_peer(0.0, &peer(3), &status(false));
+    let _ = a.tick(0.0);
+    assert!(!a.leader_waits(0.0), "nobody cut off, nobody adrift");
+    a.handle_peer(0.1, &peer(3), &status(true));
+    assert!(a.leader_waits(0.1));
+    assert!(a.leader_waits(0.1 + ADRIFT_NEWS_S));
+    assert!(
+        !a.leader_waits(0.2 + ADRIFT_NEWS_S),
+        "its news of being adrift is old"
+    );
+}
