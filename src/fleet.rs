@@ -295,8 +295,11 @@ impl Fleet {
                     north_m: fixed(i.north_m),
                     east_m: fixed(i.east_m),
                     power_dbm: fixed(i.power_dbm),
+                    known: true,
+                    mission_power_dbm: None,
                 })
                 .collect(),
+            world: cmufc_sitl::world::WorldSpec::default(),
             law: c.law.clone(),
             channel: c.channel.clone(),
             vehicle: VehicleSpec::default(),
@@ -330,6 +333,7 @@ impl Fleet {
             mission.homes.clone()
         };
         Resolved {
+            world: cmufc_sitl::world::World::of_mission(&mission),
             mission,
             spawn,
             sysids: c.mission.vehicles.clone(),

@@ -29,6 +29,10 @@ pub struct SimArgs {
     /// Skip the PNG plots (faster for sweeps).
     #[arg(long)]
     pub no_plots: bool,
+    /// What the daemons are told of the world's interferers (default: the scenario's
+    /// `[sim] interference`, `configured`).
+    #[arg(long, value_enum)]
+    pub interference: Option<crate::sweep::InterferenceArg>,
 }
 
 /// Controller names on the command line.
@@ -51,15 +55,25 @@ impl From<ControllerArg> for Controller {
 
 /// Runs `cmufc sim`.
 pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
-    let sc = Scenario::load(&a.scenario)?;
+    let mut sc = Scenario::load(&a.scenario)?;
+    if let Some(k) = a.interference {
+        sc.sim.interference = k.into();
+    }
     let seed = a.seed.unwrap_or(sc.seed);
     let controller: Controller = a.controller.into();
     let resolved = sc.resolve(seed, controller, &a.scenario)?;
+    let told = resolved.mission.interferers.len();
+    let world = resolved.world.interferers.len();
     let mut logs = crate::simlog::MemLogs::new(resolved.mission.uavs);
     let res = sim::run_logged(&sc, resolved, &mut logs)?;
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}", sc.name, controller.name())));
+    let out = a.out.unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}-{}{}",
+            sc.name,
+            controller.name(),
+            crate::sweep::knowledge_suffix(sc.sim.interference)
+        ))
+    });
     write_outputs(&sc, &res, &out, !a.no_plots)?;
     logs.write(
         &out,
@@ -77,6 +91,21 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         "vehicle model {} under the {ap_name} personality ([vehicle] model, [sim] autopilot)",
         sc.vehicle.model.for_autopilot(ap).name()
     );
+    if world > 0 || told > 0 {
+        println!(
+            "interference {}: the daemons are told {told} of the world's {world} interferers{} ([sim] interference, --interference)",
+            sc.sim.interference.name(),
+            if res
+                .resolved
+                .world
+                .differs_from_told(sc.sim.interference, &sc.channel)
+            {
+                "; the world's channel differs from what they are told"
+            } else {
+                ""
+            }
+        );
+    }
     print_table(&res.summary);
     println!();
     println!("outputs in {}/", out.display());

@@ -613,7 +613,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         metrics.safety_with(&pos, &off_safety, &silent);
         if step.is_multiple_of(5) {
             for k in 0..n {
-                rc[k] = ctx.comm_range(pos[k]);
+                rc[k] = resolved.world.comm_range(pos[k]);
             }
             // Metrics count from the moment every vehicle is at altitude.
             let airborne = vehicles.iter().all(|v| -v.pos[2] > 0.8 * m.altitude_m);

@@ -37,9 +37,44 @@ pub struct SweepArgs {
     /// Parallel runs (default: every core).
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Output folder for sweep.json (default: runs/<scenario>-sweep/).
+    /// Output folder for sweep.json (default: runs/<scenario>-sweep/, with
+    /// -oracle or -blind after it for those).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// What the daemons are told of the world's interferers (default: the scenario's
+    /// `[sim] interference`, `configured`).
+    #[arg(long, value_enum)]
+    pub interference: Option<InterferenceArg>,
+}
+
+/// What the daemons are told of the world's interference (docs/algorithm.md §3.26).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InterferenceArg {
+    /// Every interferer of the world at its true power, and the true path-loss exponent.
+    Oracle,
+    /// The interferers the scenario marks `known`, at the power it tells the mission.
+    Configured,
+    /// No interferer at all.
+    Blind,
+}
+
+impl From<InterferenceArg> for cmufc_sitl::world::Knowledge {
+    fn from(k: InterferenceArg) -> Self {
+        match k {
+            InterferenceArg::Oracle => Self::Oracle,
+            InterferenceArg::Configured => Self::Configured,
+            InterferenceArg::Blind => Self::Blind,
+        }
+    }
+}
+
+/// `-<knowledge>` for an output folder's name, empty for `configured` (the default).
+pub fn knowledge_suffix(k: cmufc_sitl::world::Knowledge) -> String {
+    if k == cmufc_sitl::world::Knowledge::Configured {
+        String::new()
+    } else {
+        format!("-{}", k.name())
+    }
 }
 
 /// Controllers on the command line of `cmufc sweep`.
@@ -319,7 +354,10 @@ pub fn sweep(
 /// Runs `cmufc sweep`.
 pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(a.runs >= 1, "--runs must be at least 1");
-    let sc = Scenario::load(&a.scenario)?;
+    let mut sc = Scenario::load(&a.scenario)?;
+    if let Some(k) = a.interference {
+        sc.sim.interference = k.into();
+    }
     let first = a.seed.unwrap_or(sc.seed);
     let end = first
         .checked_add(a.runs)
@@ -350,9 +388,13 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|(c, o)| (c.name(), aggregate(&sc.name, first, o)))
         .collect();
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-sweep", sc.name)));
+    let out = a.out.unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/{}-sweep{}",
+            sc.name,
+            knowledge_suffix(sc.sim.interference)
+        ))
+    });
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join("sweep.json");
     std::fs::write(&path, serde_json::to_string_pretty(&stats)? + "\n")
@@ -368,9 +410,10 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("writing {}", runs_path.display()))?;
 
     println!(
-        "{}: seeds {first}..{end} ({} runs per controller), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
+        "{}: seeds {first}..{end} ({} runs per controller, interference {}), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
         sc.name,
         a.runs,
+        sc.sim.interference.name(),
         total as f64 / elapsed.max(1e-9)
     );
     let order: Vec<&ControllerStats> = controllers

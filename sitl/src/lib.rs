@@ -14,7 +14,9 @@
 //!   the UDP SITL and the log review;
 //! - [`spoofer`]: the forger of a `spoof` fault (the attack suite);
 //! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
-//!   to nearby vehicles.
+//!   to nearby vehicles;
+//! - [`world`]: the world's radio (true interferers, path-loss exponent, shadowing), apart
+//!   from what the mission is told of it.
 
 // Vehicles, agents and metrics are parallel arrays indexed by slot: index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -30,3 +32,4 @@ pub mod sim;
 pub mod spatial;
 pub mod spoofer;
 pub mod vehicle;
+pub mod world;

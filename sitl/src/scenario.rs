@@ -183,6 +183,16 @@ pub struct InterfererSpec {
     pub east_m: Sample,
     /// Transmit power P_k, dBm (fixed or range).
     pub power_dbm: Sample,
+    /// Whether the mission's config lists it (default true). `false`: in the world only
+    /// (docs/algorithm.md §3.26).
+    #[serde(default = "yes")]
+    pub known: bool,
+    /// The power the mission's config gives it, dBm (default: the true `power_dbm`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mission_power_dbm: Option<Sample>,
+}
+fn yes() -> bool {
+    true
 }
 fn one() -> usize {
     1
@@ -304,6 +314,14 @@ pub struct SimSpec {
     /// with its FC link down. Off by default.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub forward_fc: bool,
+    /// What the mission is told of the world's interference: `"configured"` (default: the
+    /// `known` interferers at their `mission_power_dbm`), `"oracle"` or `"blind"`
+    /// (`crate::world::Knowledge`, docs/algorithm.md §3.26).
+    #[serde(skip_serializing_if = "is_configured")]
+    pub interference: crate::world::Knowledge,
+}
+fn is_configured(k: &crate::world::Knowledge) -> bool {
+    *k == crate::world::Knowledge::Configured
 }
 impl Default for SimSpec {
     fn default() -> Self {
@@ -317,6 +335,7 @@ impl Default for SimSpec {
             autopilot: crate::personality::Autopilot::Px4,
             signing: false,
             forward_fc: false,
+            interference: crate::world::Knowledge::Configured,
         }
     }
 }
@@ -344,6 +363,9 @@ pub struct Scenario {
     /// Interferers.
     #[serde(default)]
     pub interferers: Vec<InterfererSpec>,
+    /// The true channel where it differs from the law's (`crate::world`).
+    #[serde(default)]
+    pub world: crate::world::WorldSpec,
     /// Law parameters (defaults: Table 1 and docs/algorithm.md).
     #[serde(default)]
     pub law: LawParams,
@@ -409,6 +431,9 @@ pub struct Resolved {
     pub sysids: Vec<u8>,
     /// The seed it was drawn with.
     pub seed: u64,
+    /// The world's radio: the true interferers and channel (the mission has what it is
+    /// told of them, `[sim] interference`).
+    pub world: crate::world::World,
 }
 
 impl Scenario {
@@ -493,10 +518,14 @@ impl Scenario {
                 .check(&format!("interferers[{i}].east_m"), -1e5, 1e5)?;
             o.power_dbm
                 .check(&format!("interferers[{i}].power_dbm"), -50.0, 90.0)?;
+            if let Some(p) = &o.mission_power_dbm {
+                p.check(&format!("interferers[{i}].mission_power_dbm"), -50.0, 90.0)?;
+            }
             if o.count > 1000 {
                 return Err(format!("interferers[{i}].count: {} is above 1000", o.count));
             }
         }
+        self.world.validate()?;
         let v = &self.vehicle;
         if v.failsafe != crate::personality::LossAction::Hold
             && self.sim.autopilot == crate::personality::Autopilot::ArduPilot
@@ -662,18 +691,28 @@ impl Scenario {
             if !ok {
                 continue;
             }
-            let mut interferers = Vec::new();
+            let mut truth = Vec::new();
             for spec in &self.interferers {
                 for _ in 0..spec.count {
-                    interferers.push(Interferer {
+                    let i = Interferer {
                         pos: ne(spec.north_m.draw(&mut rng), spec.east_m.draw(&mut rng)),
                         power_dbm: spec.power_dbm.draw(&mut rng),
+                    };
+                    let told = spec.mission_power_dbm.as_ref().map(|p| p.draw(&mut rng));
+                    truth.push(crate::world::WorldInterferer {
+                        truth: i,
+                        known: spec.known,
+                        mission_power_dbm: told.unwrap_or(i.power_dbm),
                     });
                 }
             }
+            let world =
+                crate::world::World::new(truth, &self.channel, &self.world, sw.altitude_m, seed);
+            let (interferers, channel) = world.told(self.sim.interference, &self.channel);
             // Feasibility: CMUFC's planner must find a route.
-            let probe =
+            let mut probe =
                 self.mission_skeleton(obstacles.clone(), interferers.clone(), Controller::Cmufc);
+            probe.channel = channel.clone();
             let ctx = LawContext::new(&probe).map_err(|e| ScenarioError::Invalid {
                 file: path.to_path_buf(),
                 message: e.to_string(),
@@ -687,6 +726,7 @@ impl Scenario {
                 d.y.atan2(d.x)
             };
             let mut mission = self.mission_skeleton(obstacles, interferers, controller);
+            mission.channel = channel;
             let spawn = if let Some(mut homes) = self.homes(heading0) {
                 cmufc_core::assembly::order_homes(&mut homes, &ctx.start_slots());
                 mission.homes = homes.clone();
@@ -715,6 +755,7 @@ impl Scenario {
                 spawn,
                 sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
                 seed,
+                world,
             });
         }
         Err(infeasible(format!(

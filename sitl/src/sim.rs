@@ -376,7 +376,7 @@ pub fn run_logged(
         let control_step = step.is_multiple_of(control_every);
         if control_step || step == 1 {
             for k in 0..n {
-                rc[k] = ctx.comm_range(pos[k]);
+                rc[k] = resolved.world.comm_range(pos[k]);
             }
             let rc_max = (0..n)
                 .filter(|&k| !dead[k])

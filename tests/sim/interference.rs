@@ -1,0 +1,76 @@
+//! Interference that nobody configured (issue 15, docs/algorithm.md §3.26): the world's
+//! interferers and channel apart from what the daemons are told, and the three ways to run
+//! one world (`--interference oracle|configured|blind`).
+
+use cmufc_core::mission::Controller;
+use cmufc_sitl::scenario::Scenario;
+use cmufc_sitl::sim::{SimResult, run};
+use cmufc_sitl::world::Knowledge;
+use std::path::{Path, PathBuf};
+
+fn path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("config/scenarios/{name}.toml"))
+}
+
+fn fly(name: &str, k: Knowledge) -> SimResult {
+    let p = path(name);
+    let mut sc = Scenario::load(&p).unwrap();
+    sc.sim.interference = k;
+    let r = sc.resolve(sc.seed, Controller::Cmufc, &p).unwrap();
+    run(&sc, r).unwrap()
+}
+
+#[test]
+fn unknown_interferers_are_in_the_world_and_only_the_oracle_is_told_of_them() {
+    // Told everything, the daemons fly paper-interference itself, sample for sample.
+    let paper = fly("paper-interference", Knowledge::Configured);
+    let oracle = fly("paper-interference-unknown", Knowledge::Oracle);
+    assert_eq!(oracle.resolved.mission.interferers.len(), 3);
+    assert_eq!(oracle.trace, paper.trace);
+    assert!(oracle.summary.reached_target && oracle.summary.connected_fraction == 1.0);
+    // Told nothing (configured: the file lists none as known; blind), they fly the full
+    // 200 m formation into the interference, and the world's radio breaks its links. Seed
+    // 1: connected 0.18 of the time, the target never reached.
+    for k in [Knowledge::Configured, Knowledge::Blind] {
+        let r = fly("paper-interference-unknown", k);
+        assert!(r.resolved.mission.interferers.is_empty());
+        assert_eq!(r.resolved.world.interferers.len(), 3);
+        let s = &r.summary;
+        assert!(s.connected_fraction < 0.5, "{k:?}: {s:#?}");
+        assert!(s.max_designed_link_ratio > 1.0, "{k:?}: {s:#?}");
+        assert_eq!(s.uav_distance_violations, 0, "{k:?}: {s:#?}");
+    }
+}
+
+#[test]
+fn a_misspecified_model_is_the_worlds_not_the_missions() {
+    // Each source 6 dB stronger than the daemons are told, and shadowed: the world's R_c
+    // (the trace's) is below the one the daemons' model gives where they fly.
+    let r = fly("paper-interference-misspecified", Knowledge::Configured);
+    assert_eq!(r.resolved.mission.interferers[0].power_dbm + 6.0, {
+        r.resolved.world.interferers[0].truth.power_dbm
+    });
+    assert!(r.resolved.world.has_shadowing());
+    let ctx = cmufc_core::law::LawContext::new(&r.resolved.mission).unwrap();
+    let (mut below, mut n) = (0, 0);
+    for t in r.trace.iter().filter(|t| t.t > 30.0) {
+        n += 1;
+        let modelled = ctx.comm_range(cmufc_core::geo::ne(t.north, t.east));
+        below += usize::from(t.rc < modelled);
+    }
+    assert!(below * 10 > n * 9, "{below} of {n} samples below the model");
+}
+
+#[test]
+fn world_keys_are_checked_and_unknown_ones_refused() {
+    let p = path("paper-interference");
+    let base = std::fs::read_to_string(&p).unwrap();
+    let bad = |extra: &str| {
+        let e = Scenario::parse(&format!("{base}\n{extra}\n"), &p).unwrap_err();
+        e.to_string()
+    };
+    assert!(bad("[world]\nshadowing_db = 40").contains("world.shadowing_db"));
+    assert!(bad("[world]\nalpha_ground = 0.5").contains("world.alpha_ground"));
+    assert!(bad("[world]\nshadow_db = 4").contains("shadow_db"));
+    assert!(bad("[sim]\ninterference = \"psychic\"").contains("interference"));
+}
