@@ -276,6 +276,10 @@ pub async fn run(
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
+    tracing::info!(
+        "link quality: each peer's delivery from its MAVLink sequence numbers (DLV_<id> in the \
+         field log); no RSSI or noise-floor source read (docs/algorithm.md §3.26)"
+    );
     if cfg.signing.key_file.is_none() {
         // Said at every start, here and (the companion's start warning) to the GCS.
         tracing::warn!("{UNSIGNED_WARNING} ([signing] key_file not set; docs/security.md)");

@@ -43,6 +43,7 @@ pub mod graph;
 pub mod ingest;
 pub mod kin;
 pub mod law;
+pub mod linkq;
 pub mod mission;
 pub mod modes;
 pub mod params;

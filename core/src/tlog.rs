@@ -73,6 +73,8 @@ pub enum Decision {
     Safety(bool),
     /// `RC_<id>`: R_c this vehicle computes for vehicle `id`, m.
     RcOf(u8, f64),
+    /// `DLV_<id>`: share of vehicle id's companion frames that arrived (sequence numbers).
+    DlvOf(u8, f64),
     /// `LINKS`: usable links this vehicle sees.
     Links(f64),
     /// `KNOWN`: vehicles it knows, itself included.
@@ -135,6 +137,7 @@ impl Decision {
             Escape(b) => ("ESCAPE".into(), flag(b)),
             Safety(b) => ("SAFETY".into(), flag(b)),
             RcOf(id, x) => (format!("RC_{id}").into(), x),
+            DlvOf(id, x) => (format!("DLV_{id}").into(), x),
             Links(x) => ("LINKS".into(), x),
             Known(x) => ("KNOWN".into(), x),
             Lambda2(x) => ("LAMBDA2".into(), x),
@@ -202,6 +205,8 @@ impl Decision {
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)
+                } else if let Some(id) = n.strip_prefix("DLV_") {
+                    DlvOf(id.parse().ok()?, value)
                 } else {
                     Counter(COUNTERS.iter().position(|c| *c == n)?, value as u64)
                 }
@@ -215,8 +220,8 @@ impl Decision {
     }
 }
 
-/// A vehicle's picture of the network, logged at the peer rate: `RC_<id>`, `LINKS`,
-/// `KNOWN` and `LAMBDA2` ([`Decision`]).
+/// A vehicle's picture of the network, logged at the peer rate: `RC_<id>`, `DLV_<id>`,
+/// `LINKS`, `KNOWN` and `LAMBDA2` ([`Decision`]).
 pub fn network(
     time_boot_ms: u32,
     view: &crate::agent::NetworkView,
@@ -228,6 +233,12 @@ pub fn network(
         .zip(sysids)
         .filter_map(|(rc, id)| rc.map(|r| Decision::RcOf(*id, r)))
         .collect();
+    v.extend(
+        view.delivery
+            .iter()
+            .zip(sysids)
+            .filter_map(|(d, id)| d.map(|x| Decision::DlvOf(*id, x))),
+    );
     v.push(Decision::Links(view.usable_links as f64));
     v.push(Decision::Known(view.known as f64));
     v.push(Decision::Lambda2(view.lambda2));

@@ -188,6 +188,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 "streams",
                 "peer link",
                 "peers",
+                "link quality",
                 "signing",
                 "fence",
                 "time sync",
@@ -313,6 +314,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
         obs: PeerObs::default(),
         sent: VecDeque::new(),
         buf: Vec::with_capacity(300),
+        t0: std::time::Instant::now(),
     };
     let mut peers = match PeerLink::open_signed(
         cfg.peers.bind,

@@ -170,6 +170,10 @@ pub struct PeerObs {
     pub own_echo: u64,
     /// Frames with our system id that we did not send: another node uses it.
     pub own_impostor: u64,
+    /// Delivery of each member's companion stream, from its sequence numbers.
+    pub delivery: BTreeMap<u8, cmufc_core::linkq::SeqDelivery>,
+    /// `RADIO_STATUS` frames heard on the FC or peer link (a SiK or RFD900 radio).
+    pub radio_status: u64,
 }
 
 /// The log folder.

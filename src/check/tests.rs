@@ -429,3 +429,25 @@ fn check_compares_the_position_with_the_home_when_there_are_homes() {
         assert!(text.contains(says), "{text}");
     }
 }
+
+#[test]
+fn link_quality_reports_each_peers_delivery_from_its_sequence_numbers() {
+    let mut p = PeerObs::default();
+    assert_eq!(verdicts::link_quality_item(&p).status, Status::Skip);
+    // Peer 2 delivers everything, peer 3 loses every other frame.
+    for k in 0..100u32 {
+        let t = 0.1 * f64::from(k);
+        let seq = (k % 256) as u8;
+        p.delivery.entry(2).or_default().observe(seq, t);
+        if k % 2 == 0 {
+            p.delivery.entry(3).or_default().observe(seq, t);
+        }
+    }
+    let i = verdicts::link_quality_item(&p);
+    assert_eq!(i.status, Status::Warn, "{i:?}");
+    assert!(
+        i.detail.contains("2 100%") && i.detail.contains("3 50%"),
+        "{i:?}"
+    );
+    assert!(i.detail.contains("RADIO_STATUS not heard"), "{i:?}");
+}

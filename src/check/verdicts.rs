@@ -454,7 +454,45 @@ pub(super) fn peer_items(o: &Observed) -> Vec<Item> {
         }
     }
     out.push(item("peers", status, d));
+    out.push(link_quality_item(p));
     out
+}
+
+/// What the daemon can measure of its radio (docs/algorithm.md §3.26): per-peer delivery
+/// from sequence numbers, always; RSSI and noise floor only where the radio reports them.
+pub(super) fn link_quality_item(p: &PeerObs) -> Item {
+    let measured: Vec<String> = p
+        .delivery
+        .iter()
+        .filter_map(|(id, d)| d.ratio().map(|r| format!("{id} {:.0}%", 100.0 * r)))
+        .collect();
+    let low = p
+        .delivery
+        .values()
+        .any(|d| d.ratio().is_some_and(|r| r < 0.8));
+    let mut d = if measured.is_empty() {
+        "delivery from sequence numbers: too few frames from any peer".to_string()
+    } else {
+        format!("delivery from sequence numbers: {}", measured.join(", "))
+    };
+    let _ = write!(
+        d,
+        "; RADIO_STATUS {}; RSSI and noise floor: this build reads sequence numbers only",
+        if p.radio_status > 0 {
+            format!("heard ({} frames, not used)", p.radio_status)
+        } else {
+            "not heard".to_string()
+        }
+    );
+    let status = if low {
+        d.push_str(" (a peer below 80%: weak link, or congestion)");
+        Status::Warn
+    } else if measured.is_empty() {
+        Status::Skip
+    } else {
+        Status::Ok
+    };
+    item("link quality", status, d)
 }
 
 pub(super) fn signing_item(o: &Observed) -> Item {

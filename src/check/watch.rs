@@ -219,11 +219,16 @@ pub(super) struct PeerWatch {
     /// Our recent frames, to tell our own echo from another node using our id.
     pub(super) sent: VecDeque<Vec<u8>>,
     pub(super) buf: Vec<u8>,
+    /// When the watch began: the clock of the delivery estimates.
+    pub(super) t0: std::time::Instant,
 }
 
 impl PeerWatch {
-    pub(super) fn on_frame(&mut self, (f, _at): Received) {
+    pub(super) fn on_frame(&mut self, (f, at): Received) {
         self.obs.frames += 1;
+        if matches!(f.msg, proto::MavMessage::RADIO_STATUS(_)) {
+            self.obs.radio_status += 1;
+        }
         if f.signed {
             self.obs.signed += 1;
         }
@@ -240,6 +245,14 @@ impl PeerWatch {
             }
         } else if self.vehicles.contains(&sys) {
             *self.obs.heard.entry(sys).or_default() += 1;
+            if f.header.component_id == proto::COMP_ONBOARD {
+                let t = at.saturating_duration_since(self.t0).as_secs_f64();
+                self.obs
+                    .delivery
+                    .entry(sys)
+                    .or_default()
+                    .observe(f.header.sequence, t);
+            }
         } else {
             *self.obs.strangers.entry(sys).or_default() += 1;
         }

@@ -237,9 +237,11 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
     let log4 = &logs(&out)[3];
     assert!(log4.contains("resuming the formation"), "{log4}");
     assert!(!log4.contains("PilotOverride"), "{log4}");
-    // The restarted daemon's own log: its first setpoint is within one control step of
-    // a_formation (4 m/s^2 at 20 Hz, with 0.3 m/s for the FC's own response) of the
-    // velocity its FC reports. The vehicle was flying when its daemon died; by the time the
+    // The restarted daemon's own log: its first setpoint is within 1 m/s of the velocity
+    // its FC reports: one control step of a_formation (4 m/s^2 at 20 Hz), 0.3 m/s for the
+    // FC's own response, and 0.5 m/s for the age of the sample at 10x (a frame 20 ms of
+    // wall time late is 0.2 s of flight at 2.5 m/s^2). 0.72 m/s was seen once in three
+    // runs on a loaded machine; a stale leader would jump by several m/s. The vehicle was flying when its daemon died; by the time the
     // new one is up it may still be flying, or have stopped at GUID_TIMEOUT (3 s) if the
     // harness took that long (a debug build on a loaded machine, at 10x): either way the
     // new daemon takes over from what the vehicle does, without a jump.
@@ -274,7 +276,7 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
     // slows down, as in the lockstep test (tests/sim/repair.rs).
     let slower = sp[0].hypot(sp[1]) < v[0].hypot(v[1]);
     assert!(
-        jump <= 0.5 || (slower && safety_first(&tlogs[1])),
+        jump <= 1.0 || (slower && safety_first(&tlogs[1])),
         "setpoint {sp:?} vs velocity {v:?}: a jump of {jump} m/s, {:.2} s (FC time) after \
          the last position the dead daemon heard, at {v_kill:?}\n{log4}",
         f64::from(t - t_kill) * 1e-3

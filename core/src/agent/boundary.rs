@@ -8,7 +8,7 @@ use super::{Agent, IdentityAlarm, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
 use crate::gossip::SwarmStatus;
 use crate::kin::Kin;
-use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use crate::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavState, MavType};
 
 /// Why an input was dropped at the boundary.
@@ -379,6 +379,19 @@ impl Agent {
         msg: &MavMessage,
     ) -> Result<(), Reject> {
         let r = self.peer_input(now, header, msg);
+        // What the radio delivers of a member's companion stream, whatever the frame says;
+        // but not a frame refused as a flood, which the field log leaves out (a replay
+        // must see what we saw).
+        if header.component_id == COMP_ONBOARD
+            && r != Err(Reject::Flood)
+            && let Some(slot) = u8::try_from(header.system_id)
+                .ok()
+                .filter(|&id| id != self.cfg.sysid)
+                .map(|id| self.slot_of_sysid[usize::from(id)])
+                .filter(|&s| s != u8::MAX)
+        {
+            self.delivery[usize::from(slot)].observe(header.sequence, now);
+        }
         self.counted(r)
     }
 

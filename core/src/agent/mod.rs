@@ -170,6 +170,9 @@ pub struct NetworkView {
     pub known: usize,
     /// lambda_2 of the usable-link graph of the known slots.
     pub lambda2: f64,
+    /// Share of each peer's companion frames that arrived (sequence numbers, over
+    /// `linkq::DELIVERY_TAU_S`); None for ourselves and for a peer not yet heard enough.
+    pub delivery: Vec<Option<f64>>,
 }
 
 /// What a control tick produced.
@@ -206,6 +209,8 @@ pub struct Agent {
     adrift: bool,
     /// When each peer last said it was adrift (its swarm status), agent time.
     peer_adrift: Vec<f64>,
+    /// Delivery of each peer's companion stream, from its sequence numbers (issue 15).
+    delivery: Vec<crate::linkq::SeqDelivery>,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
     /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
@@ -339,6 +344,7 @@ impl Agent {
             follow: crate::follow::FollowWatch::default(),
             adrift: false,
             peer_adrift: vec![f64::NEG_INFINITY; n],
+            delivery: vec![crate::linkq::SeqDelivery::default(); n],
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
@@ -443,11 +449,22 @@ impl Agent {
             }
         }
         let lambda2 = crate::graph::algebraic_connectivity(known.len(), links.iter().copied());
+        let delivery = self
+            .delivery
+            .iter()
+            .map(|d| {
+                d.ratio().filter(|_| {
+                    d.last_heard()
+                        .is_some_and(|t| now - t <= crate::linkq::DELIVERY_TAU_S)
+                })
+            })
+            .collect();
         NetworkView {
             rc,
             usable_links: links.len(),
             known: known.len(),
             lambda2,
+            delivery,
         }
     }
 
