@@ -237,7 +237,9 @@ pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
         }
         if !ours {
             cmp.close_pass(now);
-            let link = if h.system_id == own {
+            let link = if h.system_id == own && h.component_id == cmufc_core::linkq::COMP_RADIO {
+                Link::Radio
+            } else if h.system_id == own {
                 Link::Fc
             } else {
                 Link::Peers

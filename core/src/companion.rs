@@ -101,6 +101,8 @@ pub enum Link {
     Fc,
     /// The radio network shared with the other companions.
     Peers,
+    /// The vehicle's own radio, reporting on itself (`linkq::LinkReport`).
+    Radio,
 }
 
 /// Where a frame the companion produced goes.
@@ -346,6 +348,7 @@ impl Companion {
                 }
                 self.agent.accept_peer(now, header, msg)
             }
+            Link::Radio => self.agent.accept_radio(now, header, msg),
         }
     }
 

@@ -1,7 +1,153 @@
 //! Link quality a vehicle measures for itself (issue 15, docs/algorithm.md §3.26).
 //!
-//! [`SeqDelivery`]: the share of a peer's frames that arrive, from the MAVLink sequence
-//! numbers of its stream. Every radio gives this, whatever else it reports.
+//! - [`SeqDelivery`]: the share of a peer's frames that arrive, from the MAVLink sequence
+//!   numbers of its stream. Every radio gives this, whatever else it reports.
+//! - [`LinkReport`]: what a radio reports of itself (its noise-plus-interference floor,
+//!   each peer's RSSI), in one `DATA96` frame from the vehicle's own radio component
+//!   ([`COMP_RADIO`]); the SITL's radio hub sends it, and a field radio adapter does.
+//! - [`FloorEstimate`]: the vehicle's own floor, estimated from those reports.
+
+use crate::proto::MavMessage;
+use mavlink::dialects::ardupilotmega::DATA96_DATA;
+
+/// Component id of the vehicle's radio (MAV_COMP_ID_TELEMETRY_RADIO): the sender of its
+/// [`LinkReport`]s, under the vehicle's own system id.
+pub const COMP_RADIO: u8 = 68;
+
+/// `DATA96.type` of a [`LinkReport`].
+pub const LINK_REPORT_TYPE: u8 = 0xC1;
+
+/// Schema version of a [`LinkReport`] (its first byte).
+pub const LINK_REPORT_VERSION: u8 = 1;
+
+/// Peers one report carries: (96 - 4) / 3.
+pub const LINK_REPORT_MAX_PEERS: usize = 30;
+
+/// A value the radio does not report (an `i16` field).
+const NONE_I16: i16 = i16::MIN;
+
+/// What a radio reports of itself, in one `DATA96` frame (`type` [`LINK_REPORT_TYPE`],
+/// from (own system id, [`COMP_RADIO`])). Little endian, levels in 0.1 dBm:
+///
+/// | bytes | field |
+/// |---|---|
+/// | 0 | version, [`LINK_REPORT_VERSION`] |
+/// | 1-2 | `floor`: noise plus interference at the receiver, i16, 0.1 dBm; i16::MIN: not reported |
+/// | 3 | n, peers that follow (at most [`LINK_REPORT_MAX_PEERS`]) |
+/// | 4 + 3k | system id of peer k |
+/// | 5 + 3k - 6 + 3k | its RSSI, mean over the report's period, i16, 0.1 dBm |
+///
+/// `DATA96.len` is 4 + 3n.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkReport {
+    /// Noise plus interference at the receiver, dBm.
+    pub floor_dbm: Option<f64>,
+    /// (system id, RSSI dBm) of each peer heard over the report's period.
+    pub rssi: Vec<(u8, f64)>,
+}
+
+/// Why a link report was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BadReport {
+    /// Another `DATA96` type, or another schema version.
+    NotALinkReport,
+    /// Its length disagrees with its peer count, or a level is outside [-160, 30] dBm.
+    Malformed,
+}
+
+fn level(v: f64) -> i16 {
+    (v * 10.0).round().clamp(-1600.0, 300.0) as i16
+}
+
+fn unlevel(x: i16) -> Result<Option<f64>, BadReport> {
+    if x == NONE_I16 {
+        return Ok(None);
+    }
+    let v = f64::from(x) / 10.0;
+    if (-160.0..=30.0).contains(&v) {
+        Ok(Some(v))
+    } else {
+        Err(BadReport::Malformed)
+    }
+}
+
+impl LinkReport {
+    /// The report as its `DATA96` frame (the first [`LINK_REPORT_MAX_PEERS`] peers).
+    pub fn to_msg(&self) -> MavMessage {
+        let mut data = [0u8; 96];
+        data[0] = LINK_REPORT_VERSION;
+        let floor = self.floor_dbm.map_or(NONE_I16, level);
+        data[1..3].copy_from_slice(&floor.to_le_bytes());
+        let n = self.rssi.len().min(LINK_REPORT_MAX_PEERS);
+        data[3] = n as u8;
+        for (k, &(id, r)) in self.rssi.iter().take(n).enumerate() {
+            data[4 + 3 * k] = id;
+            data[5 + 3 * k..7 + 3 * k].copy_from_slice(&level(r).to_le_bytes());
+        }
+        MavMessage::DATA96(DATA96_DATA {
+            mavtype: LINK_REPORT_TYPE,
+            len: (4 + 3 * n) as u8,
+            data,
+        })
+    }
+
+    /// The report a `DATA96` frame carries, or why it is none.
+    pub fn from_msg(d: &DATA96_DATA) -> Result<Self, BadReport> {
+        if d.mavtype != LINK_REPORT_TYPE || d.data[0] != LINK_REPORT_VERSION {
+            return Err(BadReport::NotALinkReport);
+        }
+        let n = usize::from(d.data[3]);
+        if n > LINK_REPORT_MAX_PEERS || usize::from(d.len) != 4 + 3 * n {
+            return Err(BadReport::Malformed);
+        }
+        let floor_dbm = unlevel(i16::from_le_bytes([d.data[1], d.data[2]]))?;
+        let mut rssi = Vec::with_capacity(n);
+        for k in 0..n {
+            let x = i16::from_le_bytes([d.data[5 + 3 * k], d.data[6 + 3 * k]]);
+            if let Some(r) = unlevel(x)? {
+                rssi.push((d.data[4 + 3 * k], r));
+            }
+        }
+        Ok(Self { floor_dbm, rssi })
+    }
+}
+
+/// Time constant of the floor estimate, s: the floor changes as the vehicle flies (at
+/// 10 m/s, 20 m per time constant, under the shadowing's decorrelation distance).
+pub const FLOOR_TAU_S: f64 = 2.0;
+
+/// The vehicle's own noise-plus-interference floor, from its radio's reports: an
+/// exponentially weighted mean over [`FLOOR_TAU_S`] in dB, with the weighted spread of the
+/// reports around it (measurement noise and the change along the path).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FloorEstimate {
+    /// (mean dBm, mean square deviation dB^2, agent time of the latest report).
+    state: Option<(f64, f64, f64)>,
+}
+
+impl FloorEstimate {
+    /// A report of `floor_dbm` at `now`.
+    pub fn observe(&mut self, floor_dbm: f64, now: f64) {
+        self.state = Some(match self.state {
+            None => (floor_dbm, 0.0, now),
+            Some((m, v, t)) => {
+                let w = 1.0 - (-(now - t).max(0.0) / FLOOR_TAU_S).exp();
+                let d = floor_dbm - m;
+                (m + w * d, (1.0 - w) * (v + w * d * d), now)
+            }
+        });
+    }
+
+    /// (floor dBm, its standard deviation dB), if any report arrived.
+    pub fn get(&self) -> Option<(f64, f64)> {
+        self.state.map(|(m, v, _)| (m, v.sqrt()))
+    }
+
+    /// Agent time of the latest report, s.
+    pub fn last(&self) -> Option<f64> {
+        self.state.map(|(.., t)| t)
+    }
+}
 
 /// Time constant of the delivery estimate, s: a few seconds of frames at 10 Hz.
 pub const DELIVERY_TAU_S: f64 = 5.0;
@@ -64,6 +210,59 @@ impl SeqDelivery {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_link_report_round_trips_and_bad_ones_are_refused() {
+        let r = LinkReport {
+            floor_dbm: Some(-91.3),
+            rssi: vec![(2, -63.0), (5, -88.7)],
+        };
+        let MavMessage::DATA96(d) = r.to_msg() else {
+            panic!()
+        };
+        assert_eq!(d.len, 10);
+        assert_eq!(LinkReport::from_msg(&d), Ok(r));
+        let none = LinkReport {
+            floor_dbm: None,
+            rssi: vec![],
+        };
+        let MavMessage::DATA96(d0) = none.to_msg() else {
+            panic!()
+        };
+        assert_eq!(LinkReport::from_msg(&d0), Ok(none));
+        let mut bad = d.clone();
+        bad.len = 7;
+        assert_eq!(LinkReport::from_msg(&bad), Err(BadReport::Malformed));
+        let mut bad = d.clone();
+        bad.data[3] = 200;
+        assert_eq!(LinkReport::from_msg(&bad), Err(BadReport::Malformed));
+        let mut bad = d.clone();
+        bad.data[1..3].copy_from_slice(&5000i16.to_le_bytes());
+        assert_eq!(LinkReport::from_msg(&bad), Err(BadReport::Malformed));
+        let mut other = d.clone();
+        other.mavtype = 7;
+        assert_eq!(LinkReport::from_msg(&other), Err(BadReport::NotALinkReport));
+    }
+
+    #[test]
+    fn the_floor_estimate_follows_the_reports_and_measures_their_spread() {
+        let mut f = FloorEstimate::default();
+        assert_eq!(f.get(), None);
+        // Reports at 2 Hz, alternating 1 dB either side of -90 dBm, for 20 s.
+        for k in 0..40u32 {
+            f.observe(
+                -90.0 + if k % 2 == 0 { 1.0 } else { -1.0 },
+                0.5 * f64::from(k),
+            );
+        }
+        let (m, sd) = f.get().unwrap();
+        assert!((m + 90.0).abs() < 0.3 && (sd - 1.0).abs() < 0.3, "{m} {sd}");
+        // A step to -80 dBm: within 1 dB after 3 time constants.
+        for k in 40..52u32 {
+            f.observe(-80.0, 0.5 * f64::from(k));
+        }
+        assert!((f.get().unwrap().0 + 80.0).abs() < 1.0, "{:?}", f.get());
+    }
 
     /// `n` frames at 10 Hz from `t0`, every `keep`-th one arriving (keep 1: all).
     fn stream(d: &mut SeqDelivery, t0: f64, first: u32, n: u32, lost: impl Fn(u32) -> bool) {

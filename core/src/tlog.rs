@@ -75,6 +75,10 @@ pub enum Decision {
     RcOf(u8, f64),
     /// `DLV_<id>`: share of vehicle id's companion frames that arrived (sequence numbers).
     DlvOf(u8, f64),
+    /// `FLOOR`: our noise-plus-interference floor estimate, dBm (our radio's reports).
+    Floor(f64),
+    /// `FLOOR_SD`: its spread, dB.
+    FloorSd(f64),
     /// `LINKS`: usable links this vehicle sees.
     Links(f64),
     /// `KNOWN`: vehicles it knows, itself included.
@@ -138,6 +142,8 @@ impl Decision {
             Safety(b) => ("SAFETY".into(), flag(b)),
             RcOf(id, x) => (format!("RC_{id}").into(), x),
             DlvOf(id, x) => (format!("DLV_{id}").into(), x),
+            Floor(x) => ("FLOOR".into(), x),
+            FloorSd(x) => ("FLOOR_SD".into(), x),
             Links(x) => ("LINKS".into(), x),
             Known(x) => ("KNOWN".into(), x),
             Lambda2(x) => ("LAMBDA2".into(), x),
@@ -202,6 +208,8 @@ impl Decision {
             "ID_CLEAR" => IdClear(value as u8),
             "SILENT" => Silent(value as u8),
             "HEARD" => Heard(value as u8),
+            "FLOOR" => Floor(value),
+            "FLOOR_SD" => FloorSd(value),
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)
@@ -221,7 +229,7 @@ impl Decision {
 }
 
 /// A vehicle's picture of the network, logged at the peer rate: `RC_<id>`, `DLV_<id>`,
-/// `LINKS`, `KNOWN` and `LAMBDA2` ([`Decision`]).
+/// `FLOOR`, `FLOOR_SD`, `LINKS`, `KNOWN` and `LAMBDA2` ([`Decision`]).
 pub fn network(
     time_boot_ms: u32,
     view: &crate::agent::NetworkView,
@@ -239,6 +247,10 @@ pub fn network(
             .zip(sysids)
             .filter_map(|(d, id)| d.map(|x| Decision::DlvOf(*id, x))),
     );
+    if let Some((f, sd)) = view.floor {
+        v.push(Decision::Floor(f));
+        v.push(Decision::FloorSd(sd));
+    }
     v.push(Decision::Links(view.usable_links as f64));
     v.push(Decision::Known(view.known as f64));
     v.push(Decision::Lambda2(view.lambda2));

@@ -58,7 +58,7 @@ use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Li
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
 use cmufc_core::signing::AuthStats;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,7 +68,7 @@ pub use signing::{SIGNING_BASE_TS, SIM_KEY};
 
 mod frames;
 mod signing;
-use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot};
+use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot, radio_report};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -287,6 +287,11 @@ pub fn run_logged(
     // Forgers (`spoof` faults), by fault index, with their own random stream and sequence.
     let mut spoofers = vec![Spoofer::default(); sc.faults.len()];
     let mut spoof_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5F00_F3D5);
+    // The radios' link reports: their own noise stream, so that the radio's loss draws
+    // are those of a run without them.
+    let mut report_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x00AD_10C0);
+    let report_every = ((crate::world::REPORT_PERIOD_S / spec.physics_dt_s).round() as u64).max(1);
+    let mut radio_seq = vec![0u8; n];
     let mut spoof_seq = 0u8;
     let mut forged_frames = 0u64;
     let mut signing = spec.signing.then(|| RadioSigning::new(&resolved.sysids));
@@ -383,6 +388,21 @@ pub fn run_logged(
                 .map(|k| rc[k])
                 .fold(0.0, f64::max);
             radio_grid.rebuild((0..n).filter(|&k| !dead[k]).map(|k| (k, pos[k])), rc_max);
+        }
+        if step.is_multiple_of(report_every) {
+            // Each radio reports on itself: its floor, and the peers within range of it.
+            for k in (0..n).filter(|&k| !dead[k] && !down[k]) {
+                let (h, msg) = radio_report(&resolved, k, (&pos, &rc, &dead), &mut report_rng);
+                let h = MavHeader {
+                    sequence: radio_seq[k],
+                    ..h
+                };
+                radio_seq[k] = radio_seq[k].wrapping_add(1);
+                buf.clear();
+                proto::encode(h, &msg, &mut buf);
+                log.record(k, t_us, LogLink::PeerIn, &buf);
+                let _ = comps[k].handle(t, Link::Radio, &h, &msg);
+            }
         }
         // The peer link's counters each companion gets before its pass, logged where it
         // gets them (`LK_*` records, as the daemon logs them): a replay hands them over at

@@ -6,8 +6,9 @@
 //! log-normal shadowing, spatially correlated. The simulator's radio and every metric use
 //! the world's R_c ([`World::comm_range`]); the law uses the mission's.
 
-use cmufc_core::channel::{Channel, Interferer, dbm_to_mw};
+use cmufc_core::channel::{Channel, Interferer, dbm_to_mw, mw_to_dbm};
 use cmufc_core::geo::{Ne, ne};
+use cmufc_core::linkq::LinkReport;
 use cmufc_core::params::ChannelParams;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -15,6 +16,12 @@ use serde::{Deserialize, Serialize};
 
 /// Plane waves summed into one interferer's shadowing field.
 const WAVES: usize = 64;
+
+/// Standard deviation of a radio's measurement noise on a level it reports, dB.
+pub const REPORT_NOISE_DB: f64 = 1.0;
+
+/// Period of the radio's link reports, s.
+pub const REPORT_PERIOD_S: f64 = 0.5;
 
 /// `[world]`: the true channel where it differs from the model the law assumes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -289,6 +296,41 @@ impl World {
     /// The true R_c (Eq. 10) of a UAV at `p`, metres.
     pub fn comm_range(&self, p: Ne) -> f64 {
         self.model.comm_range_for(self.interference_mw(p))
+    }
+
+    /// The true noise-plus-interference floor at `p`, dBm.
+    pub fn floor_dbm(&self, p: Ne) -> f64 {
+        mw_to_dbm(dbm_to_mw(self.channel.noise_dbm) + self.interference_mw(p))
+    }
+
+    /// What the radio of a UAV at `own` reports ([`LinkReport`]): its floor, and the RSSI
+    /// of each peer in `heard` (system id, position), as a real radio measures them:
+    /// [`REPORT_NOISE_DB`] of measurement noise, rounded to whole dB.
+    pub fn report(
+        &self,
+        own: Ne,
+        heard: impl Iterator<Item = (u8, Ne)>,
+        rng: &mut ChaCha8Rng,
+    ) -> LinkReport {
+        let mut measure = |v: f64| {
+            let (a, b): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+            let gauss = (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos();
+            (v + REPORT_NOISE_DB * gauss).round()
+        };
+        let floor = measure(self.floor_dbm(own));
+        let rssi = heard
+            .map(|(id, p)| {
+                let d = (p - own).norm();
+                (id, mw_to_dbm(self.model.uav_rx_power_mw(d)))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|(id, r)| (id, measure(r)))
+            .collect();
+        LinkReport {
+            floor_dbm: Some(floor),
+            rssi,
+        }
     }
 }
 

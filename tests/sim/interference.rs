@@ -74,3 +74,68 @@ fn world_keys_are_checked_and_unknown_ones_refused() {
     assert!(bad("[world]\nshadow_db = 4").contains("shadow_db"));
     assert!(bad("[sim]\ninterference = \"psychic\"").contains("interference"));
 }
+
+/// Every vehicle's `FLOOR` decisions, (vehicle, t s, dBm).
+struct Floors(Vec<(usize, f64, f64)>);
+impl cmufc_sitl::sim::FrameLog for Floors {
+    fn enabled(&self) -> bool {
+        true
+    }
+    fn record(&mut self, k: usize, t_us: u64, link: cmufc_sitl::sim::LogLink, frame: &[u8]) {
+        if link != cmufc_sitl::sim::LogLink::Decision {
+            return;
+        }
+        if let Ok((f, _)) = cmufc_core::proto::decode(frame)
+            && let Some(cmufc_core::tlog::Decision::Floor(x)) =
+                cmufc_core::tlog::Decision::from_msg(&f.msg)
+        {
+            self.0.push((k, t_us as f64 / 1e6, x));
+        }
+    }
+}
+
+#[test]
+fn each_radio_reports_its_floor_and_the_daemon_estimates_the_worlds_not_the_models() {
+    // The misspecified world: sources 6 dB above what the daemons are told, shadowed. The
+    // radios' reports (1 dB noise, whole dB) reach each companion at 2 Hz; its estimate
+    // follows the world's floor where it flies, not the floor of the model it was told.
+    let p = path("paper-interference-misspecified");
+    let sc = Scenario::load(&p).unwrap();
+    let r = sc.resolve(sc.seed, Controller::Cmufc, &p).unwrap();
+    let ctx = cmufc_core::law::LawContext::new(&r.mission).unwrap();
+    let mut log = Floors(Vec::new());
+    let res = cmufc_sitl::sim::run_logged(&sc, r, &mut log).unwrap();
+    let at = |k: usize, t: f64| {
+        res.trace
+            .iter()
+            .filter(|x| x.id as usize == k + 1)
+            .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
+            .map(|x| cmufc_core::geo::ne(x.north, x.east))
+            .unwrap()
+    };
+    let mut err_world = Vec::new();
+    let mut err_model = Vec::new();
+    for &(k, t, est) in log.0.iter().filter(|x| x.1 > 30.0).step_by(7) {
+        let p = at(k, t);
+        err_world.push((est - res.resolved.world.floor_dbm(p)).abs());
+        let told = ctx
+            .channel
+            .total_interference_mw(p, 100.0, &ctx.interferers);
+        let model = cmufc_core::channel::mw_to_dbm(
+            cmufc_core::channel::dbm_to_mw(sc.channel.noise_dbm) + told,
+        );
+        err_model.push((est - model).abs());
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (w, m) = (median(&mut err_world), median(&mut err_model));
+    eprintln!(
+        "floor estimate: median error {w:.2} dB to the world, {m:.2} dB to the model, {} samples",
+        err_world.len()
+    );
+    assert!(err_world.len() > 100, "{} samples", err_world.len());
+    assert!(w < 1.5, "median |estimate - world floor| {w:.2} dB");
+    assert!(m > 3.0, "median |estimate - model floor| {m:.2} dB");
+}

@@ -395,6 +395,35 @@ impl Agent {
         self.counted(r)
     }
 
+    /// A frame from the vehicle's own radio (`Link::Radio`): its link report
+    /// (`linkq::LinkReport`) updates the floor estimate; anything else is ignored.
+    pub fn accept_radio(
+        &mut self,
+        now: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> Result<(), Reject> {
+        let r = if header.system_id != u32::from(self.cfg.sysid)
+            || header.component_id != crate::linkq::COMP_RADIO
+        {
+            Err(Reject::UnknownPeer)
+        } else if let MavMessage::DATA96(d) = msg {
+            match crate::linkq::LinkReport::from_msg(d) {
+                Ok(rep) => {
+                    if let Some(f) = rep.floor_dbm {
+                        self.floor.observe(f, now);
+                    }
+                    Ok(())
+                }
+                Err(crate::linkq::BadReport::NotALinkReport) => Ok(()),
+                Err(crate::linkq::BadReport::Malformed) => Err(Reject::BadValue),
+            }
+        } else {
+            Ok(())
+        };
+        self.counted(r)
+    }
+
     pub(super) fn peer_input(
         &mut self,
         now: f64,

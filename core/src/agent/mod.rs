@@ -173,6 +173,9 @@ pub struct NetworkView {
     /// Share of each peer's companion frames that arrived (sequence numbers, over
     /// `linkq::DELIVERY_TAU_S`); None for ourselves and for a peer not yet heard enough.
     pub delivery: Vec<Option<f64>>,
+    /// Our noise-plus-interference floor and its spread, dBm and dB, from our radio's
+    /// reports of the last `linkq::FLOOR_TAU_S` x 3; None without them.
+    pub floor: Option<(f64, f64)>,
 }
 
 /// What a control tick produced.
@@ -211,6 +214,8 @@ pub struct Agent {
     peer_adrift: Vec<f64>,
     /// Delivery of each peer's companion stream, from its sequence numbers (issue 15).
     delivery: Vec<crate::linkq::SeqDelivery>,
+    /// Our own noise-plus-interference floor, from our radio's link reports (issue 15).
+    floor: crate::linkq::FloorEstimate,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
     /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
@@ -345,6 +350,7 @@ impl Agent {
             adrift: false,
             peer_adrift: vec![f64::NEG_INFINITY; n],
             delivery: vec![crate::linkq::SeqDelivery::default(); n],
+            floor: crate::linkq::FloorEstimate::default(),
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
@@ -459,12 +465,18 @@ impl Agent {
                 })
             })
             .collect();
+        let floor = self.floor.get().filter(|_| {
+            self.floor
+                .last()
+                .is_some_and(|t| now - t <= 3.0 * crate::linkq::FLOOR_TAU_S)
+        });
         NetworkView {
             rc,
             usable_links: links.len(),
             known: known.len(),
             lambda2,
             delivery,
+            floor,
         }
     }
 

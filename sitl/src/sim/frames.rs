@@ -75,3 +75,23 @@ pub(super) fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, 
     *seq = seq.wrapping_add(1);
     proto::encode(h, msg, buf);
 }
+
+/// The link report of vehicle `k`'s radio (`world::World::report`): its floor, and the
+/// RSSI of each peer alive within range of both (`pos`, `rc`, `dead`, in slot order).
+pub(super) fn radio_report(
+    r: &crate::scenario::Resolved,
+    k: usize,
+    (pos, rc, dead): (&[cmufc_core::geo::Ne], &[f64], &[bool]),
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (MavHeader, MavMessage) {
+    let heard = (0..pos.len())
+        .filter(|&j| j != k && !dead[j] && (pos[j] - pos[k]).norm() <= rc[k].min(rc[j]))
+        .map(|j| (r.sysids[j], pos[j]));
+    let msg = r.world.report(pos[k], heard, rng).to_msg();
+    let h = MavHeader {
+        system_id: u32::from(r.sysids[k]),
+        component_id: cmufc_core::linkq::COMP_RADIO,
+        sequence: 0,
+    };
+    (h, msg)
+}
