@@ -136,6 +136,11 @@ pub struct PeerConfig {
     /// Allow sending to broadcast addresses (SO_BROADCAST). Default false.
     #[serde(default)]
     pub broadcast: bool,
+    /// Local address on which the vehicle's radio adapter sends its link reports (the
+    /// radio's floor and each peer's RSSI; docs/deploy.md). Default: none, and the daemon
+    /// measures its radio by sequence numbers only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radio_report_bind: Option<SocketAddr>,
 }
 
 impl PeerConfig {

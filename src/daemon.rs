@@ -257,6 +257,12 @@ pub async fn run(
     };
     let mut fc_rx = fc.take_rx();
     let mut peer_rx = peers.take_rx();
+    let mut radio = match cfg.peers.radio_report_bind {
+        Some(a) => crate::link::RadioLink::open(a)
+            .map_err(|e| anyhow::anyhow!("binding [peers] radio_report_bind {a}: {e}"))?,
+        None => crate::link::RadioLink::none(),
+    };
+    let mut radio_rx = radio.take_rx();
     let mut io = Io {
         sysid,
         fc,
@@ -276,10 +282,16 @@ pub async fn run(
     let watchdog = tokio::time::sleep(Duration::from_secs_f64(WATCHDOG_MAX_S));
     tokio::pin!(watchdog);
     tracing::info!(sysid, fc = %cfg.fc.connection, peers = ?cfg.peers.send_to, "daemon started");
-    tracing::info!(
-        "link quality: each peer's delivery from its MAVLink sequence numbers (DLV_<id> in the \
-         field log); no RSSI or noise-floor source read (docs/algorithm.md §3.26)"
-    );
+    match cfg.peers.radio_report_bind {
+        Some(a) => tracing::info!(
+            "link quality: each peer's delivery from its MAVLink sequence numbers (DLV_<id>), \
+             and the radio's link reports on {a} (FLOOR in the field log; docs/deploy.md)"
+        ),
+        None => tracing::info!(
+            "link quality: each peer's delivery from its MAVLink sequence numbers (DLV_<id> in \
+             the field log); no radio link reports ([peers] radio_report_bind not set)"
+        ),
+    }
     if cfg.signing.key_file.is_none() {
         // Said at every start, here and (the companion's start warning) to the GCS.
         tracing::warn!("{UNSIGNED_WARNING} ([signing] key_file not set; docs/security.md)");
@@ -313,6 +325,11 @@ pub async fn run(
                 } else {
                     io.log(now, f.header, &f.msg);
                 }
+            }
+            Some((f, at)) = radio_rx.recv() => {
+                let now = clock.now(at);
+                io.log(now, f.header, &f.msg);
+                let _ = comp.handle(now, Link::Radio, &f.header, &f.msg);
             }
             _ = &mut watchdog => { woke = true; }
         }

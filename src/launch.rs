@@ -114,6 +114,7 @@ pub fn sitl_configs(
                 bind: SocketAddr::new(lo, 15000 + port_offset + k as u16),
                 send_to: vec![radio],
                 broadcast: false,
+                radio_report_bind: None,
             },
             mission: MissionConfig {
                 origin: m.origin,

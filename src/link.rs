@@ -420,6 +420,68 @@ impl Drop for PeerLink {
     }
 }
 
+/// The vehicle's own radio reporting on itself (`[peers] radio_report_bind`): link reports
+/// (`cmufc_core::linkq::LinkReport`, one `DATA96` frame from our system id and component
+/// 68) that a radio adapter sends, for `Link::Radio`. Unsigned; the companion takes only
+/// what comes from our own system id and the radio's component.
+pub struct RadioLink {
+    rx: Option<mpsc::Receiver<Received>>,
+}
+
+impl RadioLink {
+    /// Binds `bind` and reads it on a thread.
+    pub fn open(bind: SocketAddr) -> std::io::Result<Self> {
+        let sock = UdpSocket::bind(bind)?;
+        sock.set_read_timeout(Some(Duration::from_millis(200)))?;
+        let (tx, rx) = mpsc::channel(64);
+        std::thread::Builder::new()
+            .name("radio-rx".into())
+            .spawn(move || {
+                let mut buf = [0u8; 2048];
+                loop {
+                    match sock.recv_from(&mut buf) {
+                        Ok((n, _)) => {
+                            let mut out = Vec::new();
+                            proto::decode_all(&buf[..n], &mut DecodeStats::default(), |f| {
+                                out.push(f)
+                            });
+                            for f in out {
+                                if tx.blocking_send((f, Instant::now())).is_err() {
+                                    return;
+                                }
+                            }
+                        }
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                            ) =>
+                        {
+                            if tx.is_closed() {
+                                return;
+                            }
+                        }
+                        Err(e) => {
+                            tracing::debug!("radio report link: {e}");
+                            std::thread::sleep(Duration::from_millis(5));
+                        }
+                    }
+                }
+            })?;
+        Ok(Self { rx: Some(rx) })
+    }
+
+    /// No report socket: a receiver that never yields.
+    pub fn none() -> Self {
+        Self { rx: None }
+    }
+
+    /// The receiver of the frames read (once); without a socket, one whose sender is gone.
+    pub fn take_rx(&mut self) -> mpsc::Receiver<Received> {
+        self.rx.take().unwrap_or_else(|| mpsc::channel(1).1)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

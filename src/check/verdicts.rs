@@ -477,7 +477,8 @@ pub(super) fn link_quality_item(p: &PeerObs) -> Item {
     };
     let _ = write!(
         d,
-        "; RADIO_STATUS {}; RSSI and noise floor: this build reads sequence numbers only",
+        "; RADIO_STATUS {}; RSSI and noise floor come from link reports on [peers] \
+         radio_report_bind, not watched here",
         if p.radio_status > 0 {
             format!("heard ({} frames, not used)", p.radio_status)
         } else {

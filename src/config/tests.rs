@@ -47,6 +47,8 @@ fn full_config() -> DaemonConfig {
             .map(|k| [20.0 * k as f64, -100.0])
             .collect();
     }
+    // The radio adapter's port, so that it is written.
+    c.peers.radio_report_bind = Some("127.0.0.1:14601".parse().unwrap());
     // Every [signing] key, so that each is written.
     c.signing = SigningSection {
         key_file: Some("/etc/cmufc/formation.key".into()),

@@ -415,6 +415,7 @@ fn pymavlink_gcs_decodes_ardupilot_sitl_streams() {
 /// The daemon's config for a one-vehicle formation on the strict FC; its peer frames go
 /// to `hub_port`, where pymavlink listens.
 fn daemon_config(fc_port: u16, peer_port: u16, hub_port: u16, altitude_m: f64) -> String {
+    let radio_port = peer_port + 1;
     format!(
         r#"sysid = 1
 
@@ -426,6 +427,7 @@ auto_arm = true
 bind = "127.0.0.1:{peer_port}"
 send_to = ["127.0.0.1:{hub_port}"]
 broadcast = false
+radio_report_bind = "127.0.0.1:{radio_port}"
 
 [mission]
 vehicles = [1]
@@ -488,7 +490,15 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         .args(["--cruise", "20", "--timeout", "60"])
         .args(extra);
     let mut fc = Proc::spawn("px4_strict_fc.py", fc);
+    // The vehicle's radio adapter, in pymavlink: link reports of a -87.5 dBm floor.
+    let mut radio = Command::new(py);
+    radio
+        .arg(script("radio_report.py"))
+        .args(["--port", &(peer_port + 1).to_string(), "--sysid", "1"])
+        .args(["--floor-dbm", "-87.5", "--duration", "20"]);
+    let mut radio = Proc::spawn("radio_report.py", radio);
     let status = fc.finish(Duration::from_secs(90));
+    let _ = radio.finish(Duration::from_secs(30));
     let stopped = daemon.terminate();
     let hub_status = hub.terminate();
     let log = daemon.stderr();
@@ -588,7 +598,48 @@ fn strict_fc_run(py: &Path, name: &str, offset: u16, extra: &[&str]) -> (Value, 
         "peer link ({name}): pymavlink decoded {}, silent plan {}",
         p["counts"], p["silent_plans"]["1"]
     );
+    // The radio adapter's link reports reached the companion: its floor estimate is the
+    // -87.5 dBm reported (the daemon said it reads them), logged as FLOOR.
+    assert!(
+        log.contains("the radio's link reports on 127.0.0.1:"),
+        "{diag}"
+    );
+    let floors = floor_records(&dir);
+    eprintln!(
+        "radio link reports ({name}): {} FLOOR records",
+        floors.len()
+    );
+    assert!(floors.len() >= 5, "{} FLOOR records\n{diag}", floors.len());
+    assert!(
+        floors.iter().all(|f| (f + 87.5).abs() < 0.05),
+        "FLOOR {floors:?}"
+    );
     (r, log)
+}
+
+/// The `FLOOR` decisions of every field log under `dir`, dBm.
+fn floor_records(dir: &Path) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "tlog") {
+                let bytes = std::fs::read(&p).unwrap();
+                let recs = cmufc_core::tlog::read(&bytes, &mut Default::default());
+                for r in recs {
+                    if let Some(cmufc_core::tlog::Decision::Floor(x)) =
+                        cmufc_core::tlog::Decision::from_msg(&r.frame.msg)
+                    {
+                        out.push(x);
+                    }
+                }
+            }
+        }
+    }
+    out
 }
 
 fn events(r: &Value) -> Vec<String> {

@@ -271,7 +271,7 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
         .expect("the restarted daemon sent setpoints");
     let sp = sp.unwrap();
     let jump = (sp[0] - v[0]).hypot(sp[1] - v[1]);
-    // Unless its safety layer changed it (a `SAFETY` 1 record before the first setpoint:
+    // Unless its safety layer changed it (a `SAFETY` 1 record for the first setpoint:
     // the vehicle flew on unled and may have closed on a neighbour), and then it only
     // slows down, as in the lockstep test (tests/sim/repair.rs).
     let slower = sp[0].hypot(sp[1]) < v[0].hypot(v[1]);
@@ -284,16 +284,23 @@ fn launch_a_killed_daemon_restarts_resumes_and_its_setpoints_do_not_jump() {
 }
 
 /// Whether the daemon of `tlog` recorded `SAFETY` 1 (its safety layer changed the command)
-/// before it sent its first velocity setpoint.
+/// for its first velocity setpoint, or before it.
 fn safety_first(tlog: &Path) -> bool {
     use cmufc_core::proto::{DecodeStats, MavMessage};
     use cmufc_core::tlog::Decision;
     let bytes = std::fs::read(tlog).unwrap();
+    // A tick's decisions are logged after its setpoint: the first setpoint's own `SAFETY`
+    // record follows it, before the next pass.
+    let mut sent = false;
     for r in cmufc_core::tlog::read(&bytes, &mut DecodeStats::default()) {
         match Decision::from_msg(&r.frame.msg) {
             Some(Decision::Safety(true)) => return true,
+            Some(Decision::Pass) if sent => return false,
             _ if matches!(r.frame.msg, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)) => {
-                return false;
+                if sent {
+                    return false;
+                }
+                sent = true;
             }
             _ => {}
         }
