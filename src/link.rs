@@ -229,53 +229,30 @@ impl PeerLink {
         std::thread::Builder::new()
             .name("peer-rx".into())
             .spawn(move || {
-                let mut buf = [0u8; 2048];
-                loop {
-                    match rsock.recv_from(&mut buf) {
-                        Ok((n, from)) => {
-                            let mut out = Vec::new();
-                            gate.decode = DecodeStats::default();
-                            gate.admit(&buf[..n], signing_now(), |f| out.push(f));
-                            if let Ok(mut s) = s2.lock() {
-                                s.frames += gate.decode.frames;
-                                s.skipped_bytes += gate.decode.skipped_bytes;
-                                s.crc_errors += gate.decode.crc_errors;
-                                s.unknown += gate.decode.unknown;
-                            }
-                            if let Some(v) = &gate.verifier {
-                                if let Ok(mut a) = a2.lock() {
-                                    *a = v.stats;
-                                }
-                                n2.store(v.newest(), Ordering::Relaxed);
-                            }
-                            if let Ok(mut w) = w2.lock() {
-                                let at = Instant::now();
-                                for f in &out {
-                                    w.note(&f.header, from, at);
-                                }
-                            }
-                            for f in out {
-                                if tx.blocking_send((f, Instant::now())).is_err() {
-                                    return;
-                                }
-                            }
+                read_datagrams(&rsock, &tx, "peer link", |bytes, from| {
+                    let mut out = Vec::new();
+                    gate.decode = DecodeStats::default();
+                    gate.admit(bytes, signing_now(), |f| out.push(f));
+                    if let Ok(mut s) = s2.lock() {
+                        s.frames += gate.decode.frames;
+                        s.skipped_bytes += gate.decode.skipped_bytes;
+                        s.crc_errors += gate.decode.crc_errors;
+                        s.unknown += gate.decode.unknown;
+                    }
+                    if let Some(v) = &gate.verifier {
+                        if let Ok(mut a) = a2.lock() {
+                            *a = v.stats;
                         }
-                        Err(e)
-                            if matches!(
-                                e.kind(),
-                                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                            ) =>
-                        {
-                            if tx.is_closed() {
-                                return;
-                            }
-                        }
-                        Err(e) => {
-                            tracing::debug!("peer link: {e}");
-                            std::thread::sleep(Duration::from_millis(5));
+                        n2.store(v.newest(), Ordering::Relaxed);
+                    }
+                    if let Ok(mut w) = w2.lock() {
+                        let at = Instant::now();
+                        for f in &out {
+                            w.note(&f.header, from, at);
                         }
                     }
-                }
+                    out
+                });
             })?;
         Ok(Self {
             sock,
@@ -420,6 +397,43 @@ impl Drop for PeerLink {
     }
 }
 
+/// Reads `sock` until `tx` closes: each datagram's frames (`frames`, given the bytes and
+/// the sender) go to `tx`, stamped when they are handed over. A read timeout checks
+/// whether `tx` closed; another error is logged at debug level as `what`'s.
+fn read_datagrams(
+    sock: &UdpSocket,
+    tx: &mpsc::Sender<Received>,
+    what: &str,
+    mut frames: impl FnMut(&[u8], SocketAddr) -> Vec<Frame>,
+) {
+    let mut buf = [0u8; 2048];
+    loop {
+        match sock.recv_from(&mut buf) {
+            Ok((n, from)) => {
+                for f in frames(&buf[..n], from) {
+                    if tx.blocking_send((f, Instant::now())).is_err() {
+                        return;
+                    }
+                }
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                if tx.is_closed() {
+                    return;
+                }
+            }
+            Err(e) => {
+                tracing::debug!("{what}: {e}");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+    }
+}
+
 /// The vehicle's own radio reporting on itself (`[peers] radio_report_bind`): link reports
 /// (`cmufc_core::linkq::LinkReport`, one `DATA96` frame from our system id and component
 /// 68) that a radio adapter sends, for `Link::Radio`. Unsigned; the companion takes only
@@ -437,36 +451,11 @@ impl RadioLink {
         std::thread::Builder::new()
             .name("radio-rx".into())
             .spawn(move || {
-                let mut buf = [0u8; 2048];
-                loop {
-                    match sock.recv_from(&mut buf) {
-                        Ok((n, _)) => {
-                            let mut out = Vec::new();
-                            proto::decode_all(&buf[..n], &mut DecodeStats::default(), |f| {
-                                out.push(f)
-                            });
-                            for f in out {
-                                if tx.blocking_send((f, Instant::now())).is_err() {
-                                    return;
-                                }
-                            }
-                        }
-                        Err(e)
-                            if matches!(
-                                e.kind(),
-                                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                            ) =>
-                        {
-                            if tx.is_closed() {
-                                return;
-                            }
-                        }
-                        Err(e) => {
-                            tracing::debug!("radio report link: {e}");
-                            std::thread::sleep(Duration::from_millis(5));
-                        }
-                    }
-                }
+                read_datagrams(&sock, &tx, "radio report link", |bytes, _| {
+                    let mut out = Vec::new();
+                    proto::decode_all(bytes, &mut DecodeStats::default(), |f| out.push(f));
+                    out
+                });
             })?;
         Ok(Self { rx: Some(rx) })
     }
