@@ -303,9 +303,10 @@ pub struct StepInput<'a> {
     /// not slow for lag or stretch (the others' copies do not wait for it on that account),
     /// so that it catches up with them; `waiting` slows it as it slows every copy.
     pub straggler: bool,
-    /// A vehicle is cut off from us, its last news recent (we may be the one cut off): the
-    /// leader flies at most [`WAIT_FRACTION`] of the cruise speed, so that it can catch up.
-    /// Every copy slows alike, the straggler's too, so that they stay together.
+    /// A vehicle is cut off from us, its last news recent (we may be the one cut off), or
+    /// one says it is adrift (`Agent::leader_waits`): the leader flies at most
+    /// [`WAIT_FRACTION`] of the cruise speed, so that it can catch up. Every copy slows
+    /// alike, the straggler's too, so that they stay together.
     pub waiting: bool,
     /// Fresh states of vehicles that hold no slot (taken for lost, or no longer flying the
     /// formation: a pilot or the FC has them) but are still heard: the safety layer keeps

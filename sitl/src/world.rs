@@ -320,12 +320,9 @@ impl World {
         let floor = measure(self.floor_dbm(own));
         let rssi = heard
             .map(|(id, p)| {
-                let d = (p - own).norm();
-                (id, mw_to_dbm(self.model.uav_rx_power_mw(d)))
+                let r = mw_to_dbm(self.model.uav_rx_power_mw((p - own).norm()));
+                (id, measure(r))
             })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .map(|(id, r)| (id, measure(r)))
             .collect();
         LinkReport {
             floor_dbm: Some(floor),

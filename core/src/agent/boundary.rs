@@ -384,13 +384,10 @@ impl Agent {
         // must see what we saw).
         if header.component_id == COMP_ONBOARD
             && r != Err(Reject::Flood)
-            && let Some(slot) = u8::try_from(header.system_id)
-                .ok()
-                .filter(|&id| id != self.cfg.sysid)
-                .map(|id| self.slot_of_sysid[usize::from(id)])
-                .filter(|&s| s != u8::MAX)
+            && header.system_id != u32::from(self.cfg.sysid)
+            && let Some(slot) = self.member_slot(header.system_id)
         {
-            self.delivery[usize::from(slot)].observe(header.sequence, now);
+            self.delivery[slot].observe(header.sequence, now);
         }
         self.counted(r)
     }
@@ -424,6 +421,15 @@ impl Agent {
         self.counted(r)
     }
 
+    /// The slot of formation member `sysid`, if it is one.
+    fn member_slot(&self, sysid: u32) -> Option<usize> {
+        u8::try_from(sysid)
+            .ok()
+            .map(|id| self.slot_of_sysid[usize::from(id)])
+            .filter(|&s| s != u8::MAX)
+            .map(usize::from)
+    }
+
     pub(super) fn peer_input(
         &mut self,
         now: f64,
@@ -434,12 +440,7 @@ impl Agent {
         if sys == u32::from(self.cfg.sysid) {
             return Err(Reject::SpoofedOwnId);
         }
-        let slot = u8::try_from(sys)
-            .ok()
-            .map(|id| self.slot_of_sysid[usize::from(id)])
-            .filter(|&s| s != u8::MAX)
-            .map(usize::from)
-            .ok_or(Reject::UnknownPeer)?;
+        let slot = self.member_slot(sys).ok_or(Reject::UnknownPeer)?;
         if header.component_id == COMP_AUTOPILOT {
             // The vehicle's own FC, forwarded to the radio (a router on its companion
             // board): its position only, as evidence of where the vehicle is (`ghosts`),

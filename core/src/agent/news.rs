@@ -145,16 +145,19 @@ impl Agent {
             let ours = weight(self.own_slot);
             let best_other = if first.1 == from { second.0 } else { first.0 };
             let w = weight(from);
-            let fresh_ds = (STATUS_FRESH_S * 10.0) as u8;
-            let relayed = st
-                .ages_ds
-                .iter()
-                .enumerate()
-                .filter(|&(v, &age)| v < self.peers.len() && age <= fresh_ds)
-                .map(|(v, _)| weight(v))
-                .fold(f64::NEG_INFINITY, f64::max);
             let direct = w > ours && w >= best_other;
-            let via = relayed > ours.max(w).max(best_other);
+            // Only when no direct rule applies: this runs on every status received.
+            let via = !direct && {
+                let fresh_ds = (STATUS_FRESH_S * 10.0) as u8;
+                let relayed = st
+                    .ages_ds
+                    .iter()
+                    .enumerate()
+                    .filter(|&(v, &age)| v < self.peers.len() && age <= fresh_ds)
+                    .map(|(v, _)| weight(v))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                relayed > ours.max(w).max(best_other)
+            };
             if (direct || via) && self.leader_continuous(now, from, &st) {
                 self.law.follow(
                     f64::from(st.sigma),
