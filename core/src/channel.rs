@@ -140,6 +140,11 @@ impl Channel {
         mw_to_dbm(self.uav_rx_power_mw(d)) - mw_to_dbm(self.noise_mw + interference_mw)
     }
 
+    /// The noise power sigma^2, mW.
+    pub fn noise_mw(&self) -> f64 {
+        self.noise_mw
+    }
+
     /// SINR_th, dB.
     pub fn sinr_threshold_db(&self) -> f64 {
         10.0 * self.sinr_th.log10()

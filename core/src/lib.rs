@@ -50,6 +50,7 @@ pub mod params;
 pub mod planner;
 pub mod proto;
 pub mod push;
+pub mod radiomap;
 pub mod repair;
 pub mod safety;
 pub mod sapf;

@@ -1,0 +1,567 @@
+//! The interference map a formation builds from its radios' floors (issue 15,
+//! docs/algorithm.md §3.26): samples of the noise-plus-interference floor at known places,
+//! from every member, and the ground sources fitted to them. This is RSS-based source
+//! localisation on the paper's own channel (Eq. 5-9): each source's horizontal position and
+//! power are fitted by nonlinear least squares on the floors in dB, started from the
+//! configured interferers (a prior, not a requirement) and from a grid search for what the
+//! sources found so far leave unexplained.
+//!
+//! Pure: samples in, located sources out; time is an input.
+
+use crate::channel::{Channel, Interferer, dbm_to_mw, mw_to_dbm};
+use crate::geo::Ne;
+use nalgebra::{DMatrix, DVector};
+
+/// Samples kept, the newest: 48 s of a five-vehicle formation sharing one a second.
+pub const MAX_SAMPLES: usize = 240;
+/// A new sample replaces a kept one of the same vehicle closer than this, metres.
+pub const MIN_SEPARATION_M: f64 = 10.0;
+/// Samples needed before a fit, and their least spread (the largest distance from their
+/// centroid), metres: one source needs three places not on a line.
+pub const MIN_SAMPLES: usize = 12;
+const MIN_SPREAD_M: f64 = 50.0;
+/// Most sources fitted at once.
+pub const MAX_SOURCES: usize = 4;
+/// Spacing of the grid searched for a new source, and its reach beyond the samples, metres.
+const GRID_M: f64 = 50.0;
+const GRID_REACH_M: f64 = 600.0;
+/// Two sources closer than this are one, metres.
+const MERGE_M: f64 = 30.0;
+/// A fitted source stays within this of the samples' centroid, metres...
+const FIT_REACH_M: f64 = 2000.0;
+/// ... and its power within this range, dBm.
+const POWER_MIN_DBM: f64 = -20.0;
+const POWER_MAX_DBM: f64 = 70.0;
+/// Floor of the per-sample residual the model comparisons assume, dB: the reports' whole-dB
+/// rounding, so that a near-perfect fit does not make every extra source look significant.
+const RESIDUAL_FLOOR_DB: f64 = 0.3;
+/// A grid search runs when a residual exceeds this, dB...
+const UNEXPLAINED_DB: f64 = 3.0;
+/// ... at most this often, s.
+const SEARCH_EVERY_S: f64 = 6.0;
+/// Bounds of the margin the law's R_c keeps (twice the fit's residual RMS), dB.
+pub const MARGIN_MIN_DB: f64 = 1.0;
+/// See [`MARGIN_MIN_DB`].
+pub const MARGIN_MAX_DB: f64 = 10.0;
+
+/// One vehicle's floor where it was measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorSample {
+    /// The slot index of the vehicle that measured it.
+    pub from: usize,
+    /// Where, local NE metres.
+    pub pos: Ne,
+    /// Its noise-plus-interference floor, dBm.
+    pub floor_dbm: f64,
+    /// Agent time it was taken in, s.
+    pub t: f64,
+}
+
+/// What the map says of the ground sources.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Fit {
+    /// The located sources (powers as fitted, without the margin).
+    pub sources: Vec<Interferer>,
+    /// RMS of the floors' residuals against the fit, dB.
+    pub rms_db: f64,
+    /// Samples it was fitted to.
+    pub samples: usize,
+}
+
+impl Fit {
+    /// The margin the law's R_c keeps for the fit's uncertainty: twice its residual RMS,
+    /// within [`MARGIN_MIN_DB`, `MARGIN_MAX_DB`], dB.
+    pub fn margin_db(&self) -> f64 {
+        (2.0 * self.rms_db).clamp(MARGIN_MIN_DB, MARGIN_MAX_DB)
+    }
+
+    /// The sources as the law takes them: each power raised by [`Fit::margin_db`], so that
+    /// the floor it assumes is the fitted floor plus about two standard deviations.
+    pub fn with_margin(&self) -> Vec<Interferer> {
+        let m = self.margin_db();
+        self.sources
+            .iter()
+            .map(|s| Interferer {
+                pos: s.pos,
+                power_dbm: s.power_dbm + m,
+            })
+            .collect()
+    }
+}
+
+/// The formation's samples and the sources fitted to them.
+#[derive(Debug, Clone)]
+pub struct RadioMap {
+    channel: Channel,
+    altitude_m: f64,
+    samples: Vec<FloorSample>,
+    /// The configured interferers: where the first fit starts.
+    prior: Vec<Interferer>,
+    fit: Option<Fit>,
+    last_search: f64,
+}
+
+impl RadioMap {
+    /// An empty map for the mission's channel and altitude, with the configured interferers
+    /// as the prior.
+    pub fn new(channel: Channel, altitude_m: f64, prior: Vec<Interferer>) -> Self {
+        Self {
+            channel,
+            altitude_m,
+            samples: Vec::new(),
+            prior,
+            fit: None,
+            last_search: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Adds a sample: it replaces one of the same vehicle within [`MIN_SEPARATION_M`], else
+    /// the oldest once [`MAX_SAMPLES`] are kept.
+    pub fn add(&mut self, s: FloorSample) {
+        if !(s.floor_dbm.is_finite() && s.pos.x.is_finite() && s.pos.y.is_finite()) {
+            return;
+        }
+        if let Some(k) = self
+            .samples
+            .iter()
+            .position(|o| o.from == s.from && (o.pos - s.pos).norm() < MIN_SEPARATION_M)
+        {
+            self.samples.remove(k);
+        } else if self.samples.len() >= MAX_SAMPLES {
+            let oldest = (0..self.samples.len())
+                .min_by(|&a, &b| self.samples[a].t.total_cmp(&self.samples[b].t))
+                .unwrap_or(0);
+            self.samples.remove(oldest);
+        }
+        self.samples.push(s);
+    }
+
+    /// The samples kept.
+    pub fn samples(&self) -> &[FloorSample] {
+        &self.samples
+    }
+
+    /// The latest fit, if there was one.
+    pub fn fit(&self) -> Option<&Fit> {
+        self.fit.as_ref()
+    }
+
+    /// Fits the sources to the samples, from the last fit (or the prior), at agent time
+    /// `now`. Returns whether the fit changed.
+    pub fn refit(&mut self, now: f64) -> bool {
+        let n = self.samples.len();
+        if n < MIN_SAMPLES {
+            return false;
+        }
+        let c = self.centroid();
+        let spread = self
+            .samples
+            .iter()
+            .map(|s| (s.pos - c).norm())
+            .fold(0.0, f64::max);
+        if spread < MIN_SPREAD_M {
+            return false;
+        }
+        let start = match &self.fit {
+            Some(f) => &f.sources,
+            None => &self.prior,
+        };
+        let mut x = pack(start);
+        let mut sse = self.refine(&mut x, 10);
+        // Unexplained floors: look for one more source.
+        let worst = self.residuals(&x).amax();
+        if x.len() / 3 < MAX_SOURCES
+            && worst > UNEXPLAINED_DB
+            && now - self.last_search >= SEARCH_EVERY_S
+        {
+            self.last_search = now;
+            if let Some(q) = self.search(&x) {
+                let mut y = x.clone();
+                y.extend_from_slice(&q);
+                let sse_y = self.refine(&mut y, 20);
+                if self.significant(sse, sse_y, 3) {
+                    x = y;
+                    sse = sse_y;
+                }
+            }
+        }
+        // Sources the samples no longer need, or that merged.
+        let mut k = 0;
+        while k < x.len() / 3 {
+            let merged = (0..k).any(|j| {
+                (Ne::new(x[3 * j], x[3 * j + 1]) - Ne::new(x[3 * k], x[3 * k + 1])).norm() < MERGE_M
+            });
+            let mut without = x.clone();
+            without.drain(3 * k..3 * k + 3);
+            let sse_wo = self.sse(&without);
+            if merged || !self.significant(sse_wo, sse, 1) {
+                x = without;
+                sse = self.refine(&mut x, 10);
+            } else {
+                k += 1;
+            }
+        }
+        let dof = n.saturating_sub(x.len()).max(1);
+        let fit = Fit {
+            sources: unpack(&x),
+            rms_db: (sse / dof as f64).sqrt(),
+            samples: n,
+        };
+        let changed = self.fit.as_ref() != Some(&fit);
+        self.fit = Some(fit);
+        changed
+    }
+
+    fn centroid(&self) -> Ne {
+        let n = self.samples.len().max(1) as f64;
+        self.samples.iter().fold(Ne::zeros(), |a, s| a + s.pos) / n
+    }
+
+    /// Whether going from `sse_a` to `sse_b` with `extra` more parameters is worth them
+    /// (the Bayesian information criterion, with the residual floor).
+    fn significant(&self, sse_a: f64, sse_b: f64, extra: usize) -> bool {
+        let n = self.samples.len() as f64;
+        let floor = n * RESIDUAL_FLOOR_DB * RESIDUAL_FLOOR_DB;
+        n * (sse_a.max(floor) / sse_b.max(floor)).ln() > extra as f64 * n.ln()
+    }
+
+    /// Floor the sources `x` (packed) give at `p`, mW.
+    fn model_mw(&self, x: &[f64], p: Ne) -> f64 {
+        let mut total = self.channel.noise_mw();
+        for s in x.chunks_exact(3) {
+            let d = (p - Ne::new(s[0], s[1])).norm();
+            total += self
+                .channel
+                .interference_mw(d, self.altitude_m, dbm_to_mw(s[2]));
+        }
+        total
+    }
+
+    /// Residuals of the samples' floors against the sources `x`, dB.
+    fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        DVector::from_iterator(
+            self.samples.len(),
+            self.samples
+                .iter()
+                .map(|s| mw_to_dbm(self.model_mw(x, s.pos)) - s.floor_dbm),
+        )
+    }
+
+    fn sse(&self, x: &[f64]) -> f64 {
+        self.residuals(x).norm_squared()
+    }
+
+    /// Keeps each source within reach of the samples and its power in range.
+    fn clamp(&self, x: &mut [f64]) {
+        let c = self.centroid();
+        for s in x.chunks_exact_mut(3) {
+            let d = Ne::new(s[0], s[1]) - c;
+            if d.norm() > FIT_REACH_M {
+                let p = c + d * (FIT_REACH_M / d.norm());
+                (s[0], s[1]) = (p.x, p.y);
+            }
+            s[2] = s[2].clamp(POWER_MIN_DBM, POWER_MAX_DBM);
+        }
+    }
+
+    /// Levenberg-Marquardt on the packed sources `x` (north, east m; power dBm each), at
+    /// most `iters` steps, with a forward-difference Jacobian. Returns the final SSE, dB^2.
+    fn refine(&self, x: &mut Vec<f64>, iters: usize) -> f64 {
+        let k = x.len();
+        let mut r = self.residuals(x);
+        let mut sse = r.norm_squared();
+        if k == 0 {
+            return sse;
+        }
+        let n = r.len();
+        let mut lambda = 1e-2;
+        for _ in 0..iters {
+            let mut j = DMatrix::zeros(n, k);
+            for c in 0..k {
+                let h = if c % 3 == 2 { 0.05 } else { 0.5 };
+                let mut xp = x.clone();
+                xp[c] += h;
+                j.set_column(c, &((self.residuals(&xp) - &r) / h));
+            }
+            let jtj = j.transpose() * &j;
+            let g = j.transpose() * &r;
+            let mut improved = false;
+            for _ in 0..8 {
+                let mut a = jtj.clone();
+                for i in 0..k {
+                    a[(i, i)] += lambda * jtj[(i, i)].max(1e-9);
+                }
+                let Some(ch) = a.cholesky() else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let step = ch.solve(&(-&g));
+                let mut y: Vec<f64> = x.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
+                self.clamp(&mut y);
+                let ry = self.residuals(&y);
+                let sse_y = ry.norm_squared();
+                if sse_y < sse {
+                    let gain = sse - sse_y;
+                    *x = y;
+                    r = ry;
+                    sse = sse_y;
+                    lambda = (lambda / 3.0).max(1e-7);
+                    improved = gain > 1e-6 * sse.max(1e-9);
+                    break;
+                }
+                lambda *= 4.0;
+            }
+            if !improved {
+                break;
+            }
+        }
+        sse
+    }
+
+    /// The grid point (and its power) where one more source best explains what the
+    /// sources `x` leave of the floors: a least-squares fit of the excess in linear power,
+    /// relative to each floor (close to a fit in dB), which has a closed form per point.
+    fn search(&self, x: &[f64]) -> Option<[f64; 3]> {
+        let floors: Vec<(Ne, f64, f64)> = self
+            .samples
+            .iter()
+            .map(|s| {
+                let f = dbm_to_mw(s.floor_dbm);
+                (s.pos, f, (f - self.model_mw(x, s.pos)).max(0.0))
+            })
+            .collect();
+        let (mut lo, mut hi) = (Ne::repeat(f64::INFINITY), Ne::repeat(f64::NEG_INFINITY));
+        for &(p, ..) in &floors {
+            lo = lo.inf(&p);
+            hi = hi.sup(&p);
+        }
+        lo -= Ne::repeat(GRID_REACH_M);
+        hi += Ne::repeat(GRID_REACH_M);
+        let existing: Vec<Ne> = x.chunks_exact(3).map(|s| Ne::new(s[0], s[1])).collect();
+        let mut best: Option<(f64, [f64; 3])> = None;
+        let (rows, cols) = (
+            ((hi.x - lo.x) / GRID_M).ceil() as usize,
+            ((hi.y - lo.y) / GRID_M).ceil() as usize,
+        );
+        for i in 0..=rows {
+            for j in 0..=cols {
+                let q = lo + Ne::new(i as f64 * GRID_M, j as f64 * GRID_M);
+                if existing.iter().any(|e| (e - q).norm() < MERGE_M) {
+                    continue;
+                }
+                let (mut a, mut b) = (0.0, 0.0);
+                for &(p, f, e) in &floors {
+                    let g = self
+                        .channel
+                        .interference_mw((p - q).norm(), self.altitude_m, 1.0)
+                        / f;
+                    a += g * e / f;
+                    b += g * g;
+                }
+                if a <= 0.0 || b <= 0.0 {
+                    continue;
+                }
+                // The squared relative residual falls by a^2 / b at the best power a / b.
+                let gain = a * a / b;
+                if best.is_none_or(|(g, _)| gain > g) {
+                    let p = mw_to_dbm(a / b).clamp(POWER_MIN_DBM, POWER_MAX_DBM);
+                    best = Some((gain, [q.x, q.y, p]));
+                }
+            }
+        }
+        best.map(|(_, q)| q)
+    }
+}
+
+fn pack(s: &[Interferer]) -> Vec<f64> {
+    s.iter()
+        .flat_map(|i| [i.pos.x, i.pos.y, i.power_dbm])
+        .collect()
+}
+
+fn unpack(x: &[f64]) -> Vec<Interferer> {
+    x.chunks_exact(3)
+        .map(|s| Interferer {
+            pos: Ne::new(s[0], s[1]),
+            power_dbm: s[2],
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::ChannelParams;
+
+    /// Floors along five parallel tracks 100 m apart, as a V formation flies them, from
+    /// `sources`, with `noise(i)` dB added to sample i, rounded to whole dB.
+    fn flown(
+        map: &mut RadioMap,
+        sources: &[Interferer],
+        until_east: f64,
+        noise: impl Fn(usize) -> f64,
+    ) {
+        let ch = Channel::new(&ChannelParams::default());
+        let mw: Vec<_> = sources
+            .iter()
+            .map(|s| (s.pos, dbm_to_mw(s.power_dbm)))
+            .collect();
+        let mut i = 0;
+        let mut east = 0.0;
+        while east <= until_east {
+            for v in 0..5 {
+                let p = Ne::new(
+                    -200.0 + 100.0 * v as f64,
+                    east - 50.0 * (v as f64 - 2.0).abs(),
+                );
+                let floor = ch.noise_mw()
+                    + mw.iter()
+                        .map(|&(q, w)| ch.interference_mw((p - q).norm(), 100.0, w))
+                        .sum::<f64>();
+                map.add(FloorSample {
+                    from: v,
+                    pos: p,
+                    floor_dbm: (mw_to_dbm(floor) + noise(i)).round(),
+                    t: east / 10.0,
+                });
+                i += 1;
+            }
+            east += 10.0;
+        }
+    }
+
+    fn map(prior: Vec<Interferer>) -> RadioMap {
+        RadioMap::new(Channel::new(&ChannelParams::default()), 100.0, prior)
+    }
+
+    fn fit_while_flying(m: &mut RadioMap, truth: &[Interferer], until_east: f64) {
+        let mut east = 100.0;
+        while east <= until_east {
+            let mut fresh = map(m.prior.clone());
+            flown(&mut fresh, truth, east, |i| {
+                ((i * 7919) % 13) as f64 / 6.0 - 1.0
+            });
+            fresh.fit = m.fit.clone();
+            fresh.last_search = m.last_search;
+            fresh.refit(east / 10.0);
+            *m = fresh;
+            east += 20.0;
+        }
+    }
+
+    #[test]
+    fn one_unknown_source_is_located_from_the_formation_passing_it() {
+        let truth = [Interferer {
+            pos: Ne::new(-100.0, 550.0),
+            power_dbm: 23.0,
+        }];
+        let mut m = map(Vec::new());
+        fit_while_flying(&mut m, &truth, 400.0);
+        let f = m.fit().expect("a fit");
+        assert_eq!(f.sources.len(), 1, "{f:?}");
+        let s = f.sources[0];
+        assert!((s.pos - truth[0].pos).norm() < 40.0, "{f:?}");
+        assert!((s.power_dbm - 23.0).abs() < 2.0, "{f:?}");
+        assert!(f.rms_db < 1.2, "{f:?}");
+    }
+
+    #[test]
+    fn a_configured_source_at_the_wrong_power_is_corrected() {
+        let truth = [Interferer {
+            pos: Ne::new(100.0, 700.0),
+            power_dbm: 32.0,
+        }];
+        let prior = vec![Interferer {
+            pos: Ne::new(100.0, 700.0),
+            power_dbm: 26.0,
+        }];
+        let mut m = map(prior);
+        fit_while_flying(&mut m, &truth, 300.0);
+        let f = m.fit().expect("a fit");
+        assert_eq!(f.sources.len(), 1, "{f:?}");
+        assert!((f.sources[0].power_dbm - 32.0).abs() < 1.5, "{f:?}");
+    }
+
+    #[test]
+    fn two_sources_are_told_apart_and_none_is_invented() {
+        let truth = [
+            Interferer {
+                pos: Ne::new(-100.0, 550.0),
+                power_dbm: 23.0,
+            },
+            Interferer {
+                pos: Ne::new(100.0, 1100.0),
+                power_dbm: 26.0,
+            },
+        ];
+        let mut m = map(Vec::new());
+        fit_while_flying(&mut m, &truth, 1000.0);
+        let f = m.fit().expect("a fit");
+        assert_eq!(f.sources.len(), 2, "{f:?}");
+        for t in &truth {
+            let near = f
+                .sources
+                .iter()
+                .map(|s| (s.pos - t.pos).norm())
+                .fold(f64::INFINITY, f64::min);
+            assert!(near < 60.0, "{t:?} in {f:?}");
+        }
+        // No source at all: the floor is the noise, and nothing is fitted.
+        let mut quiet = map(Vec::new());
+        fit_while_flying(&mut quiet, &[], 600.0);
+        assert!(quiet.fit().expect("a fit").sources.is_empty());
+    }
+
+    #[test]
+    fn the_margin_raises_every_power_by_twice_the_rms_within_bounds() {
+        let f = Fit {
+            sources: vec![Interferer {
+                pos: Ne::zeros(),
+                power_dbm: 20.0,
+            }],
+            rms_db: 2.0,
+            samples: 50,
+        };
+        assert_eq!(f.with_margin()[0].power_dbm, 24.0);
+        let tight = Fit {
+            rms_db: 0.1,
+            ..f.clone()
+        };
+        assert_eq!(tight.margin_db(), MARGIN_MIN_DB);
+        let loose = Fit { rms_db: 30.0, ..f };
+        assert_eq!(loose.margin_db(), MARGIN_MAX_DB);
+    }
+
+    #[test]
+    fn bad_samples_are_dropped_and_the_store_is_bounded() {
+        let mut m = map(Vec::new());
+        m.add(FloorSample {
+            from: 0,
+            pos: Ne::zeros(),
+            floor_dbm: f64::NAN,
+            t: 0.0,
+        });
+        assert!(m.samples().is_empty());
+        for i in 0..(2 * MAX_SAMPLES) {
+            m.add(FloorSample {
+                from: i % 5,
+                pos: Ne::new(0.0, 20.0 * i as f64),
+                floor_dbm: -90.0,
+                t: i as f64,
+            });
+        }
+        assert_eq!(m.samples().len(), MAX_SAMPLES);
+        assert!(m.samples().iter().all(|s| s.t >= MAX_SAMPLES as f64));
+        // Hovering: one vehicle's samples in one place replace each other.
+        let mut h = map(Vec::new());
+        for i in 0..50 {
+            h.add(FloorSample {
+                from: 1,
+                pos: Ne::new(0.1 * i as f64, 0.0),
+                floor_dbm: -90.0,
+                t: i as f64,
+            });
+        }
+        assert_eq!(h.samples().len(), 1);
+    }
+}
