@@ -62,6 +62,7 @@ fn mission(uavs: usize, shape: Shape) -> Mission {
         law: LawParams::default(),
         channel: ChannelParams::default(),
         homes: Vec::new(),
+        sense_interference: false,
     }
 }
 

@@ -192,6 +192,11 @@ pub struct MissionConfig {
     /// (default): each takes off beneath its start slot.
     #[serde(default)]
     pub homes: Vec<[f64; 2]>,
+    /// Sense the interference (docs/algorithm.md §3.26): share the radio's floor with the
+    /// formation and take R_c from the sources located in the floors, `interferers` being
+    /// the prior. Needs link reports (`[peers] radio_report_bind`). Default false.
+    #[serde(default)]
+    pub sense_interference: bool,
 }
 fn default_shape() -> Shape {
     Shape::V
@@ -615,6 +620,7 @@ impl DaemonConfig {
             law: self.law.clone(),
             channel: self.channel.clone(),
             homes: m.homes.iter().map(|h| ne(h[0], h[1])).collect(),
+            sense_interference: m.sense_interference,
         }
     }
 }

@@ -147,6 +147,7 @@ pub fn sitl_configs(
                     })
                     .collect(),
                 homes: m.homes.iter().map(|h| [h.x, h.y]).collect(),
+                sense_interference: m.sense_interference,
             },
             rates: Rates::default(),
             timeouts: Timeouts::default(),

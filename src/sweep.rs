@@ -56,6 +56,9 @@ pub enum InterferenceArg {
     Configured,
     /// No interferer at all.
     Blind,
+    /// The configured interferers as a prior; the daemons locate the others from their
+    /// radios' floors (docs/algorithm.md §3.26).
+    Sensed,
 }
 
 impl From<InterferenceArg> for cmufc_sitl::world::Knowledge {
@@ -64,6 +67,7 @@ impl From<InterferenceArg> for cmufc_sitl::world::Knowledge {
             InterferenceArg::Oracle => Self::Oracle,
             InterferenceArg::Configured => Self::Configured,
             InterferenceArg::Blind => Self::Blind,
+            InterferenceArg::Sensed => Self::Sensed,
         }
     }
 }

@@ -371,6 +371,84 @@ impl SilentReport {
     }
 }
 
+/// `V2_EXTENSION.message_type` of a floor share ([`FloorShare`]).
+pub const FLOOR_MESSAGE_TYPE: u16 = 0x8C42;
+/// Floor share payload version.
+pub const FLOOR_VERSION: u8 = 1;
+
+/// A sender's noise-plus-interference floor where it measured it: the swarm status's radio
+/// part, sent once a second by a companion that senses the interference (`[mission]
+/// sense_interference`), from which every member builds the same interference map
+/// (`crate::radiomap`, docs/algorithm.md §3.26). Apart from the status, which has no room
+/// left at [`MAX_VEHICLES`].
+///
+/// | bytes | field |
+/// |---|---|
+/// | 0 | version (1) |
+/// | 1-2 | floor, 0.1 dBm (i16) |
+/// | 3 | its spread, 0.1 dB (u8, saturating) |
+/// | 4-7, 8-11 | where: north, east, m (f32, the mission's local frame) |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorShare {
+    /// Floor, dBm.
+    pub floor_dbm: f64,
+    /// Its spread, dB.
+    pub spread_db: f64,
+    /// Where it was measured, local NED, m.
+    pub pos: crate::geo::Ne,
+}
+
+/// Floors a share may give, dBm: from below any receiver's thermal noise to a transmitter
+/// beside the antenna.
+pub const FLOOR_RANGE_DBM: (f64, f64) = (-150.0, 0.0);
+
+impl FloorShare {
+    /// The `V2_EXTENSION` carrying this share, to everyone.
+    pub fn to_message(&self) -> MavMessage {
+        let mut p = [0u8; 249];
+        p[0] = FLOOR_VERSION;
+        let f = (self.floor_dbm * 10.0).round().clamp(-32768.0, 32767.0) as i16;
+        p[1..3].copy_from_slice(&f.to_le_bytes());
+        p[3] = (self.spread_db * 10.0).round().clamp(0.0, 255.0) as u8;
+        p[4..8].copy_from_slice(&(self.pos.x as f32).to_le_bytes());
+        p[8..12].copy_from_slice(&(self.pos.y as f32).to_le_bytes());
+        MavMessage::V2_EXTENSION(V2_EXTENSION_DATA {
+            message_type: FLOOR_MESSAGE_TYPE,
+            target_network: 0,
+            target_system: 0,
+            target_component: 0,
+            payload: p,
+        })
+    }
+
+    /// Decodes and validates a share: a floor in [`FLOOR_RANGE_DBM`], a place within 100 km
+    /// of the origin.
+    pub fn from_extension(d: &V2_EXTENSION_DATA) -> Result<Self, StatusError> {
+        if d.message_type != FLOOR_MESSAGE_TYPE {
+            return Err(StatusError::NotStatus);
+        }
+        let p = &d.payload;
+        if p[0] != FLOOR_VERSION {
+            return Err(StatusError::Version(p[0]));
+        }
+        let floor_dbm = f64::from(i16::from_le_bytes([p[1], p[2]])) / 10.0;
+        let f = |i: usize| f64::from(f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]));
+        let pos = crate::geo::ne(f(4), f(8));
+        let inside = |v: f64| v.is_finite() && v.abs() <= 1e5;
+        if !((FLOOR_RANGE_DBM.0..=FLOOR_RANGE_DBM.1).contains(&floor_dbm)
+            && inside(pos.x)
+            && inside(pos.y))
+        {
+            return Err(StatusError::BadValue);
+        }
+        Ok(Self {
+            floor_dbm,
+            spread_db: f64::from(p[3]) / 10.0,
+            pos,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -512,6 +590,31 @@ mod tests {
         assert_eq!(
             SwarmStatus::from_extension(&d, 5),
             Err(StatusError::NotStatus)
+        );
+    }
+
+    #[test]
+    fn a_floor_share_round_trips_and_bad_values_are_refused() {
+        let share = FloorShare {
+            floor_dbm: -87.3,
+            spread_db: 1.2,
+            pos: crate::geo::ne(-120.5, 640.25),
+        };
+        let MavMessage::V2_EXTENSION(d) = share.to_message() else {
+            panic!("not an extension");
+        };
+        assert_eq!(FloorShare::from_extension(&d), Ok(share));
+        let mut bad = d.clone();
+        bad.payload[1..3].copy_from_slice(&100i16.to_le_bytes());
+        assert_eq!(FloorShare::from_extension(&bad), Err(StatusError::BadValue));
+        let mut far = d.clone();
+        far.payload[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert_eq!(FloorShare::from_extension(&far), Err(StatusError::BadValue));
+        let mut other = d;
+        other.payload[0] = 9;
+        assert_eq!(
+            FloorShare::from_extension(&other),
+            Err(StatusError::Version(9))
         );
     }
 }

@@ -104,6 +104,7 @@ pub mod fuzzing {
                 law: LawParams::default(),
                 channel: ChannelParams::default(),
                 homes: Vec::new(),
+                sense_interference: false,
             };
             Arc::new(LawContext::new(&m).expect("the harness mission is valid"))
         })

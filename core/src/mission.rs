@@ -68,6 +68,12 @@ pub struct Mission {
     /// start slot, and there is nothing to assemble.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub homes: Vec<Ne>,
+    /// Sense the interference (docs/algorithm.md §3.26): every member shares its radio's
+    /// floor where it measures it (`gossip::FloorShare`), and the law takes R_c from the
+    /// sources located in them (`radiomap`), `interferers` being the prior. False: R_c
+    /// from `interferers` alone.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sense_interference: bool,
 }
 
 impl Mission {

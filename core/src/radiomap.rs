@@ -20,8 +20,13 @@ pub const MIN_SEPARATION_M: f64 = 10.0;
 /// centroid), metres: one source needs three places not on a line.
 pub const MIN_SAMPLES: usize = 12;
 const MIN_SPREAD_M: f64 = 50.0;
-/// Most sources fitted at once.
+/// Most sources refined at once...
 pub const MAX_SOURCES: usize = 4;
+/// ... and kept, with those the samples can no longer judge.
+pub const MAX_KEPT: usize = 8;
+/// A source adding less than this to every sample's floor is beyond the samples' judgement,
+/// and kept as it is, dB.
+const SUPPORT_DB: f64 = 0.5;
 /// Spacing of the grid searched for a new source, and its reach beyond the samples, metres.
 const GRID_M: f64 = 50.0;
 const GRID_REACH_M: f64 = 600.0;
@@ -166,11 +171,25 @@ impl RadioMap {
             Some(f) => &f.sources,
             None => &self.prior,
         };
-        let mut x = pack(start);
-        let mut sse = self.refine(&mut x, 10);
+        // Sources the samples cannot judge (they are far from all of them: the formation
+        // has flown on) are kept as they are, first in `x`; the others are refined.
+        let all = pack(start);
+        let (mut x, mut active) = (Vec::new(), Vec::new());
+        for k in 0..all.len() / 3 {
+            let s = &all[3 * k..3 * k + 3];
+            if self.contribution_db(&all, k) >= SUPPORT_DB {
+                active.extend_from_slice(s);
+            } else {
+                x.extend_from_slice(s);
+            }
+        }
+        let first = x.len();
+        x.extend(active);
+        let mut sse = self.refine(&mut x, first, 10);
         // Unexplained floors: look for one more source.
         let worst = self.residuals(&x).amax();
-        if x.len() / 3 < MAX_SOURCES
+        if (x.len() - first) / 3 < MAX_SOURCES
+            && x.len() / 3 < MAX_KEPT
             && worst > UNEXPLAINED_DB
             && now - self.last_search >= SEARCH_EVERY_S
         {
@@ -178,15 +197,15 @@ impl RadioMap {
             if let Some(q) = self.search(&x) {
                 let mut y = x.clone();
                 y.extend_from_slice(&q);
-                let sse_y = self.refine(&mut y, 20);
+                let sse_y = self.refine(&mut y, first, 20);
                 if self.significant(sse, sse_y, 3) {
                     x = y;
                     sse = sse_y;
                 }
             }
         }
-        // Sources the samples no longer need, or that merged.
-        let mut k = 0;
+        // Refined sources the samples no longer need, or that merged.
+        let mut k = first / 3;
         while k < x.len() / 3 {
             let merged = (0..k).any(|j| {
                 (Ne::new(x[3 * j], x[3 * j + 1]) - Ne::new(x[3 * k], x[3 * k + 1])).norm() < MERGE_M
@@ -196,12 +215,12 @@ impl RadioMap {
             let sse_wo = self.sse(&without);
             if merged || !self.significant(sse_wo, sse, 1) {
                 x = without;
-                sse = self.refine(&mut x, 10);
+                sse = self.refine(&mut x, first, 10);
             } else {
                 k += 1;
             }
         }
-        let dof = n.saturating_sub(x.len()).max(1);
+        let dof = n.saturating_sub(x.len() - first).max(1);
         let fit = Fit {
             sources: unpack(&x),
             rms_db: (sse / dof as f64).sqrt(),
@@ -247,6 +266,16 @@ impl RadioMap {
         )
     }
 
+    /// How much source `k` of `x` adds to the floor at the sample where it adds most, dB.
+    fn contribution_db(&self, x: &[f64], k: usize) -> f64 {
+        let mut without = x.to_vec();
+        without.drain(3 * k..3 * k + 3);
+        self.samples
+            .iter()
+            .map(|s| mw_to_dbm(self.model_mw(x, s.pos)) - mw_to_dbm(self.model_mw(&without, s.pos)))
+            .fold(0.0, f64::max)
+    }
+
     fn sse(&self, x: &[f64]) -> f64 {
         self.residuals(x).norm_squared()
     }
@@ -264,10 +293,11 @@ impl RadioMap {
         }
     }
 
-    /// Levenberg-Marquardt on the packed sources `x` (north, east m; power dBm each), at
-    /// most `iters` steps, with a forward-difference Jacobian. Returns the final SSE, dB^2.
-    fn refine(&self, x: &mut Vec<f64>, iters: usize) -> f64 {
-        let k = x.len();
+    /// Levenberg-Marquardt on the packed sources `x` (north, east m; power dBm each) from
+    /// index `first` on (those before stay), at most `iters` steps, with a forward-difference
+    /// Jacobian. Returns the final SSE, dB^2.
+    fn refine(&self, x: &mut Vec<f64>, first: usize, iters: usize) -> f64 {
+        let k = x.len() - first;
         let mut r = self.residuals(x);
         let mut sse = r.norm_squared();
         if k == 0 {
@@ -280,7 +310,7 @@ impl RadioMap {
             for c in 0..k {
                 let h = if c % 3 == 2 { 0.05 } else { 0.5 };
                 let mut xp = x.clone();
-                xp[c] += h;
+                xp[first + c] += h;
                 j.set_column(c, &((self.residuals(&xp) - &r) / h));
             }
             let jtj = j.transpose() * &j;
@@ -296,8 +326,11 @@ impl RadioMap {
                     continue;
                 };
                 let step = ch.solve(&(-&g));
-                let mut y: Vec<f64> = x.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
-                self.clamp(&mut y);
+                let mut y = x.clone();
+                for (a, b) in y[first..].iter_mut().zip(step.iter()) {
+                    *a += b;
+                }
+                self.clamp(&mut y[first..]);
                 let ry = self.residuals(&y);
                 let sse_y = ry.norm_squared();
                 if sse_y < sse {

@@ -79,6 +79,18 @@ pub enum Decision {
     Floor(f64),
     /// `FLOOR_SD`: its spread, dB.
     FloorSd(f64),
+    /// `MAP_N`: sources the interference map located (a new fit, `radiomap`).
+    MapSources(usize),
+    /// `MAP_RMS`: the fit's residual RMS, dB.
+    MapRms(f64),
+    /// `MAP_MARGIN`: the margin the law's R_c keeps for it, dB.
+    MapMargin(f64),
+    /// `LOC<k>_N`, `LOC<k>_E`: where the map puts source k, m (local NED).
+    LocN(u8, f64),
+    /// See [`Decision::LocN`].
+    LocE(u8, f64),
+    /// `LOC<k>_DBM`: source k's fitted power, dBm (without the margin).
+    LocDbm(u8, f64),
     /// `LINKS`: usable links this vehicle sees.
     Links(f64),
     /// `KNOWN`: vehicles it knows, itself included.
@@ -144,6 +156,12 @@ impl Decision {
             DlvOf(id, x) => (format!("DLV_{id}").into(), x),
             Floor(x) => ("FLOOR".into(), x),
             FloorSd(x) => ("FLOOR_SD".into(), x),
+            MapSources(k) => ("MAP_N".into(), k as f64),
+            MapRms(x) => ("MAP_RMS".into(), x),
+            MapMargin(x) => ("MAP_MARGIN".into(), x),
+            LocN(k, x) => (format!("LOC{k}_N").into(), x),
+            LocE(k, x) => (format!("LOC{k}_E").into(), x),
+            LocDbm(k, x) => (format!("LOC{k}_DBM").into(), x),
             Links(x) => ("LINKS".into(), x),
             Known(x) => ("KNOWN".into(), x),
             Lambda2(x) => ("LAMBDA2".into(), x),
@@ -210,6 +228,19 @@ impl Decision {
             "HEARD" => Heard(value as u8),
             "FLOOR" => Floor(value),
             "FLOOR_SD" => FloorSd(value),
+            "MAP_N" => MapSources(value as usize),
+            "MAP_RMS" => MapRms(value),
+            "MAP_MARGIN" => MapMargin(value),
+            n if n.starts_with("LOC") => {
+                let (k, field) = n[3..].split_once('_')?;
+                let k: u8 = k.parse().ok()?;
+                match field {
+                    "N" => LocN(k, value),
+                    "E" => LocE(k, value),
+                    "DBM" => LocDbm(k, value),
+                    _ => return None,
+                }
+            }
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
                     RcOf(id.parse().ok()?, value)
@@ -254,6 +285,22 @@ pub fn network(
     v.push(Decision::Links(view.usable_links as f64));
     v.push(Decision::Known(view.known as f64));
     v.push(Decision::Lambda2(view.lambda2));
+    v.iter().map(|d| d.to_msg(time_boot_ms)).collect()
+}
+
+/// A new fit of the interference map: `MAP_N`, `MAP_RMS`, `MAP_MARGIN` and each located
+/// source's `LOC<k>_N`, `LOC<k>_E`, `LOC<k>_DBM` ([`Decision`]).
+pub fn map_fit(time_boot_ms: u32, fit: &crate::radiomap::Fit) -> Vec<MavMessage> {
+    use Decision::*;
+    let mut v = vec![
+        MapSources(fit.sources.len()),
+        MapRms(fit.rms_db),
+        MapMargin(fit.margin_db()),
+    ];
+    for (k, s) in fit.sources.iter().enumerate().take(9) {
+        let k = k as u8;
+        v.extend([LocN(k, s.pos.x), LocE(k, s.pos.y), LocDbm(k, s.power_dbm)]);
+    }
     v.iter().map(|d| d.to_msg(time_boot_ms)).collect()
 }
 
@@ -445,11 +492,19 @@ mod decision_tests {
             FenceCut(2.5),
             Brake(2.5),
             BrakeLag(0.75),
+            MapSources(2),
+            MapRms(0.75),
+            MapMargin(1.5),
+            LocN(0, -101.5),
+            LocE(1, 1090.25),
+            LocDbm(1, 25.5),
         ];
         for d in all {
             assert_eq!(Decision::from_msg(&d.to_msg(1234)), Some(d), "{d:?}");
         }
         assert_eq!(Decision::parse("NOPE", 1.0), None);
         assert_eq!(Decision::parse("RC_x", 1.0), None);
+        assert_eq!(Decision::parse("LOC1_X", 1.0), None);
+        assert_eq!(Decision::parse("LOCx_N", 1.0), None);
     }
 }

@@ -599,6 +599,7 @@ mod tests {
             law: LawParams::default(),
             channel: ChannelParams::default(),
             homes: Vec::new(),
+            sense_interference: false,
         }
     }
 

@@ -616,6 +616,7 @@ impl Scenario {
             law: self.law.clone(),
             channel: self.channel.clone(),
             homes: Vec::new(),
+            sense_interference: false,
         }
     }
 
@@ -727,6 +728,7 @@ impl Scenario {
             };
             let mut mission = self.mission_skeleton(obstacles, interferers, controller);
             mission.channel = channel;
+            mission.sense_interference = self.sim.interference == crate::world::Knowledge::Sensed;
             let spawn = if let Some(mut homes) = self.homes(heading0) {
                 cmufc_core::assembly::order_homes(&mut homes, &ctx.start_slots());
                 mission.homes = homes.clone();

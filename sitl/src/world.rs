@@ -86,6 +86,9 @@ pub enum Knowledge {
     Configured,
     /// No interferer: the same law, with the R_c of a world without interference.
     Blind,
+    /// As `Configured`, and the daemons sense the interference (`[mission]
+    /// sense_interference`): the configured interferers are their prior.
+    Sensed,
 }
 
 impl Knowledge {
@@ -95,6 +98,7 @@ impl Knowledge {
             Knowledge::Oracle => "oracle",
             Knowledge::Configured => "configured",
             Knowledge::Blind => "blind",
+            Knowledge::Sensed => "sensed",
         }
     }
 }
@@ -237,7 +241,7 @@ impl World {
                     ..assumed.clone()
                 },
             ),
-            Knowledge::Configured => (
+            Knowledge::Configured | Knowledge::Sensed => (
                 self.interferers
                     .iter()
                     .filter(|i| i.known)
@@ -272,7 +276,7 @@ impl World {
     pub fn differs_from_told(&self, k: Knowledge, assumed: &ChannelParams) -> bool {
         match k {
             Knowledge::Oracle => self.has_shadowing(),
-            Knowledge::Configured => !self.fully_configured(assumed),
+            Knowledge::Configured | Knowledge::Sensed => !self.fully_configured(assumed),
             Knowledge::Blind => !self.interferers.is_empty(),
         }
     }

@@ -86,6 +86,7 @@ fn mission(uavs: usize) -> Mission {
         law: LawParams::default(),
         channel: ChannelParams::default(),
         homes: Vec::new(),
+        sense_interference: false,
     }
 }
 

@@ -409,6 +409,7 @@ impl Agent {
                 Ok(rep) => {
                     if let Some(f) = rep.floor_dbm {
                         self.floor.observe(f, now);
+                        self.sense_floor(now, f);
                     }
                     Ok(())
                 }
@@ -564,6 +565,12 @@ impl Agent {
                         from.push((slot, r, now));
                     }
                 }
+            }
+            MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::FLOOR_MESSAGE_TYPE => {
+                // Its radio's floor where it measured it (`sensing`).
+                let share =
+                    crate::gossip::FloorShare::from_extension(d).map_err(|_| Reject::BadStatus)?;
+                self.heard_floor(slot, now, share);
             }
             MavMessage::V2_EXTENSION(d) if d.message_type == crate::gossip::PLAN_MESSAGE_TYPE => {
                 // What its FC does if its companion dies (`ghosts`).

@@ -26,6 +26,7 @@ mod ghosts;
 mod identity;
 mod news;
 mod reassign;
+mod sensing;
 mod start_gate;
 
 pub use boundary::{Reject, Rejects};
@@ -216,6 +217,8 @@ pub struct Agent {
     delivery: Vec<crate::linkq::SeqDelivery>,
     /// Our own noise-plus-interference floor, from our radio's link reports (issue 15).
     floor: crate::linkq::FloorEstimate,
+    /// The interference map, when the mission senses it (`sensing`).
+    sensing: Option<Box<sensing::Sensing>>,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
     /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
@@ -333,6 +336,10 @@ impl Agent {
             slot_of_sysid[usize::from(id)] = slot as u8;
         }
         let identity = Assignment::identity(n);
+        let sensing = ctx
+            .mission
+            .sense_interference
+            .then(|| Box::new(sensing::Sensing::new(&ctx)));
         Ok(Self {
             law: LawState::new(&ctx),
             ctx,
@@ -351,6 +358,7 @@ impl Agent {
             peer_adrift: vec![f64::NEG_INFINITY; n],
             delivery: vec![crate::linkq::SeqDelivery::default(); n],
             floor: crate::linkq::FloorEstimate::default(),
+            sensing,
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
@@ -593,6 +601,7 @@ impl Agent {
         let slot_bias = self.relay_bias(now, slot);
         let straggler = self.started && self.is_straggler();
         let waiting = self.leader_waits(now);
+        self.update_map(now);
         let out = self.ctx.step(
             &mut self.law,
             &StepInput {

@@ -66,6 +66,10 @@ impl Companion {
         if let Some(o) = self.sup.last_out {
             self.send(Dest::Peers, slot_vect(now, &o));
         }
+        // Our radio's floor, when the mission senses the interference (`agent::sensing`).
+        if let Some(m) = self.agent.floor_share(now) {
+            self.send(Dest::Peers, m);
+        }
         // What our FC flies if this companion dies now: the others predict where the
         // vehicle can end up from it (`agent::ghosts`). When it changed by
         // CMD_SHARE_CHANGE_MPS, or every CMD_SHARE_EVERY_S.
@@ -115,6 +119,11 @@ impl Companion {
         self.refusals_text(now);
         if !self.cfg.decisions {
             return;
+        }
+        if let Some(fit) = self.agent.take_map_fit() {
+            for d in tlog::map_fit(ms(now), &fit) {
+                self.decision(d);
+            }
         }
         let view = self.agent.network_view(now);
         for d in tlog::network(ms(now), &view, &self.cfg.agent.slots) {

@@ -30,6 +30,7 @@ fn mission(controller: Controller) -> Mission {
         law: LawParams::default(),
         channel: ChannelParams::default(),
         homes: Vec::new(),
+        sense_interference: false,
     }
 }
 

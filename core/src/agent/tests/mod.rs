@@ -28,6 +28,7 @@ fn open_v(uavs: usize, spacing_m: f64, target_m: f64) -> Arc<LawContext> {
         law: LawParams::default(),
         channel: ChannelParams::default(),
         homes: Vec::new(),
+        sense_interference: false,
     };
     Arc::new(LawContext::new(&m).unwrap())
 }
