@@ -105,8 +105,23 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
                 ""
             }
         );
+        if res.resolved.mission.sense_interference {
+            println!(
+                "  sensed: the daemons share their radios' floors and locate the sources in them; the told ones are the prior"
+            );
+        }
     }
     print_table(&res.summary);
+    for l in &res.summary.localisation {
+        let err = match (l.position_error_m, l.power_error_db) {
+            (Some(p), Some(d)) => format!("median error {p:.1} m, {d:+.2} dB"),
+            _ => "not located".into(),
+        };
+        println!(
+            "  interferer ({:.0}, {:.0}) m, {:.1} dBm, passed within {:.0} m: located by {} of {} vehicles, {err}",
+            l.north_m, l.east_m, l.power_dbm, l.passed_within_m, l.located_by, l.vehicles
+        );
+    }
     println!();
     println!("outputs in {}/", out.display());
     println!(

@@ -115,7 +115,7 @@ pub struct RunOutcome {
 }
 
 /// The figures of one simulated run that the sweep aggregates.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RunFigures {
     /// Every UAV arrived in its final slot at the target.
     pub reached_target: bool,
@@ -131,6 +131,10 @@ pub struct RunFigures {
     pub max_reconnect_s: f64,
     /// Identity alarms raised and safety-push holds begun, summed over vehicles.
     pub alarms: (u64, u64),
+    /// Each interferer passed within 300 m, when the daemons sensed: whether every vehicle
+    /// located it, the median position error (m) and power error (dB) over the vehicles
+    /// (`cmufc_sitl::localise`).
+    pub localisation: Vec<(bool, Option<f64>, Option<f64>)>,
 }
 
 impl RunOutcome {
@@ -147,6 +151,18 @@ impl RunOutcome {
             v["identity_alarms"] = f.alarms.0.into();
             v["push_holds"] = f.alarms.1.into();
             v["failure"] = f.failure().into();
+            if !f.localisation.is_empty() {
+                v["localisation"] = (f.localisation.iter())
+                    .map(|&(all, pos, power)| {
+                        serde_json::json!({
+                            "located_by_all": all,
+                            "position_error_m": pos,
+                            "power_error_db": power,
+                        })
+                    })
+                    .collect::<Vec<_>>()
+                    .into();
+            }
         } else {
             v["failure"] = self.error.clone().into();
         }
@@ -166,6 +182,15 @@ impl RunFigures {
             connected_fraction: s.connected_fraction,
             max_reconnect_s: max_reconnect_s(res),
             alarms: (s.identity_alarms.unwrap_or(0), s.push_holds.unwrap_or(0)),
+            localisation: (s.localisation.iter())
+                .map(|l| {
+                    (
+                        l.located_by == l.vehicles,
+                        l.position_error_m,
+                        l.power_error_db,
+                    )
+                })
+                .collect(),
         }
     }
 
@@ -230,6 +255,45 @@ pub struct ControllerStats {
     pub push_holds: u64,
     /// The runs that failed, in seed order, with the reason.
     pub failed: Vec<FailedRun>,
+    /// How well the interferers were located, when the daemons sensed them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub localisation: Option<LocalisationStats>,
+}
+
+/// Localisation over a sweep's runs: one entry per (run, interferer passed within 300 m).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LocalisationStats {
+    /// Interferers passed within 300 m, summed over runs.
+    pub passed: usize,
+    /// Of those, the ones every sensing vehicle's map had a source within 300 m of.
+    pub located_by_all: usize,
+    /// Median and 95th percentile of the per-run median position error, m.
+    pub position_error_m: (f64, f64),
+    /// Median and 95th percentile of the per-run median |power error|, dB.
+    pub power_error_db: (f64, f64),
+}
+
+/// The median and 95th percentile of `v` (nearest rank); NaN for none.
+fn median_p95(mut v: Vec<f64>) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    (at(0.5), at(0.95))
+}
+
+fn localisation_stats(figs: &[&RunFigures]) -> Option<LocalisationStats> {
+    let all: Vec<_> = figs.iter().flat_map(|f| f.localisation.iter()).collect();
+    if all.is_empty() {
+        return None;
+    }
+    Some(LocalisationStats {
+        passed: all.len(),
+        located_by_all: all.iter().filter(|l| l.0).count(),
+        position_error_m: median_p95(all.iter().filter_map(|l| l.1).collect()),
+        power_error_db: median_p95(all.iter().filter_map(|l| l.2.map(f64::abs)).collect()),
+    })
 }
 
 /// One failed run in `sweep.json`.
@@ -289,6 +353,7 @@ pub fn aggregate(scenario: &str, first_seed: u64, outcomes: &[RunOutcome]) -> Co
         reconnect_bound_s: RECONNECT_BOUND_S,
         identity_alarms: figs.iter().map(|f| f.alarms.0).sum(),
         push_holds: figs.iter().map(|f| f.alarms.1).sum(),
+        localisation: localisation_stats(&figs),
         failed,
     }
 }
@@ -446,7 +511,7 @@ const TABLE_FAILED_SEEDS: usize = 10;
 /// Prints the sweep's figures, one column per controller, then the failed seeds.
 pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
     type Row = (&'static str, fn(&ControllerStats) -> String);
-    let rows: [Row; 12] = [
+    let rows: [Row; 15] = [
         ("runs", |s| s.runs.to_string()),
         ("success rate", |s| format!("{:.3}", s.success_rate)),
         ("always connected rate", |s| {
@@ -471,6 +536,21 @@ pub fn print_table(names: &[&str], stats: &[&ControllerStats]) {
         ("identity alarms (total)", |s| s.identity_alarms.to_string()),
         ("safety-push holds (total)", |s| s.push_holds.to_string()),
         ("failed runs", |s| s.failed.len().to_string()),
+        ("interferers located / passed", |s| {
+            s.localisation.as_ref().map_or("-".into(), |l| {
+                format!("{} / {}", l.located_by_all, l.passed)
+            })
+        }),
+        ("position error (median, 95%)", |s| {
+            s.localisation.as_ref().map_or("-".into(), |l| {
+                format!("{:.1}, {:.1} m", l.position_error_m.0, l.position_error_m.1)
+            })
+        }),
+        ("power error (median, 95%)", |s| {
+            s.localisation.as_ref().map_or("-".into(), |l| {
+                format!("{:.2}, {:.2} dB", l.power_error_db.0, l.power_error_db.1)
+            })
+        }),
     ];
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
     let cells: Vec<Vec<String>> = rows
@@ -521,7 +601,21 @@ mod tests {
             connected_fraction: cf,
             max_reconnect_s: gap,
             alarms: (0, 0),
+            localisation: Vec::new(),
         }
+    }
+
+    #[test]
+    fn localisation_is_summarised_by_median_and_95th_percentile() {
+        let mut a = figs(true, 0, 1.0, 0.0);
+        a.localisation = vec![(true, Some(10.0), Some(-1.0)), (false, None, None)];
+        let mut b = figs(true, 0, 1.0, 0.0);
+        b.localisation = vec![(true, Some(30.0), Some(2.0))];
+        let l = localisation_stats(&[&a, &b]).expect("stats");
+        assert_eq!((l.passed, l.located_by_all), (3, 2));
+        assert_eq!(l.position_error_m, (10.0, 30.0));
+        assert_eq!(l.power_error_db, (1.0, 2.0));
+        assert_eq!(localisation_stats(&[&figs(true, 0, 1.0, 0.0)]), None);
     }
 
     #[test]

@@ -27,6 +27,10 @@ pub const MAX_KEPT: usize = 8;
 /// A source adding less than this to every sample's floor is beyond the samples' judgement,
 /// and kept as it is, dB.
 const SUPPORT_DB: f64 = 0.5;
+/// A source some sample came within this of (m) is kept as it is once the nearest sample
+/// is [`LEFT_M`] farther than the closest came.
+const VISITED_M: f64 = 300.0;
+const LEFT_M: f64 = 200.0;
 /// Spacing of the grid searched for a new source, and its reach beyond the samples, metres.
 const GRID_M: f64 = 50.0;
 const GRID_REACH_M: f64 = 600.0;
@@ -103,6 +107,8 @@ pub struct RadioMap {
     /// The configured interferers: where the first fit starts.
     prior: Vec<Interferer>,
     fit: Option<Fit>,
+    /// The closest any sample came to each source of `fit` (or of the prior), m.
+    closest: Vec<f64>,
     last_search: f64,
 }
 
@@ -116,6 +122,7 @@ impl RadioMap {
             samples: Vec::new(),
             prior,
             fit: None,
+            closest: Vec::new(),
             last_search: f64::NEG_INFINITY,
         }
     }
@@ -171,20 +178,28 @@ impl RadioMap {
             Some(f) => &f.sources,
             None => &self.prior,
         };
-        // Sources the samples cannot judge (they are far from all of them: the formation
-        // has flown on) are kept as they are, first in `x`; the others are refined.
+        // Sources the samples cannot judge are kept as they are, first in `x`: those that
+        // add too little to any floor, and those the formation flew past and left (their
+        // close samples are gone, and the far ones would only blur them). The others are
+        // refined.
         let all = pack(start);
         let (mut x, mut active) = (Vec::new(), Vec::new());
+        let (mut near, mut near_active) = (Vec::new(), Vec::new());
         for k in 0..all.len() / 3 {
             let s = &all[3 * k..3 * k + 3];
-            if self.contribution_db(&all, k) >= SUPPORT_DB {
+            let closest = self.closest.get(k).copied().unwrap_or(f64::INFINITY);
+            let left = closest <= VISITED_M && self.nearest_sample(&all, k) > closest + LEFT_M;
+            if !left && self.contribution_db(&all, k) >= SUPPORT_DB {
                 active.extend_from_slice(s);
+                near_active.push(closest);
             } else {
                 x.extend_from_slice(s);
+                near.push(closest);
             }
         }
         let first = x.len();
         x.extend(active);
+        near.extend(near_active);
         let mut sse = self.refine(&mut x, first, 10);
         // Unexplained floors: look for one more source.
         let worst = self.residuals(&x).amax();
@@ -201,6 +216,7 @@ impl RadioMap {
                 if self.significant(sse, sse_y, 3) {
                     x = y;
                     sse = sse_y;
+                    near.push(f64::INFINITY);
                 }
             }
         }
@@ -215,11 +231,16 @@ impl RadioMap {
             let sse_wo = self.sse(&without);
             if merged || !self.significant(sse_wo, sse, 1) {
                 x = without;
+                near.remove(k);
                 sse = self.refine(&mut x, first, 10);
             } else {
                 k += 1;
             }
         }
+        for (k, c) in near.iter_mut().enumerate() {
+            *c = c.min(self.nearest_sample(&x, k));
+        }
+        self.closest = near;
         let dof = n.saturating_sub(x.len() - first).max(1);
         let fit = Fit {
             sources: unpack(&x),
@@ -264,6 +285,15 @@ impl RadioMap {
                 .iter()
                 .map(|s| mw_to_dbm(self.model_mw(x, s.pos)) - s.floor_dbm),
         )
+    }
+
+    /// Distance from source `k` of `x` to the nearest sample, horizontal m.
+    fn nearest_sample(&self, x: &[f64], k: usize) -> f64 {
+        let q = Ne::new(x[3 * k], x[3 * k + 1]);
+        self.samples
+            .iter()
+            .map(|s| (s.pos - q).norm())
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// How much source `k` of `x` adds to the floor at the sample where it adds most, dB.

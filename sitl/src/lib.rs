@@ -15,6 +15,7 @@
 //! - [`spoofer`]: the forger of a `spoof` fault (the attack suite);
 //! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
 //!   to nearby vehicles;
+//! - [`localise`]: how well the daemons located the world's interferers;
 //! - [`world`]: the world's radio (true interferers, path-loss exponent, shadowing), apart
 //!   from what the mission is told of it.
 
@@ -24,6 +25,7 @@
 pub mod calibration;
 pub mod dynamics;
 pub mod faults;
+pub mod localise;
 pub mod metrics;
 pub mod personality;
 pub mod pilot;

@@ -116,6 +116,34 @@ pub struct Summary {
     /// in the safety ones (l_min against every vehicle in the air). `null` in review: a log
     /// that ends does not say whether its daemon died or its logging stopped.
     pub silent_vehicles: Option<Vec<SilentVehicle>>,
+    /// Extra: the world's interferers the formation passed within 300 m of, and how well
+    /// the vehicles' interference maps located them (`crate::localise`). Only when the
+    /// daemons sensed the interference (`[mission] sense_interference`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub localisation: Vec<Localisation>,
+}
+
+/// One interferer of the world against the sources the vehicles located, in `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Localisation {
+    /// Its true position, local NED, m.
+    pub north_m: f64,
+    /// See `north_m`.
+    pub east_m: f64,
+    /// Its true power, dBm.
+    pub power_dbm: f64,
+    /// Whether the mission was told of it (a prior).
+    pub known: bool,
+    /// The closest any vehicle came to it, horizontal m.
+    pub passed_within_m: f64,
+    /// Vehicles whose final map has a source within 300 m of it...
+    pub located_by: usize,
+    /// ... of the vehicles that sensed.
+    pub vehicles: usize,
+    /// Median over those vehicles of the distance from it to their nearest source, m.
+    pub position_error_m: Option<f64>,
+    /// Median of that source's power minus the true power, dB.
+    pub power_error_db: Option<f64>,
 }
 
 /// A vehicle whose companion went silent for good, in `summary.json`.
@@ -563,6 +591,7 @@ impl FlightMetrics {
             identity_alarms: run.alarms.map(|a| a.0),
             push_holds: run.alarms.map(|a| a.1),
             silent_vehicles: run.silent,
+            localisation: Vec::new(),
         }
     }
 }

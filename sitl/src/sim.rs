@@ -713,7 +713,7 @@ pub fn run_logged(
         .fold(alarms_before, |a, s| {
             (a.0 + s.identity_alarms, a.1 + s.push_holds)
         });
-    let summary = metrics.summary(
+    let mut summary = metrics.summary(
         RunFacts {
             scenario: sc.name.clone(),
             seed: Some(resolved.seed),
@@ -729,6 +729,11 @@ pub fn run_logged(
         },
         &tally,
     );
+    let fits: Vec<_> = comps
+        .iter()
+        .map(|c| c.agent().radio_map().and_then(|m| m.fit().cloned()))
+        .collect();
+    summary.localisation = crate::localise::localisation(&resolved.world, &trace, &fits);
     Ok(SimResult {
         summary,
         trace,
