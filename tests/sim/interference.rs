@@ -139,3 +139,38 @@ fn each_radio_reports_its_floor_and_the_daemon_estimates_the_worlds_not_the_mode
     assert!(w < 1.5, "median |estimate - world floor| {w:.2} dB");
     assert!(m > 3.0, "median |estimate - model floor| {m:.2} dB");
 }
+
+#[test]
+fn sensing_locates_the_unknown_sources_and_keeps_the_links() {
+    // Told nothing, the daemons share their radios' floors and fit the sources to them
+    // (docs/algorithm.md §3.26). Seed 1: reached in 244.85 s, connected throughout (blind:
+    // 0.18, never reached); every vehicle locates all three sources, the 26 dBm one to
+    // 4.4 m and 0.07 dB.
+    let r = fly("paper-interference-unknown", Knowledge::Sensed);
+    let s = &r.summary;
+    assert!(r.resolved.mission.interferers.is_empty());
+    assert!(r.resolved.mission.sense_interference);
+    assert!(s.reached_target, "{s:#?}");
+    assert!(s.connected_fraction >= 0.99, "{s:#?}");
+    assert!(s.max_designed_link_ratio <= 1.0, "{s:#?}");
+    assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
+    assert_eq!(s.localisation.len(), 3, "{s:#?}");
+    for l in &s.localisation {
+        assert_eq!((l.located_by, l.vehicles), (5, 5), "{l:?}");
+        assert!(l.position_error_m.unwrap() < 60.0, "{l:?}");
+        assert!(l.power_error_db.unwrap().abs() < 3.0, "{l:?}");
+    }
+    let strongest = s
+        .localisation
+        .iter()
+        .find(|l| l.power_dbm == 26.0)
+        .expect("the 26 dBm source");
+    assert!(strongest.position_error_m.unwrap() < 15.0, "{strongest:?}");
+    // Configured and oracle runs share no floors and locate nothing.
+    assert!(
+        fly("paper-complex-unknown", Knowledge::Oracle)
+            .summary
+            .localisation
+            .is_empty()
+    );
+}
