@@ -146,6 +146,10 @@ pub fn write_outputs(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     write_summary(&res.summary, &out.join("summary.json"))?;
     write_trace(res, &out.join("trace.csv"))?;
+    // The world the run flew, for `cmufc review` (true R_c and interferers).
+    let world = serde_json::to_string_pretty(&res.resolved.world.to_file())?;
+    std::fs::write(out.join("world.json"), world + "\n")
+        .with_context(|| format!("writing {}", out.join("world.json").display()))?;
     if plots_too {
         plots(sc, res, out)?;
     }

@@ -104,7 +104,7 @@ impl Knowledge {
 }
 
 /// One interferer of the world, and what the mission may be told of it.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorldInterferer {
     /// Where it is and its true power.
     pub truth: Interferer,
@@ -169,6 +169,40 @@ pub struct World {
     shadowing: Vec<Shadowing>,
     /// Each interferer's true power, mW.
     power_mw: Vec<f64>,
+    /// What it was built from (`world.json`).
+    spec: WorldSpec,
+    seed: u64,
+}
+
+/// `world.json`, which `cmufc sim` writes beside the logs: the world a simulated run flew,
+/// so that `cmufc review` can draw the true R_c and the true interferers against what the
+/// daemons knew. No daemon reads it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldFile {
+    /// The interferers, with what the mission was told of each.
+    pub interferers: Vec<WorldInterferer>,
+    /// The true channel.
+    pub channel: ChannelParams,
+    /// The `[world]` it was built with.
+    pub spec: WorldSpec,
+    /// Flight altitude above the ground sources, m.
+    pub altitude_m: f64,
+    /// The seed of its shadowing.
+    pub seed: u64,
+}
+
+impl WorldFile {
+    /// The world again, shadowing included.
+    pub fn world(&self) -> World {
+        World::new(
+            self.interferers.clone(),
+            &self.channel,
+            &self.spec,
+            self.altitude_m,
+            self.seed,
+        )
+    }
 }
 
 impl World {
@@ -206,6 +240,8 @@ impl World {
             channel,
             altitude_m,
             shadowing,
+            spec: spec.clone(),
+            seed,
         }
     }
 
@@ -295,6 +331,17 @@ impl World {
                     .interference_mw((p - i.truth.pos).norm(), self.altitude_m, power)
             })
             .sum()
+    }
+
+    /// What `world.json` holds of this world.
+    pub fn to_file(&self) -> WorldFile {
+        WorldFile {
+            interferers: self.interferers.clone(),
+            channel: self.channel.clone(),
+            spec: self.spec.clone(),
+            altitude_m: self.altitude_m,
+            seed: self.seed,
+        }
     }
 
     /// The true R_c (Eq. 10) of a UAV at `p`, metres.
@@ -430,5 +477,28 @@ mod tests {
             ..WorldSpec::default()
         };
         assert!(bad.validate().unwrap_err().contains("world.alpha_ground"));
+    }
+
+    #[test]
+    fn world_json_builds_the_same_world() {
+        let spec = WorldSpec {
+            shadowing_db: 4.0,
+            ..WorldSpec::default()
+        };
+        let i = WorldInterferer {
+            truth: Interferer {
+                pos: ne(-100.0, 550.0),
+                power_dbm: 29.0,
+            },
+            known: true,
+            mission_power_dbm: 23.0,
+        };
+        let w = World::new(vec![i], &ChannelParams::default(), &spec, 100.0, 7);
+        let text = serde_json::to_string(&w.to_file()).unwrap();
+        let back: WorldFile = serde_json::from_str(&text).unwrap();
+        let w2 = back.world();
+        for p in [ne(0.0, 0.0), ne(-80.0, 500.0), ne(120.0, 900.0)] {
+            assert_eq!(w.comm_range(p), w2.comm_range(p));
+        }
     }
 }

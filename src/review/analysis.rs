@@ -8,7 +8,25 @@ pub(super) struct Grid {
     pub(super) t: Vec<f64>,
     pub(super) pos: Vec<Ne>,
     pub(super) speed: Vec<f64>,
+    /// R_c the metrics use, m: the simulated world's (`world.json`) when there is one, else
+    /// the law's own (`RC`) for a vehicle that sensed the interference, else the mission's
+    /// model at the logged position.
     pub(super) rc: Vec<f64>,
+    /// The law's own R_c (`RC`, the latest at or before the step; NaN before the first), m.
+    pub(super) rc_law: Vec<f64>,
+    /// Which of them `rc` is.
+    pub(super) rc_source: RcSource,
+}
+
+/// Where the review's R_c comes from (`Grid::rc`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum RcSource {
+    /// The mission's channel model and configured interferers.
+    Model,
+    /// The simulated world (`world.json` beside the logs).
+    World,
+    /// Each sensing vehicle's own logged R_c (the others: the model).
+    Sensed,
 }
 
 impl Grid {
@@ -74,6 +92,8 @@ pub(super) struct Review {
     pub(super) events: Vec<Event>,
     /// Grid steps of the R_c circles on the map: start, smallest R_c, end.
     pub(super) circle_steps: [usize; 3],
+    /// The simulated world's interferers (`world.json`), if known.
+    pub(super) true_sources: Option<Vec<cmufc_core::channel::Interferer>>,
     pub(super) summary: Summary,
 }
 
@@ -194,6 +214,7 @@ pub(super) fn analyse(
     mut vehicles: Vec<Vehicle>,
     name: String,
     started: Instant,
+    world: Option<&cmufc_sitl::world::World>,
 ) -> Result<Review> {
     let mission = vehicles[0].side.mission.clone();
     let slots = vehicles[0].side.slots.clone();
@@ -278,8 +299,15 @@ pub(super) fn analyse(
         pos: Vec::with_capacity(steps * n),
         speed: Vec::with_capacity(steps * n),
         rc: Vec::with_capacity(steps * n),
+        rc_law: Vec::with_capacity(steps * n),
+        rc_source: match world {
+            Some(_) => RcSource::World,
+            None if vehicles.iter().any(|v| v.sensing.sensed) => RcSource::Sensed,
+            None => RcSource::Model,
+        },
     };
     let mut idx = vec![0usize; n];
+    let mut law_idx = vec![0usize; n];
     for k in k0..=k1 {
         let g = k * GRID_US;
         grid.t.push(g as f64 / 1e6);
@@ -290,7 +318,21 @@ pub(super) fn analyse(
             let f = &v.fixes[idx[i]];
             grid.pos.push(f.pos);
             grid.speed.push(f.vel.norm());
-            grid.rc.push(ctx.comm_range(f.pos));
+            let law = &v.sensing.law_rc;
+            while law_idx[i] + 1 < law.len() && rel(law[law_idx[i] + 1].0) <= g {
+                law_idx[i] += 1;
+            }
+            let law_rc = law
+                .get(law_idx[i])
+                .filter(|r| rel(r.0) <= g)
+                .map_or(f64::NAN, |r| r.1);
+            let model = ctx.comm_range(f.pos);
+            grid.rc_law.push(law_rc);
+            grid.rc.push(match world {
+                Some(w) => w.comm_range(f.pos),
+                None if v.sensing.sensed && law_rc.is_finite() => law_rc,
+                None => model,
+            });
         }
     }
 
@@ -438,6 +480,7 @@ pub(super) fn analyse(
         max_speed,
         events,
         circle_steps: [0, min_rc.1, steps - 1],
+        true_sources: world.map(|w| w.interferers.iter().map(|i| i.truth).collect()),
         summary,
     })
 }

@@ -108,7 +108,28 @@ pub(super) fn draw_map<DB: DrawingBackend>(
         .enumerate()
         .filter_map(|(k, t)| Some(dot(*t.last()?, series_colour(k), 6)));
     chart.draw_series(finals).map_err(pe)?;
-    let jammers = m.interferers.iter().map(|i| {
+    // Each sensing vehicle's located sources (its latest map), as larger triangles in its
+    // colour; on top, the interferers: the simulated world's where known (world.json), else
+    // the mission's.
+    let sources = rv.true_sources.as_ref().unwrap_or(&m.interferers);
+    for (k, v) in rv.vehicles.iter().enumerate() {
+        let located = v
+            .sensing
+            .located
+            .iter()
+            .filter(|l| l.iter().all(|x| x.is_finite()));
+        let marks: Vec<_> = located
+            .map(|l| {
+                EmptyElement::at((l[1], l[0]))
+                    + TriangleMarker::new((0, 0), 12, series_colour(k).stroke_width(2))
+            })
+            .collect();
+        if v.sensing.sensed {
+            notes.series(format!("located by UAV {} ({})", v.id, marks.len()));
+        }
+        chart.draw_series(marks).map_err(pe)?;
+    }
+    let jammers = sources.iter().map(|i| {
         let label = Text::new(
             format!("{:.0} dBm", i.power_dbm),
             (10, -14),
@@ -160,7 +181,14 @@ pub(super) fn draw_map<DB: DrawingBackend>(
 
     let mut legend: Vec<(Key, String)> = [
         (!m.obstacles.is_empty()).then_some((Key::Disc, "obstacle".into())),
-        (!m.interferers.is_empty()).then_some((Key::Triangle, "interferer (power)".into())),
+        (!sources.is_empty()).then_some((
+            Key::Triangle,
+            if rv.true_sources.is_some() {
+                "interferer (true power)".into()
+            } else {
+                "interferer (power)".into()
+            },
+        )),
         Some((Key::Dot(GREEN), "start".into())),
         Some((Key::Star, "target".into())),
         (route.len() > 1).then_some((Key::Dashed(PLANNED), "planned route".into())),
@@ -172,6 +200,14 @@ pub(super) fn draw_map<DB: DrawingBackend>(
         legend.push((Key::Line(series_colour(k)), format!("UAV {}", v.id)));
     }
     legend.push((Key::Dot(RGBColor(60, 60, 60)), "final position".into()));
+    for (k, v) in rv.vehicles.iter().enumerate() {
+        if v.sensing.sensed {
+            legend.push((
+                Key::Located(series_colour(k)),
+                format!("located by UAV {}", v.id),
+            ));
+        }
+    }
     legend.push((
         Key::Ring(RGBColor(60, 60, 60)),
         "position at a labelled time".into(),
@@ -291,7 +327,16 @@ pub(super) fn draw_range<DB: DrawingBackend>(
     let (t0, t1) = time_range(rv);
     let longest = rv.ctx.formation.longest_link();
     let smallest = longest * rv.ctx.s_min;
-    let top = 1.08 * span(g.rc.iter().copied()).map_or(1.0, |s| s.1).max(longest);
+    let sensed = rv.vehicles.iter().any(|v| v.sensing.sensed);
+    // Solid: the R_c the metrics use (the world's, the law's sensed one, or the model's);
+    // dashed: the law's own where it sensed and the solid line is the world's.
+    let law_too = sensed && g.rc_source == RcSource::World;
+    let top_of = |v: &[f64]| span(v.iter().copied().filter(|x| x.is_finite())).map_or(1.0, |s| s.1);
+    let mut top = top_of(&g.rc).max(longest);
+    if law_too {
+        top = top.max(top_of(&g.rc_law).min(3.0 * top));
+    }
+    let top = 1.08 * top;
     let mut chart = ChartBuilder::on(&plot_area)
         .margin(15)
         .x_label_area_size(50)
@@ -306,13 +351,32 @@ pub(super) fn draw_range<DB: DrawingBackend>(
         .y_labels(10);
     style_mesh(&mut mesh, 16).draw().map_err(pe)?;
     let mut legend = Vec::new();
+    let what = match g.rc_source {
+        RcSource::World => "true R_c",
+        RcSource::Sensed => "sensed R_c",
+        RcSource::Model => "R_c",
+    };
     for (k, v) in rv.vehicles.iter().enumerate() {
-        let pts = thin(g.steps()).map(|s| (g.t[s], g.rc[g.at(s, k)]));
+        let pts = thin(g.steps()).map(|s| (g.t[s], g.rc[g.at(s, k)].min(top)));
         chart
             .draw_series(LineSeries::new(pts, series_colour(k).stroke_width(2)))
             .map_err(pe)?;
         notes.series(format!("R_c UAV {}", v.id));
-        legend.push((Key::Line(series_colour(k)), format!("R_c, UAV {}", v.id)));
+        legend.push((Key::Line(series_colour(k)), format!("{what}, UAV {}", v.id)));
+        if law_too && v.sensing.sensed {
+            let pts: Vec<(f64, f64)> = thin(g.steps())
+                .map(|s| (g.t[s], g.rc_law[g.at(s, k)]))
+                .filter(|p| p.1.is_finite())
+                .map(|(t, r)| (t, r.min(top)))
+                .collect();
+            let line = DashedLineSeries::new(pts, 8, 5, series_colour(k).stroke_width(2));
+            chart.draw_series(line).map_err(pe)?;
+            notes.series(format!("sensed R_c UAV {}", v.id));
+            legend.push((
+                Key::Dashed(series_colour(k)),
+                format!("sensed R_c, UAV {}", v.id),
+            ));
+        }
     }
     for (len, what, c) in [
         (longest, "longest link, scale 1", RGBColor(90, 90, 90)),

@@ -68,6 +68,8 @@ pub(super) enum Key {
     Ring(RGBColor),
     Star,
     Triangle,
+    /// A triangle in a vehicle's colour: a source it located.
+    Located(RGBColor),
     Disc,
     Band(RGBColor),
 }
@@ -88,6 +90,7 @@ pub(super) fn draw_legend<DB: DrawingBackend>(
             Key::Ring(c) => area.draw(&Circle::new((xc, y), 9, c.stroke_width(1))),
             Key::Star => area.draw(&Polygon::new(star((xc, y), 10.0), GOLD.filled())),
             Key::Triangle => area.draw(&TriangleMarker::new((xc, y), 8, RED.filled())),
+            Key::Located(c) => area.draw(&TriangleMarker::new((xc, y), 9, c.stroke_width(2))),
             Key::Disc => area.draw(&Circle::new((xc, y), 9, OBSTACLE.filled())),
             Key::Band(c) => area.draw(&Rectangle::new([(x0, y - 8), (x1, y + 8)], c.filled())),
         }

@@ -117,6 +117,51 @@ pub(super) struct Vehicle {
     pub(super) texts: Vec<Status>,
     pub(super) peer_out: u64,
     pub(super) peer_in: u64,
+    /// The law's own R_c (`RC`), and the interference map when the daemon sensed it.
+    pub(super) sensing: SensingLog,
+}
+
+/// What a vehicle's log says of its R_c and its interference map (docs/algorithm.md §3.26).
+#[derive(Debug, Clone, Default)]
+pub(super) struct SensingLog {
+    /// `RC` decisions: (time us, the law's own R_c m), sensed or modelled.
+    pub(super) law_rc: Vec<(u64, f64)>,
+    /// A `MAP_N` was logged: the daemon sensed the interference.
+    pub(super) sensed: bool,
+    /// The sources of its latest map fit: (north m, east m, power dBm).
+    pub(super) located: Vec<[f64; 3]>,
+}
+
+impl SensingLog {
+    fn decision(&mut self, t_us: u64, d: Decision) {
+        let mut set = |k: u8, i: usize, x: f64| {
+            let k = usize::from(k);
+            if self.located.len() <= k {
+                self.located.resize(k + 1, [f64::NAN; 3]);
+            }
+            self.located[k][i] = x;
+        };
+        match d {
+            Decision::Rc(x) => self.law_rc.push((t_us, x)),
+            Decision::MapSources(n) => {
+                self.sensed = true;
+                self.located.clear();
+                self.located.reserve(n);
+            }
+            Decision::LocN(k, x) => set(k, 0, x),
+            Decision::LocE(k, x) => set(k, 1, x),
+            Decision::LocDbm(k, x) => set(k, 2, x),
+            _ => {}
+        }
+    }
+
+    fn absorb(&mut self, next: SensingLog) {
+        self.law_rc.extend(next.law_rc);
+        self.sensed |= next.sensed;
+        if next.sensed {
+            self.located = next.located;
+        }
+    }
 }
 
 impl Vehicle {
@@ -129,6 +174,7 @@ impl Vehicle {
     }
 
     pub(super) fn decision(&mut self, t_us: u64, d: Decision) {
+        self.sensing.decision(t_us, d);
         match d {
             Decision::Tick(computed) => self.ticks.push(Tick {
                 opened: true,
@@ -188,6 +234,7 @@ impl Vehicle {
     pub(super) fn absorb(&mut self, next: Vehicle) {
         self.parts.extend(next.parts);
         self.fixes.extend(next.fixes);
+        self.sensing.absorb(next.sensing);
         let mut ticks = next.ticks.into_iter().peekable();
         // A file can end between a TICK and the rest of that tick's decisions.
         if let (Some(last), Some(first)) = (self.ticks.last_mut(), ticks.peek())
@@ -312,6 +359,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         texts: Vec::new(),
         peer_out: 0,
         peer_in: 0,
+        sensing: SensingLog::default(),
     };
     // Frames the companion sent to its peers. The log does not say which link a frame of
     // ours left on, but the companion's order does: position, swarm status and slot go to

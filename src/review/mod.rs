@@ -10,7 +10,7 @@
 //!   `STATUSTEXT` events of the FC and of the companion;
 //! - its outgoing peer frames and the formation's frames it received (radio counts).
 //!
-//! Nothing the simulator alone writes (`summary.json`, `trace.csv`) is used.
+//! Nothing else the simulator alone writes (`summary.json`, `trace.csv`) is used.
 //!
 //! Time is `(t_us - base_us) / 1e6` with the earliest sidecar `base_us` (the simulator's
 //! t = 0, or the first daemon's start), so every vehicle shares one clock. The formation is
@@ -19,7 +19,11 @@
 //! link ratios, distances and the l_min counts are per grid step: `uav_distance_violations`
 //! and `obstacle_clearance_violations` count grid-step pairs, not physics steps as in
 //! `cmufc sim`, so the counts of the same flight are smaller (the simulator's physics runs
-//! at 40 Hz). R_c is recomputed from the positions with the mission's channel model.
+//! at 40 Hz). R_c is recomputed from the positions with the mission's channel model, except
+//! where better is known: a vehicle that sensed the interference (`MAP_N` in its log) counts
+//! with its own logged R_c (`RC`), and a simulated run's `world.json` (the world it flew:
+//! true interferers, channel and shadowing) gives every vehicle the true R_c; the R_c figure
+//! then draws the law's R_c against it, and the map the located sources against the true.
 
 use crate::plot::{register_embedded_font, series_colour, tick_label};
 use crate::simcmd::known;
@@ -99,14 +103,29 @@ use table::*;
 // ---------------------------------------------------------------------------------------
 // The command
 
+/// The simulated world beside the logs (`world.json`, written by `cmufc sim`), if any.
+fn read_world(dir: &Path) -> Result<Option<cmufc_sitl::world::World>> {
+    let path = dir.join("world.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let file: cmufc_sitl::world::WorldFile =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    eprintln!("R_c from the simulated world in {}", path.display());
+    Ok(Some(file.world()))
+}
+
 /// Runs `cmufc review`.
 pub fn run_cmd(a: ReviewArgs) -> Result<ExitCode> {
     let started = Instant::now();
     let (found, name, dir) = collect(&a.inputs)?;
     let from_dir = matches!(a.inputs.as_slice(), [d] if d.is_dir());
-    let out = a.out.unwrap_or(dir);
+    let out = a.out.unwrap_or_else(|| dir.clone());
     let vehicles = join_parts(read_all(found)?, from_dir)?;
-    let mut rv = analyse(vehicles, name, started)?;
+    let world = read_world(&dir)?;
+    let mut rv = analyse(vehicles, name, started, world.as_ref())?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     register_embedded_font()?;
     let figs = Fig::ALL

@@ -42,7 +42,14 @@ pub(super) fn caption(rv: &Review, fig: Fig) -> String {
             circle_labels(rv).join("; ")
         ),
         Fig::Links => "Each designed link's length (solid) against its usable range min(R_c,i, R_c,j) (dashed); red where the link is longer than its range.".into(),
-        Fig::Range => "R_c per UAV, recomputed from the logged positions with the mission's channel model; dashed: the longest designed link at scale 1 and at the smallest scale.".into(),
+        Fig::Range => format!(
+            "R_c per UAV: {}; grey dashed: the longest designed link at scale 1 and at the smallest scale.",
+            match rv.grid.rc_source {
+                super::analysis::RcSource::World => "the simulated world's (world.json: true interferers, channel and shadowing), solid; where a vehicle sensed the interference, the R_c its law took from its map, dashed in its colour",
+                super::analysis::RcSource::Sensed => "the R_c each sensing vehicle's law took from its interference map (logged RC; the others' recomputed with the mission's channel model)",
+                super::analysis::RcSource::Model => "recomputed from the logged positions with the mission's channel model",
+            }
+        ),
         Fig::Timeline => "Formation scale per UAV (logged SCALE), the largest UAV speed, and lambda_2 of the usable-link graph; events as vertical markers (numbers refer to the event list).".into(),
     }
 }

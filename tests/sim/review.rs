@@ -540,3 +540,46 @@ fn a_rotated_daemon_style_log_reviews_like_the_whole_log() {
     assert!(html.contains("vehicle-3-1767225600-002.tlog"));
     assert!(html.contains("from 7 log files"));
 }
+
+#[test]
+fn review_of_a_sensed_run_draws_the_sensed_r_c_against_the_worlds() {
+    // Told nothing, the daemons sense paper-interference-unknown's sources. The review
+    // takes the true R_c from the world.json the simulator writes, so that its metrics are
+    // the simulator's, and draws each vehicle's sensed R_c and located sources against it.
+    let dir = fresh("review-sensed");
+    let args = vec![
+        "sim",
+        "config/scenarios/paper-interference-unknown.toml",
+        "--interference",
+        "sensed",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    ok(&cmufc(&args));
+    let sim = json(&dir.join("summary.json"));
+    assert!(dir.join("world.json").exists());
+    let out = fresh("review-sensed-out");
+    let (_, rv) = review(&[&dir], &out);
+    assert_eq!(rv["reached_target"], sim["reached_target"]);
+    assert!((f(&rv, "connected_fraction") - f(&sim, "connected_fraction")).abs() < 0.01);
+    let svg = |name: &str| std::fs::read_to_string(out.join(format!("{name}.svg"))).unwrap();
+    let rc = series(&svg("rc"));
+    for id in 1..=5 {
+        assert!(rc.contains(&format!("sensed R_c UAV {id}")), "{rc:?}");
+    }
+    let map = series(&svg("map"));
+    assert!(
+        map.iter()
+            .filter(|s| s.starts_with("located by UAV"))
+            .count()
+            == 5,
+        "{map:?}"
+    );
+    // Without world.json, a sensing vehicle's metrics use its own logged R_c.
+    std::fs::remove_file(dir.join("world.json")).unwrap();
+    let out2 = fresh("review-sensed-logs-only");
+    let (_, logs_only) = review(&[&dir], &out2);
+    assert_eq!(logs_only["reached_target"], sim["reached_target"]);
+    assert!(f(&logs_only, "connected_fraction") > 0.9, "{logs_only}");
+}
