@@ -3,7 +3,10 @@
 //! Run: `cargo bench --bench control`.
 //! - one control step (`LawContext::step`) for 5 UAVs, 10 obstacles, 3 interferers;
 //! - one control step for a formation of 101 (100 peers);
-//! - the ingest path: a GLOBAL_POSITION_INT frame's bytes to a validated peer state.
+//! - the ingest path: a GLOBAL_POSITION_INT frame's bytes to a validated peer state;
+//! - one refit of the interference map (`radiomap`): 240 samples, warm from the last fit,
+//!   and a cold fit with its grid search (what a sensing agent does every 2 s, and at most
+//!   every 6 s).
 
 use cmufc_core::agent::{Agent, AgentConfig};
 use cmufc_core::channel::Interferer;
@@ -180,5 +183,66 @@ fn main() {
         "{:<44} median {:8.2} M messages/s",
         "ingest: bytes -> validated peer state",
         median(rates) / 1e6
+    );
+    map_bench();
+}
+
+/// A V formation's floor samples along 480 m of track past two sources (23 and 26 dBm).
+fn flown_map() -> cmufc_core::radiomap::RadioMap {
+    use cmufc_core::channel::{Channel, dbm_to_mw, mw_to_dbm};
+    use cmufc_core::radiomap::{FloorSample, RadioMap};
+    let ch = Channel::new(&ChannelParams::default());
+    let sources = [(ne(-100.0, 550.0), 23.0), (ne(100.0, 1100.0), 26.0)];
+    let mut map = RadioMap::new(ch.clone(), 100.0, Vec::new());
+    let mut east = 500.0;
+    while east < 980.0 {
+        for v in 0..5 {
+            let p = ne(
+                -200.0 + 100.0 * v as f64,
+                east - 50.0 * (v as f64 - 2.0).abs(),
+            );
+            let floor = ch.noise_mw()
+                + sources
+                    .iter()
+                    .map(|&(q, dbm)| ch.interference_mw((p - q).norm(), 100.0, dbm_to_mw(dbm)))
+                    .sum::<f64>();
+            map.add(FloorSample {
+                from: v,
+                pos: p,
+                floor_dbm: mw_to_dbm(floor).round(),
+                t: east / 10.0,
+            });
+        }
+        east += 10.0;
+    }
+    map
+}
+
+fn map_bench() {
+    let (mut cold, mut warm) = (Vec::new(), Vec::new());
+    for _ in 0..9 {
+        let mut m = flown_map();
+        let t0 = Instant::now();
+        // Cold: from nothing, so the first refits search the grid.
+        for k in 0..3 {
+            m.refit(100.0 + 6.0 * k as f64);
+        }
+        cold.push(t0.elapsed().as_secs_f64() * 1e3 / 3.0);
+        let t0 = Instant::now();
+        for k in 0..20 {
+            std::hint::black_box(m.refit(119.0 + 0.1 * k as f64));
+        }
+        warm.push(t0.elapsed().as_secs_f64() * 1e3 / 20.0);
+        assert_eq!(m.fit().map(|f| f.sources.len()), Some(2));
+    }
+    println!(
+        "{:<44} median {:8.3} ms",
+        "map refit, 240 samples, warm",
+        median(warm)
+    );
+    println!(
+        "{:<44} median {:8.3} ms",
+        "map refit, 240 samples, cold (grid search)",
+        median(cold)
     );
 }
