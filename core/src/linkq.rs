@@ -207,6 +207,58 @@ impl SeqDelivery {
     }
 }
 
+/// Time constant of [`PathLossFit`]'s forgetting, s.
+pub const PATHLOSS_TAU_S: f64 = 60.0;
+/// Least spread of 10 log10(d) over the fit's pairs (dB) before it gives an exponent: pairs
+/// all at one distance say nothing of the slope.
+const PATHLOSS_MIN_SPREAD_DB: f64 = 1.0;
+
+/// The UAV-UAV path-loss exponent, fitted to each peer's RSSI against its GPS distance
+/// (issue 15): `RSSI = c - 10 alpha log10(d)` by least squares, exponentially forgotten over
+/// [`PATHLOSS_TAU_S`]. Logged as `ALPHA_UAV`; the law keeps its configured `alpha_uav`.
+#[derive(Debug, Clone, Default)]
+pub struct PathLossFit {
+    /// Weighted sums: (w, x, y, xx, xy) with x = 10 log10 d, y = RSSI dBm.
+    sums: [f64; 5],
+    last: Option<f64>,
+}
+
+impl PathLossFit {
+    /// One peer's `rssi_dbm` at `distance_m` (> 1 m), at agent time `now` s.
+    pub fn observe(&mut self, rssi_dbm: f64, distance_m: f64, now: f64) {
+        if !(rssi_dbm.is_finite() && distance_m.is_finite() && distance_m > 1.0) {
+            return;
+        }
+        let keep = self
+            .last
+            .map_or(1.0, |t| (-(now - t).max(0.0) / PATHLOSS_TAU_S).exp());
+        self.last = Some(now);
+        let x = 10.0 * distance_m.log10();
+        for (s, v) in self
+            .sums
+            .iter_mut()
+            .zip([1.0, x, rssi_dbm, x * x, x * rssi_dbm])
+        {
+            *s = *s * keep + v;
+        }
+    }
+
+    /// (alpha, RSSI at 1 m dBm), once the distances spread enough.
+    pub fn get(&self) -> Option<(f64, f64)> {
+        let [w, x, y, xx, xy] = self.sums;
+        if w < 10.0 {
+            return None;
+        }
+        let (mx, my) = (x / w, y / w);
+        let var = xx / w - mx * mx;
+        if var < PATHLOSS_MIN_SPREAD_DB * PATHLOSS_MIN_SPREAD_DB {
+            return None;
+        }
+        let slope = (xy / w - mx * my) / var;
+        Some((-slope, my - slope * mx))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -306,5 +358,29 @@ mod tests {
             }
         }
         assert!(d.ratio().unwrap() > 0.99, "{:?}", d.ratio());
+    }
+
+    #[test]
+    fn the_path_loss_exponent_is_fitted_from_rssi_against_distance() {
+        let mut f = PathLossFit::default();
+        assert_eq!(f.get(), None);
+        // Free space at 2.4 GHz (alpha 2): -40 dB at 1 m, 36 dBm sent, whole-dB readings.
+        for i in 0..200 {
+            let d = 20.0 + 2.0 * f64::from(i);
+            let rssi = (36.0 - 40.0 - 20.0 * d.log10()).round();
+            f.observe(rssi, d, 0.1 * f64::from(i));
+        }
+        let (alpha, c) = f.get().expect("a fit");
+        assert!((alpha - 2.0).abs() < 0.05, "{alpha}");
+        assert!((c + 4.0).abs() < 1.0, "{c}");
+        // One distance only: no slope.
+        let mut flat = PathLossFit::default();
+        for i in 0..50 {
+            flat.observe(-70.0, 100.0, f64::from(i));
+        }
+        assert_eq!(flat.get(), None);
+        flat.observe(f64::NAN, 50.0, 60.0);
+        flat.observe(-60.0, 0.5, 60.0);
+        assert_eq!(flat.get(), None);
     }
 }

@@ -12,7 +12,7 @@ use crate::channel::{Channel, Interferer, dbm_to_mw, mw_to_dbm};
 use crate::geo::Ne;
 use nalgebra::{DMatrix, DVector};
 
-/// Samples kept, the newest: 48 s of a five-vehicle formation sharing one a second.
+/// Samples kept, thinned evenly over the flight when there are more (`RadioMap::add`).
 pub const MAX_SAMPLES: usize = 240;
 /// A new sample replaces a kept one of the same vehicle closer than this, metres.
 pub const MIN_SEPARATION_M: f64 = 10.0;
@@ -31,8 +31,10 @@ const SUPPORT_DB: f64 = 0.5;
 /// is [`LEFT_M`] farther than the closest came.
 const VISITED_M: f64 = 300.0;
 const LEFT_M: f64 = 200.0;
-/// Spacing of the grid searched for a new source, and its reach beyond the samples, metres.
-const GRID_M: f64 = 50.0;
+/// Spacing of the grid searched for a new source, of the finer grid around its best cell,
+/// and the grid's reach beyond the samples, metres.
+const GRID_M: f64 = 100.0;
+const GRID_FINE_M: f64 = 25.0;
 const GRID_REACH_M: f64 = 600.0;
 /// Two sources closer than this are one, metres.
 const MERGE_M: f64 = 30.0;
@@ -127,8 +129,9 @@ impl RadioMap {
         }
     }
 
-    /// Adds a sample: it replaces one of the same vehicle within [`MIN_SEPARATION_M`], else
-    /// the oldest once [`MAX_SAMPLES`] are kept.
+    /// Adds a sample: it replaces one of the same vehicle within [`MIN_SEPARATION_M`]; once
+    /// [`MAX_SAMPLES`] are kept, the most redundant one makes room (`most_redundant`). So the map thins its whole history evenly instead of
+    /// forgetting where the formation was: the samples close to a source it flew past stay.
     pub fn add(&mut self, s: FloorSample) {
         if !(s.floor_dbm.is_finite() && s.pos.x.is_finite() && s.pos.y.is_finite()) {
             return;
@@ -140,12 +143,42 @@ impl RadioMap {
         {
             self.samples.remove(k);
         } else if self.samples.len() >= MAX_SAMPLES {
-            let oldest = (0..self.samples.len())
-                .min_by(|&a, &b| self.samples[a].t.total_cmp(&self.samples[b].t))
-                .unwrap_or(0);
-            self.samples.remove(oldest);
+            let k = self.most_redundant();
+            self.samples.remove(k);
         }
         self.samples.push(s);
+    }
+
+    /// The sample to drop: the one whose neighbours along its vehicle's track (the samples
+    /// are in arrival order) lie closest together without it, so that the track thins
+    /// evenly; a vehicle's first sample counts three times its one gap, its newest is kept.
+    fn most_redundant(&self) -> usize {
+        let n = self.samples.len();
+        let (mut prev, mut next) = (vec![None; n], vec![None; n]);
+        let mut last: Vec<Option<usize>> = Vec::new();
+        for (i, s) in self.samples.iter().enumerate() {
+            if last.len() <= s.from {
+                last.resize(s.from + 1, None);
+            }
+            if let Some(j) = last[s.from] {
+                prev[i] = Some(j);
+                next[j] = Some(i);
+            }
+            last[s.from] = Some(i);
+        }
+        let at = |k: usize| self.samples[k].pos;
+        let mut best: Option<(f64, usize)> = None;
+        for i in 0..n {
+            let cost = match (prev[i], next[i]) {
+                (Some(a), Some(b)) => (at(a) - at(b)).norm(),
+                (None, Some(b)) => 3.0 * (at(i) - at(b)).norm(),
+                _ => continue,
+            };
+            if best.is_none_or(|(c, _)| cost < c) {
+                best = Some((cost, i));
+            }
+        }
+        best.map_or(0, |(_, i)| i)
     }
 
     /// The samples kept.
@@ -401,35 +434,51 @@ impl RadioMap {
         lo -= Ne::repeat(GRID_REACH_M);
         hi += Ne::repeat(GRID_REACH_M);
         let existing: Vec<Ne> = x.chunks_exact(3).map(|s| Ne::new(s[0], s[1])).collect();
-        let mut best: Option<(f64, [f64; 3])> = None;
+        // The gain of a source at `q` (the fall of the squared relative residual, a^2 / b at
+        // the best power a / b), with that power in dBm.
+        let score = |q: Ne| -> Option<(f64, [f64; 3])> {
+            if existing.iter().any(|e| (e - q).norm() < MERGE_M) {
+                return None;
+            }
+            let (mut a, mut b) = (0.0, 0.0);
+            for &(p, f, e) in &floors {
+                let g = self
+                    .channel
+                    .interference_mw((p - q).norm(), self.altitude_m, 1.0)
+                    / f;
+                a += g * e / f;
+                b += g * g;
+            }
+            (a > 0.0 && b > 0.0).then(|| {
+                let p = mw_to_dbm(a / b).clamp(POWER_MIN_DBM, POWER_MAX_DBM);
+                (a * a / b, [q.x, q.y, p])
+            })
+        };
+        let better = |best: Option<(f64, [f64; 3])>, c: Option<(f64, [f64; 3])>| match (best, c) {
+            (Some(b), Some(c)) if c.0 > b.0 => Some(c),
+            (None, c) => c,
+            (b, _) => b,
+        };
+        // Coarse, then fine around the best coarse cell.
+        let mut best = None;
         let (rows, cols) = (
             ((hi.x - lo.x) / GRID_M).ceil() as usize,
             ((hi.y - lo.y) / GRID_M).ceil() as usize,
         );
         for i in 0..=rows {
             for j in 0..=cols {
-                let q = lo + Ne::new(i as f64 * GRID_M, j as f64 * GRID_M);
-                if existing.iter().any(|e| (e - q).norm() < MERGE_M) {
-                    continue;
-                }
-                let (mut a, mut b) = (0.0, 0.0);
-                for &(p, f, e) in &floors {
-                    let g = self
-                        .channel
-                        .interference_mw((p - q).norm(), self.altitude_m, 1.0)
-                        / f;
-                    a += g * e / f;
-                    b += g * g;
-                }
-                if a <= 0.0 || b <= 0.0 {
-                    continue;
-                }
-                // The squared relative residual falls by a^2 / b at the best power a / b.
-                let gain = a * a / b;
-                if best.is_none_or(|(g, _)| gain > g) {
-                    let p = mw_to_dbm(a / b).clamp(POWER_MIN_DBM, POWER_MAX_DBM);
-                    best = Some((gain, [q.x, q.y, p]));
-                }
+                best = better(
+                    best,
+                    score(lo + Ne::new(i as f64 * GRID_M, j as f64 * GRID_M)),
+                );
+            }
+        }
+        let (_, [n, e, _]) = best?;
+        let steps = (GRID_M / GRID_FINE_M).round() as i32;
+        for i in -steps..=steps {
+            for j in -steps..=steps {
+                let q = Ne::new(n, e) + Ne::new(f64::from(i), f64::from(j)) * GRID_FINE_M;
+                best = better(best, score(q));
             }
         }
         best.map(|(_, q)| q)
@@ -614,7 +663,19 @@ mod tests {
             });
         }
         assert_eq!(m.samples().len(), MAX_SAMPLES);
-        assert!(m.samples().iter().all(|s| s.t >= MAX_SAMPLES as f64));
+        // Thinned over the whole track, not cut to its newest half: the newest stays, and
+        // some of the first half do.
+        assert!(
+            m.samples()
+                .iter()
+                .any(|s| s.t == (2 * MAX_SAMPLES - 1) as f64)
+        );
+        let early = m
+            .samples()
+            .iter()
+            .filter(|s| s.t < MAX_SAMPLES as f64)
+            .count();
+        assert!(early > MAX_SAMPLES / 4, "{early}");
         // Hovering: one vehicle's samples in one place replace each other.
         let mut h = map(Vec::new());
         for i in 0..50 {

@@ -79,6 +79,8 @@ pub enum Decision {
     Floor(f64),
     /// `FLOOR_SD`: its spread, dB.
     FloorSd(f64),
+    /// `ALPHA_UAV`: the UAV-UAV path-loss exponent fitted to our radio's RSSI.
+    AlphaUav(f64),
     /// `MAP_N`: sources the interference map located (a new fit, `radiomap`).
     MapSources(usize),
     /// `MAP_RMS`: the fit's residual RMS, dB.
@@ -156,6 +158,7 @@ impl Decision {
             DlvOf(id, x) => (format!("DLV_{id}").into(), x),
             Floor(x) => ("FLOOR".into(), x),
             FloorSd(x) => ("FLOOR_SD".into(), x),
+            AlphaUav(x) => ("ALPHA_UAV".into(), x),
             MapSources(k) => ("MAP_N".into(), k as f64),
             MapRms(x) => ("MAP_RMS".into(), x),
             MapMargin(x) => ("MAP_MARGIN".into(), x),
@@ -228,6 +231,7 @@ impl Decision {
             "HEARD" => Heard(value as u8),
             "FLOOR" => Floor(value),
             "FLOOR_SD" => FloorSd(value),
+            "ALPHA_UAV" => AlphaUav(value),
             "MAP_N" => MapSources(value as usize),
             "MAP_RMS" => MapRms(value),
             "MAP_MARGIN" => MapMargin(value),
@@ -260,7 +264,7 @@ impl Decision {
 }
 
 /// A vehicle's picture of the network, logged at the peer rate: `RC_<id>`, `DLV_<id>`,
-/// `FLOOR`, `FLOOR_SD`, `LINKS`, `KNOWN` and `LAMBDA2` ([`Decision`]).
+/// `FLOOR`, `FLOOR_SD`, `ALPHA_UAV`, `LINKS`, `KNOWN` and `LAMBDA2` ([`Decision`]).
 pub fn network(
     time_boot_ms: u32,
     view: &crate::agent::NetworkView,
@@ -281,6 +285,9 @@ pub fn network(
     if let Some((f, sd)) = view.floor {
         v.push(Decision::Floor(f));
         v.push(Decision::FloorSd(sd));
+    }
+    if let Some(a) = view.alpha_uav {
+        v.push(Decision::AlphaUav(a));
     }
     v.push(Decision::Links(view.usable_links as f64));
     v.push(Decision::Known(view.known as f64));
@@ -492,6 +499,7 @@ mod decision_tests {
             FenceCut(2.5),
             Brake(2.5),
             BrakeLag(0.75),
+            AlphaUav(2.05),
             MapSources(2),
             MapRms(0.75),
             MapMargin(1.5),

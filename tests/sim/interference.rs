@@ -143,9 +143,9 @@ fn each_radio_reports_its_floor_and_the_daemon_estimates_the_worlds_not_the_mode
 #[test]
 fn sensing_locates_the_unknown_sources_and_keeps_the_links() {
     // Told nothing, the daemons share their radios' floors and fit the sources to them
-    // (docs/algorithm.md §3.26). Seed 1: reached in 244.85 s, connected throughout (blind:
-    // 0.18, never reached); every vehicle locates all three sources, the 26 dBm one to
-    // 4.4 m and 0.07 dB.
+    // (docs/algorithm.md §3.26). Seed 1: reached in 242.20 s, connected throughout (blind:
+    // 0.18, never reached); every vehicle locates all three sources (medians 3.8, 2.2 and
+    // 13.0 m; within 0.2 dB).
     let r = fly("paper-interference-unknown", Knowledge::Sensed);
     let s = &r.summary;
     assert!(r.resolved.mission.interferers.is_empty());

@@ -411,6 +411,7 @@ impl Agent {
                         self.floor.observe(f, now);
                         self.sense_floor(now, f);
                     }
+                    self.observe_rssi(now, &rep.rssi);
                     Ok(())
                 }
                 Err(crate::linkq::BadReport::NotALinkReport) => Ok(()),
@@ -423,7 +424,7 @@ impl Agent {
     }
 
     /// The slot of formation member `sysid`, if it is one.
-    fn member_slot(&self, sysid: u32) -> Option<usize> {
+    pub(super) fn member_slot(&self, sysid: u32) -> Option<usize> {
         u8::try_from(sysid)
             .ok()
             .map(|id| self.slot_of_sysid[usize::from(id)])

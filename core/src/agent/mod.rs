@@ -177,6 +177,9 @@ pub struct NetworkView {
     /// Our noise-plus-interference floor and its spread, dBm and dB, from our radio's
     /// reports of the last `linkq::FLOOR_TAU_S` x 3; None without them.
     pub floor: Option<(f64, f64)>,
+    /// The UAV-UAV path-loss exponent fitted to our radio's RSSI against GPS distance
+    /// (`linkq::PathLossFit`); None without RSSI over enough distances.
+    pub alpha_uav: Option<f64>,
 }
 
 /// What a control tick produced.
@@ -219,6 +222,8 @@ pub struct Agent {
     floor: crate::linkq::FloorEstimate,
     /// The interference map, when the mission senses it (`sensing`).
     sensing: Option<Box<sensing::Sensing>>,
+    /// The UAV-UAV path-loss exponent from our radio's RSSI (issue 15).
+    pathloss: crate::linkq::PathLossFit,
     /// Fresh states of the vehicles heard that hold no slot, for the safety layer.
     bystander_buf: Vec<Kin>,
     /// Discs of the vehicles silent in the air (`ghosts`), for the safety layer.
@@ -359,6 +364,7 @@ impl Agent {
             delivery: vec![crate::linkq::SeqDelivery::default(); n],
             floor: crate::linkq::FloorEstimate::default(),
             sensing,
+            pathloss: crate::linkq::PathLossFit::default(),
             bystander_buf: Vec::new(),
             ghost_buf: Vec::new(),
             ghost_of: vec![false; n],
@@ -485,6 +491,7 @@ impl Agent {
             lambda2,
             delivery,
             floor,
+            alpha_uav: self.pathloss.get().map(|(a, _)| a),
         }
     }
 

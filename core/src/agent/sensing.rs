@@ -87,6 +87,26 @@ impl Agent {
         Some(share.to_message())
     }
 
+    /// Each peer's RSSI in a link report at `now`, against its distance from us then (the
+    /// path-loss fit, `linkq::PathLossFit`). Sensing or not.
+    pub(super) fn observe_rssi(&mut self, now: f64, rssi: &[(u8, f64)]) {
+        let Some(own) = self
+            .own
+            .filter(|o| now >= o.t && now - o.t <= self.cfg.own_timeout_s)
+        else {
+            return;
+        };
+        for &(id, level) in rssi {
+            let Some(slot) = self.member_slot(u32::from(id)) else {
+                continue;
+            };
+            if let Some(k) = self.peer_view(slot, now) {
+                self.pathloss
+                    .observe(level, (k.pos - own.kin.pos).norm(), now);
+            }
+        }
+    }
+
     /// A member's floor share, heard at `now` from the vehicle in `slot`.
     pub(super) fn heard_floor(&mut self, slot: usize, now: f64, share: FloorShare) {
         let Some(s) = self.sensing.as_mut() else {
