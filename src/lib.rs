@@ -19,6 +19,7 @@ pub mod launch;
 pub mod link;
 pub mod logfile;
 pub mod plot;
+pub mod radio_iw;
 pub mod replay;
 pub mod review;
 pub mod simcmd;

@@ -5,7 +5,8 @@
 
 use clap::{Parser, Subcommand};
 use cmufc::{
-    check, config, daemon, init_tracing, keys, launch, link, replay, review, simcmd, sitlcmd, sweep,
+    check, config, daemon, init_tracing, keys, launch, link, radio_iw, replay, review, simcmd,
+    sitlcmd, sweep,
 };
 use std::process::ExitCode;
 
@@ -71,6 +72,11 @@ enum Cmd {
         after_help = "Exit status: 0 ready, 1 not ready (every failing item is listed with its reason).\n\nExamples:\n  cmufc check --config /etc/cmufc/vehicle-1.toml\n  cmufc check --config config/sitl/paper-interference/vehicle-1.toml --allow-missing-peers --timeout 5"
     )]
     Check(check::CheckArgs),
+    /// Link reports from a Linux Wi-Fi radio (iw station and survey dumps) to the daemon.
+    #[command(
+        after_help = "Run beside the daemon on each companion board (docs/deploy.md §6.1).\n\nExamples:\n  cmufc radio-iw --interface mesh0 --sysid 1 --peer 02:1a:11:f0:3c:02=2 --peer 02:1a:11:f0:3c:03=3\n  cmufc radio-iw --interface wlan0 --sysid 2 --peer aa:bb:cc:dd:ee:01=1 --to 127.0.0.1:14601 --once"
+    )]
+    RadioIw(radio_iw::RadioIwArgs),
     /// Write a new MAVLink 2 signing key for a formation (32 random bytes, mode 0600).
     #[command(
         after_help = "Copy the file to every vehicle and set [signing] key_file (docs/security.md).\n\nExamples:\n  cmufc keygen --out /etc/cmufc/formation.key\n  cmufc keygen --out /etc/cmufc/formation.key --force"
@@ -159,6 +165,7 @@ fn main() -> ExitCode {
         Cmd::Replay(a) => replay::run_cmd(a),
         Cmd::Review(a) => review::run_cmd(a),
         Cmd::Check(a) => check::run_cmd(a),
+        Cmd::RadioIw(a) => radio_iw::run_cmd(a),
         Cmd::Keygen(a) => keys::run_keygen(a),
         Cmd::Completions(a) => completions(a),
     };
