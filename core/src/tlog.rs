@@ -499,7 +499,7 @@ mod decision_tests {
             FenceCut(2.5),
             Brake(2.5),
             BrakeLag(0.75),
-            AlphaUav(2.05),
+            AlphaUav(2.0625),
             MapSources(2),
             MapRms(0.75),
             MapMargin(1.5),
