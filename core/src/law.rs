@@ -17,7 +17,7 @@
 //! without a negotiation round.
 
 use crate::braking::Braking;
-use crate::channel::{Channel, Interferer, InterfererMw};
+use crate::channel::{Channel, InterfererMw};
 use crate::consensus::{ConsensusGains, Neighbour, consensus_input};
 use crate::formation::Formation;
 use crate::geo::{Ne, ne, rot90};
@@ -184,25 +184,6 @@ impl LawContext {
             st.scale,
             heading,
         )
-    }
-
-    /// The same context with R_c taken from `sources` instead of the mission's
-    /// interferers (the located ones, `radiomap`); the route stays as planned.
-    pub fn with_interferers(&self, sources: &[Interferer]) -> Self {
-        Self {
-            interferers: sources.iter().map(InterfererMw::from).collect(),
-            ..self.clone()
-        }
-    }
-
-    /// R_c (Eq. 10) at `p` at the mission altitude, metres.
-    pub fn comm_range(&self, p: Ne) -> f64 {
-        if self.interferers.is_empty() {
-            // Noise-limited: the same everywhere (what Eq. 10 gives with no sources).
-            return self.channel.comm_range_for(0.0);
-        }
-        self.channel
-            .comm_range(p, self.mission.altitude_m, &self.interferers)
     }
 
     fn is_cmufc(&self) -> bool {

@@ -1,7 +1,9 @@
 //! How the formation fits its links (§3.14), the leader's limits from the links' stretch
-//! and the route's turns (§3.13), and the start slots the assembly flies to (§3.23).
+//! and the route's turns (§3.13), the start slots the assembly flies to (§3.23), and the R_c
+//! the fits take (Eq. 10, from the mission's interferers or the located ones).
 
 use super::{LEADER_DECEL, LawContext, TURN_STEP_M};
+use crate::channel::{Interferer, InterfererMw};
 use crate::geo::Ne;
 use crate::planner::Route;
 
@@ -29,6 +31,25 @@ impl LinkFit {
 }
 
 impl LawContext {
+    /// The same context with R_c taken from `sources` instead of the mission's
+    /// interferers (the located ones, `radiomap`); the route stays as planned.
+    pub fn with_interferers(&self, sources: &[Interferer]) -> Self {
+        Self {
+            interferers: sources.iter().map(InterfererMw::from).collect(),
+            ..self.clone()
+        }
+    }
+
+    /// R_c (Eq. 10) at `p` at the mission altitude, metres.
+    pub fn comm_range(&self, p: Ne) -> f64 {
+        if self.interferers.is_empty() {
+            // Noise-limited: the same everywhere (what Eq. 10 gives with no sources).
+            return self.channel.comm_range_for(0.0);
+        }
+        self.channel
+            .comm_range(p, self.mission.altitude_m, &self.interferers)
+    }
+
     /// Each slot at the start of the route, at scale 1, local NE metres.
     pub fn start_slots(&self) -> Vec<Ne> {
         let h = self.heading_at(&self.route, 0.0, 1.0);
