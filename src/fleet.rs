@@ -84,6 +84,9 @@ pub struct Fleet {
     pub endpoints: Vec<Endpoint>,
     /// The radio hub every daemon sends its peer frames to (`peers.send_to`).
     pub hub: SocketAddr,
+    /// Where each member's radio reports go (`peers.radio_report_bind`), in slot order:
+    /// the SITL's radio reports there as a field radio adapter would.
+    pub reports: Vec<Option<SocketAddr>>,
 }
 
 /// The first dotted key where `a` and `b` differ (`mission.spacing_m`,
@@ -203,6 +206,7 @@ impl Fleet {
         let mut endpoints = Vec::new();
         let mut fc_ports: BTreeMap<SocketAddr, &Member> = BTreeMap::new();
         let mut peer_ports: BTreeMap<u16, &Member> = BTreeMap::new();
+        let mut reports = Vec::new();
         for m in &members {
             let e = Endpoint::for_connection(&m.cfg.fc.connection)
                 .map_err(|why| m.error("fc.connection", why))?;
@@ -232,12 +236,34 @@ impl Fleet {
                 );
                 return Err(m.error("peers.bind", why));
             }
+            reports.push(m.cfg.peers.radio_report_bind);
+        }
+        // A report port is a daemon's own: not the hub's, nor another daemon's peer or
+        // report port.
+        for (m, r) in members.iter().zip(&reports) {
+            let Some(r) = r else { continue };
+            let taken = r.port() == hub.port()
+                || peer_ports.contains_key(&r.port())
+                || reports
+                    .iter()
+                    .flatten()
+                    .filter(|o| o.port() == r.port())
+                    .count()
+                    > 1;
+            if taken {
+                let why = format!(
+                    "{r}: port {} is also the radio hub's or another daemon's peer or report port",
+                    r.port()
+                );
+                return Err(m.error("peers.radio_report_bind", why));
+            }
         }
         Ok(Self {
             dir: dir.to_path_buf(),
             members,
             endpoints,
             hub,
+            reports,
         })
     }
 
@@ -362,7 +388,7 @@ fn shift(a: SocketAddr, offset: u16) -> Result<SocketAddr, String> {
 }
 
 /// The copy of `m`'s config that `cmufc launch` runs: every port of `fc.connection`,
-/// `peers.bind` and `peers.send_to` moved by `port_offset`, and the field log in `log_dir`.
+/// `peers.bind`, `peers.send_to` and `peers.radio_report_bind` moved by `port_offset`, and the field log in `log_dir`.
 /// Nothing else changes.
 pub fn launch_copy(
     m: &Member,
@@ -380,6 +406,12 @@ pub fn launch_copy(
         .map(|&a| shift(a, port_offset))
         .collect::<Result<_, _>>()
         .map_err(|e| m.error("peers.send_to", e))?;
+    c.peers.radio_report_bind = c
+        .peers
+        .radio_report_bind
+        .map(|a| shift(a, port_offset))
+        .transpose()
+        .map_err(|e| m.error("peers.radio_report_bind", e))?;
     c.log.dir = log_dir.to_path_buf();
     Ok(c)
 }
@@ -529,5 +561,43 @@ mod tests {
             e.contains("fc.connection: 127.0.0.1:14541: port + 60000 is above 65535"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn radio_report_ports_are_each_daemons_own_and_move_with_the_offset() {
+        let with_report = |port: u16| {
+            move |t: &str| {
+                t.replacen(
+                    "broadcast = true",
+                    &format!("broadcast = true\nradio_report_bind = \"127.0.0.1:{port}\""),
+                    1,
+                )
+            }
+        };
+        // Given vehicle 2 with its radio's reports on 16001: the SITL sends them there.
+        let m = members(2, with_report(16001));
+        let f = Fleet::new(Path::new("field-5"), m.clone()).unwrap();
+        assert_eq!(f.reports[1], Some("127.0.0.1:16001".parse().unwrap()));
+        assert!(
+            f.reports
+                .iter()
+                .enumerate()
+                .all(|(k, r)| k == 1 || r.is_none())
+        );
+        let c = launch_copy(&m[1], 100, Path::new("x")).unwrap();
+        assert_eq!(
+            c.peers.radio_report_bind,
+            Some("127.0.0.1:16101".parse().unwrap())
+        );
+        // A report port that is another daemon's peer port, or the hub's, is refused.
+        for taken in [15002, 14600] {
+            let e = Fleet::new(Path::new("field-5"), members(2, with_report(taken)))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("vehicle-2.toml") && e.contains("peers.radio_report_bind"),
+                "{e}"
+            );
+        }
     }
 }

@@ -8,12 +8,16 @@
 //! - ArduPilot: the vehicle serves TCP 5760+10k (ArduPilot SITL's): `tcpout:127.0.0.1:<5760+10k>`;
 //! - GCS: every vehicle also binds 18570+k and streams to the GCS address (14550), which
 //!   QGroundControl and MAVProxy listen on by default;
-//! - radio hub: 14600; daemons send their peer frames there.
+//! - radio hub: 14600; daemons send their peer frames there;
+//! - link reports: with `--report-port BASE`, each vehicle's radio reports on itself (its
+//!   floor, each peer's RSSI, as the lockstep simulator's does) every 0.5 s to BASE+k,
+//!   where its daemon's `[peers] radio_report_bind` listens (`cmufc launch`: 16800+k).
 //!
 //! With `--configs DIR` instead of a scenario, the world is the configs' mission
 //! ([`crate::fleet`]), each vehicle is served where its daemon's `fc.connection` points
-//! ([`Endpoint::for_connection`], the same rule that gives the ports above), and the radio
-//! hub where `peers.send_to` points. `--pilot` adds each vehicle's safety pilot
+//! ([`Endpoint::for_connection`], the same rule that gives the ports above), the radio
+//! hub where `peers.send_to` points, and the link reports where `peers.radio_report_bind`
+//! does. `--pilot` adds each vehicle's safety pilot
 //! ([`cmufc_sitl::pilot`]), who arms when a daemon with `fc.auto_arm = false` asks.
 
 pub use crate::endpoint::{Endpoint, UDPIN_VEHICLE_PORT_ABOVE};
@@ -92,6 +96,16 @@ pub struct SitlArgs {
     /// UDP port of the peer radio hub (with --configs: peers.send_to).
     #[arg(long, default_value_t = 14600, conflicts_with = "configs")]
     pub radio_port: u16,
+    /// Each vehicle's radio reports on itself (its floor, each peer's RSSI: a link report,
+    /// docs/deploy.md §6.1) every 0.5 s, vehicle k's to this port + k on --bind, where its
+    /// daemon's [peers] radio_report_bind listens. Default: no reports (with --configs,
+    /// they go where each config's radio_report_bind points).
+    #[arg(long, value_name = "BASE", conflicts_with = "configs")]
+    pub report_port: Option<u16>,
+    /// What the daemons are told of the world's interferers (default: the scenario's
+    /// [sim] interference); `sensed` has them locate the unknown ones from the reports.
+    #[arg(long, value_enum, conflicts_with = "configs")]
+    pub interference: Option<crate::sweep::InterferenceArg>,
     /// Address to bind everything on.
     #[arg(long, default_value = "127.0.0.1")]
     pub bind: std::net::IpAddr,
@@ -138,6 +152,8 @@ struct World {
     endpoints: Vec<Endpoint>,
     /// The peer radio hub.
     hub: SocketAddr,
+    /// Where each vehicle's radio reports go, in slot order.
+    reports: Vec<Option<SocketAddr>>,
 }
 
 fn world(a: &SitlArgs) -> anyhow::Result<World> {
@@ -150,13 +166,17 @@ fn world(a: &SitlArgs) -> anyhow::Result<World> {
             seed,
             endpoints: f.endpoints.clone(),
             hub: f.hub,
+            reports: f.reports.clone(),
         });
     }
     let path = a
         .scenario
         .as_ref()
         .context("give a scenario file or --configs DIR")?;
-    let sc = Scenario::load(path)?;
+    let mut sc = Scenario::load(path)?;
+    if let Some(k) = a.interference {
+        sc.sim.interference = k.into();
+    }
     anyhow::ensure!(
         !cmufc_sitl::faults::Faults(sc.faults.clone()).any_spoof(),
         "{}: `spoof` faults run in the lockstep simulator (`cmufc sim`); against real daemons, \
@@ -184,12 +204,25 @@ fn world(a: &SitlArgs) -> anyhow::Result<World> {
         .map(|k| Endpoint::for_connection(&fc_connection(a.autopilot, a.bind, k, a.port_offset)))
         .collect::<Result<_, _>>()
         .map_err(|e| anyhow::anyhow!("--port-offset {}: {e}", a.port_offset))?;
+    let reports = (0..resolved.mission.uavs)
+        .map(|k| {
+            let Some(base) = a.report_port else {
+                return Ok(None);
+            };
+            u16::try_from(k)
+                .ok()
+                .and_then(|k| base.checked_add(k))
+                .map(|p| Some(SocketAddr::new(a.bind, p)))
+                .with_context(|| format!("--report-port {base}: vehicle {k}'s is above 65535"))
+        })
+        .collect::<anyhow::Result<_>>()?;
     Ok(World {
         sc,
         resolved,
         seed,
         endpoints,
         hub: SocketAddr::new(a.bind, a.radio_port),
+        reports,
     })
 }
 
@@ -239,6 +272,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         seed,
         endpoints,
         hub,
+        reports,
     } = world(&a)?;
     let m = resolved.mission.clone();
     let ctx = LawContext::new(&m)?;
@@ -352,6 +386,23 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         );
     }
     println!("  radio hub: udp {hub}");
+    if reports.iter().any(Option::is_some) {
+        let to: Vec<String> = reports
+            .iter()
+            .map(|r| r.map_or_else(|| "-".into(), |r| r.to_string()))
+            .collect();
+        println!(
+            "  radio link reports every {} s to: {}",
+            cmufc_sitl::world::REPORT_PERIOD_S,
+            to.join(" ")
+        );
+    }
+    if m.sense_interference {
+        println!(
+            "  interference {}: the daemons locate the sources from their radios' reports",
+            sc.sim.interference.name()
+        );
+    }
     if a.pilot {
         let p = PilotConfig::default();
         println!(
@@ -367,6 +418,11 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     // Faults (`[[faults]]`, sitl/src/faults.rs). A daemon restart is the launcher's to do.
     let faults = cmufc_sitl::faults::Faults::drawn(&sc.faults, seed);
     let mut fault_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0FA0_17ED);
+    // The radios' measurement noise, a stream of its own (as in the lockstep simulator).
+    let mut report_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00AD_10C0);
+    let report_every = (cmufc_sitl::world::REPORT_PERIOD_S / dt).round() as u64;
+    let mut report_seq = vec![0u8; n];
+    let mut report_buf = Vec::with_capacity(280);
     let mut dead = vec![false; n];
     // Companions dead for good (`companion_dead`): silent, their vehicles in the air under
     // their FC's failsafe; with the lost ones they leave the mission metrics (`gone`).
@@ -652,6 +708,28 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         slot: k,
                     });
                 }
+            }
+        }
+        if step.is_multiple_of(report_every) {
+            // Each radio reports on itself: its floor, and the peers within range of it.
+            for k in 0..n {
+                let Some(to) = reports[k].filter(|_| !gone[k]) else {
+                    continue;
+                };
+                let (h, msg) = cmufc_sitl::sim::radio_report(
+                    &resolved,
+                    k,
+                    (&pos, &rc, &gone),
+                    &mut report_rng,
+                );
+                let h = MavHeader {
+                    sequence: report_seq[k],
+                    ..h
+                };
+                report_seq[k] = report_seq[k].wrapping_add(1);
+                report_buf.clear();
+                proto::encode(h, &msg, &mut report_buf);
+                let _ = radio.send_to(&report_buf, to).await;
             }
         }
         let all_arrived = (0..n).all(|k| gone[k] || arrived[k].is_some());

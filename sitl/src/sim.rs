@@ -68,7 +68,8 @@ pub use signing::{SIGNING_BASE_TS, SIM_KEY};
 
 mod frames;
 mod signing;
-use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot, radio_report};
+pub use frames::radio_report;
+use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot};
 use serde::Serialize;
 use std::sync::Arc;
 

@@ -5,7 +5,7 @@
 //! (paper-repair flies in the lockstep simulator on both personalities: tests/sim/repair.rs.)
 //!
 //! Port offsets 1500, 1550 and 1700: every port family (FC 14540+, SITL 14580+, radio
-//! 14600, peers 15000+, GCS 18570+) stays clear of the other tests' offsets; two offsets
+//! 14600, peers 15000+, link reports 16800+, GCS 18570+) stays clear of the other tests' offsets; two offsets
 //! 400, 420 or 460 apart would put one run's radio or FC ports on another's peer ports.
 
 use std::path::{Path, PathBuf};

@@ -78,7 +78,7 @@ pub(super) fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, 
 
 /// The link report of vehicle `k`'s radio (`world::World::report`): its floor, and the
 /// RSSI of each peer alive within range of both (`pos`, `rc`, `dead`, in slot order).
-pub(super) fn radio_report(
+pub fn radio_report(
     r: &crate::scenario::Resolved,
     k: usize,
     (pos, rc, dead): (&[cmufc_core::geo::Ne], &[f64], &[bool]),
