@@ -173,6 +173,8 @@ struct Supervisor {
     push_held: bool,
     /// Whether the agent said at the latest tick that our vehicle is adrift.
     was_adrift: bool,
+    /// Sources in the interference map's latest fit (for the console line on a change).
+    map_sources: usize,
     last_push_alarm: Option<f64>,
     /// When the refusals last went to the GCS, and what they were then.
     last_refusal_text: Option<f64>,

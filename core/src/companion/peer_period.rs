@@ -117,10 +117,17 @@ impl Companion {
             self.send(Dest::Peers, plan.to_message());
         }
         self.refusals_text(now);
+        let fit = self.agent.take_map_fit();
+        if let Some(f) = &fit
+            && f.sources.len() != self.sup.map_sources
+        {
+            self.sup.map_sources = f.sources.len();
+            self.notices.push_back(Notice::Info(map_notice(f)));
+        }
         if !self.cfg.decisions {
             return;
         }
-        if let Some(fit) = self.agent.take_map_fit() {
+        if let Some(fit) = fit {
             for d in tlog::map_fit(ms(now), &fit) {
                 self.decision(d);
             }
@@ -149,4 +156,22 @@ impl Companion {
             }
         }
     }
+}
+
+/// The console line for a fit that located a different number of sources than the last:
+/// each source's position (local NE, m) and fitted power, the residual and the margin.
+fn map_notice(f: &crate::radiomap::Fit) -> String {
+    let located: Vec<String> = f
+        .sources
+        .iter()
+        .map(|s| format!("N {:.0} E {:.0} m {:.1} dBm", s.pos.x, s.pos.y, s.power_dbm))
+        .collect();
+    format!(
+        "interference map: {} source(s) located from {} floor samples [{}], residual {:.1} dB, R_c margin {:.1} dB",
+        f.sources.len(),
+        f.samples,
+        located.join("; "),
+        f.rms_db,
+        f.margin_db()
+    )
 }
