@@ -36,6 +36,8 @@ const LEFT_M: f64 = 200.0;
 const GRID_M: f64 = 100.0;
 const GRID_FINE_M: f64 = 25.0;
 const GRID_REACH_M: f64 = 600.0;
+/// Floors above the fit by more than this bound the grid search's box, dB.
+const EXCESS_DB: f64 = 1.0;
 /// Two sources closer than this are one, metres.
 const MERGE_M: f64 = 30.0;
 /// A fitted source stays within this of the samples' centroid, metres...
@@ -100,11 +102,67 @@ impl Fit {
     }
 }
 
+/// Step of the tabulated gain [`Gain`], horizontal m.
+const GAIN_STEP_M: f64 = 2.0;
+/// Reach of the table; beyond it the channel is evaluated directly, horizontal m.
+const GAIN_TABLE_M: f64 = 4000.0;
+
+/// g(d): the floor a 1 mW ground source adds at a UAV `d` horizontal metres from it at the
+/// map's altitude (Eq. 5-8), mW, tabulated every [`GAIN_STEP_M`] and interpolated linearly,
+/// with its slope dg/dd for the fit's Jacobian. Linear interpolation of the smooth g is
+/// within about 3 (step / d)^2 / 8 of it relative: under 0.01 dB past 20 m.
+#[derive(Debug, Clone)]
+struct Gain {
+    channel: Channel,
+    altitude_m: f64,
+    g: Vec<f64>,
+}
+
+impl Gain {
+    fn new(channel: &Channel, altitude_m: f64) -> Self {
+        let n = (GAIN_TABLE_M / GAIN_STEP_M) as usize;
+        let g = (0..=n)
+            .map(|k| channel.interference_mw(k as f64 * GAIN_STEP_M, altitude_m, 1.0))
+            .collect();
+        Self {
+            channel: channel.clone(),
+            altitude_m,
+            g,
+        }
+    }
+
+    /// g(d), mW per mW.
+    #[inline]
+    fn at(&self, d: f64) -> f64 {
+        let u = d.max(0.0) / GAIN_STEP_M;
+        let k = u as usize;
+        match (self.g.get(k), self.g.get(k + 1)) {
+            (Some(a), Some(b)) => a + (b - a) * (u - k as f64),
+            _ => self.channel.interference_mw(d, self.altitude_m, 1.0),
+        }
+    }
+
+    /// g(d) and dg/dd (per m); past the table, g from the channel and its slope by a
+    /// central difference.
+    #[inline]
+    fn with_slope(&self, d: f64) -> (f64, f64) {
+        let u = d.max(0.0) / GAIN_STEP_M;
+        let k = u as usize;
+        if k + 1 < self.g.len() {
+            let (a, b) = (self.g[k], self.g[k + 1]);
+            (a + (b - a) * (u - k as f64), (b - a) / GAIN_STEP_M)
+        } else {
+            let f = |d: f64| self.channel.interference_mw(d, self.altitude_m, 1.0);
+            (f(d), (f(d + 1.0) - f(d - 1.0)) / 2.0)
+        }
+    }
+}
+
 /// The formation's samples and the sources fitted to them.
 #[derive(Debug, Clone)]
 pub struct RadioMap {
     channel: Channel,
-    altitude_m: f64,
+    gain: Gain,
     samples: Vec<FloorSample>,
     /// The configured interferers: where the first fit starts.
     prior: Vec<Interferer>,
@@ -119,8 +177,8 @@ impl RadioMap {
     /// as the prior.
     pub fn new(channel: Channel, altitude_m: f64, prior: Vec<Interferer>) -> Self {
         Self {
+            gain: Gain::new(&channel, altitude_m),
             channel,
-            altitude_m,
             samples: Vec::new(),
             prior,
             fit: None,
@@ -299,19 +357,21 @@ impl RadioMap {
     }
 
     /// Floor the sources `x` (packed) give at `p`, mW.
-    fn model_mw(&self, x: &[f64], p: Ne) -> f64 {
-        let mut total = self.channel.noise_mw();
-        for s in x.chunks_exact(3) {
-            let d = (p - Ne::new(s[0], s[1])).norm();
-            total += self
-                .channel
-                .interference_mw(d, self.altitude_m, dbm_to_mw(s[2]));
-        }
-        total
+    fn model_mw(&self, x: &[(Ne, f64)], p: Ne) -> f64 {
+        self.channel.noise_mw() + self.sources_mw(x, p)
+    }
+
+    /// What the sources `x` ([`linear`]) add to the floor at `p`, mW.
+    fn sources_mw(&self, x: &[(Ne, f64)], p: Ne) -> f64 {
+        x.iter()
+            .map(|&(q, mw)| self.gain.at((p - q).norm()) * mw)
+            .sum()
     }
 
     /// Residuals of the samples' floors against the sources `x`, dB.
     fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        let x = linear(x);
+        let x = x.as_slice();
         DVector::from_iterator(
             self.samples.len(),
             self.samples
@@ -333,9 +393,12 @@ impl RadioMap {
     fn contribution_db(&self, x: &[f64], k: usize) -> f64 {
         let mut without = x.to_vec();
         without.drain(3 * k..3 * k + 3);
+        let (with, without) = (linear(x), linear(&without));
         self.samples
             .iter()
-            .map(|s| mw_to_dbm(self.model_mw(x, s.pos)) - mw_to_dbm(self.model_mw(&without, s.pos)))
+            .map(|s| {
+                mw_to_dbm(self.model_mw(&with, s.pos)) - mw_to_dbm(self.model_mw(&without, s.pos))
+            })
             .fold(0.0, f64::max)
     }
 
@@ -357,24 +420,57 @@ impl RadioMap {
     }
 
     /// Levenberg-Marquardt on the packed sources `x` (north, east m; power dBm each) from
-    /// index `first` on (those before stay), at most `iters` steps, with a forward-difference
-    /// Jacobian. Returns the final SSE, dB^2.
+    /// index `first` on (those before stay, folded into a fixed floor per sample), at most
+    /// `iters` steps, with the Jacobian in closed form from the tabulated gain
+    /// ([`Gain::with_slope`]). Returns the final SSE, dB^2.
     fn refine(&self, x: &mut Vec<f64>, first: usize, iters: usize) -> f64 {
-        let k = x.len() - first;
-        let mut r = self.residuals(x);
+        let base: Vec<f64> = self
+            .samples
+            .iter()
+            .map(|s| self.model_mw(&linear(&x[..first]), s.pos))
+            .collect();
+        let resid = |act: &[f64]| -> DVector<f64> {
+            let act = linear(act);
+            let act = act.as_slice();
+            DVector::from_iterator(
+                self.samples.len(),
+                self.samples
+                    .iter()
+                    .zip(&base)
+                    .map(|(s, b)| mw_to_dbm(b + self.sources_mw(act, s.pos)) - s.floor_dbm),
+            )
+        };
+        let mut r = resid(&x[first..]);
         let mut sse = r.norm_squared();
+        let k = x.len() - first;
         if k == 0 {
             return sse;
         }
         let n = r.len();
         let mut lambda = 1e-2;
+        let db_per_ln = 10.0 / std::f64::consts::LN_10;
         for _ in 0..iters {
+            // r_i = 10 log10(b_i + sum_j g(d_ij) P_j) - f_i, with P_j = 10^(p_j / 10):
+            // dr_i/dp_j = g P_j / T_i; dr_i/d(n_j, e_j) = (10 / ln 10) P_j g'(d_ij) u_ij / T_i,
+            // u_ij the unit vector from sample i to source j.
             let mut j = DMatrix::zeros(n, k);
-            for c in 0..k {
-                let h = if c % 3 == 2 { 0.05 } else { 0.5 };
-                let mut xp = x.clone();
-                xp[first + c] += h;
-                j.set_column(c, &((self.residuals(&xp) - &r) / h));
+            let act = &x[first..];
+            for (i, (s, b)) in self.samples.iter().zip(&base).enumerate() {
+                let mut total = *b;
+                for (c, q) in act.chunks_exact(3).enumerate() {
+                    let off = Ne::new(q[0], q[1]) - s.pos;
+                    let d = off.norm();
+                    let (g, dg) = self.gain.with_slope(d);
+                    let p = dbm_to_mw(q[2]);
+                    total += g * p;
+                    let u = if d > 1e-6 { off / d } else { Ne::zeros() };
+                    j[(i, 3 * c)] = db_per_ln * p * dg * u.x;
+                    j[(i, 3 * c + 1)] = db_per_ln * p * dg * u.y;
+                    j[(i, 3 * c + 2)] = g * p;
+                }
+                for c in 0..k {
+                    j[(i, c)] /= total;
+                }
             }
             let jtj = j.transpose() * &j;
             let g = j.transpose() * &r;
@@ -394,7 +490,7 @@ impl RadioMap {
                     *a += b;
                 }
                 self.clamp(&mut y[first..]);
-                let ry = self.residuals(&y);
+                let ry = resid(&y[first..]);
                 let sse_y = ry.norm_squared();
                 if sse_y < sse {
                     let gain = sse - sse_y;
@@ -418,22 +514,35 @@ impl RadioMap {
     /// sources `x` leave of the floors: a least-squares fit of the excess in linear power,
     /// relative to each floor (close to a fit in dB), which has a closed form per point.
     fn search(&self, x: &[f64]) -> Option<[f64; 3]> {
+        let lin = linear(x);
         let floors: Vec<(Ne, f64, f64)> = self
             .samples
             .iter()
             .map(|s| {
                 let f = dbm_to_mw(s.floor_dbm);
-                (s.pos, f, (f - self.model_mw(x, s.pos)).max(0.0))
+                (s.pos, f, (f - self.model_mw(&lin, s.pos)).max(0.0))
             })
             .collect();
+        // The box: around the samples the sources leave more than [`EXCESS_DB`] unexplained
+        // (all of them when none is), [`GRID_REACH_M`] beyond them.
+        let excess = |f: f64, e: f64| mw_to_dbm(f) - mw_to_dbm((f - e).max(1e-30)) > EXCESS_DB;
+        let any = floors.iter().any(|&(_, f, e)| excess(f, e));
         let (mut lo, mut hi) = (Ne::repeat(f64::INFINITY), Ne::repeat(f64::NEG_INFINITY));
-        for &(p, ..) in &floors {
+        for &(p, f, e) in &floors {
+            if any && !excess(f, e) {
+                continue;
+            }
             lo = lo.inf(&p);
             hi = hi.sup(&p);
         }
         lo -= Ne::repeat(GRID_REACH_M);
         hi += Ne::repeat(GRID_REACH_M);
         let existing: Vec<Ne> = x.chunks_exact(3).map(|s| Ne::new(s[0], s[1])).collect();
+        // Per sample: 1 / floor, and the excess relative to the floor.
+        let relative: Vec<(Ne, f64, f64)> = floors
+            .iter()
+            .map(|&(p, f, e)| (p, 1.0 / f, e / f))
+            .collect();
         // The gain of a source at `q` (the fall of the squared relative residual, a^2 / b at
         // the best power a / b), with that power in dBm.
         let score = |q: Ne| -> Option<(f64, [f64; 3])> {
@@ -441,12 +550,9 @@ impl RadioMap {
                 return None;
             }
             let (mut a, mut b) = (0.0, 0.0);
-            for &(p, f, e) in &floors {
-                let g = self
-                    .channel
-                    .interference_mw((p - q).norm(), self.altitude_m, 1.0)
-                    / f;
-                a += g * e / f;
+            for &(p, inv_f, rel_e) in &relative {
+                let g = self.gain.at((p - q).norm()) * inv_f;
+                a += g * rel_e;
                 b += g * g;
             }
             (a > 0.0 && b > 0.0).then(|| {
@@ -483,6 +589,13 @@ impl RadioMap {
         }
         best.map(|(_, q)| q)
     }
+}
+
+/// The packed sources `x` as (position, power mW).
+fn linear(x: &[f64]) -> Vec<(Ne, f64)> {
+    x.chunks_exact(3)
+        .map(|s| (Ne::new(s[0], s[1]), dbm_to_mw(s[2])))
+        .collect()
 }
 
 fn pack(s: &[Interferer]) -> Vec<f64> {
@@ -544,6 +657,28 @@ mod tests {
 
     fn map(prior: Vec<Interferer>) -> RadioMap {
         RadioMap::new(Channel::new(&ChannelParams::default()), 100.0, prior)
+    }
+
+    #[test]
+    fn the_tabulated_gain_and_its_slope_follow_the_channel() {
+        let ch = Channel::new(&ChannelParams::default());
+        let g = Gain::new(&ch, 100.0);
+        for d in [0.0, 0.7, 13.0, 99.9, 250.3, 1234.5, 3999.0, 4500.0] {
+            let exact = ch.interference_mw(d, 100.0, 1.0);
+            let db = mw_to_dbm(g.at(d)) - mw_to_dbm(exact);
+            assert!(db.abs() < 0.01, "g({d}) off by {db} dB");
+            assert_eq!(g.at(d), g.with_slope(d).0);
+            // The slope against a central difference of the channel, over 2 m.
+            let fd = (ch.interference_mw(d + 1.0, 100.0, 1.0)
+                - ch.interference_mw((d - 1.0).max(0.0), 100.0, 1.0))
+                / (d + 1.0 - (d - 1.0).max(0.0));
+            let slope = g.with_slope(d).1;
+            assert!(
+                // Within 2 %, or 0.1 % of g per metre where g is flat (overhead).
+                (slope - fd).abs() <= 0.02 * fd.abs() + 1e-3 * exact,
+                "g'({d}) = {slope}, difference {fd}"
+            );
+        }
     }
 
     fn fit_while_flying(m: &mut RadioMap, truth: &[Interferer], until_east: f64) {
