@@ -1,8 +1,10 @@
 //! End to end over real sockets on loopback: `cmufc launch` starts the SITL (one MAVLink
 //! endpoint per vehicle, with a PX4-like or ArduPilot-like personality) and one `cmufc run`
-//! process per vehicle; the daemons arm, take off and fly paper-interference at 10x on the
-//! ArduPilot personality, every peer link signed (`launch --sign`), while the issue's
-//! spoofer (tests/e2e/spoof.rs) sends vehicle 1's daemon unsigned forgeries of vehicle 3.
+//! process per vehicle; the daemons arm, take off and fly paper-interference-unknown at 10x
+//! on the ArduPilot personality, every peer link signed (`launch --sign`), while the
+//! issue's spoofer (tests/e2e/spoof.rs) sends vehicle 1's daemon unsigned forgeries of
+//! vehicle 3. Nobody tells the daemons of the three interferers (`--interference sensed`):
+//! they locate them from the link reports the SITL's radio sends each of them.
 //! (PX4 flies end to end in launch_repair.rs, field_path.rs and netns.rs; every daemon log
 //! of both replays exactly through the companion.)
 
@@ -22,7 +24,9 @@ fn launch(autopilot: &str, port_offset: u16) -> (serde_json::Value, PathBuf, u64
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args([
             "launch",
-            "config/scenarios/paper-interference.toml",
+            "config/scenarios/paper-interference-unknown.toml",
+            "--interference",
+            "sensed",
             "--autopilot",
             autopilot,
         ])
@@ -75,10 +79,55 @@ fn assert_flew(s: &serde_json::Value, out: &Path) {
     assert!(log1.contains("target reached"), "{log1}");
 }
 
+/// Every daemon located the two strong interferers of the world (`world.json`) within
+/// 30 m, by its last console line of the interference map.
+fn assert_located(out: &Path) {
+    let w: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("world.json")).unwrap()).unwrap();
+    let truth: Vec<(f64, f64, f64)> = w["interferers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| {
+            let p = &i["truth"]["pos"];
+            let (n, e) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+            (n, e, i["truth"]["power_dbm"].as_f64().unwrap())
+        })
+        .collect();
+    for id in 1..=5 {
+        let log = std::fs::read_to_string(out.join(format!("vehicle-{id}.log"))).unwrap();
+        let line = log
+            .lines()
+            .rev()
+            .find_map(|l| l.split("interference map: ").nth(1))
+            .unwrap_or_else(|| panic!("vehicle {id} located nothing: {log}"));
+        let list = line.split('[').nth(1).and_then(|l| l.split(']').next());
+        let located: Vec<(f64, f64)> = list
+            .unwrap_or("")
+            .split("; ")
+            .filter_map(|s| {
+                let w: Vec<&str> = s.split_whitespace().collect();
+                Some((w.get(1)?.parse().ok()?, w.get(3)?.parse().ok()?))
+            })
+            .collect();
+        for &(n, e, p) in truth.iter().filter(|t| t.2 > 20.0) {
+            let err = located
+                .iter()
+                .map(|&(ln, le)| (ln - n).hypot(le - e))
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                err < 30.0,
+                "vehicle {id}: the {p} dBm source at N {n:.0} E {e:.0} off by {err:.1} m: {line}"
+            );
+        }
+    }
+}
+
 #[test]
-fn launch_ardupilot_flies_paper_interference() {
+fn launch_ardupilot_senses_the_unknown_interferers_signed_and_spoofed() {
     let (s, out, forged) = launch("ardupilot", 1000);
     assert_flew(&s, &out);
+    assert_located(&out);
     // Signed: the spoofer's frames were all refused as unsigned before the agent saw them
     // (no identity alarm, nothing implausible), and the formation flew (above).
     let log1 = std::fs::read_to_string(out.join("vehicle-1.log")).unwrap();
