@@ -6,7 +6,9 @@
 //! Run: `cargo bench --bench scale` (prints a table of medians; not a pass/fail test).
 //! `CMUFC_BENCH_RUNS` sets the runs per cell (default 3), `CMUFC_BENCH_SIM_S` the simulated
 //! time per run (default 60 s), `CMUFC_BENCH_SIZES` the sizes (default 5,10,30,100,250),
-//! `CMUFC_BENCH_PLOT` a PNG to draw the table into (docs/scale.png is made so).
+//! `CMUFC_BENCH_PLOT` a PNG to draw the table into (docs/scale.png is made so). Each row
+//! also gives the peer radio's load per vehicle (`radio_load`: bytes and frames a vehicle
+//! sends per second, mean over the vehicles, and the busiest one's bytes).
 //! Targets (docs/scale.md): 100 vehicles at >= 100x real time; 1000 at >= 5x.
 
 use cmufc_core::formation::Shape;
@@ -40,7 +42,9 @@ fn main() {
     let p = root.join("config/scenarios/scale-100-line.toml");
     let base = Scenario::load(&p).expect("scenario");
     let mut table: Vec<(&str, Vec<(usize, f64)>)> = Vec::new();
-    println!("shape    N     sim s   median x real time   ms per sim s   frames delivered/sent");
+    println!(
+        "shape    N     sim s   median x real time   ms per sim s   frames delivered/sent   radio B/s per vehicle (busiest)   frames/s per vehicle"
+    );
     for (name, shape) in [
         ("line", Shape::Line),
         ("grid", Shape::Grid),
@@ -55,6 +59,7 @@ fn main() {
             let mut speed = Vec::new();
             let mut ratio = 0.0;
             let mut t = 0.0;
+            let mut load = None;
             for _ in 0..runs {
                 let r = sc.resolve(sc.seed, Controller::Cmufc, &p).expect("layout");
                 let res = run(&sc, r).expect("run");
@@ -62,10 +67,14 @@ fn main() {
                 speed.push(t / res.summary.wall_time_s);
                 ratio = res.summary.radio_frames_delivered as f64
                     / res.summary.radio_frames_sent.max(1) as f64;
+                load = res.summary.radio_load;
             }
             let x = median(speed);
+            let (bytes, busiest, frames) = load.map_or((0.0, 0.0, 0.0), |l| {
+                (l.mean_bytes_per_s, l.max_bytes_per_s, l.mean_frames_per_s)
+            });
             println!(
-                "{name:<8} {n:<5} {t:6.1}   {x:18.1}   {:12.2}   {ratio:.3}",
+                "{name:<8} {n:<5} {t:6.1}   {x:18.1}   {:12.2}   {ratio:21.3}   {bytes:13.0} ({busiest:7.0})           {frames:8.1}",
                 1000.0 / x
             );
             series.push((n, x));

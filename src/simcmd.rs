@@ -285,7 +285,7 @@ pub fn known<T: std::fmt::Display>(v: Option<T>) -> String {
 
 /// Prints the metrics table.
 pub fn print_table(s: &Summary) {
-    let rows: Vec<(&str, String)> = vec![
+    let mut rows: Vec<(&str, String)> = vec![
         ("scenario", s.scenario.clone()),
         ("controller", s.controller.clone()),
         ("seed", known(s.seed)),
@@ -335,6 +335,15 @@ pub fn print_table(s: &Summary) {
         ("repairs", s.repairs.to_string()),
         ("reassignments", s.reassignments.to_string()),
     ];
+    if let Some(l) = &s.radio_load {
+        rows.push((
+            "radio per vehicle",
+            format!(
+                "{:.0} B/s, {:.1} frames/s (busiest {:.0} B/s)",
+                l.mean_bytes_per_s, l.mean_frames_per_s, l.max_bytes_per_s
+            ),
+        ));
+    }
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
     for (k, v) in rows {
         println!("  {k:<w$}  {v}");

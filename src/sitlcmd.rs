@@ -457,6 +457,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut texts = vec![Reassembler::default(); n];
     let mut sampling = false;
     let (mut sent, mut delivered) = (0u64, 0u64);
+    // What each daemon puts on the radio, as the hub receives it.
+    let mut load = cmufc_sitl::radio_load::RadioLoadMeter::new(n);
     let mut trace = Vec::new();
     let links = ctx.formation.links().to_vec();
     let index_of = |sys: u8| resolved.sysids.iter().position(|&s| s == sys);
@@ -539,6 +541,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     if dead[i] || silent[i] {
                         continue;
                     }
+                    load.sent(i, t, bytes.len(), nf);
                     for f in &frames {
                         match &f.msg {
                             MavMessage::DEBUG_VECT(d)
@@ -756,7 +759,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             tally.announced(k, a);
         }
     }
-    let summary = metrics.summary(
+    let mut summary = metrics.summary(
         RunFacts {
             scenario: sc.name.clone(),
             seed: Some(seed),
@@ -774,6 +777,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         },
         &tally,
     );
+    summary.radio_load = load.summary();
     simcmd::print_table(&summary);
     // How each vehicle ended: its FC's mode, armed or not, and its altitude above home.
     let finals: Vec<serde_json::Value> = (0..n)

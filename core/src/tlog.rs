@@ -401,6 +401,8 @@ pub struct Record {
     pub t_us: u64,
     /// The decoded frame.
     pub frame: Frame,
+    /// Its length as logged (the MAVLink 2 frame, signature included), bytes.
+    pub len: usize,
 }
 
 /// Reads every complete record of a log. A torn record at the end (a crash mid-write) and
@@ -416,7 +418,11 @@ pub fn read(bytes: &[u8], stats: &mut DecodeStats) -> Vec<Record> {
         match proto::decode(&bytes[i + 8..]) {
             Ok((frame, used)) => {
                 stats.frames += 1;
-                out.push(Record { t_us, frame });
+                out.push(Record {
+                    t_us,
+                    frame,
+                    len: used,
+                });
                 i += 8 + used;
             }
             Err(proto::FrameError::Truncated { .. }) if i + 8 + 280 > bytes.len() => {

@@ -16,6 +16,7 @@
 //! - [`spatial`]: the uniform grid spatial hash that keeps the simulator's pairwise work
 //!   to nearby vehicles;
 //! - [`localise`]: how well the daemons located the world's interferers;
+//! - [`radio_load`]: each vehicle's peer frames and bytes per second on the shared radio;
 //! - [`world`]: the world's radio (true interferers, path-loss exponent, shadowing), apart
 //!   from what the mission is told of it.
 
@@ -29,6 +30,7 @@ pub mod localise;
 pub mod metrics;
 pub mod personality;
 pub mod pilot;
+pub mod radio_load;
 pub mod scenario;
 pub mod sim;
 pub mod spatial;

@@ -121,6 +121,10 @@ pub struct Summary {
     /// daemons sensed the interference (`[mission] sense_interference`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub localisation: Vec<Localisation>,
+    /// Extra: each vehicle's peer frames and bytes per second (`crate::radio_load`), where
+    /// the source saw every frame leave (the simulator, the UDP SITL's radio hub).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub radio_load: Option<crate::radio_load::RadioLoad>,
 }
 
 /// One interferer of the world against the sources the vehicles located, in `summary.json`.
@@ -592,6 +596,7 @@ impl FlightMetrics {
             push_holds: run.alarms.map(|a| a.1),
             silent_vehicles: run.silent,
             localisation: Vec::new(),
+            radio_load: None,
         }
     }
 }

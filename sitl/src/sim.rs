@@ -48,7 +48,7 @@ pub const PARALLEL_MIN_VEHICLES: usize = 24;
 use crate::faults::SpoofMode;
 use crate::faults::{FaultSpec, Faults};
 use crate::metrics::refused_inputs;
-use crate::metrics::{FlightMetrics, RepairTally, RunFacts, SilentVehicle};
+use crate::metrics::{FlightMetrics, RepairTally, RunFacts};
 use crate::personality::{Autopilot, FcConfig, FlightController};
 use crate::scenario::{Resolved, Scenario};
 use crate::spatial::Grid;
@@ -66,8 +66,11 @@ use rayon::prelude::*;
 use signing::{RadioSigning, link_counters, sign_into, signing_ts};
 pub use signing::{SIGNING_BASE_TS, SIM_KEY};
 
+mod counts;
 mod frames;
 mod signing;
+use counts::count_repairs;
+pub use counts::silent_list;
 pub use frames::radio_report;
 use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot};
 use serde::Serialize;
@@ -254,6 +257,7 @@ pub fn run_logged(
     let mut tally = RepairTally::new(n);
     let mut counted = vec![CompanionStats::default(); n];
     let (mut sent, mut delivered) = (0u64, 0u64);
+    let mut load = crate::radio_load::RadioLoadMeter::new(n);
     let mut trace = Vec::new();
     let mut reached_at = None;
     let mut arrived_at: Vec<Option<f64>> = vec![None; n];
@@ -519,6 +523,12 @@ pub fn run_logged(
                         // decode the same bytes.
                         let frame = proto::decode(bytes).map(|(f, _)| f).ok();
                         sent += (n - 1) as u64;
+                        load.sent_message(
+                            i,
+                            t,
+                            bytes.len(),
+                            mavlink::Message::message_name(&tx.msg),
+                        );
                         if signing.is_some()
                             && frame
                                 .as_ref()
@@ -735,6 +745,7 @@ pub fn run_logged(
         .map(|c| c.agent().radio_map().and_then(|m| m.fit().cloned()))
         .collect();
     summary.localisation = crate::localise::localisation(&resolved.world, &trace, &fits);
+    summary.radio_load = load.summary();
     Ok(SimResult {
         summary,
         trace,
@@ -762,23 +773,6 @@ fn companion_config(sc: &Scenario, r: &Resolved, k: usize, logging: bool) -> Com
     c
 }
 
-/// Adds to `tally` vehicle `k`'s repair decisions since `counted`, its companion's
-/// counters then; `now` are its counters now.
-fn count_repairs(
-    tally: &mut RepairTally,
-    k: usize,
-    counted: &mut CompanionStats,
-    now: CompanionStats,
-) {
-    let was = std::mem::replace(counted, now);
-    for r in was.reassignments..now.reassignments {
-        tally.reassigned(k, r - was.reassignments < now.repairs - was.repairs);
-    }
-    for _ in was.disagreements..now.disagreements {
-        tally.disagreed(k);
-    }
-}
-
 /// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.
 pub fn run_scenario(
     sc: &Scenario,
@@ -788,13 +782,4 @@ pub fn run_scenario(
 ) -> Result<SimResult, Box<dyn std::error::Error + Send + Sync>> {
     let r = sc.resolve(seed, controller, path)?;
     Ok(run(sc, r)?)
-}
-
-/// The vehicles whose companion died, with when, for `summary.json`.
-pub fn silent_list(sysids: &[u8], silent: &[Option<f64>]) -> Vec<SilentVehicle> {
-    sysids
-        .iter()
-        .zip(silent)
-        .filter_map(|(&sysid, at)| at.map(|at_s| SilentVehicle { sysid, at_s }))
-        .collect()
 }

@@ -442,7 +442,7 @@ pub(super) fn analyse(
         .map(|v| logged_seed(&v.parts[0].path))
         .collect();
     let seed = seeds[0].filter(|_| seeds.iter().all(|s| *s == seeds[0]));
-    let summary = metrics.summary(
+    let mut summary = metrics.summary(
         RunFacts {
             scenario: name.clone(),
             seed,
@@ -466,6 +466,11 @@ pub(super) fn analyse(
         },
         &tally,
     );
+    let mut radio = RadioLoadMeter::new(n);
+    for (k, v) in vehicles.iter().enumerate() {
+        radio.absorb(k, &v.radio, 0);
+    }
+    summary.radio_load = radio.summary();
     Ok(Review {
         name,
         mission,

@@ -117,6 +117,8 @@ pub(super) struct Vehicle {
     pub(super) texts: Vec<Status>,
     pub(super) peer_out: u64,
     pub(super) peer_in: u64,
+    /// The frames counted in `peer_out`, their bytes and times (vehicle 0 of its own).
+    pub(super) radio: RadioLoadMeter,
     /// The law's own R_c (`RC`), and the interference map when the daemon sensed it.
     pub(super) sensing: SensingLog,
 }
@@ -259,6 +261,7 @@ impl Vehicle {
         self.texts.extend(next.texts);
         self.peer_out += next.peer_out;
         self.peer_in += next.peer_in;
+        self.radio.absorb(0, &next.radio, 0);
     }
 
     /// The companion's repair decisions: each `EPOCH` decision is one reassignment, and
@@ -359,6 +362,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         texts: Vec::new(),
         peer_out: 0,
         peer_in: 0,
+        radio: RadioLoadMeter::new(1),
         sensing: SensingLog::default(),
     };
     // Frames the companion sent to its peers. The log does not say which link a frame of
@@ -367,8 +371,13 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
     // heartbeats, the one to the FC is the last frame of its pass (the next frame of ours
     // is the next pass marker), the one to the peers is followed by the rest of the peer
     // period. (Logs without pass markers count every heartbeat.)
-    let mut hb_pending = false;
+    let mut hb_pending: Option<&tlog::Record> = None;
     let mut own_texts = 0u64;
+    let out = |v: &mut Vehicle, r: &tlog::Record| {
+        v.peer_out += 1;
+        let name = mavlink::Message::message_name(&r.frame.msg);
+        v.radio.sent_message(0, r.t_us as f64 / 1e6, r.len, name);
+    };
     for r in &records {
         let h = &r.frame.header;
         let t_us = r.t_us;
@@ -390,10 +399,10 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                 _ => {}
             }
         } else if h.system_id == own {
-            if std::mem::take(&mut hb_pending)
+            if let Some(hb) = hb_pending.take()
                 && !Decision::from_msg(&r.frame.msg).is_some_and(|d| d.is_marker())
             {
-                v.peer_out += 1;
+                out(&mut v, hb);
             }
             match &r.frame.msg {
                 MavMessage::NAMED_VALUE_FLOAT(_) => {
@@ -403,7 +412,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                 }
                 // The daemon's slot vector: x, y = slot north, east; z = scale.
                 MavMessage::DEBUG_VECT(d) if char_str(&d.name[..]) == "SLOT" => {
-                    v.peer_out += 1;
+                    out(&mut v, r);
                     let mut t = Tick::new(t_us, true);
                     t.slot_n = Some(f64::from(d.x));
                     t.slot_e = Some(f64::from(d.y));
@@ -411,16 +420,23 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                     v.slot_vects.push(t);
                 }
                 MavMessage::STATUSTEXT(d) => {
-                    own_texts += u64::from(h.component_id == COMP_ONBOARD);
+                    if h.component_id == COMP_ONBOARD {
+                        own_texts += 1;
+                        // Each text goes to the FC, then to the peers.
+                        if own_texts.is_multiple_of(2) {
+                            v.radio
+                                .sent_message(0, t_us as f64 / 1e6, r.len, "STATUSTEXT");
+                        }
+                    }
                     v.text(t_us, false, d)
                 }
-                MavMessage::HEARTBEAT(_) if h.component_id == COMP_ONBOARD => hb_pending = true,
+                MavMessage::HEARTBEAT(_) if h.component_id == COMP_ONBOARD => hb_pending = Some(r),
                 MavMessage::GLOBAL_POSITION_INT(_)
                 | MavMessage::V2_EXTENSION(_)
                 | MavMessage::POSITION_TARGET_LOCAL_NED(_)
                     if h.component_id == COMP_ONBOARD =>
                 {
-                    v.peer_out += 1
+                    out(&mut v, r)
                 }
                 _ => {}
             }

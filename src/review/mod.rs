@@ -35,10 +35,11 @@ use cmufc_core::law::LawContext;
 use cmufc_core::mavlink::dialects::ardupilotmega::STATUSTEXT_DATA;
 use cmufc_core::mission::Mission;
 use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavMessage};
-use cmufc_core::tlog::Decision;
+use cmufc_core::tlog::{self, Decision};
 use cmufc_sitl::metrics::{
     Announcement, FlightMetrics, OWN_ID_COUNTER, Reassembler, RepairTally, RunFacts, Summary,
 };
+use cmufc_sitl::radio_load::RadioLoadMeter;
 use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;

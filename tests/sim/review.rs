@@ -124,6 +124,15 @@ fn review_of_the_cmufc_run_agrees_with_the_simulator_and_writes_every_output() {
         k
     };
     assert_eq!(keys(&r), keys(&s));
+    // Each vehicle's load on the peer radio, from the logs' frames out: the simulator's.
+    for key in ["mean_bytes_per_s", "max_bytes_per_s", "mean_frames_per_s"] {
+        let (a, b) = (&r["radio_load"][key], &s["radio_load"][key]);
+        let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+        assert!(
+            (a - b).abs() <= 1e-3 * b,
+            "radio_load.{key}: review {a}, simulator {b}"
+        );
+    }
     // The braking each safety layer assumed, from the logged BRAKE/BRAKE_LAG decisions:
     // the ideal vehicle's FC reports 0.3 s of shaping, plus the 0.2 s latency allowance.
     let braking = stdout
