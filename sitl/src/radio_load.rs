@@ -39,38 +39,38 @@ impl RadioLoadMeter {
 
     /// Vehicle `k` sent `frames` peer frames of `len` bytes in all at `t`, s.
     pub fn sent(&mut self, k: usize, t: f64, len: usize, frames: u64) {
-        let (Some(b), Some(f), Some(s)) = (
-            self.bytes.get_mut(k),
-            self.frames.get_mut(k),
-            self.span.get_mut(k),
-        ) else {
-            return;
-        };
-        *b += len as u64;
-        *f += frames;
-        *s = Some(s.map_or((t, t), |(a, _)| (a, t)));
+        self.add(k, len as u64, frames, (t, t));
     }
 
     /// Adds what `other` counted for its vehicle `from` to our vehicle `k` (a log read in
     /// parts, or one vehicle's log among a formation's).
     pub fn absorb(&mut self, k: usize, other: &RadioLoadMeter, from: usize) {
-        let (Some(b), Some(f), Some(s)) = (
-            self.bytes.get_mut(k),
-            self.frames.get_mut(k),
-            self.span.get_mut(k),
-        ) else {
-            return;
-        };
-        *b += other.bytes.get(from).copied().unwrap_or(0);
-        *f += other.frames.get(from).copied().unwrap_or(0);
-        if let Some(Some((a, z))) = other.span.get(from) {
-            *s = Some(s.map_or((*a, *z), |(x, y)| (x.min(*a), y.max(*z))));
+        if let (Some(&b), Some(&f), Some(Some(span))) = (
+            other.bytes.get(from),
+            other.frames.get(from),
+            other.span.get(from),
+        ) {
+            self.add(k, b, f, *span);
         }
         for (name, (fr, by)) in &other.by_message {
             let e = self.by_message.entry(name).or_default();
             e.0 += fr;
             e.1 += by;
         }
+    }
+
+    /// Adds `bytes` and `frames` sent by vehicle `k` over `(from, to)`, s.
+    fn add(&mut self, k: usize, bytes: u64, frames: u64, (from, to): (f64, f64)) {
+        let (Some(b), Some(f), Some(s)) = (
+            self.bytes.get_mut(k),
+            self.frames.get_mut(k),
+            self.span.get_mut(k),
+        ) else {
+            return;
+        };
+        *b += bytes;
+        *f += frames;
+        *s = Some(s.map_or((from, to), |(x, y)| (x.min(from), y.max(to))));
     }
 
     /// The rates per vehicle, over the vehicles that sent for at least a second; None when
