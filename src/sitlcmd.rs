@@ -47,7 +47,9 @@ use tokio::net::{TcpListener, UdpSocket};
 use tokio::sync::mpsc;
 
 mod transport;
+mod world;
 use transport::*;
+use world::{World, world};
 
 /// Autopilot personality on the command line.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -138,92 +140,6 @@ pub fn fc_connection(a: AutopilotArg, bind: std::net::IpAddr, k: usize, offset: 
         AutopilotArg::Px4 => format!("udpin:{bind}:{}", 14540 + offset + k as u16),
         AutopilotArg::Ardupilot => format!("tcpout:{bind}:{}", 5760 + offset + 10 * k as u16),
     }
-}
-
-/// What the SITL serves: the world, and where each vehicle and the radio hub listen.
-struct World {
-    /// Name, airframe ([vehicle]) and [sim] settings.
-    sc: Scenario,
-    /// The layout: mission, start positions, system ids (slot order).
-    resolved: Resolved,
-    /// Seed of the layout (scenario) and of the radio's losses.
-    seed: u64,
-    /// Each vehicle's FC link, in slot order.
-    endpoints: Vec<Endpoint>,
-    /// The peer radio hub.
-    hub: SocketAddr,
-    /// Where each vehicle's radio reports go, in slot order.
-    reports: Vec<Option<SocketAddr>>,
-}
-
-fn world(a: &SitlArgs) -> anyhow::Result<World> {
-    if let Some(dir) = &a.configs {
-        let f = crate::fleet::Fleet::load(dir)?;
-        let seed = a.seed.unwrap_or(0);
-        return Ok(World {
-            sc: f.scenario(a.duration_s),
-            resolved: f.resolved(seed),
-            seed,
-            endpoints: f.endpoints.clone(),
-            hub: f.hub,
-            reports: f.reports.clone(),
-        });
-    }
-    let path = a
-        .scenario
-        .as_ref()
-        .context("give a scenario file or --configs DIR")?;
-    let mut sc = Scenario::load(path)?;
-    if let Some(k) = a.interference {
-        sc.sim.interference = k.into();
-    }
-    anyhow::ensure!(
-        !cmufc_sitl::faults::Faults(sc.faults.clone()).any_spoof(),
-        "{}: `spoof` faults run in the lockstep simulator (`cmufc sim`); against real daemons, \
-         send the forged frames yourself (docs/security.md, the attack suite)",
-        path.display()
-    );
-    // Keys of the lockstep simulator's radio, which the UDP SITL does not have.
-    if sc.sim.signing {
-        tracing::warn!(
-            "{}: [sim] signing signs the lockstep simulator's radio only; here the daemons sign \
-             their own peer links (`cmufc launch --sign`, [signing] in their configs)",
-            path.display()
-        );
-    }
-    if sc.sim.forward_fc {
-        tracing::warn!(
-            "{}: [sim] forward_fc is the lockstep simulator's; here forward the FC positions \
-             with a router on each companion board (docs/deploy.md §7)",
-            path.display()
-        );
-    }
-    let seed = a.seed.unwrap_or(sc.seed);
-    let resolved = sc.resolve(seed, Controller::Cmufc, path)?;
-    let endpoints = (0..resolved.mission.uavs)
-        .map(|k| Endpoint::for_connection(&fc_connection(a.autopilot, a.bind, k, a.port_offset)))
-        .collect::<Result<_, _>>()
-        .map_err(|e| anyhow::anyhow!("--port-offset {}: {e}", a.port_offset))?;
-    let reports = (0..resolved.mission.uavs)
-        .map(|k| {
-            let Some(base) = a.report_port else {
-                return Ok(None);
-            };
-            u16::try_from(k)
-                .ok()
-                .and_then(|k| base.checked_add(k))
-                .map(|p| Some(SocketAddr::new(a.bind, p)))
-                .with_context(|| format!("--report-port {base}: vehicle {k}'s is above 65535"))
-        })
-        .collect::<anyhow::Result<_>>()?;
-    Ok(World {
-        sc,
-        resolved,
-        seed,
-        endpoints,
-        hub: SocketAddr::new(a.bind, a.radio_port),
-        reports,
-    })
 }
 
 /// Which link of a vehicle a frame came in on.
@@ -719,19 +635,16 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 let Some(to) = reports[k].filter(|_| !gone[k]) else {
                     continue;
                 };
-                let (h, msg) = cmufc_sitl::sim::radio_report(
+                let state = (&pos[..], &rc[..], &gone[..]);
+                let rng = &mut report_rng;
+                cmufc_sitl::sim::radio_report(
                     &resolved,
                     k,
-                    (&pos, &rc, &gone),
-                    &mut report_rng,
+                    state,
+                    rng,
+                    &mut report_seq[k],
+                    &mut report_buf,
                 );
-                let h = MavHeader {
-                    sequence: report_seq[k],
-                    ..h
-                };
-                report_seq[k] = report_seq[k].wrapping_add(1);
-                report_buf.clear();
-                proto::encode(h, &msg, &mut report_buf);
                 let _ = radio.send_to(&report_buf, to).await;
             }
         }

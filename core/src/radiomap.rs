@@ -370,13 +370,20 @@ impl RadioMap {
 
     /// Residuals of the samples' floors against the sources `x`, dB.
     fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        self.residuals_over(None, x)
+    }
+
+    /// Residuals of the samples' floors against the sources `x` on top of `base` (a floor
+    /// per sample, mW; the noise when None), dB.
+    fn residuals_over(&self, base: Option<&[f64]>, x: &[f64]) -> DVector<f64> {
         let x = linear(x);
-        let x = x.as_slice();
+        let noise = self.channel.noise_mw();
         DVector::from_iterator(
             self.samples.len(),
-            self.samples
-                .iter()
-                .map(|s| mw_to_dbm(self.model_mw(x, s.pos)) - s.floor_dbm),
+            self.samples.iter().enumerate().map(|(i, s)| {
+                let b = base.map_or(noise, |b| b[i]);
+                mw_to_dbm(b + self.sources_mw(&x, s.pos)) - s.floor_dbm
+            }),
         )
     }
 
@@ -424,22 +431,13 @@ impl RadioMap {
     /// `iters` steps, with the Jacobian in closed form from the tabulated gain
     /// ([`Gain::with_slope`]). Returns the final SSE, dB^2.
     fn refine(&self, x: &mut Vec<f64>, first: usize, iters: usize) -> f64 {
+        let fixed = linear(&x[..first]);
         let base: Vec<f64> = self
             .samples
             .iter()
-            .map(|s| self.model_mw(&linear(&x[..first]), s.pos))
+            .map(|s| self.model_mw(&fixed, s.pos))
             .collect();
-        let resid = |act: &[f64]| -> DVector<f64> {
-            let act = linear(act);
-            let act = act.as_slice();
-            DVector::from_iterator(
-                self.samples.len(),
-                self.samples
-                    .iter()
-                    .zip(&base)
-                    .map(|(s, b)| mw_to_dbm(b + self.sources_mw(act, s.pos)) - s.floor_dbm),
-            )
-        };
+        let resid = |act: &[f64]| self.residuals_over(Some(&base), act);
         let mut r = resid(&x[first..]);
         let mut sse = r.norm_squared();
         let k = x.len() - first;

@@ -58,7 +58,7 @@ use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Li
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
 use cmufc_core::signing::AuthStats;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -397,14 +397,15 @@ pub fn run_logged(
         if step.is_multiple_of(report_every) {
             // Each radio reports on itself: its floor, and the peers within range of it.
             for k in (0..n).filter(|&k| !dead[k] && !down[k]) {
-                let (h, msg) = radio_report(&resolved, k, (&pos, &rc, &dead), &mut report_rng);
-                let h = MavHeader {
-                    sequence: radio_seq[k],
-                    ..h
-                };
-                radio_seq[k] = radio_seq[k].wrapping_add(1);
-                buf.clear();
-                proto::encode(h, &msg, &mut buf);
+                let state = (&pos[..], &rc[..], &dead[..]);
+                let (h, msg) = radio_report(
+                    &resolved,
+                    k,
+                    state,
+                    &mut report_rng,
+                    &mut radio_seq[k],
+                    &mut buf,
+                );
                 log.record(k, t_us, LogLink::PeerIn, &buf);
                 let _ = comps[k].handle(t, Link::Radio, &h, &msg);
             }

@@ -77,21 +77,26 @@ pub(super) fn encode_into(buf: &mut Vec<u8>, sysid: u8, comp: u8, seq: &mut u8, 
 }
 
 /// The link report of vehicle `k`'s radio (`world::World::report`): its floor, and the
-/// RSSI of each peer alive within range of both (`pos`, `rc`, `dead`, in slot order).
+/// RSSI of each peer alive within range of both (`pos`, `rc`, `dead`, in slot order), from
+/// (its system id, the radio's component) with sequence `seq` (advanced), encoded into
+/// `buf`.
 pub fn radio_report(
     r: &crate::scenario::Resolved,
     k: usize,
     (pos, rc, dead): (&[cmufc_core::geo::Ne], &[f64], &[bool]),
     rng: &mut rand_chacha::ChaCha8Rng,
+    seq: &mut u8,
+    buf: &mut Vec<u8>,
 ) -> (MavHeader, MavMessage) {
     let heard = (0..pos.len())
         .filter(|&j| j != k && !dead[j] && (pos[j] - pos[k]).norm() <= rc[k].min(rc[j]))
         .map(|j| (r.sysids[j], pos[j]));
     let msg = r.world.report(pos[k], heard, rng).to_msg();
+    encode_into(buf, r.sysids[k], cmufc_core::linkq::COMP_RADIO, seq, &msg);
     let h = MavHeader {
         system_id: u32::from(r.sysids[k]),
         component_id: cmufc_core::linkq::COMP_RADIO,
-        sequence: 0,
+        sequence: seq.wrapping_sub(1),
     };
     (h, msg)
 }
