@@ -1,146 +1,17 @@
-//! The swarm status every companion broadcasts to its peers at the peer rate, so that each
-//! daemon can run the self-repair (Sec. 3.3) and keep its copy of the virtual leader on the
-//! same shared state.
-//!
-//! Carried in a MAVLink 2 `V2_EXTENSION` (id 248) with `message_type` [`MESSAGE_TYPE`] (in
-//! the range the MAVLink spec leaves for local use), addressed to everyone (target 0/0/0).
-//! Payload, little-endian:
-//!
-//! | bytes | field |
-//! |---|---|
-//! | 0 | version (1) |
-//! | 1 | flags: bit 0 = the formation has started, bit 1 = the sender flies it, bit 2 = its vehicle is adrift (does not follow its setpoints) |
-//! | 2-3 | assignment epoch (u16, wraps) |
-//! | 4-7 | leader progress sigma along the route, m (f32) |
-//! | 8-11 | leader speed, m/s (f32) |
-//! | 12-15 | formation scale s (f32) |
-//! | 16 | n, the number of vehicles (<= [`MAX_VEHICLES`]) |
-//! | 17 .. 17+n | age of the sender's latest news of each vehicle, 0.1 s (255 = none) |
-//! | 17+n .. 17+2n | vehicle in each slot by the sender's assignment (255 = vacant) |
-//!
-//! Ages, not timestamps: daemons do not share a clock. A relayed age is rounded up and one
-//! unit (0.1 s) is added for the time in flight, so along any loop of relays it only grows, and news
-//! of a vehicle that went silent cannot circulate for ever.
+//! What the companions gossip to each other over the radio, beside their positions: the
+//! swarm status ([`status`]), the silent plan, silent-vehicle reports and radio-floor shares.
+//! Each is a MAVLink 2 `V2_EXTENSION` (id 248) with its own `message_type` (in the range the
+//! MAVLink spec leaves for local use), addressed to everyone (target 0/0/0).
+
+pub mod status;
+
+pub use status::{
+    MESSAGE_TYPE, NO_NEWS, PAGE_AGES, PAGE_OCCUPANTS, PAGED_MAX, PAGED_VERSION, Page, StatusError,
+    SwarmStatus, VACANT, VERSION, WHOLE_MAX, occupant_digest,
+};
 
 use crate::proto::MavMessage;
 use mavlink::dialects::ardupilotmega::V2_EXTENSION_DATA;
-
-/// `V2_EXTENSION.message_type` of the swarm status.
-pub const MESSAGE_TYPE: u16 = 0x8C3F;
-/// Payload version.
-pub const VERSION: u8 = 1;
-/// Largest formation the status can describe: (249 - 17) / 2.
-pub const MAX_VEHICLES: usize = 116;
-/// Age value meaning "no news".
-pub const NO_NEWS: u8 = 255;
-/// Slot value meaning "vacant".
-pub const VACANT: u8 = 255;
-
-/// A decoded swarm status.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SwarmStatus {
-    /// The sender's formation has started (its start gate opened).
-    pub started: bool,
-    /// The sender flies the formation (its session is Flying: not holding for a pilot, not
-    /// ended, not lost its FC).
-    pub flying: bool,
-    /// The sender's vehicle does not follow its setpoints (`follow`): it is pushed off
-    /// course, and its acceleration is taken to last.
-    pub adrift: bool,
-    /// Assignment epoch.
-    pub epoch: u16,
-    /// Leader progress along the route, m.
-    pub sigma: f32,
-    /// Leader speed, m/s.
-    pub speed: f32,
-    /// Formation scale.
-    pub scale: f32,
-    /// Age of the sender's latest news of each vehicle, 0.1 s ([`NO_NEWS`] = none).
-    pub ages_ds: Vec<u8>,
-    /// Vehicle in each slot ([`VACANT`] = none).
-    pub occupant: Vec<u8>,
-}
-
-/// Why a status payload was rejected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum StatusError {
-    /// Not a swarm status (another `message_type`).
-    #[error("not a swarm status")]
-    NotStatus,
-    /// Unknown payload version.
-    #[error("unknown swarm status version {0}")]
-    Version(u8),
-    /// The vehicle count does not match this formation, or does not fit.
-    #[error("swarm status for {0} vehicles")]
-    Count(usize),
-    /// A float is NaN or infinite, or a slot names no vehicle.
-    #[error("swarm status has a bad value")]
-    BadValue,
-}
-
-impl SwarmStatus {
-    /// The `V2_EXTENSION` carrying this status. Formations larger than [`MAX_VEHICLES`]
-    /// are truncated (the agent does not send a status for them).
-    pub fn to_message(&self) -> MavMessage {
-        let n = self
-            .ages_ds
-            .len()
-            .min(self.occupant.len())
-            .min(MAX_VEHICLES);
-        let mut p = [0u8; 249];
-        p[0] = VERSION;
-        p[1] = u8::from(self.started) | u8::from(self.flying) << 1 | u8::from(self.adrift) << 2;
-        p[2..4].copy_from_slice(&self.epoch.to_le_bytes());
-        p[4..8].copy_from_slice(&self.sigma.to_le_bytes());
-        p[8..12].copy_from_slice(&self.speed.to_le_bytes());
-        p[12..16].copy_from_slice(&self.scale.to_le_bytes());
-        p[16] = n as u8;
-        p[17..17 + n].copy_from_slice(&self.ages_ds[..n]);
-        p[17 + n..17 + 2 * n].copy_from_slice(&self.occupant[..n]);
-        MavMessage::V2_EXTENSION(V2_EXTENSION_DATA {
-            message_type: MESSAGE_TYPE,
-            target_network: 0,
-            target_system: 0,
-            target_component: 0,
-            payload: p,
-        })
-    }
-
-    /// Decodes and validates a status for a formation of `n` vehicles.
-    pub fn from_extension(d: &V2_EXTENSION_DATA, n: usize) -> Result<Self, StatusError> {
-        if d.message_type != MESSAGE_TYPE {
-            return Err(StatusError::NotStatus);
-        }
-        let p = &d.payload;
-        if p[0] != VERSION {
-            return Err(StatusError::Version(p[0]));
-        }
-        let count = usize::from(p[16]);
-        if count != n || count > MAX_VEHICLES {
-            return Err(StatusError::Count(count));
-        }
-        let f = |i: usize| f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
-        let (sigma, speed, scale) = (f(4), f(8), f(12));
-        if !(sigma.is_finite() && speed.is_finite() && scale.is_finite()) {
-            return Err(StatusError::BadValue);
-        }
-        let occupant = p[17 + n..17 + 2 * n].to_vec();
-        if occupant.iter().any(|&v| v != VACANT && usize::from(v) >= n) {
-            return Err(StatusError::BadValue);
-        }
-        Ok(Self {
-            started: p[1] & 1 != 0,
-            flying: p[1] & 2 != 0,
-            adrift: p[1] & 4 != 0,
-            epoch: u16::from_le_bytes([p[2], p[3]]),
-            sigma,
-            speed,
-            scale,
-            ages_ds: p[17..17 + n].to_vec(),
-            occupant,
-        })
-    }
-}
 
 /// `V2_EXTENSION.message_type` of the silent plan ([`SilentPlan`]).
 pub const PLAN_MESSAGE_TYPE: u16 = 0x8C40;
@@ -454,20 +325,6 @@ mod tests {
     use super::*;
     use crate::proto::{self, MavHeader};
 
-    fn status() -> SwarmStatus {
-        SwarmStatus {
-            started: true,
-            flying: true,
-            adrift: false,
-            epoch: 3,
-            sigma: 412.5,
-            speed: 9.75,
-            scale: 0.5,
-            ages_ds: vec![0, 1, 255, 12, 0],
-            occupant: vec![1, 3, 2, 255, 4],
-        }
-    }
-
     #[test]
     fn a_silent_plan_round_trips_and_bad_values_are_refused() {
         use crate::fc_session::SilentAction;
@@ -544,52 +401,6 @@ mod tests {
         assert_eq!(
             SilentReport::from_extension(&bad),
             Err(StatusError::BadValue)
-        );
-    }
-
-    #[test]
-    fn round_trips_through_an_encoded_frame() {
-        let s = status();
-        let mut buf = Vec::new();
-        proto::encode(MavHeader::default(), &s.to_message(), &mut buf);
-        let (f, _) = proto::decode(&buf).unwrap();
-        let MavMessage::V2_EXTENSION(d) = f.msg else {
-            panic!("{:?}", f.msg)
-        };
-        assert_eq!(SwarmStatus::from_extension(&d, 5).unwrap(), s);
-    }
-
-    #[test]
-    fn rejects_other_types_versions_counts_and_bad_values() {
-        let MavMessage::V2_EXTENSION(mut d) = status().to_message() else {
-            unreachable!()
-        };
-        assert_eq!(
-            SwarmStatus::from_extension(&d, 4),
-            Err(StatusError::Count(5))
-        );
-        d.payload[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
-        assert_eq!(
-            SwarmStatus::from_extension(&d, 5),
-            Err(StatusError::BadValue)
-        );
-        let MavMessage::V2_EXTENSION(mut d) = status().to_message() else {
-            unreachable!()
-        };
-        d.payload[17 + 5] = 9;
-        assert_eq!(
-            SwarmStatus::from_extension(&d, 5),
-            Err(StatusError::BadValue)
-        );
-        d.payload[0] = 2;
-        assert_eq!(
-            SwarmStatus::from_extension(&d, 5),
-            Err(StatusError::Version(2))
-        );
-        d.message_type = 1;
-        assert_eq!(
-            SwarmStatus::from_extension(&d, 5),
-            Err(StatusError::NotStatus)
         );
     }
 

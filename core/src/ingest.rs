@@ -208,7 +208,14 @@ pub mod fuzzing {
                             speed: f(&mut inp),
                             scale: f(&mut inp),
                             ages_ds: inp.take(3).to_vec(),
-                            occupant: inp.take(3).iter().map(|b| b % 4).collect(),
+                            occupant: inp.take(3).iter().map(|b| u16::from(b % 4)).collect(),
+                            // Now and then a page, fitting or not.
+                            page: (flags & 4 == 4).then(|| crate::gossip::Page {
+                                n: 3,
+                                ages_from: usize::from(flags >> 3 & 3),
+                                occupant_from: usize::from(flags >> 5 & 3),
+                                digest: u32::from(flags),
+                            }),
                         };
                         let mut m = st.to_message();
                         if let MavMessage::V2_EXTENSION(d) = &mut m

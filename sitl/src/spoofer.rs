@@ -161,7 +161,7 @@ impl Spoofer {
                 }
                 SpoofMode::FakeStatus => {
                     let n = w.sysids.len();
-                    let mut occupant: Vec<u8> = (0..n as u8).collect();
+                    let mut occupant: Vec<u16> = (0..n as u16).collect();
                     occupant.swap(ts, cs);
                     let st = SwarmStatus {
                         started: true,
@@ -173,6 +173,7 @@ impl Spoofer {
                         scale: 1.0,
                         ages_ds: vec![0; n],
                         occupant,
+                        page: None,
                     };
                     out.push(st.to_message());
                 }

@@ -25,6 +25,7 @@ mod clocks;
 mod ghosts;
 mod identity;
 mod news;
+mod paging;
 mod reassign;
 mod sensing;
 mod start_gate;
@@ -38,7 +39,7 @@ use identity::IdentityWatch;
 pub use identity::{ALARM_CLEAR_S, ALARM_WINDOW_S, IdentityAlarm};
 use news::News;
 pub use reassign::RepairEvent;
-use reassign::{RepairState, occupant_bytes, present};
+use reassign::{RepairState, occupant_list};
 
 /// A sender's clock is forgotten once nothing on it was accepted for this long, s; with no
 /// clock left, its next position starts afresh. A `time_boot_ms` that went backwards (a
@@ -65,6 +66,23 @@ pub const LOST_TIMEOUT_S: f64 = 1.5;
 /// of relays: five peer periods) gets the plain lost timeout, s. A vehicle whose news
 /// usually arrives older, many radio hops away in a large formation, has the excess added.
 pub const RELAY_ALLOWANCE_S: f64 = 0.5;
+
+/// Relayed news arrives later than usual by up to this share of how much older than
+/// [`RELAY_ALLOWANCE_S`] it usually arrives: each hop adds its own wait for the next status
+/// (and, in a paged status, for the page that holds the vehicle), so the spread grows with
+/// the hops. Measured at the far side of a 250-vehicle line, 10 km across at R_c 198 m:
+/// news usually 14 s old arrived up to 16.7 s old.
+pub const RELAY_SPREAD: f64 = 0.25;
+
+/// The age beyond which news is not relayed (the swarm status's largest age), s. Above
+/// [`READY_MASK_MAX`] vehicles, where the start gate opens on news, a vehicle not heard of
+/// since the start counts as alive for this long after it: a vehicle that joined the start
+/// as it spread may not have heard of the far side yet.
+pub const NEWS_HORIZON_S: f64 = (crate::gossip::NO_NEWS - 1) as f64 * 0.1;
+
+/// Largest formation whose start gate opens on the ready mask (slots 0-31 of the
+/// companion HEARTBEAT's `custom_mode`); larger ones open on fresh news of every vehicle.
+pub const READY_MASK_MAX: usize = 32;
 
 /// A vehicle taken for lost is back when its news is this much younger than the age at
 /// which it was lost, s: the relays' 0.1 s rounding lets stale news of a silent vehicle
@@ -266,6 +284,8 @@ pub struct Agent {
     peer_ready: Vec<Option<(u32, f64)>>,
     /// The start gate has opened: the leader moves.
     started: bool,
+    /// When it opened (agent clock, s).
+    started_at: Option<f64>,
     /// When the assembly from the homes began, agent time s: the start gate opened with
     /// every vehicle at H above its home (`crate::assembly`). None without homes, before
     /// the gate, and when we joined a formation already started.
@@ -281,6 +301,9 @@ pub struct Agent {
     /// The two heaviest peers with a fresh started status at one agent time, for the
     /// leader follow (see [`Agent::heaviest_fresh`]).
     follow_cache: Option<(f64, [(f64, usize); 2])>,
+    /// The paged swarm status's cursors and the peers' occupant lists gathered page by
+    /// page (`paging`).
+    paging: paging::Paging,
     /// Slot of each system id (`u8::MAX`: not in the formation).
     slot_of_sysid: [u8; 256],
     repair: RepairState,
@@ -380,16 +403,19 @@ impl Agent {
             ready_since: None,
             peer_ready: vec![None; n],
             started: false,
+            started_at: None,
             assembly_from: None,
             peer_flying: vec![None; n],
             news: vec![News::NONE; n],
             peer_status: vec![None; n],
             follow_cache: None,
+            paging: paging::Paging::default(),
             slot_of_sysid,
             repair: RepairState {
                 alive: vec![true; n],
-                occupant: occupant_bytes(&identity),
-                placed: present(&occupant_bytes(&identity)),
+                occupant: occupant_list(&identity),
+                placed: vec![true; n],
+                digest: crate::gossip::occupant_digest(&occupant_list(&identity)),
                 assignment: identity,
                 epoch: 0,
                 repairs: 0,

@@ -7,8 +7,11 @@ use super::reassign::{RepairEvent, present};
 /// its speed and acceleration, m.
 pub const LEADER_STEP_SLACK_M: f64 = 5.0;
 
-use super::{Agent, BACK_MARGIN_S, FOLLOW_GAIN, RELAY_ALLOWANCE_S, STATUS_FRESH_S, USUAL_AGE_GAIN};
-use crate::gossip::{MAX_VEHICLES, NO_NEWS, SwarmStatus};
+use super::{
+    Agent, BACK_MARGIN_S, FOLLOW_GAIN, NEWS_HORIZON_S, READY_MASK_MAX, RELAY_ALLOWANCE_S,
+    RELAY_SPREAD, STATUS_FRESH_S, USUAL_AGE_GAIN,
+};
+use crate::gossip::{NO_NEWS, Page, SwarmStatus, WHOLE_MAX};
 use crate::proto::MavMessage;
 
 /// What an agent knows of one vehicle being alive (agent clock, s).
@@ -74,11 +77,20 @@ impl Agent {
 
     /// Whether `vehicle` counts as alive at `now`, given whether it did (`was`): its news
     /// is younger than the lost timeout plus however much its news usually arrives older
-    /// than [`RELAY_ALLOWANCE_S`]; once lost, [`BACK_MARGIN_S`] younger than that.
+    /// than [`RELAY_ALLOWANCE_S`] (and [`RELAY_SPREAD`] of that); once lost,
+    /// [`BACK_MARGIN_S`] younger than that. In a formation whose gate opens on news, a
+    /// vehicle never heard of counts as alive within [`NEWS_HORIZON_S`] of the start.
     pub(super) fn news_fresh(&self, vehicle: usize, now: f64, was: bool) -> bool {
         let n = &self.news[vehicle];
+        if n.t == f64::NEG_INFINITY
+            && self.peers.len() > READY_MASK_MAX
+            && self.started_at.is_some_and(|t| now - t <= NEWS_HORIZON_S)
+        {
+            return true;
+        }
         let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
-        let limit = self.cfg.lost_timeout_s + (usual - RELAY_ALLOWANCE_S).max(0.0)
+        let limit = self.cfg.lost_timeout_s
+            + (usual - RELAY_ALLOWANCE_S).max(0.0) * (1.0 + RELAY_SPREAD)
             - if was { 0.0 } else { BACK_MARGIN_S };
         now - n.t <= limit
     }
@@ -115,7 +127,8 @@ impl Agent {
         // runs once per status received, over every vehicle: the gossip's O(N)).
         let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
         let timeout = self.cfg.lost_timeout_s;
-        for (n, &age) in self.news.iter_mut().zip(&st.ages_ds) {
+        let from_v = st.ages_from();
+        for (n, &age) in self.news[from_v..].iter_mut().zip(&st.ages_ds) {
             if age != NO_NEWS {
                 n.hear(now - f64::from(age) * 0.1, now, timeout);
             }
@@ -149,10 +162,8 @@ impl Agent {
             // Only when no direct rule applies: this runs on every status received.
             let via = !direct && {
                 let fresh_ds = (STATUS_FRESH_S * 10.0) as u8;
-                let relayed = st
-                    .ages_ds
-                    .iter()
-                    .enumerate()
+                let relayed = (from_v..)
+                    .zip(&st.ages_ds)
                     .filter(|&(v, &age)| v < self.peers.len() && age <= fresh_ds)
                     .map(|(v, _)| weight(v))
                     .fold(f64::NEG_INFINITY, f64::max);
@@ -167,21 +178,18 @@ impl Agent {
                     &self.ctx,
                 );
             }
-            // Same problem vehicles, different assignment: a disagreement.
-            if self.repair.occupant != st.occupant && self.repair.placed == present(&st.occupant) {
-                // Views raced (two repair candidates within a hair of each other): the
-                // lexicographically smallest occupant list wins. Min is order-independent
-                // and every vehicle republishes what it holds, so the group converges on
-                // one list within a few peer periods, with no negotiation round.
-                self.repair.disagreements += 1;
-                self.repair.events.push(RepairEvent::Disagreement {
-                    peer: self.cfg.slots[from],
-                    epoch: self.repair.epoch,
-                    digest: self.repair.assignment.digest(),
-                    peer_epoch: st.epoch,
-                });
-                if st.occupant < self.repair.occupant {
-                    self.adopt(&st.occupant, st.epoch);
+            // A whole status carries the sender's occupant list; a paged one its digest,
+            // and pages of the list while the two differ (`paging`).
+            match st.page {
+                None if self.repair.occupant != st.occupant => {
+                    self.disagree(from, &st.occupant, st.epoch);
+                }
+                None => {}
+                Some(page) if page.digest == self.repair.digest => self.agrees(from),
+                Some(page) => {
+                    if let Some(list) = self.gather(from, page, &st.occupant, now) {
+                        self.disagree(from, &list, st.epoch);
+                    }
                 }
             }
         }
@@ -199,6 +207,29 @@ impl Agent {
             }
         }
         self.peer_status[from] = Some((st, now));
+    }
+
+    /// `from` holds the assignment `occupant` (the whole list, validated: every vehicle
+    /// in it is one of ours), epoch `peer_epoch`, while ours differs. With the same problem
+    /// vehicles, that is a disagreement.
+    fn disagree(&mut self, from: usize, occupant: &[u16], peer_epoch: u16) {
+        if present(occupant, self.peers.len()).is_none_or(|p| p != self.repair.placed) {
+            return;
+        }
+        // Views raced (two repair candidates within a hair of each other): the
+        // lexicographically smallest occupant list wins. Min is order-independent and every
+        // vehicle republishes what it holds, so the group converges on one list within a
+        // few peer periods, with no negotiation round.
+        self.repair.disagreements += 1;
+        self.repair.events.push(RepairEvent::Disagreement {
+            peer: self.cfg.slots[from],
+            epoch: self.repair.epoch,
+            digest: self.repair.assignment.digest(),
+            peer_epoch,
+        });
+        if occupant < self.repair.occupant.as_slice() {
+            self.adopt(occupant, peer_epoch);
+        }
     }
 
     /// The two heaviest peers (weight of the slot each holds, vehicle) whose latest status
@@ -227,14 +258,22 @@ impl Agent {
         top
     }
 
-    /// This vehicle's swarm status for its peers (None for formations larger than
-    /// [`MAX_VEHICLES`], which fly without the self-repair).
-    pub fn swarm_status(&self, now: f64) -> Option<MavMessage> {
+    /// This vehicle's swarm status for its peers: whole up to [`WHOLE_MAX`] vehicles, the
+    /// next page beyond (`paging`). Always some (an Option for the callers that send it).
+    pub fn swarm_status(&mut self, now: f64) -> Option<MavMessage> {
         let n = self.peers.len();
-        if n > MAX_VEHICLES {
-            return None;
-        }
-        let ages_ds = (0..n)
+        let (ages, slots) = if n <= WHOLE_MAX {
+            (0..n, 0..n)
+        } else {
+            self.next_page(now)
+        };
+        let page = (n > WHOLE_MAX).then_some(Page {
+            n,
+            ages_from: ages.start,
+            occupant_from: slots.start,
+            digest: self.repair.digest,
+        });
+        let ages_ds = ages
             .map(|v| {
                 if v == self.own_slot {
                     return if self.ready_since.is_some() {
@@ -256,7 +295,7 @@ impl Agent {
                 }
             })
             .collect();
-        let occupant = self.repair.occupant.clone();
+        let occupant = self.repair.occupant[slots].to_vec();
         Some(
             SwarmStatus {
                 started: self.started,
@@ -268,6 +307,7 @@ impl Agent {
                 scale: self.law.scale as f32,
                 ages_ds,
                 occupant,
+                page,
             }
             .to_message(),
         )

@@ -4,7 +4,7 @@
 
 use super::Agent;
 use crate::geo::Ne;
-use crate::gossip::{MAX_VEHICLES, VACANT};
+use crate::gossip::{VACANT, occupant_digest};
 use crate::kin::Kin;
 use crate::repair::{Assignment, Reach, assign};
 
@@ -74,8 +74,10 @@ pub(super) struct RepairState {
     pub(super) assignment: Assignment,
     /// `assignment` as the swarm status's occupant list, and the vehicles it places: kept
     /// with the assignment, so a received status is compared without rebuilding them.
-    pub(super) occupant: Vec<u8>,
-    pub(super) placed: [bool; MAX_VEHICLES],
+    pub(super) occupant: Vec<u16>,
+    pub(super) placed: Vec<bool>,
+    /// [`occupant_digest`] of `occupant`: what a paged status says of it.
+    pub(super) digest: u32,
     pub(super) epoch: u16,
     pub(super) repairs: u64,
     pub(super) disagreements: u64,
@@ -83,36 +85,38 @@ pub(super) struct RepairState {
 }
 
 /// The swarm status's occupant list of `a`: the vehicle in each slot, [`VACANT`] if none.
-pub(super) fn occupant_bytes(a: &Assignment) -> Vec<u8> {
+pub(super) fn occupant_list(a: &Assignment) -> Vec<u16> {
     a.occupant
         .iter()
-        .map(|o| o.map_or(VACANT, |v| v as u8))
+        .map(|o| o.map_or(VACANT, |v| v as u16))
         .collect()
 }
 
-/// Which vehicles an occupant list places (one pass; lists are at most
-/// [`MAX_VEHICLES`] long).
-pub(super) fn present(occupant: &[u8]) -> [bool; MAX_VEHICLES] {
-    let mut p = [false; MAX_VEHICLES];
-    for &v in occupant {
-        if let Some(x) = p.get_mut(usize::from(v)) {
-            *x = true;
+/// Which of `n` vehicles an occupant list places, or None if it places one twice (no
+/// assignment does: such a list is not adopted).
+pub(super) fn present(occupant: &[u16], n: usize) -> Option<Vec<bool>> {
+    let mut p = vec![false; n];
+    for &v in occupant.iter().filter(|&&v| v != VACANT) {
+        let x = p.get_mut(usize::from(v))?;
+        if std::mem::replace(x, true) {
+            return None;
         }
     }
-    p
+    Some(p)
 }
 
 impl Agent {
     /// Replaces the assignment, keeping what is derived from it in step.
     pub(super) fn set_assignment(&mut self, a: Assignment) {
-        self.repair.occupant = occupant_bytes(&a);
-        self.repair.placed = present(&self.repair.occupant);
+        self.repair.occupant = occupant_list(&a);
+        self.repair.placed = present(&self.repair.occupant, a.occupant.len()).unwrap_or_default();
+        self.repair.digest = occupant_digest(&self.repair.occupant);
         self.repair.assignment = a;
         self.follow_cache = None;
     }
 
     /// Takes `occupant` (a peer's list, validated: same vehicles as ours) as our assignment.
-    pub(super) fn adopt(&mut self, occupant: &[u8], peer_epoch: u16) {
+    pub(super) fn adopt(&mut self, occupant: &[u16], peer_epoch: u16) {
         let n = occupant.len();
         let mut a = Assignment {
             occupant: occupant
@@ -148,7 +152,7 @@ impl Agent {
         // At the target the assignment is frozen: vehicles that end their mission one by
         // one (and so stop flying the formation) are not repaired around.
         let arrived = self.law.escape.is_none() && self.law.sigma >= self.law.route.length() - 0.5;
-        if !self.started || n > MAX_VEHICLES || baseline || arrived {
+        if !self.started || baseline || arrived {
             return;
         }
         let is_alive =

@@ -1,7 +1,7 @@
 //! The start gate: this vehicle's readiness, the ready mask relayed hop by hop in the
 //! companion HEARTBEAT, and the latch that lets the virtual leader move.
 
-use super::{Agent, STATUS_FRESH_S};
+use super::{Agent, READY_MASK_MAX, STATUS_FRESH_S};
 use crate::proto::MavMessage;
 use mavlink::dialects::ardupilotmega::{
     HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
@@ -67,17 +67,19 @@ impl Agent {
                 &self.ctx,
             );
             self.started = true;
+            self.started_at = Some(now);
             return true;
         }
         let n = self.peer_ready.len();
         let full = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
-        let all = if n <= 32 {
+        let all = if n <= READY_MASK_MAX {
             self.ready_mask(now) & full == full
         } else {
             (0..n).all(|v| v == self.own_slot || self.news_fresh(v, now, true))
         };
         if all || now - since >= self.cfg.start_gate_timeout_s {
             self.started = true;
+            self.started_at = Some(now);
             if self.ctx.assembly.is_some() {
                 self.assembly_from = Some(now);
             }

@@ -274,6 +274,7 @@ fn a_swarm_status_with_an_absurd_leader_is_refused() {
             scale,
             ages_ds: vec![0, 0, 0],
             occupant: vec![0, 1, 2],
+            page: None,
         }
         .to_message()
     };
@@ -506,6 +507,7 @@ fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
             scale: 1.0,
             ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
             occupant: vec![0, 1, 2, 3, 4],
+            page: None,
         }
         .to_message()
     };
@@ -517,8 +519,8 @@ fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
     }
     // It falls silent at 10 s (its last news is as of 7.5 s): 3's news of it only
     // ages, though, rounded, now and then arrives a tenth younger than before. Lost
-    // once 1.5 s + (2.5 - 0.5) s have passed since its last news (by then as of
-    // 7.6 s), so at 11.2 s, and not back.
+    // once 1.5 s + (2.5 - 0.5) s x 1.25 (`RELAY_SPREAD`) have passed since its last news
+    // (by then as of 7.6 s), so at about 11.6 s, and not back.
     let mut lost_at = None;
     for step in 101..=200 {
         let t = f64::from(step) * 0.1;
@@ -532,7 +534,7 @@ fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
         }
     }
     let lost_at = lost_at.expect("lost");
-    assert!((11.1..=11.3).contains(&lost_at), "lost at {lost_at} s");
+    assert!((11.5..=11.8).contains(&lost_at), "lost at {lost_at} s");
 }
 
 #[test]
@@ -558,6 +560,7 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
 }
 
 mod ghosts;
+mod paging;
 
 #[test]
 fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
@@ -614,7 +617,7 @@ fn a_vehicle_pushed_off_its_setpoints_says_it_is_adrift_and_a_peer_adrift_counts
     use crate::gossip::SwarmStatus;
     // Our vehicle, told to hover, accelerates south at 3 m/s^2 (`follow`).
     let mut a = agent();
-    let status_adrift = |a: &Agent, t: f64| {
+    let status_adrift = |a: &mut Agent, t: f64| {
         let Some(MavMessage::V2_EXTENSION(d)) = a.swarm_status(t) else {
             panic!("no status")
         };
@@ -632,7 +635,7 @@ fn a_vehicle_pushed_off_its_setpoints_says_it_is_adrift_and_a_peer_adrift_counts
         a.note_setpoint(t, ne(0.0, 0.0));
         if a.adrift() && first.is_none() {
             first = Some(t);
-            assert!(status_adrift(&a, t));
+            assert!(status_adrift(&mut a, t));
         }
     }
     assert!(first.is_some_and(|t| t <= 1.0), "{first:?}");
@@ -651,6 +654,7 @@ fn a_vehicle_pushed_off_its_setpoints_says_it_is_adrift_and_a_peer_adrift_counts
             scale: 1.0,
             ages_ds: vec![0, 0, 0],
             occupant: vec![0, 1, 2],
+            page: None,
         }
         .to_message()
     };
@@ -696,6 +700,7 @@ fn a_relay_in_a_lower_slot_that_hears_the_root_is_followed() {
                 scale: 1.0,
                 ages_ds: vec![root_age, NO_NEWS, 0, NO_NEWS, 0],
                 occupant: vec![0, 1, 2, 3, 4],
+                page: None,
             }
             .to_message()
         };
@@ -744,6 +749,7 @@ fn the_leader_waits_while_a_peer_says_it_is_adrift() {
             scale: 1.0,
             ages_ds: vec![0, 0, 0, 0, 0],
             occupant: vec![0, 1, 2, 3, 4],
+            page: None,
         }
         .to_message()
     };
