@@ -70,6 +70,12 @@ pub const MAX_PASS_INTERVAL_S: f64 = 0.05;
 /// changed, s.
 pub const REJECTS_EVERY_S: f64 = 1.0;
 
+/// Chunks of an event's text sent to the peers (50 characters each; the FC and the log get
+/// it whole). On the shared radio a repair's text, which names every problem vehicle and
+/// every move, would otherwise cost O(N) frames per reassignment: a 250-vehicle repair put
+/// 480 STATUSTEXT a second per vehicle on the radio. Every text of a 5-vehicle flight fits.
+pub const PEER_TEXT_CHUNKS: usize = 4;
+
 /// The agent's refusals go to the GCS (STATUSTEXT WARNING) at most this often, when they
 /// moved, s.
 pub const REFUSALS_TEXT_EVERY_S: f64 = 10.0;
@@ -667,10 +673,13 @@ impl Companion {
     }
 
     /// An event: a console line, and STATUSTEXT to the FC (a GCS shows it) and the peers.
+    /// The peers get its first [`PEER_TEXT_CHUNKS`] chunks only (see there).
     fn event(&mut self, severity: MavSeverity, s: String) {
-        for t in tlog::texts(severity, &s) {
+        for (k, t) in tlog::texts(severity, &s).into_iter().enumerate() {
             self.send(Dest::Fc, t.clone());
-            self.send(Dest::Peers, t);
+            if k < PEER_TEXT_CHUNKS {
+                self.send(Dest::Peers, t);
+            }
         }
         let warn = (severity as u32) <= (MavSeverity::MAV_SEVERITY_WARNING as u32);
         self.notices.push_back(if warn {

@@ -203,6 +203,7 @@ pub mod fuzzing {
                             started: flags & 1 == 1,
                             flying: true,
                             adrift: flags & 2 == 2,
+                            arrived: flags & 8 == 8,
                             epoch: inp.u16(),
                             sigma: f(&mut inp),
                             speed: f(&mut inp),

@@ -167,6 +167,7 @@ impl Spoofer {
                         started: true,
                         flying: true,
                         adrift: false,
+                        arrived: false,
                         epoch: 7,
                         sigma: w.route_length_m as f32,
                         speed: 0.0,

@@ -286,6 +286,8 @@ pub struct Agent {
     started: bool,
     /// When it opened (agent clock, s).
     started_at: Option<f64>,
+    /// A started peer said its assignment is frozen at the target (`reassign`).
+    heard_arrived: bool,
     /// When the assembly from the homes began, agent time s: the start gate opened with
     /// every vehicle at H above its home (`crate::assembly`). None without homes, before
     /// the gate, and when we joined a formation already started.
@@ -404,6 +406,7 @@ impl Agent {
             peer_ready: vec![None; n],
             started: false,
             started_at: None,
+            heard_arrived: false,
             assembly_from: None,
             peer_flying: vec![None; n],
             news: vec![News::NONE; n],

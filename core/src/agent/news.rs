@@ -141,6 +141,7 @@ impl Agent {
         // The baseline (ALGORITHM.md item 12) has neither the repair nor this follow.
         let cmufc = self.ctx.mission.controller == crate::mission::Controller::Cmufc;
         if self.started && st.started && cmufc {
+            self.heard_arrived |= st.arrived;
             // Follow the copy of the virtual leader of the vehicle nearest the root that we
             // hear: each follows one closer to the root, so every copy converges on the
             // root's, hop by hop, also where the root is out of direct range. Where we hear
@@ -301,6 +302,7 @@ impl Agent {
                 started: self.started,
                 flying: self.ready_since.is_some(),
                 adrift: self.adrift,
+                arrived: self.frozen_at_target(),
                 epoch: self.repair.epoch,
                 sigma: self.law.sigma as f32,
                 speed: self.law.leader_speed as f32,

@@ -8,6 +8,10 @@ use crate::gossip::{VACANT, occupant_digest};
 use crate::kin::Kin;
 use crate::repair::{Assignment, Reach, assign};
 
+/// How near the target our leader must be for a peer's word that its assignment is frozen
+/// to freeze ours, m (a forged word cannot stop the repair elsewhere on the route).
+pub const ARRIVAL_HEARD_M: f64 = 50.0;
+
 /// A self-repair decision or a disagreement, for the logs (see [`Agent::take_events`]).
 #[derive(Debug, Clone, PartialEq)]
 pub enum RepairEvent {
@@ -151,8 +155,7 @@ impl Agent {
         let baseline = self.ctx.mission.controller != crate::mission::Controller::Cmufc;
         // At the target the assignment is frozen: vehicles that end their mission one by
         // one (and so stop flying the formation) are not repaired around.
-        let arrived = self.law.escape.is_none() && self.law.sigma >= self.law.route.length() - 0.5;
-        if !self.started || baseline || arrived {
+        if !self.started || baseline || self.frozen_at_target() {
             return;
         }
         let is_alive =
@@ -208,6 +211,18 @@ impl Agent {
             digest: a.digest(),
         });
         self.set_assignment(a);
+    }
+
+    /// At the target the assignment is frozen: vehicles that end their mission one by one
+    /// (and so stop flying the formation) are not repaired around. Frozen once our leader
+    /// is there, or once a peer said its assignment is frozen while ours is within
+    /// [`ARRIVAL_HEARD_M`] of the target: in a large formation the copies of the leader
+    /// arrive seconds apart, and the first vehicles to end their missions were taken for
+    /// lost by those whose copy had not (a 250-vehicle nested V logged a repair storm there).
+    pub(super) fn frozen_at_target(&self) -> bool {
+        let remaining = self.law.route.length() - self.law.sigma;
+        self.law.escape.is_none()
+            && (remaining <= 0.5 || (self.heard_arrived && remaining <= ARRIVAL_HEARD_M))
     }
 
     /// Relay (Sec. 3.3): the repair UAV that took a problem vehicle's slot, and the one

@@ -9,7 +9,7 @@
 //! | bytes | field |
 //! |---|---|
 //! | 0 | version: 1 whole, 2 paged |
-//! | 1 | flags: bit 0 = the formation has started, bit 1 = the sender flies it, bit 2 = its vehicle is adrift (does not follow its setpoints) |
+//! | 1 | flags: bit 0 = the formation has started, bit 1 = the sender flies it, bit 2 = its vehicle is adrift (does not follow its setpoints), bit 3 = its assignment is frozen at the target |
 //! | 2-3 | assignment epoch (u16, wraps) |
 //! | 4-7 | leader progress sigma along the route, m (f32) |
 //! | 8-11 | leader speed, m/s (f32) |
@@ -95,6 +95,10 @@ pub struct SwarmStatus {
     /// The sender's vehicle does not follow its setpoints (`follow`): it is pushed off
     /// course, and its acceleration is taken to last.
     pub adrift: bool,
+    /// The sender's assignment is frozen: its leader reached the target, or it heard a peer
+    /// say so near it (`agent::reassign`). Vehicles then end their missions one by one,
+    /// and are not repaired around.
+    pub arrived: bool,
     /// Assignment epoch.
     pub epoch: u16,
     /// Leader progress along the route, m.
@@ -157,7 +161,10 @@ impl SwarmStatus {
     /// formations larger than that, within the budget).
     pub fn to_message(&self) -> MavMessage {
         let mut p = [0u8; 249];
-        p[1] = u8::from(self.started) | u8::from(self.flying) << 1 | u8::from(self.adrift) << 2;
+        p[1] = u8::from(self.started)
+            | u8::from(self.flying) << 1
+            | u8::from(self.adrift) << 2
+            | u8::from(self.arrived) << 3;
         p[2..4].copy_from_slice(&self.epoch.to_le_bytes());
         p[4..8].copy_from_slice(&self.sigma.to_le_bytes());
         p[8..12].copy_from_slice(&self.speed.to_le_bytes());
@@ -264,6 +271,7 @@ impl SwarmStatus {
             started: p[1] & 1 != 0,
             flying: p[1] & 2 != 0,
             adrift: p[1] & 4 != 0,
+            arrived: p[1] & 8 != 0,
             epoch: u16::from_le_bytes([p[2], p[3]]),
             sigma,
             speed,
@@ -285,6 +293,7 @@ mod tests {
             started: true,
             flying: true,
             adrift: false,
+            arrived: false,
             epoch: 3,
             sigma: 412.5,
             speed: 9.75,

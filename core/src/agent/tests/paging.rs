@@ -110,6 +110,7 @@ fn hears_pages(lists: [&[u16]; 2], digest: u32) -> bool {
             started: true,
             flying: true,
             adrift: false,
+            arrived: false,
             epoch: 9,
             sigma: 0.0,
             speed: 0.0,
