@@ -11,7 +11,7 @@ use super::{
     Agent, BACK_MARGIN_S, FOLLOW_GAIN, NEWS_HORIZON_S, READY_MASK_MAX, RELAY_ALLOWANCE_S,
     RELAY_SPREAD, STATUS_FRESH_S, USUAL_AGE_GAIN,
 };
-use crate::gossip::{NO_NEWS, Page, SwarmStatus, WHOLE_MAX};
+use crate::gossip::{NO_NEWS, Page, SwarmStatus, WHOLE_SENT_MAX};
 use crate::proto::MavMessage;
 
 /// What an agent knows of one vehicle being alive (agent clock, s).
@@ -186,10 +186,10 @@ impl Agent {
                     self.disagree(from, &st.occupant, st.epoch);
                 }
                 None => {}
-                Some(page) if page.digest == self.repair.digest => self.agrees(from),
+                Some(page) if page.digest == self.repair.digest => {}
                 Some(page) => {
-                    if let Some(list) = self.gather(from, page, &st.occupant, now) {
-                        self.disagree(from, &list, st.epoch);
+                    if let Some((list, epoch)) = self.gather(page, &st.occupant, st.epoch, now) {
+                        self.disagree(from, &list, epoch);
                     }
                 }
             }
@@ -259,16 +259,16 @@ impl Agent {
         top
     }
 
-    /// This vehicle's swarm status for its peers: whole up to [`WHOLE_MAX`] vehicles, the
+    /// This vehicle's swarm status for its peers: whole up to [`WHOLE_SENT_MAX`] vehicles, the
     /// next page beyond (`paging`). Always some (an Option for the callers that send it).
     pub fn swarm_status(&mut self, now: f64) -> Option<MavMessage> {
         let n = self.peers.len();
-        let (ages, slots) = if n <= WHOLE_MAX {
+        let (ages, slots) = if n <= WHOLE_SENT_MAX {
             (0..n, 0..n)
         } else {
             self.next_page(now)
         };
-        let page = (n > WHOLE_MAX).then_some(Page {
+        let page = (n > WHOLE_SENT_MAX).then_some(Page {
             n,
             ages_from: ages.start,
             occupant_from: slots.start,

@@ -1,7 +1,8 @@
 //! The paged swarm status, for formations larger than one whole status holds
 //! (`gossip::status`): which page of the news and of the occupant list goes out next, and
-//! the occupant lists of peers whose assignment is not ours, gathered page by page until
-//! whole, so that a disagreement is settled as in a small formation.
+//! the occupant lists of peers whose assignment is not ours, gathered page by page (from
+//! every peer that holds the same list) until whole, so that a disagreement is settled as
+//! in a small formation.
 
 use super::Agent;
 use crate::gossip::{PAGE_AGES, PAGE_OCCUPANTS, Page, occupant_digest};
@@ -10,7 +11,10 @@ use std::ops::Range;
 /// How long after hearing a peer's assignment digest other than ours a status carries a
 /// page of our occupant list, s. The peer pages its list too, as it hears ours differ.
 pub const OCCUPANT_PAGES_S: f64 = 1.0;
-/// Peers whose occupant lists are gathered at once; the one heard longest ago makes room.
+/// Lists gathered at once, one per digest. A new digest makes room only by the one heard
+/// longest ago, and only once that one has gone [`OCCUPANT_PAGES_S`] without a page: in a
+/// dense formation dozens of peers may differ from us at once, and evicting on every new
+/// one let none complete (a 250-vehicle grid never settled its assignment so).
 pub const GATHERED_MAX: usize = 4;
 
 /// The paging's state (see the module doc).
@@ -22,19 +26,20 @@ pub(super) struct Paging {
     next_slot: usize,
     /// When a peer was last heard with an assignment other than ours (agent clock, s).
     differs_at: Option<f64>,
-    /// Occupant lists being gathered, one per peer.
+    /// Occupant lists being gathered, one per digest.
     gathering: Vec<Gathering>,
 }
 
-/// A peer's occupant list as far as its pages have arrived.
+/// An occupant list, under one digest, as far as its pages have arrived: pages of the
+/// same list from every peer that holds it fill it.
 #[derive(Debug, Clone)]
 struct Gathering {
-    peer: usize,
-    /// The digest its pages were sent under: a page under another starts afresh.
     digest: u32,
     occupant: Vec<u16>,
     have: Vec<bool>,
     missing: usize,
+    /// Largest epoch a page of it came with.
+    epoch: u16,
     /// Agent time of its latest page, s.
     at: f64,
 }
@@ -57,49 +62,48 @@ impl Agent {
         (a, o)
     }
 
-    /// A page of `from`'s occupant list (`occupant`, from `page.occupant_from`), sent under
-    /// a digest other than ours: the whole list once every slot of it has arrived under one
-    /// digest and the list matches it.
+    /// A page of an occupant list (`occupant`, from `page.occupant_from`) sent under a
+    /// digest other than ours, with the sender's `epoch`: the whole list and the largest
+    /// epoch it came with, once every slot of it has arrived under that digest and the list
+    /// matches it. A list that does not match is dropped, and gathered afresh.
     pub(super) fn gather(
         &mut self,
-        from: usize,
         page: Page,
         occupant: &[u16],
+        epoch: u16,
         now: f64,
-    ) -> Option<Vec<u16>> {
+    ) -> Option<(Vec<u16>, u16)> {
         let n = self.peers.len();
         let pg = &mut self.paging;
         pg.differs_at = Some(now);
         if occupant.is_empty() {
             return None;
         }
-        let i = match pg.gathering.iter().position(|g| g.peer == from) {
+        let i = match pg.gathering.iter().position(|g| g.digest == page.digest) {
             Some(i) => i,
             None => {
                 if pg.gathering.len() >= GATHERED_MAX {
                     let oldest = (0..pg.gathering.len())
                         .min_by(|&a, &b| pg.gathering[a].at.total_cmp(&pg.gathering[b].at))?;
+                    if now - pg.gathering[oldest].at <= OCCUPANT_PAGES_S {
+                        return None;
+                    }
                     pg.gathering.swap_remove(oldest);
                 }
                 pg.gathering.push(Gathering {
-                    peer: from,
                     digest: page.digest,
-                    occupant: Vec::new(),
-                    have: Vec::new(),
-                    missing: 0,
+                    occupant: vec![crate::gossip::VACANT; n],
+                    have: vec![false; n],
+                    missing: n,
+                    epoch,
                     at: now,
                 });
                 pg.gathering.len() - 1
             }
         };
         let g = &mut pg.gathering[i];
-        if g.digest != page.digest || g.occupant.len() != n {
-            g.digest = page.digest;
-            g.occupant = vec![crate::gossip::VACANT; n];
-            g.have = vec![false; n];
-            g.missing = n;
-        }
         g.at = now;
+        g.epoch = g.epoch.max(epoch);
         for (k, &v) in occupant.iter().enumerate() {
             let s = page.occupant_from + k;
             if !std::mem::replace(&mut g.have[s], true) {
@@ -111,11 +115,11 @@ impl Agent {
             return None;
         }
         let g = pg.gathering.swap_remove(i);
-        (occupant_digest(&g.occupant) == g.digest).then_some(g.occupant)
+        (occupant_digest(&g.occupant) == g.digest).then_some((g.occupant, g.epoch))
     }
 
-    /// `from`'s assignment agrees with ours: what was gathered of its list is dropped.
-    pub(super) fn agrees(&mut self, from: usize) {
-        self.paging.gathering.retain(|g| g.peer != from);
+    /// Our assignment changed: a list gathered under our new digest is ours already.
+    pub(super) fn forget_gathered(&mut self, digest: u32) {
+        self.paging.gathering.retain(|g| g.digest != digest);
     }
 }

@@ -115,6 +115,7 @@ impl Agent {
         self.repair.occupant = occupant_list(&a);
         self.repair.placed = present(&self.repair.occupant, a.occupant.len()).unwrap_or_default();
         self.repair.digest = occupant_digest(&self.repair.occupant);
+        self.forget_gathered(self.repair.digest);
         self.repair.assignment = a;
         self.follow_cache = None;
     }

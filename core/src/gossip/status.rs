@@ -16,7 +16,7 @@
 //! | 12-15 | formation scale s (f32) |
 //!
 //! **Whole (version 1)**, for formations of up to [`WHOLE_MAX`] vehicles: every vehicle in
-//! every status.
+//! every status. Agents send it up to [`WHOLE_SENT_MAX`] vehicles, where it is the smaller.
 //!
 //! | bytes | field |
 //! |---|---|
@@ -53,8 +53,11 @@ pub const MESSAGE_TYPE: u16 = 0x8C3F;
 pub const VERSION: u8 = 1;
 /// Payload version of the paged status.
 pub const PAGED_VERSION: u8 = 2;
-/// Largest formation the whole status describes: (249 - 17) / 2. Larger ones page.
+/// Largest formation the whole status describes: (249 - 17) / 2.
 pub const WHOLE_MAX: usize = 116;
+/// Largest formation the agent sends the whole status for: where it is no larger than a
+/// page without occupants (17 + 2n <= 28 + n). Larger formations page.
+pub const WHOLE_SENT_MAX: usize = 11;
 /// Largest formation the paged status describes (its counts are u16; 65535 is vacant).
 pub const PAGED_MAX: usize = 65_535;
 /// Bytes before a paged status's ages.
