@@ -73,8 +73,9 @@ pub const REJECTS_EVERY_S: f64 = 1.0;
 /// Chunks of an event's text sent to the peers (50 characters each; the FC and the log get
 /// it whole). On the shared radio a repair's text, which names every problem vehicle and
 /// every move, would otherwise cost O(N) frames per reassignment: a 250-vehicle repair put
-/// 480 STATUSTEXT a second per vehicle on the radio. Every text of a 5-vehicle flight fits.
-pub const PEER_TEXT_CHUNKS: usize = 4;
+/// 480 STATUSTEXT a second per vehicle on the radio. Every text of a 5-vehicle flight fits
+/// (the longest, the FC's parameters, is 5 chunks).
+pub const PEER_TEXT_CHUNKS: usize = 8;
 
 /// The agent's refusals go to the GCS (STATUSTEXT WARNING) at most this often, when they
 /// moved, s.
