@@ -123,8 +123,9 @@ impl Agent {
             self.hear(from, now, now);
         }
         // The sender's own entry is not news: its `flying` flag decides (above); nor is
-        // ours. Both are put back after a branch-free merge over all vehicles (this loop
-        // runs once per status received, over every vehicle: the gossip's O(N)).
+        // ours. Both are put back after a branch-free merge over the status's vehicles (this
+        // loop runs once per status received: over every vehicle of a whole status, over at
+        // most `PAGE_AGES` of a paged one).
         let keep = [self.own_slot, from].map(|v| (v, self.news.get(v).copied()));
         let timeout = self.cfg.lost_timeout_s;
         let from_v = st.ages_from();
