@@ -366,6 +366,7 @@ impl Agent {
             slot_of_sysid[usize::from(id)] = slot as u8;
         }
         let identity = Assignment::identity(n);
+        let occupant = occupant_list(&identity);
         let sensing = ctx
             .mission
             .sense_interference
@@ -416,9 +417,9 @@ impl Agent {
             slot_of_sysid,
             repair: RepairState {
                 alive: vec![true; n],
-                occupant: occupant_list(&identity),
+                digest: crate::gossip::occupant_digest(&occupant),
+                occupant,
                 placed: vec![true; n],
-                digest: crate::gossip::occupant_digest(&occupant_list(&identity)),
                 assignment: identity,
                 epoch: 0,
                 repairs: 0,

@@ -154,8 +154,6 @@ impl Agent {
         let n = self.peers.len();
         // The baseline (ALGORITHM.md item 12) does not repair.
         let baseline = self.ctx.mission.controller != crate::mission::Controller::Cmufc;
-        // At the target the assignment is frozen: vehicles that end their mission one by
-        // one (and so stop flying the formation) are not repaired around.
         if !self.started || baseline || self.frozen_at_target() {
             return;
         }
