@@ -71,8 +71,9 @@ mod frames;
 mod signing;
 use counts::count_repairs;
 pub use counts::silent_list;
+use frames::log_boot;
 pub use frames::radio_report;
-use frames::{Seqs, encode_into, fc_to_companion, forged_to, log_boot};
+use frames::{Inbox, Seqs, encode_into, fc_frame, fc_to_companion, forged_to, handle_inboxes};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -289,6 +290,9 @@ pub fn run_logged(
     let mut n_fwd = vec![0usize; n];
     let mut wire: Vec<u8> = Vec::new();
     let mut spans: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    // This step's decoded frames to companions, and which reached each (`Inbox`).
+    let mut step_frames: Vec<proto::Frame> = Vec::new();
+    let mut inbox: Vec<Inbox> = vec![Vec::new(); n];
     // Forgers (`spoof` faults), by fault index, with their own random stream and sequence.
     let mut spoofers = vec![Spoofer::default(); sc.faults.len()];
     let mut spoof_rng = ChaCha8Rng::seed_from_u64(resolved.seed ^ 0x5F00_F3D5);
@@ -498,6 +502,7 @@ pub fn run_logged(
             }
         }
         let loss = faults.packet_loss(ft);
+        step_frames.clear();
         for i in 0..n {
             let id = resolved.sysids[i];
             for (tx, &(a, b)) in std::mem::take(&mut out[i]).into_iter().zip(&spans[i]) {
@@ -514,8 +519,13 @@ pub fn run_logged(
                         };
                         for reply in fcs[i].handle(t, &f.header, &f.msg) {
                             if !down[i] {
-                                let c = &mut comps[i];
-                                fc_to_companion(c, &mut seq[i], log, &mut buf, i, t_us, &reply);
+                                let sysid = comps[i].sysid();
+                                let s = &mut seq[i];
+                                if let Some(f) = fc_frame(sysid, s, log, &mut buf, i, t_us, &reply)
+                                {
+                                    step_frames.push(f);
+                                    inbox[i].push((Link::Fc, step_frames.len() - 1));
+                                }
                             }
                         }
                     }
@@ -539,6 +549,10 @@ pub fn run_logged(
                                 sp.capture(f, t, id, &tx.msg, bytes);
                             }
                         }
+                        let frame = frame.map(|f| {
+                            step_frames.push(f);
+                            step_frames.len() - 1
+                        });
                         // Receivers in slot order. With packet loss every other vehicle
                         // draws its loss first; without it only those within R_c,i can
                         // receive.
@@ -580,10 +594,8 @@ pub fn run_logged(
                                 continue;
                             }
                             log.record(j, t_us, LogLink::PeerIn, bytes);
-                            match &frame {
-                                Some(f) => {
-                                    let _ = comps[j].handle(t, Link::Peers, &f.header, &f.msg);
-                                }
+                            match frame {
+                                Some(x) => inbox[j].push((Link::Peers, x)),
                                 None => bad_frames += 1,
                             }
                         }
@@ -591,6 +603,8 @@ pub fn run_logged(
                 }
             }
         }
+        let parallel = n >= PARALLEL_MIN_VEHICLES;
+        handle_inboxes(&mut comps, &mut inbox, &step_frames, t, parallel);
         // Forged frames, heard by their targets after this step's genuine ones.
         for (i, f) in sc.faults.iter().enumerate() {
             let (

@@ -3,8 +3,9 @@
 
 use super::{FrameLog, LogLink};
 use cmufc_core::companion::{Companion, Link};
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, Frame, MavHeader, MavMessage};
 use cmufc_core::signing::Verifier;
+use rayon::prelude::*;
 
 /// One forged frame, heard by its target vehicle `j`: through its verifier (`Some` on a
 /// signed network), into its log and its companion.
@@ -56,10 +57,57 @@ pub(super) fn fc_to_companion(
     t_us: u64,
     msg: &MavMessage,
 ) {
-    encode_into(buf, c.sysid(), COMP_AUTOPILOT, &mut seq.fc, msg);
-    log.record(k, t_us, LogLink::FcIn, buf);
-    if let Ok((f, _)) = proto::decode(buf) {
+    if let Some(f) = fc_frame(c.sysid(), seq, log, buf, k, t_us, msg) {
         let _ = c.handle(t_us as f64 / 1e6, Link::Fc, &f.header, &f.msg);
+    }
+}
+
+/// One FC message to companion `k` (system `sysid`) as bytes over the FC link: logged,
+/// and decoded as the companion will take it.
+pub(super) fn fc_frame(
+    sysid: u8,
+    seq: &mut Seqs,
+    log: &mut dyn FrameLog,
+    buf: &mut Vec<u8>,
+    k: usize,
+    t_us: u64,
+    msg: &MavMessage,
+) -> Option<Frame> {
+    encode_into(buf, sysid, COMP_AUTOPILOT, &mut seq.fc, msg);
+    log.record(k, t_us, LogLink::FcIn, buf);
+    proto::decode(buf).ok().map(|(f, _)| f)
+}
+
+/// The frames that reached companion k in a step's deliveries: `inbox[k]` holds the link
+/// and the index in the step's decoded `frames` of each, in the order they reached it.
+///
+/// The deliveries (who hears what, with every random draw and log record) are decided
+/// first, in slot order; then each companion handles its inbox. A companion's handling
+/// changes nothing that the deliveries read, so this is the same as handling each frame
+/// as it is delivered, and the companions can take theirs on all cores.
+pub(super) type Inbox = Vec<(Link, usize)>;
+
+/// Each companion handles its inbox (emptied) at time `t`, s; on all cores if `parallel`.
+pub(super) fn handle_inboxes(
+    comps: &mut [Companion],
+    inbox: &mut [Inbox],
+    frames: &[Frame],
+    t: f64,
+    parallel: bool,
+) {
+    let take = |(c, items): (&mut Companion, &mut Inbox)| {
+        for (link, x) in items.drain(..) {
+            let f = &frames[x];
+            let _ = c.handle(t, link, &f.header, &f.msg);
+        }
+    };
+    if parallel {
+        comps
+            .par_iter_mut()
+            .zip(inbox.par_iter_mut())
+            .for_each(take);
+    } else {
+        comps.iter_mut().zip(inbox.iter_mut()).for_each(take);
     }
 }
 
