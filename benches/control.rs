@@ -136,7 +136,7 @@ fn main() {
     // No flood limit here (400 000 frames in 0.4 s of agent time); each frame is still
     // fully validated, and after its sender's first it is refused as a duplicate, the
     // last check.
-    let mut acfg = AgentConfig::new(1, vec![1, 2, 3, 4, 5]);
+    let mut acfg = AgentConfig::new(1u8.into(), cmufc_core::swarm_id::bank0(&[1, 2, 3, 4, 5]));
     acfg.peer_rate_hz = f64::INFINITY;
     acfg.peer_burst = f64::INFINITY;
     let mut agent = Agent::new(ctx, acfg).unwrap();

@@ -11,6 +11,7 @@ use cmufc_core::geo::{GeoOrigin, ne};
 use cmufc_core::mission::{Controller, Mission};
 use cmufc_core::params::{ChannelParams, LawParams};
 use cmufc_core::sapf::Obstacle;
+use cmufc_core::swarm_id::SwarmId;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -21,6 +22,12 @@ use std::path::{Path, PathBuf};
 pub struct DaemonConfig {
     /// This vehicle's MAVLink system id, [1, 254]; the FC and the companion share it.
     pub sysid: u8,
+    /// Its bank of system ids, [0, 3] (docs/deploy.md §7, `cmufc_core::swarm_id`): a
+    /// formation of more than 254 vehicles is several MAVLink networks on one radio, told
+    /// apart by the companion's component id (191, 194, 195, 196). Default 0. The
+    /// vehicle's identity in `mission.vehicles` is 256 x bank + sysid.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub bank: u8,
     /// Link to the flight controller.
     pub fc: FcConfig,
     /// Link to the other vehicles' daemons.
@@ -157,8 +164,9 @@ impl PeerConfig {
 pub struct MissionConfig {
     /// Geodetic origin of the shared local NED frame.
     pub origin: GeoOrigin,
-    /// System ids of the formation's vehicles in slot order (this vehicle's included).
-    pub vehicles: Vec<u8>,
+    /// The formation's vehicles in slot order (this vehicle's included): their system
+    /// ids, or above 254 vehicles 256 x bank + system id (`cmufc_core::swarm_id`).
+    pub vehicles: Vec<SwarmId>,
     /// Formation shape: "v", "line" or "wedge".
     #[serde(default = "default_shape")]
     pub shape: Shape,
@@ -439,6 +447,9 @@ impl DaemonConfig {
         if self.sysid == 0 || self.sysid == 255 {
             return Err(format!("sysid: {} is reserved; use 1-254", self.sysid));
         }
+        if usize::from(self.bank) >= cmufc_core::swarm_id::BANKS {
+            return Err(format!("bank: {} is not one of the banks 0-3", self.bank));
+        }
         check_connection(&self.fc.connection).map_err(|e| format!("fc.connection: {e}"))?;
         let s = &self.signing;
         if s.key_file.is_none() && (s.fc || s.link_id.is_some() || s.timestamp_file.is_some()) {
@@ -457,17 +468,19 @@ impl DaemonConfig {
             return Err("peers.send_to: needs at least one address".into());
         }
         let m = &self.mission;
-        if !m.vehicles.contains(&self.sysid) {
+        if !m.vehicles.contains(&self.id()) {
             return Err(format!(
-                "mission.vehicles: this vehicle's sysid {} is not in {:?}",
-                self.sysid, m.vehicles
+                "mission.vehicles: this vehicle ({}, id {}) is not in {:?}",
+                self.id().address(),
+                self.id(),
+                m.vehicles
             ));
         }
         let mut sorted = m.vehicles.clone();
         sorted.sort_unstable();
         sorted.dedup();
-        if sorted.len() != m.vehicles.len() || sorted.contains(&0) || sorted.contains(&255) {
-            return Err("mission.vehicles: system ids must be unique, 1-254".into());
+        if sorted.len() != m.vehicles.len() {
+            return Err("mission.vehicles: each vehicle once".into());
         }
         let r = &self.rates;
         for (k, v, lo, hi) in [
@@ -546,6 +559,12 @@ impl DaemonConfig {
         .map_err(|e| e.to_string())
     }
 
+    /// This vehicle's identity in the formation: its bank and system id.
+    pub fn id(&self) -> SwarmId {
+        // Both checked by `validate`; a bank out of range falls back to bank 0.
+        SwarmId::new(self.bank, self.sysid).unwrap_or(cmufc_core::swarm_id::sysid0(1))
+    }
+
     /// The FC session's configuration.
     pub fn session_config(&self) -> cmufc_core::fc_session::SessionConfig {
         use cmufc_core::fc_session::SessionConfig;
@@ -564,7 +583,7 @@ impl DaemonConfig {
     /// The whole companion's configuration: agent, session and supervisor.
     pub fn companion_config(&self) -> cmufc_core::companion::CompanionConfig {
         let mut c = cmufc_core::companion::CompanionConfig::new(
-            self.sysid,
+            self.id(),
             self.mission.vehicles.clone(),
             self.mission.altitude_m,
         );
@@ -627,3 +646,7 @@ impl DaemonConfig {
 
 #[cfg(test)]
 mod tests;
+
+fn is_zero(v: &u8) -> bool {
+    *v == 0
+}

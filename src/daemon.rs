@@ -14,7 +14,7 @@ use crate::simlog::Sidecar;
 use cmufc_core::agent::Reject;
 use cmufc_core::companion::{Companion, Dest, Link, LinkCounters, Notice};
 use cmufc_core::law::LawContext;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, MavHeader, MavMessage};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -146,6 +146,8 @@ pub struct Report {
 /// frame in and every decision is logged here.
 struct Io {
     sysid: u8,
+    /// Our companion's component id: our bank's (`swarm_id`), 191 in bank 0.
+    comp: u8,
     fc: FcLink,
     peers: PeerLink,
     tlog: Option<TlogFile>,
@@ -168,24 +170,24 @@ impl Io {
         }
     }
     fn send_fc(&mut self, now: f64, msg: &MavMessage) {
-        let h = self.fc.send(self.sysid, COMP_ONBOARD, msg);
+        let h = self.fc.send(self.sysid, self.comp, msg);
         self.log(now, h, msg);
     }
     fn send_peers(&mut self, now: f64, msg: &MavMessage) {
         let t = self.t_us(now);
-        let bytes = self.peers.queue(self.sysid, COMP_ONBOARD, msg);
+        let bytes = self.peers.queue(self.sysid, self.comp, msg);
         if let Some(l) = self.tlog.as_mut() {
             l.record(t, bytes);
         }
     }
     /// The peer link's counters (signatures, CRC, two sources), as the log holds them.
     fn link_counters(&self) -> LinkCounters {
-        let (two_sources, two_sources_sysid) = self.peers.two_sources();
+        let (two_sources, two_sources_id) = self.peers.two_sources();
         LinkCounters {
             auth: self.peers.auth.lock().map(|a| *a).unwrap_or_default(),
             crc_errors: self.peers.stats.lock().map(|s| s.crc_errors).unwrap_or(0),
             two_sources,
-            two_sources_sysid,
+            two_sources_id,
             unlogged_floods: self.unlogged_floods,
         }
         .logged()
@@ -205,7 +207,7 @@ impl Io {
     fn decision(&mut self, now: f64, msg: &MavMessage) {
         let h = MavHeader {
             system_id: u32::from(self.sysid),
-            component_id: COMP_ONBOARD,
+            component_id: self.comp,
             sequence: 0,
         };
         self.log(now, h, msg);
@@ -236,7 +238,7 @@ pub async fn run(
         .map_or(0, |d| d.as_micros() as u64);
     let tlog = if cfg.log.enabled {
         let side = Sidecar::new(base_us, ccfg, mission);
-        let stem = format!("vehicle-{sysid}-{}", base_us / 1_000_000);
+        let stem = format!("vehicle-{}-{}", cfg.id(), base_us / 1_000_000);
         match TlogFile::open(
             &cfg.log.dir,
             &stem,
@@ -265,6 +267,7 @@ pub async fn run(
     let mut radio_rx = radio.take_rx();
     let mut io = Io {
         sysid,
+        comp: cfg.id().component(),
         fc,
         peers,
         tlog,

@@ -17,6 +17,7 @@ use crate::config::{ConfigError, DaemonConfig};
 use crate::endpoint::Endpoint;
 use cmufc_core::formation::Formation;
 use cmufc_core::geo::Ne;
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::scenario::{
     Homes, InterfererSpec, ObstacleSpec, Resolved, Sample, Scenario, SimSpec, SwarmSpec,
     VehicleSpec,
@@ -162,12 +163,16 @@ impl Fleet {
             let v = toml::Value::try_from(&m.cfg).unwrap_or(toml::Value::Boolean(false));
             v.get(part).cloned().unwrap_or(toml::Value::Boolean(false))
         };
-        let mut by_sysid: BTreeMap<u8, &Member> = BTreeMap::new();
+        let mut by_id: BTreeMap<SwarmId, &Member> = BTreeMap::new();
         for m in &members {
-            if let Some(other) = by_sysid.insert(m.cfg.sysid, m) {
+            if let Some(other) = by_id.insert(m.cfg.id(), m) {
                 let why = format!(
                     "{} is also the sysid of {}",
-                    m.cfg.sysid,
+                    m.cfg
+                        .id()
+                        .address()
+                        .to_string()
+                        .trim_start_matches("sysid "),
                     other.path.display()
                 );
                 return Err(m.error("sysid", why));
@@ -184,7 +189,7 @@ impl Fleet {
         }
         let vehicles = &first.cfg.mission.vehicles;
         for v in vehicles {
-            if !by_sysid.contains_key(v) {
+            if !by_id.contains_key(v) {
                 return Err(first.error(
                     "mission.vehicles",
                     format!("vehicle {v} has no config in {d} (no file with sysid = {v})"),
@@ -192,7 +197,7 @@ impl Fleet {
             }
         }
         // Slot order; every member's sysid is in the list (the config's own check).
-        members.sort_by_key(|m| vehicles.iter().position(|&v| v == m.cfg.sysid));
+        members.sort_by_key(|m| vehicles.iter().position(|&v| v == m.cfg.id()));
 
         let hub = match first.cfg.peers.send_to.as_slice() {
             [h] if !h.ip().is_unspecified() => *h,
@@ -294,7 +299,7 @@ impl Fleet {
                 start: m.start,
                 target: m.target,
                 arrival_radius_m: m.arrival_radius_m,
-                first_sysid: m.vehicles[0],
+                first_sysid: m.vehicles[0].sysid(),
                 start_jitter_m: 0.0,
                 homes: if m.homes.is_empty() {
                     Homes::default()
@@ -362,7 +367,7 @@ impl Fleet {
             world: cmufc_sitl::world::World::of_mission(&mission),
             mission,
             spawn,
-            sysids: c.mission.vehicles.clone(),
+            ids: c.mission.vehicles.clone(),
             seed,
         }
     }
@@ -473,7 +478,7 @@ mod tests {
             .unwrap()
             .resolve(1, cmufc_core::mission::Controller::Cmufc, &path)
             .unwrap();
-        assert_eq!(r.sysids, p.sysids);
+        assert_eq!(r.ids, p.ids);
         assert_eq!(r.mission.interferers, p.mission.interferers);
         assert_eq!(r.mission.obstacles, p.mission.obstacles);
         for (a, b) in r.spawn.iter().zip(&p.spawn) {

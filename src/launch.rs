@@ -116,7 +116,8 @@ pub fn sitl_configs(
     let radio = SocketAddr::new(lo, 14600 + port_offset);
     Ok((0..m.uavs)
         .map(|k| DaemonConfig {
-            sysid: r.sysids[k],
+            sysid: r.ids[k].sysid(),
+            bank: r.ids[k].bank(),
             fc: FcConfig {
                 connection: fc_connection(ap, lo, k, port_offset),
                 auto_arm: true,
@@ -129,7 +130,7 @@ pub fn sitl_configs(
             },
             mission: MissionConfig {
                 origin: m.origin,
-                vehicles: r.sysids.clone(),
+                vehicles: r.ids.clone(),
                 shape: m.shape,
                 topology: m.topology,
                 spacing_m: m.spacing_m,

@@ -334,11 +334,11 @@ impl PeerLink {
     }
 
     /// Frames of one identity from a second source address so far, and the latest such
-    /// system id ([`SourceWatch`]).
-    pub fn two_sources(&self) -> (u64, u8) {
+    /// identity ([`SourceWatch`]).
+    pub fn two_sources(&self) -> (u64, u16) {
         self.sources
             .lock()
-            .map(|w| (w.two_sources, w.latest_sysid))
+            .map(|w| (w.two_sources, w.latest_id))
             .unwrap_or_default()
     }
 }
@@ -362,8 +362,9 @@ pub struct SourceWatch {
     last: std::collections::HashMap<(u32, u8), (SocketAddr, Instant)>,
     /// Frames counted.
     pub two_sources: u64,
-    /// The system id of the latest frame counted.
-    pub latest_sysid: u8,
+    /// The identity of the latest frame counted: a companion's `SwarmId` (its system id
+    /// and bank), or any other component's system id.
+    pub latest_id: u16,
 }
 
 impl SourceWatch {
@@ -375,7 +376,9 @@ impl SourceWatch {
             && at.saturating_duration_since(*t) <= SECOND_SOURCE_WINDOW
         {
             self.two_sources += 1;
-            self.latest_sysid = u8::try_from(header.system_id).unwrap_or(0);
+            self.latest_id =
+                cmufc_core::swarm_id::SwarmId::of_companion(header.system_id, header.component_id)
+                    .map_or(u16::try_from(header.system_id).unwrap_or(0), |id| id.get());
         }
         if self.last.len() >= SOURCES_MAX && !self.last.contains_key(&key) {
             self.last
@@ -576,7 +579,7 @@ mod tests {
             w.note(&h(3), a, at(100 * k));
             w.note(&h(3), b, at(100 * k + 50));
         }
-        assert_eq!((w.two_sources, w.latest_sysid), (19, 3));
+        assert_eq!((w.two_sources, w.latest_id), (19, 3));
         // Another identity from b is its own; vehicle 4 moving to a after 2 s of silence
         // is no second source.
         w.note(&h(4), b, at(0));

@@ -28,14 +28,14 @@ pub struct PlotInterferer {
 
 /// One UAV's track: samples (t_s, north_m, east_m).
 pub struct PlotTrack {
-    pub id: u8,
+    pub id: cmufc_core::swarm_id::SwarmId,
     pub samples: Vec<(f64, f64, f64)>,
 }
 
 /// One designed link i-j over time: its length and its usable range min(R_c,i, R_c,j).
 pub struct PlotLink {
-    pub a: u8,
-    pub b: u8,
+    pub a: cmufc_core::swarm_id::SwarmId,
+    pub b: cmufc_core::swarm_id::SwarmId,
     pub t_s: Vec<f64>,
     pub length_m: Vec<f64>,
     pub range_m: Vec<f64>,

@@ -11,6 +11,7 @@
 use anyhow::{Context, Result, anyhow, bail};
 use cmufc_core::linkq::{COMP_RADIO, LinkReport};
 use cmufc_core::proto::{self, MavHeader};
+use cmufc_core::swarm_id::SwarmId;
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
 use std::process::ExitCode;
@@ -25,9 +26,10 @@ pub struct RadioIwArgs {
     /// This vehicle's MAVLink system id (the report's sender).
     #[arg(long)]
     pub sysid: u8,
-    /// A peer's radio: MAC=SYSID (repeat for each; stations not listed are left out).
-    #[arg(long = "peer", value_name = "MAC=SYSID", value_parser = parse_peer)]
-    pub peers: Vec<(String, u8)>,
+    /// A peer's radio: MAC=ID, ID its system id (or 256 x bank + system id above 254
+    /// vehicles); repeat for each; stations not listed are left out.
+    #[arg(long = "peer", value_name = "MAC=ID", value_parser = parse_peer)]
+    pub peers: Vec<(String, SwarmId)>,
     /// Where the daemon reads link reports (`[peers] radio_report_bind`).
     #[arg(long, default_value = "127.0.0.1:14601")]
     pub to: SocketAddr,
@@ -39,17 +41,15 @@ pub struct RadioIwArgs {
     pub once: bool,
 }
 
-fn parse_peer(s: &str) -> Result<(String, u8), String> {
+fn parse_peer(s: &str) -> Result<(String, SwarmId), String> {
     let (mac, id) = s
         .split_once('=')
-        .ok_or_else(|| format!("{s}: expected MAC=SYSID"))?;
+        .ok_or_else(|| format!("{s}: expected MAC=ID"))?;
     let mac = normal_mac(mac).ok_or_else(|| format!("{mac}: not a MAC address"))?;
-    let id: u8 = id
-        .parse()
-        .map_err(|_| format!("{id}: not a system id (0-255)"))?;
-    if id == 0 {
-        return Err("system id 0 is not a vehicle".into());
-    }
+    let n: u16 = id.parse().map_err(|_| {
+        format!("{id}: not a vehicle id (its system id, or 256 x bank + system id)")
+    })?;
+    let id = SwarmId::try_from(n).map_err(|e| e.to_string())?;
     Ok((mac, id))
 }
 
@@ -104,9 +104,9 @@ pub fn parse_survey_dump(text: &str) -> Option<f64> {
 pub fn report(
     stations: &[(String, f64)],
     noise: Option<f64>,
-    peers: &[(String, u8)],
+    peers: &[(String, SwarmId)],
 ) -> LinkReport {
-    let ids: BTreeMap<&str, u8> = peers.iter().map(|(m, id)| (m.as_str(), *id)).collect();
+    let ids: BTreeMap<&str, SwarmId> = peers.iter().map(|(m, id)| (m.as_str(), *id)).collect();
     let ok = |x: f64| (-160.0..=30.0).contains(&x);
     LinkReport {
         floor_dbm: noise.filter(|&n| ok(n)),
@@ -231,7 +231,7 @@ Survey data from mesh0
         ];
         let rep = report(&st, parse_survey_dump(SURVEY), &peers);
         assert_eq!(rep.floor_dbm, Some(-91.0));
-        assert_eq!(rep.rssi, vec![(2, -61.0), (3, -78.0)]);
+        assert_eq!(rep.rssi, vec![(2u8.into(), -61.0), (3u8.into(), -78.0)]);
         // What the daemon decodes is what was read.
         let cmufc_core::proto::MavMessage::DATA96(d) = rep.to_msg() else {
             panic!("not a DATA96");

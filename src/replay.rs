@@ -20,7 +20,7 @@ use anyhow::{Context, bail};
 use cmufc_core::companion::Companion;
 use cmufc_core::companion::{Link, LinkCounters};
 use cmufc_core::law::LawContext;
-use cmufc_core::proto::{COMP_ONBOARD, DecodeStats, MavMessage};
+use cmufc_core::proto::{DecodeStats, MavMessage};
 use cmufc_core::tlog::Decision;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -207,8 +207,9 @@ pub fn replay_showing(log: &Path, show: usize) -> anyhow::Result<ReplayReport> {
     let ctx = Arc::new(LawContext::new(&side.mission)?);
     let mut comp = Companion::new(ctx, side.companion.clone())?;
     let own = u32::from(side.sysid);
+    let own_comp = side.id().component();
     let own_record = |r: &cmufc_core::tlog::Record| {
-        r.frame.header.system_id == own && r.frame.header.component_id == COMP_ONBOARD
+        r.frame.header.system_id == own && r.frame.header.component_id == own_comp
     };
     let mut link = LinkCounters::default();
     let counters = records

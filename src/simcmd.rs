@@ -77,7 +77,7 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     write_outputs(&sc, &res, &out, !a.no_plots)?;
     logs.write(
         &out,
-        &res.resolved.sysids,
+        &res.resolved.ids,
         &res.companions,
         &res.resolved.mission,
         res.resolved.seed,
@@ -198,7 +198,7 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
         .collect();
     let mut tracks: Vec<PlotTrack> = res
         .resolved
-        .sysids
+        .ids
         .iter()
         .map(|&id| PlotTrack {
             id,
@@ -206,7 +206,7 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
         })
         .collect();
     for r in &res.trace {
-        if let Some(k) = res.resolved.sysids.iter().position(|&id| id == r.id) {
+        if let Some(k) = res.resolved.ids.iter().position(|&id| id == r.id) {
             tracks[k].samples.push((r.t, r.north, r.east));
         }
     }
@@ -243,8 +243,8 @@ fn plots(sc: &Scenario, res: &SimResult, out: &Path) -> anyhow::Result<()> {
         .iter()
         .map(|&(a, b)| {
             let mut l = PlotLink {
-                a: res.resolved.sysids[a],
-                b: res.resolved.sysids[b],
+                a: res.resolved.ids[a],
+                b: res.resolved.ids[b],
                 t_s: Vec::with_capacity(steps.len()),
                 length_m: Vec::with_capacity(steps.len()),
                 range_m: Vec::with_capacity(steps.len()),

@@ -4,6 +4,7 @@
 use anyhow::Context;
 use cmufc_core::companion::CompanionConfig;
 use cmufc_core::mission::Mission;
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::sim::{FrameLog, LogLink};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -32,8 +33,9 @@ pub struct Sidecar {
     pub version: String,
     /// The vehicle's system id.
     pub sysid: u8,
-    /// System ids of the formation, in slot order.
-    pub slots: Vec<u8>,
+    /// The formation's vehicles, in slot order (`swarm_id`: 256 x bank + system id; the
+    /// system ids alone in a formation of at most 254).
+    pub slots: Vec<SwarmId>,
     /// Unix time of the companion clock's zero, microseconds: companion time =
     /// (t_us - base_us) / 1e6.
     pub base_us: u64,
@@ -47,6 +49,11 @@ pub struct Sidecar {
 }
 
 impl Sidecar {
+    /// The vehicle's identity in the formation.
+    pub fn id(&self) -> SwarmId {
+        self.companion.agent.id
+    }
+
     /// The sidecar of a companion configured by `companion`, flying `mission`, whose clock
     /// starts at `base_us`.
     pub fn new(base_us: u64, companion: CompanionConfig, mission: Mission) -> Self {
@@ -92,13 +99,13 @@ impl MemLogs {
     pub fn write(
         &self,
         dir: &Path,
-        sysids: &[u8],
+        ids: &[SwarmId],
         configs: &[CompanionConfig],
         mission: &Mission,
         seed: u64,
     ) -> anyhow::Result<()> {
         for (k, log) in self.logs.iter().enumerate() {
-            let id = sysids[k];
+            let id = ids[k];
             let p = dir.join(format!("vehicle-{id}.tlog"));
             std::fs::write(&p, log).with_context(|| format!("writing {}", p.display()))?;
             let mut side = Sidecar::new(SIM_EPOCH_US, configs[k].clone(), mission.clone());

@@ -26,7 +26,8 @@ use anyhow::Context;
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, DecodeStats, MavHeader, MavMessage};
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::metrics::{Announcement, FlightMetrics, Reassembler, RepairTally, RunFacts};
 use cmufc_sitl::personality::{Autopilot, FcConfig, FlightController};
 use cmufc_sitl::pilot::{Pilot, PilotConfig};
@@ -258,14 +259,14 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     for k in 0..n {
         let p = resolved.spawn[k];
         vehicles.push(Vehicle::new(
-            resolved.sysids[k],
+            resolved.ids[k].sysid(),
             [p.x, p.y, 0.0],
             sc.vehicle.for_autopilot(ap),
         ));
         let mut fc = match ap {
-            Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
+            Autopilot::Px4 => FcConfig::px4(resolved.ids[k].sysid()),
             Autopilot::ArduPilot => {
-                let mut c = FcConfig::ardupilot(resolved.sysids[k]);
+                let mut c = FcConfig::ardupilot(resolved.ids[k].sysid());
                 c.ekf_ready_after_s = a.ekf_delay_s;
                 // GUID_OPTIONS = 1, as docs/deploy.md sets it: the pilot arms in GUIDED
                 // from the RC.
@@ -293,9 +294,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             Endpoint::Tcp { listen } => format!("tcpout:{listen}"),
         };
         println!(
-            "  vehicle {} (sysid {}): daemon {}   GCS {} -> {}",
+            "  vehicle {} ({}): daemon {}   GCS {} -> {}",
             k,
-            resolved.sysids[k],
+            resolved.ids[k].address(),
             daemon,
             SocketAddr::new(a.bind, 18570 + a.port_offset + k as u16),
             a.gcs
@@ -358,7 +359,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let wall0 = Instant::now();
     let mut step: u64 = 0;
     let mut t = 0.0;
-    let mut peer_addr: BTreeMap<u8, SocketAddr> = BTreeMap::new();
+    let mut peer_addr: BTreeMap<SwarmId, SocketAddr> = BTreeMap::new();
     let mut slots: Vec<Option<Ne>> = vec![None; n];
     let mut scales: Vec<f64> = vec![f64::NAN; n];
     let mut arrived: Vec<Option<f64>> = vec![None; n];
@@ -377,7 +378,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
     let mut load = cmufc_sitl::radio_load::RadioLoadMeter::new(n);
     let mut trace = Vec::new();
     let links = ctx.formation.links().to_vec();
-    let index_of = |sys: u8| resolved.sysids.iter().position(|&s| s == sys);
+    let index_of = |id: SwarmId| resolved.ids.iter().position(|&s| s == id);
     let mut interval = tokio::time::interval(Duration::from_secs_f64(dt / a.speedup));
     // Behind schedule (a loaded machine), simulated time slows down instead of jumping to
     // catch up: a burst of steps with no daemon answer in between would read as the
@@ -388,7 +389,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         .map(|_| a.pilot.then(|| Pilot::new(PilotConfig::default())))
         .collect();
     let mut out_links = VehicleLinks {
-        sysids: resolved.sysids.clone(),
+        sysids: resolved.ids.iter().map(|id| id.sysid()).collect(),
         seqs: vec![0u8; n],
         daemon_udp,
         daemon_remote,
@@ -422,7 +423,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                         // Like PX4 and ArduPilot with forwarding on, the vehicle relays its
                         // companion's own messages (HEARTBEAT of an onboard controller,
                         // STATUSTEXT) to the GCS, so the daemon shows up there.
-                        if f.header.component_id == COMP_ONBOARD
+                        if f.header.component_id == resolved.ids[k].component()
                             && matches!(f.msg, MavMessage::HEARTBEAT(_) | MavMessage::STATUSTEXT(_))
                         {
                             let mut b = Vec::with_capacity(64);
@@ -447,7 +448,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     let Some(first) = frames.first() else {
                         continue;
                     };
-                    let Ok(sys) = u8::try_from(first.header.system_id) else {
+                    let h = &first.header;
+                    let Some(sys) = SwarmId::of_companion(h.system_id, h.component_id) else {
                         continue;
                     };
                     let Some(i) = index_of(sys) else { continue };
@@ -467,7 +469,9 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                                 scales[i] = f64::from(d.z);
                                 metrics.scale(f64::from(d.z));
                             }
-                            MavMessage::STATUSTEXT(s) if f.header.component_id == COMP_ONBOARD => {
+                            MavMessage::STATUSTEXT(s)
+                                if f.header.component_id == sys.component() =>
+                            {
                                 let text = s.text.to_str().unwrap_or("");
                                 if arrived[i].is_none() && text.contains("target reached") {
                                     arrived[i] = Some(t);
@@ -538,7 +542,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
         t = step as f64 * dt;
         let ft = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         for k in 0..n {
-            let id = resolved.sysids[k];
+            let id = resolved.ids[k];
             dead[k] |= faults.lost(id, ft);
             gone[k] |= dead[k];
             if dead[k] {
@@ -574,8 +578,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             }
             if let Some(act) = pilots[k].as_mut().and_then(|p| p.act(t, &mut fcs[k])) {
                 println!(
-                    "  t {t:.1} s: pilot of vehicle {k} (sysid {}): {act}",
-                    resolved.sysids[k]
+                    "  t {t:.1} s: pilot of vehicle {k} ({}): {act}",
+                    resolved.ids[k].address()
                 );
             }
         }
@@ -617,7 +621,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                     let v = &vehicles[k];
                     trace.push(TraceRow {
                         t,
-                        id: v.sysid,
+                        id: resolved.ids[k],
                         north: v.pos[0],
                         east: v.pos[1],
                         vn: v.vel[0],
@@ -686,7 +690,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             // (`cmufc review` reads them).
             rejected_inputs: None,
             alarms: None,
-            silent: Some(cmufc_sitl::sim::silent_list(&resolved.sysids, &silent_at)),
+            silent: Some(cmufc_sitl::sim::silent_list(&resolved.ids, &silent_at)),
         },
         &tally,
     );
@@ -698,7 +702,7 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
             let alt = fcs[k].home_alt_m(vehicles[k].pos);
             println!(
                 "vehicle {}: {}{} at {alt:.1} m",
-                resolved.sysids[k],
+                resolved.ids[k],
                 fcs[k].mode_name(),
                 if fcs[k].armed() {
                     ", armed"
@@ -707,7 +711,8 @@ async fn serve(a: SitlArgs) -> anyhow::Result<ExitCode> {
                 }
             );
             serde_json::json!({
-                "sysid": resolved.sysids[k],
+                "id": resolved.ids[k],
+                "sysid": resolved.ids[k].sysid(),
                 "mode": fcs[k].mode_name(),
                 "armed": fcs[k].armed(),
                 "alt_m": alt,

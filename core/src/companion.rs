@@ -345,14 +345,7 @@ impl Companion {
             }
             Link::Peers => {
                 // Only the formation's own vehicles count as peers heard (not a GCS).
-                if header.system_id != own
-                    && self
-                        .cfg
-                        .agent
-                        .slots
-                        .iter()
-                        .any(|&v| u32::from(v) == header.system_id)
-                {
+                if self.agent.peer_slot(header).is_some() {
                     self.sup.last_peer_heard = Some(now);
                 }
                 self.agent.accept_peer(now, header, msg)
@@ -724,16 +717,20 @@ impl Companion {
     pub fn network_view(&self, now: f64) -> NetworkView {
         self.agent.network_view(now)
     }
-    /// This vehicle's system id.
+    /// This vehicle's system id (its FC's).
     pub fn sysid(&self) -> u8 {
         self.cfg.sysid()
+    }
+    /// This vehicle's identity in the formation.
+    pub fn id(&self) -> crate::swarm_id::SwarmId {
+        self.cfg.id()
     }
 }
 
 impl std::fmt::Debug for Companion {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Companion")
-            .field("sysid", &self.cfg.sysid())
+            .field("id", &self.cfg.id())
             .field("phase", self.session.phase())
             .field("stats", &self.stats)
             .finish_non_exhaustive()

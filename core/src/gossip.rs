@@ -135,6 +135,7 @@ pub const SILENT_VERSION: u8 = 1;
 /// | 0 | version (1) |
 /// | 1 | the silent vehicle's system id |
 /// | 2 | flags: bit 0 = its FC returns home (bytes 32-47 hold the plan) |
+/// | 3 | its bank (`swarm_id`; 0 in a formation of at most 254 vehicles) |
 /// | 4-7, 8-11 | where it was last heard: north, east, m (f32) |
 /// | 12-15, 16-19 | its farthest stop point: north, east, m (f32) |
 /// | 20-23 | half-width around that segment, m (f32) |
@@ -146,7 +147,7 @@ pub const SILENT_VERSION: u8 = 1;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SilentReport {
     /// The silent vehicle.
-    pub sysid: u8,
+    pub id: crate::swarm_id::SwarmId,
     /// Where it was last heard and its farthest stop point, local NED, m.
     pub segment: (crate::geo::Ne, crate::geo::Ne),
     /// How far from the segment it can be, m.
@@ -169,8 +170,9 @@ impl SilentReport {
     pub fn to_message(&self) -> MavMessage {
         let mut p = [0u8; 249];
         p[0] = SILENT_VERSION;
-        p[1] = self.sysid;
+        p[1] = self.id.sysid();
         p[2] = u8::from(self.returns.is_some());
+        p[3] = self.id.bank();
         let mut put = |i: usize, v: f64| p[i..i + 4].copy_from_slice(&(v as f32).to_le_bytes());
         let (a, b) = self.segment;
         for (i, v) in [
@@ -223,7 +225,8 @@ impl SilentReport {
             ))
         };
         let (a, b) = (at(4)?, at(12)?);
-        if (b - a).norm() > SILENT_MAX_LENGTH_M || p[1] == 0 || p[2] > 1 {
+        let id = crate::swarm_id::SwarmId::new(p[3], p[1]).ok_or(StatusError::BadValue)?;
+        if (b - a).norm() > SILENT_MAX_LENGTH_M || p[2] > 1 {
             return Err(StatusError::BadValue);
         }
         let returns = if p[2] == 1 {
@@ -232,7 +235,7 @@ impl SilentReport {
             None
         };
         Ok(Self {
-            sysid: p[1],
+            id,
             segment: (a, b),
             half_width: within(20, 0.1, SILENT_MAX_WIDTH_M)?,
             since_s: within(24, 0.0, 3600.0)?,
@@ -324,6 +327,7 @@ impl FloorShare {
 mod tests {
     use super::*;
     use crate::proto::{self, MavHeader};
+    use crate::swarm_id::SwarmId;
 
     #[test]
     fn a_silent_plan_round_trips_and_bad_values_are_refused() {
@@ -363,7 +367,7 @@ mod tests {
     #[test]
     fn a_silent_report_round_trips_and_refuses_what_no_vehicle_could_be() {
         let r = SilentReport {
-            sysid: 1,
+            id: SwarmId::from(1u8),
             segment: (crate::geo::ne(31.0, 946.0), crate::geo::ne(45.0, 1037.0)),
             half_width: 7.5,
             since_s: 2.5,
@@ -379,6 +383,20 @@ mod tests {
             unreachable!()
         };
         assert_eq!(SilentReport::from_extension(&dh).unwrap(), hold);
+        // Another bank's vehicle (`swarm_id`) keeps its bank; there is no bank 4.
+        let far = SilentReport {
+            id: SwarmId::try_from(775u16).unwrap(),
+            ..r
+        };
+        let MavMessage::V2_EXTENSION(mut df) = far.to_message() else {
+            unreachable!()
+        };
+        assert_eq!(SilentReport::from_extension(&df).unwrap(), far);
+        df.payload[3] = 4;
+        assert_eq!(
+            SilentReport::from_extension(&df),
+            Err(StatusError::BadValue)
+        );
         assert_eq!(SilentPlan::from_extension(&d), Err(StatusError::NotStatus));
         // A NaN, a disc wider than 100 m, a segment of 3 km, an hour and more, 60 m/s.
         for (at, v) in [

@@ -149,7 +149,7 @@ pub mod fuzzing {
     pub fn exercise(data: &[u8]) -> Outcome {
         let mut inp = Input(data);
         let signing = inp.u8() & 1 == 1;
-        let cfg = AgentConfig::new(2, vec![1, 2, 3]);
+        let cfg = AgentConfig::new(2u8.into(), [1u8, 2, 3].map(Into::into).to_vec());
         let Ok(mut agent) = Agent::new(context(), cfg) else {
             return Outcome::default();
         };

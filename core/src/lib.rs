@@ -55,6 +55,7 @@ pub mod repair;
 pub mod safety;
 pub mod sapf;
 pub mod signing;
+pub mod swarm_id;
 pub mod tlog;
 
 pub use mavlink;

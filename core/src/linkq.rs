@@ -8,6 +8,7 @@
 //! - [`FloorEstimate`]: the vehicle's own floor, estimated from those reports.
 
 use crate::proto::MavMessage;
+use crate::swarm_id::SwarmId;
 use mavlink::dialects::ardupilotmega::DATA96_DATA;
 
 /// Component id of the vehicle's radio (MAV_COMP_ID_TELEMETRY_RADIO): the sender of its
@@ -17,11 +18,19 @@ pub const COMP_RADIO: u8 = 68;
 /// `DATA96.type` of a [`LinkReport`].
 pub const LINK_REPORT_TYPE: u8 = 0xC1;
 
-/// Schema version of a [`LinkReport`] (its first byte).
+/// Schema version of a [`LinkReport`] (its first byte) whose peers are all in bank 0:
+/// one byte of system id per peer.
 pub const LINK_REPORT_VERSION: u8 = 1;
+
+/// Schema version of a [`LinkReport`] with a peer outside bank 0 (`swarm_id`): two bytes
+/// of identity per peer.
+pub const LINK_REPORT_VERSION_WIDE: u8 = 2;
 
 /// Peers one report carries: (96 - 4) / 3.
 pub const LINK_REPORT_MAX_PEERS: usize = 30;
+
+/// Peers one wide report carries: (96 - 4) / 4.
+pub const LINK_REPORT_MAX_PEERS_WIDE: usize = 23;
 
 /// A value the radio does not report (an `i16` field).
 const NONE_I16: i16 = i16::MIN;
@@ -37,13 +46,15 @@ const NONE_I16: i16 = i16::MIN;
 /// | 4 + 3k | system id of peer k |
 /// | 5 + 3k - 6 + 3k | its RSSI, mean over the report's period, i16, 0.1 dBm |
 ///
-/// `DATA96.len` is 4 + 3n.
+/// `DATA96.len` is 4 + 3n. With a peer outside bank 0 the version is
+/// [`LINK_REPORT_VERSION_WIDE`] and each peer takes 4 bytes: its [`SwarmId`] (u16) at
+/// 4 + 4k, its RSSI at 6 + 4k; at most [`LINK_REPORT_MAX_PEERS_WIDE`], `len` 4 + 4n.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkReport {
     /// Noise plus interference at the receiver, dBm.
     pub floor_dbm: Option<f64>,
-    /// (system id, RSSI dBm) of each peer heard over the report's period.
-    pub rssi: Vec<(u8, f64)>,
+    /// (identity, RSSI dBm) of each peer heard over the report's period.
+    pub rssi: Vec<(SwarmId, f64)>,
 }
 
 /// Why a link report was refused.
@@ -75,37 +86,60 @@ impl LinkReport {
     /// The report as its `DATA96` frame (the first [`LINK_REPORT_MAX_PEERS`] peers).
     pub fn to_msg(&self) -> MavMessage {
         let mut data = [0u8; 96];
-        data[0] = LINK_REPORT_VERSION;
+        let wide = self.rssi.iter().any(|(id, _)| id.bank() != 0);
+        let (version, w, max) = if wide {
+            (LINK_REPORT_VERSION_WIDE, 4, LINK_REPORT_MAX_PEERS_WIDE)
+        } else {
+            (LINK_REPORT_VERSION, 3, LINK_REPORT_MAX_PEERS)
+        };
+        data[0] = version;
         let floor = self.floor_dbm.map_or(NONE_I16, level);
         data[1..3].copy_from_slice(&floor.to_le_bytes());
-        let n = self.rssi.len().min(LINK_REPORT_MAX_PEERS);
+        let n = self.rssi.len().min(max);
         data[3] = n as u8;
         for (k, &(id, r)) in self.rssi.iter().take(n).enumerate() {
-            data[4 + 3 * k] = id;
-            data[5 + 3 * k..7 + 3 * k].copy_from_slice(&level(r).to_le_bytes());
+            let at = 4 + w * k;
+            if wide {
+                data[at..at + 2].copy_from_slice(&id.get().to_le_bytes());
+            } else {
+                data[at] = id.sysid();
+            }
+            data[at + w - 2..at + w].copy_from_slice(&level(r).to_le_bytes());
         }
         MavMessage::DATA96(DATA96_DATA {
             mavtype: LINK_REPORT_TYPE,
-            len: (4 + 3 * n) as u8,
+            len: (4 + w * n) as u8,
             data,
         })
     }
 
     /// The report a `DATA96` frame carries, or why it is none.
     pub fn from_msg(d: &DATA96_DATA) -> Result<Self, BadReport> {
-        if d.mavtype != LINK_REPORT_TYPE || d.data[0] != LINK_REPORT_VERSION {
-            return Err(BadReport::NotALinkReport);
-        }
+        let (w, max) = match d.data[0] {
+            LINK_REPORT_VERSION if d.mavtype == LINK_REPORT_TYPE => (3, LINK_REPORT_MAX_PEERS),
+            LINK_REPORT_VERSION_WIDE if d.mavtype == LINK_REPORT_TYPE => {
+                (4, LINK_REPORT_MAX_PEERS_WIDE)
+            }
+            _ => return Err(BadReport::NotALinkReport),
+        };
         let n = usize::from(d.data[3]);
-        if n > LINK_REPORT_MAX_PEERS || usize::from(d.len) != 4 + 3 * n {
+        if n > max || usize::from(d.len) != 4 + w * n {
             return Err(BadReport::Malformed);
         }
         let floor_dbm = unlevel(i16::from_le_bytes([d.data[1], d.data[2]]))?;
         let mut rssi = Vec::with_capacity(n);
         for k in 0..n {
-            let x = i16::from_le_bytes([d.data[5 + 3 * k], d.data[6 + 3 * k]]);
-            if let Some(r) = unlevel(x)? {
-                rssi.push((d.data[4 + 3 * k], r));
+            let at = 4 + w * k;
+            let x = i16::from_le_bytes([d.data[at + w - 2], d.data[at + w - 1]]);
+            let id = if w == 4 {
+                SwarmId::try_from(u16::from_le_bytes([d.data[at], d.data[at + 1]])).ok()
+            } else {
+                SwarmId::new(0, d.data[at])
+            };
+            // A level out of range spoils the report; a number that names no vehicle
+            // (system id 0 or 255) names no member either.
+            if let (Some(r), Some(id)) = (unlevel(x)?, id) {
+                rssi.push((id, r));
             }
         }
         Ok(Self { floor_dbm, rssi })
@@ -267,7 +301,7 @@ mod tests {
     fn a_link_report_round_trips_and_bad_ones_are_refused() {
         let r = LinkReport {
             floor_dbm: Some(-91.3),
-            rssi: vec![(2, -63.0), (5, -88.7)],
+            rssi: vec![(SwarmId::from(2u8), -63.0), (SwarmId::from(5u8), -88.7)],
         };
         let MavMessage::DATA96(d) = r.to_msg() else {
             panic!()
@@ -294,6 +328,20 @@ mod tests {
         let mut other = d.clone();
         other.mavtype = 7;
         assert_eq!(LinkReport::from_msg(&other), Err(BadReport::NotALinkReport));
+        // A peer in bank 3 (`swarm_id`): the wide schema, two bytes of identity each.
+        let far = SwarmId::try_from(3 * 256 + 9u16).unwrap();
+        let wide = LinkReport {
+            floor_dbm: Some(-91.3),
+            rssi: vec![(SwarmId::from(2u8), -63.0), (far, -70.0)],
+        };
+        let MavMessage::DATA96(dw) = wide.to_msg() else {
+            panic!()
+        };
+        assert_eq!((dw.data[0], dw.len), (LINK_REPORT_VERSION_WIDE, 12));
+        assert_eq!(LinkReport::from_msg(&dw), Ok(wide));
+        let mut bad = dw.clone();
+        bad.len = 10;
+        assert_eq!(LinkReport::from_msg(&bad), Err(BadReport::Malformed));
     }
 
     #[test]

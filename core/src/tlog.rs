@@ -4,6 +4,7 @@
 
 use crate::law::StepOutput;
 use crate::proto::{self, DecodeStats, Frame, MavMessage};
+use crate::swarm_id::SwarmId;
 use mavlink::dialects::ardupilotmega::{MavSeverity, NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA};
 
 /// A `NAMED_VALUE_FLOAT` (names up to 10 characters), MAVExplorer can graph it.
@@ -72,9 +73,9 @@ pub enum Decision {
     /// `SAFETY` (0/1): the safety layer changed the command.
     Safety(bool),
     /// `RC_<id>`: R_c this vehicle computes for vehicle `id`, m.
-    RcOf(u8, f64),
+    RcOf(SwarmId, f64),
     /// `DLV_<id>`: share of vehicle id's companion frames that arrived (sequence numbers).
-    DlvOf(u8, f64),
+    DlvOf(SwarmId, f64),
     /// `FLOOR`: our noise-plus-interference floor estimate, dBm (our radio's reports).
     Floor(f64),
     /// `FLOOR_SD`: its spread, dB.
@@ -103,8 +104,8 @@ pub enum Decision {
     Epoch(u16),
     /// `ASSIGNED`: own slot after it.
     Assigned(usize),
-    /// `DISAGREE`: a peer (system id) published a different assignment.
-    Disagree(u8),
+    /// `DISAGREE`: a peer published a different assignment.
+    Disagree(SwarmId),
     /// One of [`COUNTERS`] (its index) and its count so far.
     Counter(usize, u64),
     /// `FENCE` (0/1): a breach of the mission fence began (1) or ended (0).
@@ -121,15 +122,15 @@ pub enum Decision {
     /// `ADRIFT` (0/1): the vehicle stopped (1) or went back to (0) following its setpoints
     /// (`follow`).
     Adrift(bool),
-    /// `ID_ALARM`: an identity alarm about this system id began.
-    IdAlarm(u8),
-    /// `ID_CLEAR`: the identity alarm about this system id ended.
-    IdClear(u8),
-    /// `SILENT`: this system id fell silent in the air; kept clear of as a capsule
+    /// `ID_ALARM`: an identity alarm about this vehicle began.
+    IdAlarm(SwarmId),
+    /// `ID_CLEAR`: the identity alarm about this vehicle ended.
+    IdClear(SwarmId),
+    /// `SILENT`: this vehicle fell silent in the air; kept clear of as a capsule
     /// (`agent::ghost_segment`, `agent::capsule_discs`).
-    Silent(u8),
-    /// `HEARD`: the silent system id is heard again (or was last heard on the ground).
-    Heard(u8),
+    Silent(SwarmId),
+    /// `HEARD`: the silent vehicle is heard again (or was last heard on the ground).
+    Heard(SwarmId),
 }
 
 fn flag(b: bool) -> f64 {
@@ -170,7 +171,7 @@ impl Decision {
             Lambda2(x) => ("LAMBDA2".into(), x),
             Epoch(e) => ("EPOCH".into(), f64::from(e)),
             Assigned(k) => ("ASSIGNED".into(), k as f64),
-            Disagree(id) => ("DISAGREE".into(), f64::from(id)),
+            Disagree(id) => ("DISAGREE".into(), f64::from(id.get())),
             Counter(i, n) => (COUNTERS.get(i).copied().unwrap_or("RJ_?").into(), n as f64),
             Fence(b) => ("FENCE".into(), flag(b)),
             FenceCut(x) => ("FENCE_CUT".into(), x),
@@ -178,10 +179,10 @@ impl Decision {
             BrakeLag(x) => ("BRAKE_LAG".into(), x),
             PushHold(b) => ("PUSH_HOLD".into(), flag(b)),
             Adrift(b) => ("ADRIFT".into(), flag(b)),
-            IdAlarm(id) => ("ID_ALARM".into(), f64::from(id)),
-            IdClear(id) => ("ID_CLEAR".into(), f64::from(id)),
-            Silent(id) => ("SILENT".into(), f64::from(id)),
-            Heard(id) => ("HEARD".into(), f64::from(id)),
+            IdAlarm(id) => ("ID_ALARM".into(), f64::from(id.get())),
+            IdClear(id) => ("ID_CLEAR".into(), f64::from(id.get())),
+            Silent(id) => ("SILENT".into(), f64::from(id.get())),
+            Heard(id) => ("HEARD".into(), f64::from(id.get())),
         };
         named(time_boot_ms, &name, value)
     }
@@ -218,17 +219,17 @@ impl Decision {
             "LAMBDA2" => Lambda2(value),
             "EPOCH" => Epoch(value as u16),
             "ASSIGNED" => Assigned(value as usize),
-            "DISAGREE" => Disagree(value as u8),
+            "DISAGREE" => Disagree(SwarmId::try_from(value as u16).ok()?),
             "FENCE" => Fence(on),
             "FENCE_CUT" => FenceCut(value),
             "BRAKE" => Brake(value),
             "BRAKE_LAG" => BrakeLag(value),
             "PUSH_HOLD" => PushHold(on),
             "ADRIFT" => Adrift(on),
-            "ID_ALARM" => IdAlarm(value as u8),
-            "ID_CLEAR" => IdClear(value as u8),
-            "SILENT" => Silent(value as u8),
-            "HEARD" => Heard(value as u8),
+            "ID_ALARM" => IdAlarm(SwarmId::try_from(value as u16).ok()?),
+            "ID_CLEAR" => IdClear(SwarmId::try_from(value as u16).ok()?),
+            "SILENT" => Silent(SwarmId::try_from(value as u16).ok()?),
+            "HEARD" => Heard(SwarmId::try_from(value as u16).ok()?),
             "FLOOR" => Floor(value),
             "FLOOR_SD" => FloorSd(value),
             "ALPHA_UAV" => AlphaUav(value),
@@ -247,9 +248,9 @@ impl Decision {
             }
             n => {
                 if let Some(id) = n.strip_prefix("RC_") {
-                    RcOf(id.parse().ok()?, value)
+                    RcOf(SwarmId::try_from(id.parse::<u16>().ok()?).ok()?, value)
                 } else if let Some(id) = n.strip_prefix("DLV_") {
-                    DlvOf(id.parse().ok()?, value)
+                    DlvOf(SwarmId::try_from(id.parse::<u16>().ok()?).ok()?, value)
                 } else {
                     Counter(COUNTERS.iter().position(|c| *c == n)?, value as u64)
                 }
@@ -268,18 +269,18 @@ impl Decision {
 pub fn network(
     time_boot_ms: u32,
     view: &crate::agent::NetworkView,
-    sysids: &[u8],
+    ids: &[SwarmId],
 ) -> Vec<MavMessage> {
     let mut v: Vec<Decision> = view
         .rc
         .iter()
-        .zip(sysids)
+        .zip(ids)
         .filter_map(|(rc, id)| rc.map(|r| Decision::RcOf(*id, r)))
         .collect();
     v.extend(
         view.delivery
             .iter()
-            .zip(sysids)
+            .zip(ids)
             .filter_map(|(d, id)| d.map(|x| Decision::DlvOf(*id, x))),
     );
     if let Some((f, sd)) = view.floor {
@@ -491,13 +492,13 @@ mod decision_tests {
             Heading(1.5),
             Escape(true),
             Safety(false),
-            RcOf(17, 88.0),
+            RcOf(17u8.into(), 88.0),
             Links(4.0),
             Known(5.0),
             Lambda2(0.75),
             Epoch(3),
             Assigned(2),
-            Disagree(4),
+            Disagree(SwarmId::from(4u8)),
             Counter(8, 12),
             Counter(13, 40),
             Fence(true),

@@ -58,6 +58,7 @@
 //!
 //! `at_s` defaults to 0 and `duration_s` to the rest of the run.
 
+use cmufc_core::swarm_id::SwarmId;
 use serde::{Deserialize, Serialize};
 
 /// One fault.
@@ -69,9 +70,9 @@ pub enum FaultSpec {
     /// (`[sim] signing`) only a `replay` carries valid signatures, the genuine ones.
     Spoof {
         /// System id of the vehicle that hears the forger.
-        target: u8,
+        target: SwarmId,
         /// System id forged.
-        claim: u8,
+        claim: SwarmId,
         /// What it sends.
         #[serde(default)]
         mode: SpoofMode,
@@ -97,14 +98,14 @@ pub enum FaultSpec {
     /// The vehicle stops flying and stops talking at `at_s`, for good.
     Lost {
         /// System id.
-        vehicle: u8,
+        vehicle: SwarmId,
         /// Time, s.
         at_s: f64,
     },
     /// The vehicle flies `velocity_mps` (north, east), ignoring setpoints, for a while.
     ForcedAway {
         /// System id.
-        vehicle: u8,
+        vehicle: SwarmId,
         /// Start, s.
         #[serde(default)]
         at_s: f64,
@@ -116,7 +117,7 @@ pub enum FaultSpec {
     /// No frame crosses between two vehicles.
     LinkCut {
         /// The two system ids.
-        between: [u8; 2],
+        between: [SwarmId; 2],
         /// Start, s.
         #[serde(default)]
         at_s: f64,
@@ -138,7 +139,7 @@ pub enum FaultSpec {
     /// Nothing crosses between the vehicle's FC and its daemon.
     FcLinkDrop {
         /// System id.
-        vehicle: u8,
+        vehicle: SwarmId,
         /// Start, s.
         #[serde(default)]
         at_s: f64,
@@ -148,7 +149,7 @@ pub enum FaultSpec {
     /// The daemon stops at `at_s` and starts afresh `duration_s` later.
     DaemonRestart {
         /// System id.
-        vehicle: u8,
+        vehicle: SwarmId,
         /// Time, s.
         at_s: f64,
         /// Down time, s.
@@ -159,7 +160,7 @@ pub enum FaultSpec {
     /// by its FC's failsafe, silent on the radio.
     CompanionDead {
         /// System id.
-        vehicle: u8,
+        vehicle: SwarmId,
         /// Time, s.
         at_s: f64,
         /// With it, the time is drawn uniformly in [`at_s`, `at_s_max`] from the run's seed
@@ -171,7 +172,7 @@ pub enum FaultSpec {
     GpsNoise {
         /// System id (default: every vehicle).
         #[serde(default)]
-        vehicle: Option<u8>,
+        vehicle: Option<SwarmId>,
         /// Standard deviation, m.
         sigma_m: f64,
         /// Start, s.
@@ -225,13 +226,13 @@ fn beside_offset() -> [f64; 2] {
 
 impl FaultSpec {
     /// Checks values; `key` is the entry's key (`faults[i]`), `sysids` the formation's.
-    pub fn validate(&self, key: &str, sysids: &[u8]) -> Result<(), String> {
-        let vehicle = |v: u8| {
+    pub fn validate(&self, key: &str, sysids: &[SwarmId]) -> Result<(), String> {
+        let vehicle = |v: SwarmId| {
             if sysids.contains(&v) {
                 Ok(())
             } else {
                 Err(format!(
-                    "{key}.vehicle: {v} is not one of the formation's system ids {sysids:?}"
+                    "{key}.vehicle: {v} is not one of the formation's vehicles {sysids:?}"
                 ))
             }
         };
@@ -426,7 +427,7 @@ impl Faults {
     #[allow(clippy::too_many_arguments)]
     pub fn step_vehicle(
         &self,
-        id: u8,
+        id: SwarmId,
         t: f64,
         ft: f64,
         dt: f64,
@@ -450,14 +451,14 @@ impl Faults {
     }
 
     /// True once `v` is lost.
-    pub fn lost(&self, v: u8, t: f64) -> bool {
+    pub fn lost(&self, v: SwarmId, t: f64) -> bool {
         self.0
             .iter()
             .any(|f| matches!(f, FaultSpec::Lost { vehicle, .. } if *vehicle == v) && f.active(t))
     }
 
     /// Time at which `v` is lost, if it is.
-    pub fn lost_at(&self, v: u8) -> Option<f64> {
+    pub fn lost_at(&self, v: SwarmId) -> Option<f64> {
         self.0.iter().find_map(|f| match f {
             FaultSpec::Lost { vehicle, at_s } if *vehicle == v => Some(*at_s),
             _ => None,
@@ -465,7 +466,7 @@ impl Faults {
     }
 
     /// The push velocity [north, east] of `v` at `t`, m/s.
-    pub fn push(&self, v: u8, t: f64) -> Option<[f64; 2]> {
+    pub fn push(&self, v: SwarmId, t: f64) -> Option<[f64; 2]> {
         self.0.iter().find_map(|f| match f {
             FaultSpec::ForcedAway {
                 vehicle,
@@ -477,7 +478,7 @@ impl Faults {
     }
 
     /// True when the link between `a` and `b` is cut at `t`.
-    pub fn cut(&self, a: u8, b: u8, t: f64) -> bool {
+    pub fn cut(&self, a: SwarmId, b: SwarmId, t: f64) -> bool {
         self.0.iter().any(|f| match f {
             FaultSpec::LinkCut { between, .. } => {
                 (*between == [a, b] || *between == [b, a]) && f.active(t)
@@ -500,14 +501,14 @@ impl Faults {
     }
 
     /// True when the FC link of `v` is down at `t`.
-    pub fn fc_down(&self, v: u8, t: f64) -> bool {
+    pub fn fc_down(&self, v: SwarmId, t: f64) -> bool {
         self.0.iter().any(|f| {
             matches!(f, FaultSpec::FcLinkDrop { vehicle, .. } if *vehicle == v) && f.active(t)
         })
     }
 
     /// True while the daemon of `v` is down at `t` (restarting, or dead for good).
-    pub fn daemon_down(&self, v: u8, t: f64) -> bool {
+    pub fn daemon_down(&self, v: SwarmId, t: f64) -> bool {
         self.0.iter().any(|f| {
             matches!(f, FaultSpec::DaemonRestart { vehicle, .. }
                 | FaultSpec::CompanionDead { vehicle, .. } if *vehicle == v)
@@ -516,7 +517,7 @@ impl Faults {
     }
 
     /// True once the daemon of `v` has died for good, at `t`.
-    pub fn companion_dead(&self, v: u8, t: f64) -> bool {
+    pub fn companion_dead(&self, v: SwarmId, t: f64) -> bool {
         self.0.iter().any(|f| {
             matches!(f, FaultSpec::CompanionDead { vehicle, .. } if *vehicle == v) && f.active(t)
         })
@@ -535,7 +536,7 @@ impl Faults {
     }
 
     /// GPS noise sigma on `v` at `t`, m (0 = none).
-    pub fn gps_sigma(&self, v: u8, t: f64) -> f64 {
+    pub fn gps_sigma(&self, v: SwarmId, t: f64) -> f64 {
         self.0
             .iter()
             .filter_map(|f| match f {
@@ -558,6 +559,11 @@ pub fn standard_normal(rng: &mut impl rand::RngExt) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cmufc_core::swarm_id::bank0;
+
+    fn id(sysid: u8) -> SwarmId {
+        SwarmId::from(sysid)
+    }
 
     #[derive(Deserialize)]
     struct File {
@@ -601,19 +607,23 @@ mod tests {
             "#,
         )
         .unwrap();
-        let ids = [1, 2, 3, 4, 5];
+        let ids = bank0(&[1, 2, 3, 4, 5]);
         for (i, x) in f.faults.iter().enumerate() {
             x.validate(&format!("faults[{i}]"), &ids).unwrap();
         }
         let fs = Faults(f.faults);
-        assert!(!fs.lost(3, 59.9) && fs.lost(3, 60.0) && fs.lost(3, 1e9));
-        assert_eq!(fs.push(2, 12.0), Some([0.0, 15.0]));
-        assert_eq!(fs.push(2, 15.0), None);
-        assert!(fs.cut(4, 2, 35.0) && !fs.cut(2, 4, 50.0) && !fs.cut(1, 2, 35.0));
+        assert!(!fs.lost(id(3), 59.9) && fs.lost(id(3), 60.0) && fs.lost(id(3), 1e9));
+        assert_eq!(fs.push(id(2), 12.0), Some([0.0, 15.0]));
+        assert_eq!(fs.push(id(2), 15.0), None);
+        assert!(
+            fs.cut(id(4), id(2), 35.0)
+                && !fs.cut(id(2), id(4), 50.0)
+                && !fs.cut(id(1), id(2), 35.0)
+        );
         assert!((fs.packet_loss(0.0) - 0.2).abs() < 1e-12);
-        assert!(fs.fc_down(2, 41.0) && !fs.fc_down(2, 43.0));
-        assert!(fs.daemon_down(4, 51.9) && !fs.daemon_down(4, 52.0));
-        assert_eq!(fs.gps_sigma(5, 100.0), 2.0);
+        assert!(fs.fc_down(id(2), 41.0) && !fs.fc_down(id(2), 43.0));
+        assert!(fs.daemon_down(id(4), 51.9) && !fs.daemon_down(id(4), 52.0));
+        assert_eq!(fs.gps_sigma(id(5), 100.0), 2.0);
     }
 
     #[test]
@@ -627,7 +637,9 @@ mod tests {
             "#,
         )
         .unwrap();
-        let e = f.faults[0].validate("faults[0]", &[1, 2]).unwrap_err();
+        let e = f.faults[0]
+            .validate("faults[0]", &bank0(&[1, 2]))
+            .unwrap_err();
         assert!(e.starts_with("faults[0].vehicle: 9"), "{e}");
         let e = toml::from_str::<File>(
             r#"
@@ -652,6 +664,10 @@ mod tests {
             at_s: 0.0,
             duration_s: 1.0,
         };
-        assert!(bad.validate("faults[0]", &[1]).unwrap_err().contains(".p"));
+        assert!(
+            bad.validate("faults[0]", &bank0(&[1]))
+                .unwrap_err()
+                .contains(".p")
+        );
     }
 }

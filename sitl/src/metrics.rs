@@ -153,8 +153,8 @@ pub struct Localisation {
 /// A vehicle whose companion went silent for good, in `summary.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SilentVehicle {
-    /// System id.
-    pub sysid: u8,
+    /// The vehicle (its system id in a formation of at most 254, `swarm_id`).
+    pub id: cmufc_core::swarm_id::SwarmId,
     /// When its companion died, simulated seconds from the start of the run.
     pub at_s: f64,
 }
@@ -826,8 +826,8 @@ mod tests {
         // A long list of lost vehicles pushes the refills into a continuation chunk.
         let moved = RepairEvent::Reassigned {
             epoch: 3,
-            problems: (10..30).collect(),
-            moves: vec![(6, 4, 3)],
+            problems: (10..30u8).map(Into::into).collect(),
+            moves: vec![(6u8.into(), 4, 3)],
             own_slot: 2,
             digest: 0xabcd,
         };
@@ -839,7 +839,7 @@ mod tests {
             digest: 0xabcd,
         };
         let dis = RepairEvent::Disagreement {
-            peer: 5,
+            peer: 5u8.into(),
             epoch: 4,
             digest: 1,
             peer_epoch: 5,

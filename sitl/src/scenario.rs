@@ -13,6 +13,7 @@ use cmufc_core::law::LawContext;
 use cmufc_core::mission::{Controller, Mission};
 use cmufc_core::params::{ChannelParams, LawParams};
 use cmufc_core::sapf::Obstacle;
+use cmufc_core::swarm_id::{MAX_VEHICLES, SwarmId};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Deserializer, Serialize};
@@ -121,7 +122,8 @@ pub struct SwarmSpec {
     /// Arrival radius around each final slot, metres.
     #[serde(default = "default_arrival")]
     pub arrival_radius_m: f64,
-    /// First system id; vehicle k gets `first_sysid + k`.
+    /// First system id (bank 0, 1-254); vehicle k gets the k-th id from it: `first_sysid +
+    /// k` up to 254, then on into bank 1 and so on (`cmufc_core::swarm_id`).
     #[serde(default = "default_first_sysid")]
     pub first_sysid: u8,
     /// Random offset of each vehicle from its start slot, metres (0 = exactly in slot).
@@ -427,8 +429,8 @@ pub struct Resolved {
     pub mission: Mission,
     /// Start position of each vehicle [north, east], metres, in slot order.
     pub spawn: Vec<Ne>,
-    /// System id of each vehicle, in slot order.
-    pub sysids: Vec<u8>,
+    /// Identity of each vehicle (`swarm_id`: bank and system id), in slot order.
+    pub ids: Vec<SwarmId>,
     /// The seed it was drawn with.
     pub seed: u64,
     /// The world's radio: the true interferers and channel (the mission has what it is
@@ -437,6 +439,16 @@ pub struct Resolved {
 }
 
 impl Scenario {
+    /// The vehicles' identities in slot order: consecutive system ids from
+    /// `swarm.first_sysid`, on into the next bank after 254 (`swarm_id`). None if they
+    /// would leave the banks.
+    pub fn ids(&self) -> Option<Vec<SwarmId>> {
+        let first = SwarmId::new(0, self.swarm.first_sysid)?;
+        (0..self.swarm.uavs)
+            .map(|k| SwarmId::nth(first, k))
+            .collect()
+    }
+
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
@@ -491,11 +503,17 @@ impl Scenario {
                 sw.uavs
             ));
         }
-        if !(1..=255).contains(&sw.uavs) {
-            return Err(format!("swarm.uavs: {} is outside [1, 255]", sw.uavs));
+        if !(1..=MAX_VEHICLES).contains(&sw.uavs) {
+            return Err(format!(
+                "swarm.uavs: {} is outside [1, {MAX_VEHICLES}] (4 banks of 254 system ids)",
+                sw.uavs
+            ));
         }
-        if usize::from(sw.first_sysid) + sw.uavs > 256 || sw.first_sysid == 0 {
-            return Err("swarm.first_sysid: system ids must stay in [1, 255]".into());
+        if self.ids().is_none() {
+            return Err(format!(
+                "swarm.first_sysid: {} and {} vehicles leave the 4 banks of system ids 1-254",
+                sw.first_sysid, sw.uavs
+            ));
         }
         if !(sw.start_jitter_m.is_finite() && sw.start_jitter_m >= 0.0) {
             return Err("swarm.start_jitter_m: must be >= 0".into());
@@ -582,9 +600,9 @@ impl Scenario {
                 ));
             }
         }
-        let sysids: Vec<u8> = (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect();
+        let ids = self.ids().unwrap_or_default();
         for (i, f) in self.faults.iter().enumerate() {
-            f.validate(&format!("faults[{i}]"), &sysids)?;
+            f.validate(&format!("faults[{i}]"), &ids)?;
         }
         // The mission itself (ranges of the law and channel, spacing, ...).
         self.mission_skeleton(Vec::new(), Vec::new(), Controller::Cmufc)
@@ -755,7 +773,10 @@ impl Scenario {
             return Ok(Resolved {
                 mission,
                 spawn,
-                sysids: (0..sw.uavs).map(|k| sw.first_sysid + k as u8).collect(),
+                ids: self.ids().ok_or_else(|| ScenarioError::Invalid {
+                    file: path.to_path_buf(),
+                    message: "swarm.first_sysid: the vehicles leave the banks".into(),
+                })?,
                 seed,
                 world,
             });

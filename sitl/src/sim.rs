@@ -58,8 +58,9 @@ use cmufc_core::companion::{Companion, CompanionConfig, CompanionStats, Dest, Li
 use cmufc_core::geo::{Ne, ne};
 use cmufc_core::law::LawContext;
 use cmufc_core::mission::Controller;
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, MavMessage};
 use cmufc_core::signing::AuthStats;
+use cmufc_core::swarm_id::SwarmId;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -105,8 +106,8 @@ pub struct LinkTally {
 pub struct TraceRow {
     /// Sim time, seconds.
     pub t: f64,
-    /// System id.
-    pub id: u8,
+    /// The vehicle (`swarm_id`: its system id in a formation of at most 254).
+    pub id: SwarmId,
     /// Position north, metres.
     pub north: f64,
     /// Position east, metres.
@@ -232,20 +233,20 @@ pub fn run_logged(
     for k in 0..n {
         let p = resolved.spawn[k];
         vehicles.push(Vehicle::new(
-            resolved.sysids[k],
+            resolved.ids[k].sysid(),
             [p.x, p.y, 0.0],
             sc.vehicle.for_autopilot(spec.autopilot),
         ));
         let mut fc = match spec.autopilot {
-            Autopilot::Px4 => FcConfig::px4(resolved.sysids[k]),
-            Autopilot::ArduPilot => FcConfig::ardupilot(resolved.sysids[k]),
+            Autopilot::Px4 => FcConfig::px4(resolved.ids[k].sysid()),
+            Autopilot::ArduPilot => FcConfig::ardupilot(resolved.ids[k].sysid()),
         };
         fc.home = [p.x, p.y, 0.0];
         fc.loss_action = sc.vehicle.failsafe;
         fc.set_params(sc.vehicle.fc_params(spec.autopilot));
         fcs.push(FlightController::new(fc));
         comps.push(new_companion(k)?);
-        log_boot(log, &mut buf, resolved.sysids[k], k, 0);
+        log_boot(log, &mut buf, resolved.ids[k], k, 0);
     }
     let mut rc = vec![f64::INFINITY; n];
     let mut pos: Vec<Ne> = vehicles.iter().map(|v| ne(v.pos[0], v.pos[1])).collect();
@@ -303,7 +304,7 @@ pub fn run_logged(
     let mut radio_seq = vec![0u8; n];
     let mut spoof_seq = 0u8;
     let mut forged_frames = 0u64;
-    let mut signing = spec.signing.then(|| RadioSigning::new(&resolved.sysids));
+    let mut signing = spec.signing.then(|| RadioSigning::new(&resolved.ids));
 
     let max_steps = (spec.duration_s / dt).ceil() as u64;
     let mut step = 0u64;
@@ -318,7 +319,7 @@ pub fn run_logged(
         let ft = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
         // Faults that change who flies and who talks.
         for k in 0..n {
-            let id = resolved.sysids[k];
+            let id = resolved.ids[k];
             if !dead[k] && faults.lost(id, ft) {
                 dead[k] = true;
             }
@@ -347,7 +348,7 @@ pub fn run_logged(
             if dead[k] {
                 continue;
             }
-            let id = resolved.sysids[k];
+            let id = resolved.ids[k];
             let msgs = faults.step_vehicle(
                 id,
                 t,
@@ -425,8 +426,8 @@ pub fn run_logged(
                 let c = link_counters(&s.verifiers[k]);
                 if log.enabled() {
                     for m in c.records_since(&s.fed[k], (t_us / 1000) as u32) {
-                        let id = resolved.sysids[k];
-                        encode_into(&mut buf, id, COMP_ONBOARD, &mut seq[k].decisions, &m);
+                        let (id, comp) = (resolved.ids[k].sysid(), resolved.ids[k].component());
+                        encode_into(&mut buf, id, comp, &mut seq[k].decisions, &m);
                         log.record(k, t_us, LogLink::Decision, &buf);
                     }
                 }
@@ -474,7 +475,7 @@ pub fn run_logged(
             let first_fwd = out[k].len() - n_fwd[k];
             for (x, tx) in out[k].iter().enumerate() {
                 if x >= first_fwd {
-                    let id = resolved.sysids[k];
+                    let id = resolved.ids[k].sysid();
                     encode_into(&mut buf, id, COMP_AUTOPILOT, &mut fwd_seq[k], &tx.msg);
                     let start = wire.len();
                     wire.extend_from_slice(&buf);
@@ -488,10 +489,13 @@ pub fn run_logged(
                 };
                 match (tx.dest, signing.as_mut()) {
                     (Dest::Peers, Some(sg)) => {
-                        let id = resolved.sysids[k];
+                        let id = resolved.ids[k];
                         sign_into(&mut buf, &mut sg.signers[k], id, now_ts, s, &tx.msg);
                     }
-                    _ => encode_into(&mut buf, resolved.sysids[k], COMP_ONBOARD, s, &tx.msg),
+                    _ => {
+                        let id = resolved.ids[k];
+                        encode_into(&mut buf, id.sysid(), id.component(), s, &tx.msg);
+                    }
                 }
                 log.record(k, t_us, link, &buf);
                 let start = wire.len();
@@ -504,7 +508,7 @@ pub fn run_logged(
         let loss = faults.packet_loss(ft);
         step_frames.clear();
         for i in 0..n {
-            let id = resolved.sysids[i];
+            let id = resolved.ids[i];
             for (tx, &(a, b)) in std::mem::take(&mut out[i]).into_iter().zip(&spans[i]) {
                 let bytes = &wire[a..b];
                 match tx.dest {
@@ -543,7 +547,7 @@ pub fn run_logged(
                         if signing.is_some()
                             && frame
                                 .as_ref()
-                                .is_some_and(|f| f.header.component_id == COMP_ONBOARD)
+                                .is_some_and(|f| f.header.component_id == id.component())
                         {
                             for (f, sp) in sc.faults.iter().zip(spoofers.iter_mut()) {
                                 sp.capture(f, t, id, &tx.msg, bytes);
@@ -569,7 +573,7 @@ pub fn run_logged(
                             }
                             if dead[j]
                                 || down[j]
-                                || faults.cut(id, resolved.sysids[j], ft)
+                                || faults.cut(id, resolved.ids[j], ft)
                                 || (loss > 0.0 && fault_rng.random::<f64>() < loss)
                             {
                                 continue;
@@ -619,7 +623,7 @@ pub fn run_logged(
             else {
                 continue;
             };
-            let Some(j) = resolved.sysids.iter().position(|s| s == target) else {
+            let Some(j) = resolved.ids.iter().position(|s| s == target) else {
                 continue;
             };
             let truth = Truth {
@@ -627,7 +631,7 @@ pub fn run_logged(
                 vehicles: &vehicles,
                 origin: &m.origin,
                 route_length_m: ctx.route.length(),
-                sysids: &resolved.sysids,
+                ids: &resolved.ids,
             };
             // On a signed network a replay sends the genuine signed bytes it captured;
             // every other forged frame goes out unsigned (the forger has no key).
@@ -646,7 +650,13 @@ pub fn run_logged(
                 if dead[j] || down[j] {
                     continue;
                 }
-                encode_into(&mut buf, *claim, COMP_ONBOARD, &mut spoof_seq, &msg);
+                encode_into(
+                    &mut buf,
+                    claim.sysid(),
+                    claim.component(),
+                    &mut spoof_seq,
+                    &msg,
+                );
                 forged_frames += 1;
                 let v = signing.as_mut().map(|s| &mut s.verifiers[j]);
                 forged_to(&mut comps[j], v, log, j, t_us, &buf);
@@ -688,7 +698,7 @@ pub fn run_logged(
                 let v = &vehicles[k];
                 trace.push(TraceRow {
                     t,
-                    id: v.sysid,
+                    id: resolved.ids[k],
                     north: v.pos[0],
                     east: v.pos[1],
                     vn: v.vel[0],
@@ -751,7 +761,7 @@ pub fn run_logged(
             radio_frames: (sent, delivered),
             rejected_inputs: Some(rejected),
             alarms: Some(alarms),
-            silent: Some(silent_list(&resolved.sysids, &silent)),
+            silent: Some(silent_list(&resolved.ids, &silent)),
         },
         &tally,
     );
@@ -779,7 +789,7 @@ pub fn run_logged(
 /// the scenario's rates, H and arrival radius. The sim has no pilot: the companion arms.
 fn companion_config(sc: &Scenario, r: &Resolved, k: usize, logging: bool) -> CompanionConfig {
     let m = &r.mission;
-    let mut c = CompanionConfig::new(r.sysids[k], r.sysids.clone(), m.altitude_m);
+    let mut c = CompanionConfig::new(r.ids[k], r.ids.clone(), m.altitude_m);
     c.session.auto_arm = true;
     c.control_hz = sc.sim.control_hz;
     c.peer_hz = sc.sim.peer_hz;

@@ -7,6 +7,7 @@ use crate::vehicle::Vehicle;
 use cmufc_core::geo::GeoOrigin;
 use cmufc_core::gossip::SwarmStatus;
 use cmufc_core::proto::MavMessage;
+use cmufc_core::swarm_id::SwarmId;
 use mavlink::dialects::ardupilotmega::{
     HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
 };
@@ -34,15 +35,22 @@ pub struct Truth<'a> {
     pub origin: &'a GeoOrigin,
     /// The route's length, m.
     pub route_length_m: f64,
-    /// The formation's system ids, by slot.
-    pub sysids: &'a [u8],
+    /// The formation's vehicles, by slot.
+    pub ids: &'a [SwarmId],
 }
 
 impl Spoofer {
     /// On a signed network: a `replay` forger hears genuine frame `bytes` (carrying `msg`)
     /// sent by `sender` at sim time `t`, and keeps the claimed vehicle's positions for
     /// [`Spoofer::signed_replays`]. Every other fault ignores it.
-    pub fn capture(&mut self, f: &FaultSpec, t: f64, sender: u8, msg: &MavMessage, bytes: &[u8]) {
+    pub fn capture(
+        &mut self,
+        f: &FaultSpec,
+        t: f64,
+        sender: SwarmId,
+        msg: &MavMessage,
+        bytes: &[u8],
+    ) {
         let FaultSpec::Spoof {
             claim,
             mode: SpoofMode::Replay,
@@ -108,7 +116,7 @@ impl Spoofer {
         else {
             return Vec::new();
         };
-        let slot = |id: u8| w.sysids.iter().position(|&s| s == id);
+        let slot = |id: SwarmId| w.ids.iter().position(|&s| s == id);
         let (Some(ts), Some(cs)) = (slot(target), slot(claim)) else {
             return Vec::new();
         };
@@ -160,7 +168,7 @@ impl Spoofer {
                     out.push(tv.global_position_offset(ahead, w.origin, offset_m));
                 }
                 SpoofMode::FakeStatus => {
-                    let n = w.sysids.len();
+                    let n = w.ids.len();
                     let mut occupant: Vec<u16> = (0..n as u16).collect();
                     occupant.swap(ts, cs);
                     let st = SwarmStatus {

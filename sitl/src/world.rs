@@ -355,12 +355,12 @@ impl World {
     }
 
     /// What the radio of a UAV at `own` reports ([`LinkReport`]): its floor, and the RSSI
-    /// of each peer in `heard` (system id, position), as a real radio measures them:
+    /// of each peer in `heard` (identity, position), as a real radio measures them:
     /// [`REPORT_NOISE_DB`] of measurement noise, rounded to whole dB.
     pub fn report(
         &self,
         own: Ne,
-        heard: impl Iterator<Item = (u8, Ne)>,
+        heard: impl Iterator<Item = (cmufc_core::swarm_id::SwarmId, Ne)>,
         rng: &mut ChaCha8Rng,
     ) -> LinkReport {
         let mut measure = |v: f64| {

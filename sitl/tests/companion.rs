@@ -15,6 +15,7 @@ use cmufc_core::law::LawContext;
 use cmufc_core::mission::{Controller, Mission};
 use cmufc_core::params::{ChannelParams, LawParams};
 use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::swarm_id::bank0;
 use cmufc_core::tlog::Decision;
 use cmufc_sitl::personality::{ApMode, FcConfig, FlightController, Mode, Px4Mode};
 use cmufc_sitl::scenario::VehicleSpec;
@@ -107,7 +108,7 @@ impl Bench {
         let mut m = mission(slots.len());
         m.law = law;
         let ctx = Arc::new(LawContext::new(&m).unwrap());
-        let mut cfg = CompanionConfig::new(1, slots, m.altitude_m);
+        let mut cfg = CompanionConfig::new(1u8.into(), bank0(&slots), m.altitude_m);
         cfg.session.auto_arm = true;
         cfg.session.position_timeout_s = cfg.agent.own_timeout_s;
         cfg.peer_lost_s = 2.0;
@@ -457,7 +458,7 @@ fn passes_fall_due_on_an_own_position_or_the_schedule_and_a_bad_rate_is_refused(
     let m = mission(1);
     let ctx = Arc::new(LawContext::new(&m).unwrap());
     for bad in [0.0, f64::NAN, -5.0] {
-        let mut cfg = CompanionConfig::new(1, vec![1], 4.0);
+        let mut cfg = CompanionConfig::new(1u8.into(), bank0(&[1]), 4.0);
         cfg.control_hz = bad;
         assert!(Companion::new(ctx.clone(), cfg).is_err(), "{bad}");
     }
@@ -669,7 +670,7 @@ fn the_start_warning_goes_to_the_fc_once_after_its_first_heartbeat() {
         n
     };
     let m = mission(1);
-    let mut cfg = CompanionConfig::new(1, vec![1], m.altitude_m);
+    let mut cfg = CompanionConfig::new(1u8.into(), bank0(&[1]), m.altitude_m);
     cfg.start_warning = Some("peer link UNSIGNED".into());
     let mut b = Bench::new(FcConfig::px4(1), vec![1]);
     b.comp = Companion::new(Arc::new(LawContext::new(&m).unwrap()), cfg).unwrap();
@@ -744,7 +745,7 @@ fn the_safety_layer_brakes_no_harder_than_the_fc_parameters_allow() {
 #[test]
 fn the_peer_links_two_sources_and_signature_refusals_reach_the_gcs() {
     let m = mission(2);
-    let cfg = CompanionConfig::new(1, vec![1, 2], m.altitude_m);
+    let cfg = CompanionConfig::new(1u8.into(), bank0(&[1, 2]), m.altitude_m);
     let mut comp = Companion::new(Arc::new(LawContext::new(&m).unwrap()), cfg).unwrap();
     let (mut texts, mut alarms) = (Vec::new(), Vec::new());
     let mut link = LinkCounters::default();
@@ -754,7 +755,7 @@ fn the_peer_links_two_sources_and_signature_refusals_reach_the_gcs() {
         // its unsigned frames refused.
         if (5.0..20.0).contains(&t) {
             link.two_sources += 1;
-            link.two_sources_sysid = 2;
+            link.two_sources_id = 2;
             link.auth.unsigned += 1;
         }
         comp.set_link_counters(link);
@@ -788,7 +789,7 @@ fn the_peer_links_two_sources_and_signature_refusals_reach_the_gcs() {
         "{raised:?}"
     );
     assert_eq!(alarms.len(), 1);
-    assert_eq!(alarms[0].1, 2);
+    assert_eq!(alarms[0].1, 2u8.into());
     assert_eq!(comp.stats().identity_alarms, 1);
     let over = said("from one address again");
     assert!(over.len() == 1 && (over[0] - 29.9).abs() < 0.15, "{over:?}");

@@ -172,7 +172,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
             let ctx = Arc::new(ctx);
             Agent::new(
                 ctx.clone(),
-                AgentConfig::new(cfg.sysid, cfg.mission.vehicles.clone()),
+                AgentConfig::new(cfg.id(), cfg.mission.vehicles.clone()),
             )
             .map_err(|e| format!("{}: {e}", a.config.display()))?;
             Ok((cfg, ctx))
@@ -309,7 +309,7 @@ pub fn run_cmd(a: CheckArgs) -> anyhow::Result<ExitCode> {
         }
     };
     let mut pw = PeerWatch {
-        sysid: cfg.sysid,
+        id: cfg.id(),
         vehicles: cfg.mission.vehicles.clone(),
         obs: PeerObs::default(),
         sent: VecDeque::new(),

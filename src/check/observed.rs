@@ -163,7 +163,7 @@ pub struct PeerObs {
     /// Of them, signed.
     pub signed: u64,
     /// Frames per formation member heard (not us).
-    pub heard: BTreeMap<u8, u64>,
+    pub heard: BTreeMap<cmufc_core::swarm_id::SwarmId, u64>,
     /// Frames from system ids outside the formation.
     pub strangers: BTreeMap<u8, u64>,
     /// Our own frames coming back (broadcast or multicast loopback).
@@ -171,7 +171,7 @@ pub struct PeerObs {
     /// Frames with our system id that we did not send: another node uses it.
     pub own_impostor: u64,
     /// Delivery of each member's companion stream, from its sequence numbers.
-    pub delivery: BTreeMap<u8, cmufc_core::linkq::SeqDelivery>,
+    pub delivery: BTreeMap<cmufc_core::swarm_id::SwarmId, cmufc_core::linkq::SeqDelivery>,
     /// `RADIO_STATUS` frames heard on the FC or peer link (a SiK or RFD900 radio).
     pub radio_status: u64,
 }

@@ -60,8 +60,8 @@ fn healthy(cfg: &DaemonConfig, now: Instant) -> (FcObs, PeerObs, LogObs) {
         open: Some(Ok(())),
         ..PeerObs::default()
     };
-    for v in [2, 3, 4, 5] {
-        peers.heard.insert(v, 10);
+    for v in [2u8, 3, 4, 5] {
+        peers.heard.insert(v.into(), 10);
     }
     let log = LogObs {
         dir: "/var/lib/cmufc/logs".into(),
@@ -188,8 +188,8 @@ fn check_each_fault_fails_its_item_with_a_reason() {
             }
         }),
         ("peers", "missing 4, 5", |_, p, _| {
-            p.heard.remove(&4);
-            p.heard.remove(&5);
+            p.heard.remove(&4u8.into());
+            p.heard.remove(&5u8.into());
         }),
         ("peers", "another node uses it", |_, p, _| {
             p.own_impostor = 3
@@ -409,7 +409,7 @@ fn check_compares_the_position_with_the_home_when_there_are_homes() {
         .mission
         .vehicles
         .iter()
-        .position(|&v| v == c.sysid)
+        .position(|&v| v == c.id())
         .unwrap();
     let at = |fc: &mut FcObs, north: f64, east: f64| {
         let (lat, lon, alt) = c.mission.origin.to_mavlink_int([north, east, 0.0]);
@@ -438,9 +438,9 @@ fn link_quality_reports_each_peers_delivery_from_its_sequence_numbers() {
     for k in 0..100u32 {
         let t = 0.1 * f64::from(k);
         let seq = (k % 256) as u8;
-        p.delivery.entry(2).or_default().observe(seq, t);
+        p.delivery.entry(2u8.into()).or_default().observe(seq, t);
         if k % 2 == 0 {
-            p.delivery.entry(3).or_default().observe(seq, t);
+            p.delivery.entry(3u8.into()).or_default().observe(seq, t);
         }
     }
     let i = verdicts::link_quality_item(&p);

@@ -1,6 +1,7 @@
 //! The verdicts: one [`Item`] per thing to check, from what was observed.
 
 use super::*;
+use cmufc_core::swarm_id::SwarmId;
 
 /// Everything the table is made from.
 pub struct Observed<'a> {
@@ -32,7 +33,7 @@ pub(super) fn age(now: Instant, t: Instant) -> f64 {
     now.saturating_duration_since(t).as_secs_f64()
 }
 
-pub(super) fn list(ids: impl IntoIterator<Item = u8>) -> String {
+pub(super) fn list<T: std::fmt::Display>(ids: impl IntoIterator<Item = T>) -> String {
     ids.into_iter()
         .map(|i| i.to_string())
         .collect::<Vec<_>>()
@@ -72,15 +73,15 @@ pub fn evaluate(o: &Observed) -> Vec<Item> {
         .mission
         .vehicles
         .iter()
-        .position(|&v| v == cfg.sysid)
+        .position(|&v| v == cfg.id())
         .unwrap_or(0);
     items.push(item(
         "config",
         if fallback { Status::Warn } else { Status::Ok },
         format!(
-            "{}: valid; sysid {} in slot {slot} of {:?}; route {:.0} m{}",
+            "{}: valid; {} in slot {slot} of {:?}; route {:.0} m{}",
             o.args.config.display(),
-            cfg.sysid,
+            cfg.id().address(),
             cfg.mission.vehicles,
             route_m,
             if fallback {
@@ -217,7 +218,7 @@ pub(super) fn fc_items(o: &Observed) -> Vec<Item> {
     }
 
     // Position estimate.
-    let max_range = AgentConfig::new(cfg.sysid, cfg.mission.vehicles.clone()).max_range_m;
+    let max_range = AgentConfig::new(cfg.id(), cfg.mission.vehicles.clone()).max_range_m;
     out.push(match &fc.fix {
         None if fc.no_fix > 0 => item(
             "position",
@@ -382,19 +383,19 @@ pub(super) fn peer_items(o: &Observed) -> Vec<Item> {
             return out;
         }
     }
-    let others: Vec<u8> = cfg
+    let others: Vec<SwarmId> = cfg
         .mission
         .vehicles
         .iter()
         .copied()
-        .filter(|&v| v != cfg.sysid)
+        .filter(|&v| v != cfg.id())
         .collect();
-    let heard: Vec<u8> = others
+    let heard: Vec<SwarmId> = others
         .iter()
         .copied()
         .filter(|v| p.heard.contains_key(v))
         .collect();
-    let missing: Vec<u8> = others
+    let missing: Vec<SwarmId> = others
         .iter()
         .copied()
         .filter(|v| !p.heard.contains_key(v))
@@ -571,7 +572,7 @@ pub(super) fn signing_item(o: &Observed) -> Item {
         let members: Vec<u8> = from
             .iter()
             .copied()
-            .filter(|v| o.cfg.mission.vehicles.contains(v))
+            .filter(|&v| SwarmId::new(0, v).is_some_and(|id| o.cfg.mission.vehicles.contains(&id)))
             .collect();
         let _ = write!(d, "; refused frames from system ids {}", list(from));
         if !members.is_empty() {
@@ -591,7 +592,7 @@ fn home_item(cfg: &DaemonConfig, fc: &FcObs) -> Item {
     let Some((_, d)) = &fc.fix else {
         return item("home", Status::Skip, "no position");
     };
-    let k = cfg.mission.vehicles.iter().position(|&v| v == cfg.sysid);
+    let k = cfg.mission.vehicles.iter().position(|&v| v == cfg.id());
     let Some(h) = k.and_then(|k| cfg.mission.homes.get(k)) else {
         return item(
             "home",

@@ -1,6 +1,7 @@
 //! The watch loop: what is sent to the FC and the peers while checking, and what is kept of their answers.
 
 use super::*;
+use cmufc_core::swarm_id::SwarmId;
 
 /// One command in flight, with its retries.
 pub(super) struct Pending {
@@ -213,8 +214,8 @@ pub(super) fn fallback_stream(sysid: u8, interval_us: f32) -> MavMessage {
 
 /// The peer side of the check.
 pub(super) struct PeerWatch {
-    pub(super) sysid: u8,
-    pub(super) vehicles: Vec<u8>,
+    pub(super) id: SwarmId,
+    pub(super) vehicles: Vec<SwarmId>,
     pub(super) obs: PeerObs,
     /// Our recent frames, to tell our own echo from another node using our id.
     pub(super) sent: VecDeque<Vec<u8>>,
@@ -235,7 +236,11 @@ impl PeerWatch {
         let Ok(sys) = u8::try_from(f.header.system_id) else {
             return;
         };
-        if sys == self.sysid {
+        // A member's companion by its system id and bank (`swarm_id`); any other
+        // component by its system id in bank 0 (an FC forwarded to the radio).
+        let companion = SwarmId::of_companion(f.header.system_id, f.header.component_id);
+        let from = companion.or(SwarmId::new(0, sys));
+        if sys == self.id.sysid() && companion.is_none_or(|c| c == self.id) {
             self.buf.clear();
             proto::encode(f.header, &f.msg, &mut self.buf);
             if self.sent.iter().any(|s| *s == self.buf) {
@@ -243,13 +248,13 @@ impl PeerWatch {
             } else {
                 self.obs.own_impostor += 1;
             }
-        } else if self.vehicles.contains(&sys) {
-            *self.obs.heard.entry(sys).or_default() += 1;
-            if f.header.component_id == proto::COMP_ONBOARD {
+        } else if let Some(v) = from.filter(|v| self.vehicles.contains(v)) {
+            *self.obs.heard.entry(v).or_default() += 1;
+            if companion.is_some() {
                 let t = at.saturating_duration_since(self.t0).as_secs_f64();
                 self.obs
                     .delivery
-                    .entry(sys)
+                    .entry(v)
                     .or_default()
                     .observe(f.header.sequence, t);
             }
@@ -275,7 +280,7 @@ impl PeerWatch {
     pub(super) fn all_heard(&self) -> bool {
         self.vehicles
             .iter()
-            .all(|v| *v == self.sysid || self.obs.heard.contains_key(v))
+            .all(|v| *v == self.id || self.obs.heard.contains_key(v))
     }
 }
 

@@ -1,6 +1,7 @@
 //! The review grid and the metrics: every vehicle sampled on one 20 Hz clock.
 
 use super::*;
+use cmufc_core::swarm_id::{self, SwarmId};
 
 /// The formation on the common grid, `[step * n + vehicle]`.
 pub(super) struct Grid {
@@ -70,7 +71,7 @@ impl Kind {
 pub(super) struct Event {
     pub(super) t: f64,
     pub(super) end: Option<f64>,
-    pub(super) id: u8,
+    pub(super) id: SwarmId,
     pub(super) kind: Kind,
     pub(super) what: String,
 }
@@ -244,11 +245,11 @@ pub(super) fn analyse(
         }
     }
     // Slot order, then any vehicle the formation does not list.
-    let rank = |id: u8| {
+    let rank = |id: SwarmId| {
         slots
             .iter()
             .position(|&s| s == id)
-            .unwrap_or(256 + usize::from(id))
+            .unwrap_or(swarm_id::TABLE + id.index())
     };
     vehicles.sort_by_key(|v| rank(v.id));
     let missing: Vec<String> = (slots.iter())

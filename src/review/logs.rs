@@ -1,6 +1,7 @@
 //! Reading the logs: each vehicle's `.tlog` and sidecar into a [`Vehicle`].
 
 use super::*;
+use cmufc_core::swarm_id::SwarmId;
 
 /// One own-FC position fix.
 #[derive(Debug, Clone, Copy)]
@@ -91,7 +92,7 @@ impl Part {
 
 /// Everything the review takes from one vehicle's log files.
 pub(super) struct Vehicle {
-    pub(super) id: u8,
+    pub(super) id: SwarmId,
     pub(super) side: Sidecar,
     pub(super) parts: Vec<Part>,
     pub(super) fixes: Vec<Fix>,
@@ -110,7 +111,7 @@ pub(super) struct Vehicle {
     /// (time, m/s², s; a field not logged yet is NaN).
     pub(super) braking: Vec<(u64, f64, f64)>,
     /// `ID_ALARM` decisions: the system ids an identity alarm was raised about.
-    pub(super) id_alarms: Vec<u8>,
+    pub(super) id_alarms: Vec<SwarmId>,
     /// `PUSH_HOLD` 1 decisions: holds by the bound on the safety layer's push.
     pub(super) push_holds: u64,
     pub(super) ready: Vec<(u64, bool)>,
@@ -331,12 +332,18 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
     let mut stats = DecodeStats::default();
     let records = cmufc_core::tlog::read(bytes, &mut stats);
     let own = u32::from(side.sysid);
+    // Our companion's component (`swarm_id`: its bank's); a frame with our system id from
+    // another bank's companion is a peer's.
+    let own_comp = side.id().component();
+    let peer_of =
+        |h: &cmufc_core::proto::MavHeader| SwarmId::of_companion(h.system_id, h.component_id);
     let base_us = side.base_us;
-    let formation: Vec<u32> = side.slots.iter().map(|&s| u32::from(s)).collect();
+    let formation = side.slots.clone();
+    let side_id = side.id();
     let origin = side.mission.origin;
     let span = span_of(records.iter().map(|r| r.t_us));
     let mut v = Vehicle {
-        id: side.sysid,
+        id: side.id(),
         side,
         parts: vec![Part {
             path,
@@ -398,7 +405,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                 MavMessage::STATUSTEXT(d) => v.text(t_us, true, d),
                 _ => {}
             }
-        } else if h.system_id == own {
+        } else if h.system_id == own && peer_of(h).is_none_or(|id| id == side_id) {
             if let Some(hb) = hb_pending.take()
                 && !Decision::from_msg(&r.frame.msg).is_some_and(|d| d.is_marker())
             {
@@ -420,7 +427,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                     v.slot_vects.push(t);
                 }
                 MavMessage::STATUSTEXT(d) => {
-                    if h.component_id == COMP_ONBOARD {
+                    if h.component_id == own_comp {
                         own_texts += 1;
                         // Each text goes to the FC, then to the peers.
                         if own_texts.is_multiple_of(2) {
@@ -430,17 +437,17 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                     }
                     v.text(t_us, false, d)
                 }
-                MavMessage::HEARTBEAT(_) if h.component_id == COMP_ONBOARD => hb_pending = Some(r),
+                MavMessage::HEARTBEAT(_) if h.component_id == own_comp => hb_pending = Some(r),
                 MavMessage::GLOBAL_POSITION_INT(_)
                 | MavMessage::V2_EXTENSION(_)
                 | MavMessage::POSITION_TARGET_LOCAL_NED(_)
-                    if h.component_id == COMP_ONBOARD =>
+                    if h.component_id == own_comp =>
                 {
                     out(&mut v, r)
                 }
                 _ => {}
             }
-        } else if formation.contains(&h.system_id) && h.component_id == COMP_ONBOARD {
+        } else if peer_of(h).is_some_and(|id| formation.contains(&id)) {
             // Everything a formation peer's companion broadcast that reached us.
             v.peer_in += 1;
         }

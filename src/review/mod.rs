@@ -34,7 +34,7 @@ use cmufc_core::graph::algebraic_connectivity;
 use cmufc_core::law::LawContext;
 use cmufc_core::mavlink::dialects::ardupilotmega::STATUSTEXT_DATA;
 use cmufc_core::mission::Mission;
-use cmufc_core::proto::{COMP_AUTOPILOT, COMP_ONBOARD, DecodeStats, MavMessage};
+use cmufc_core::proto::{COMP_AUTOPILOT, DecodeStats, MavMessage};
 use cmufc_core::tlog::{self, Decision};
 use cmufc_sitl::metrics::{
     Announcement, FlightMetrics, OWN_ID_COUNTER, Reassembler, RepairTally, RunFacts, Summary,

@@ -1,6 +1,7 @@
 //! The metrics table printed and put in the report.
 
 use super::*;
+use cmufc_core::swarm_id::SwarmId;
 
 /// One row of the metrics table: label, value, how it is measured.
 pub(super) struct Row {
@@ -165,14 +166,14 @@ pub(super) fn table(rv: &Review) -> Vec<Row> {
         row(
             "attack alarms",
             {
-                let mut ids: Vec<(u8, u8)> = (rv.vehicles.iter())
+                let mut ids: Vec<(SwarmId, SwarmId)> = (rv.vehicles.iter())
                     .flat_map(|v| v.id_alarms.iter().map(move |&a| (v.id, a)))
                     .collect();
                 ids.sort_unstable();
                 let holds: u64 = rv.vehicles.iter().map(|v| v.push_holds).sum();
                 let named: Vec<String> = ids
                     .iter()
-                    .map(|(v, a)| format!("vehicle {v} about sysid {a}"))
+                    .map(|(v, a)| format!("vehicle {v} about {}", a.address()))
                     .collect();
                 let named = if named.is_empty() {
                     String::new()
@@ -190,7 +191,7 @@ pub(super) fn table(rv: &Review) -> Vec<Row> {
             "braking assumed",
             {
                 // Each vehicle's last figures; the least braking and the most lag of them.
-                let last: Vec<(u8, f64, f64)> = (rv.vehicles.iter())
+                let last: Vec<(SwarmId, f64, f64)> = (rv.vehicles.iter())
                     .filter_map(|v| v.braking.last().map(|b| (v.id, b.1, b.2)))
                     .collect();
                 match (

@@ -108,7 +108,7 @@ fn each_radio_reports_its_floor_and_the_daemon_estimates_the_worlds_not_the_mode
     let at = |k: usize, t: f64| {
         res.trace
             .iter()
-            .filter(|x| x.id as usize == k + 1)
+            .filter(|x| x.id.index() == k + 1)
             .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))
             .map(|x| cmufc_core::geo::ne(x.north, x.east))
             .unwrap()

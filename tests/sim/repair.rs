@@ -3,6 +3,7 @@
 
 use cmufc_core::mission::Controller;
 use cmufc_core::proto::{self, MavMessage};
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::personality::Autopilot;
 use cmufc_sitl::scenario::Scenario;
 use cmufc_sitl::sim::{FrameLog, LogLink, RECONNECT_BOUND_S, SimResult, run, run_logged};
@@ -60,7 +61,7 @@ fn one_of_five_lost_the_four_reconnect_keep_l_min_and_arrive() {
     for id in 1..=5 {
         let (mut sc, p) = scenario("vehicle-loss", "");
         sc.faults = vec![cmufc_sitl::faults::FaultSpec::Lost {
-            vehicle: id,
+            vehicle: SwarmId::from(id),
             at_s: 60.0,
         }];
         let r = sim(&sc, &p);
@@ -85,7 +86,7 @@ fn the_apex_lost_at_any_point_of_the_flight() {
     for at in (40..=140).step_by(10) {
         let (mut sc, p) = scenario("vehicle-loss", "");
         sc.faults = vec![cmufc_sitl::faults::FaultSpec::Lost {
-            vehicle: 1,
+            vehicle: SwarmId::from(1u8),
             at_s: f64::from(at),
         }];
         let r = sim(&sc, &p);
@@ -112,9 +113,16 @@ fn the_bundled_vehicle_loss_scenario_repairs_the_apex() {
     assert_repaired(&r);
     assert_eq!(r.summary.repairs, 1);
     // After the loss, vehicle 2 flies the apex slot and vehicle 4 the left arm.
-    let last = |id: u8| r.trace.iter().rev().find(|t| t.id == id).unwrap().slot;
+    let last = |id: u8| {
+        r.trace
+            .iter()
+            .rev()
+            .find(|t| t.id == id.into())
+            .unwrap()
+            .slot
+    };
     assert_eq!((last(2), last(4), last(3), last(5)), (0, 1, 2, 4));
-    assert!(r.trace.iter().rev().take(4).all(|t| t.id != 1));
+    assert!(r.trace.iter().rev().take(4).all(|t| t.id != 1u8.into()));
 }
 
 #[test]
@@ -170,7 +178,7 @@ fn a_cut_off_but_alive_uav_is_brought_back_within_10_s() {
         }
         assert_eq!(r.summary.lost_vehicles, Some(0), "{case}");
         for id in 1..=5u8 {
-            let t = r.trace.iter().rev().find(|t| t.id == id).unwrap();
+            let t = r.trace.iter().rev().find(|t| t.id == id.into()).unwrap();
             assert_eq!(t.slot, usize::from(id - 1), "{case}: {t:?}");
         }
     }
@@ -351,7 +359,10 @@ fn long_line(lost: Option<(u8, f64)>) -> SimResult {
     // 70 s of formation flight after the 40 s take-off to H = 100 m.
     sc.sim.duration_s = 115.0;
     sc.faults = lost
-        .map(|(vehicle, at_s)| cmufc_sitl::faults::FaultSpec::Lost { vehicle, at_s })
+        .map(|(vehicle, at_s)| cmufc_sitl::faults::FaultSpec::Lost {
+            vehicle: vehicle.into(),
+            at_s,
+        })
         .into_iter()
         .collect();
     sim(&sc, &p)

@@ -26,7 +26,7 @@ fn assert_kept_clear(r: &SimResult) {
     assert_eq!(s.obstacle_clearance_violations, 0, "{s:#?}");
     let silent = s.silent_vehicles.as_ref().expect("silent_vehicles");
     assert_eq!(silent.len(), 1, "{s:#?}");
-    assert_eq!(silent[0].sysid, 1, "{s:#?}");
+    assert_eq!(silent[0].id, 1u8.into(), "{s:#?}");
 }
 
 #[test]
@@ -39,7 +39,7 @@ fn a_dead_apex_holding_in_front_is_kept_clear_of_on_arducopter_and_px4() {
         assert_kept_clear(&r);
         // It holds: its last position is within a braking distance of where it died.
         let at = r.summary.silent_vehicles.as_ref().unwrap()[0].at_s;
-        let apex: Vec<_> = r.trace.iter().filter(|t| t.id == 1).collect();
+        let apex: Vec<_> = r.trace.iter().filter(|t| t.id == 1u8.into()).collect();
         let died = apex.iter().find(|t| t.t >= at).unwrap();
         let last = apex.last().unwrap();
         let moved = (last.north - died.north).hypot(last.east - died.east);
@@ -56,7 +56,7 @@ fn a_dead_apex_whose_px4_returns_home_through_the_formation_is_kept_clear_of() {
     // was east of it at some moment while it still flew home (beyond 10 m of it).
     let home = r.resolved.spawn[0];
     let at = r.summary.silent_vehicles.as_ref().unwrap()[0].at_s;
-    let rows = |id: u8| r.trace.iter().filter(move |t| t.id == id);
+    let rows = |id: u8| r.trace.iter().filter(move |t| t.id == id.into());
     let last = rows(1).next_back().unwrap();
     let off = (last.north - home.x).hypot(last.east - home.y);
     assert!(off < 2.0, "the apex ended {off:.1} m from home");
@@ -88,11 +88,11 @@ fn a_dead_apex_whose_fc_is_still_forwarded_is_kept_clear_of_where_its_fc_says() 
     assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
     let died = s.silent_vehicles.as_ref().expect("silent")[0].at_s;
     // Closest approach to the apex after it died.
-    let at = |t: f64, id: u8| r.trace.iter().find(|x| x.t == t && x.id == id);
+    let at = |t: f64, id: u8| r.trace.iter().find(|x| x.t == t && x.id == id.into());
     let closest = r
         .trace
         .iter()
-        .filter(|x| x.id == 1 && x.t >= died)
+        .filter(|x| x.id == 1u8.into() && x.t >= died)
         .filter_map(|a| {
             (2..=5u8)
                 .filter_map(|id| at(a.t, id))

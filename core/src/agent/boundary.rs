@@ -8,7 +8,8 @@ use super::{Agent, IdentityAlarm, MAX_ALTITUDE_M, SENDER_RESTART_S, Stamped};
 use crate::geo::ne;
 use crate::gossip::SwarmStatus;
 use crate::kin::Kin;
-use crate::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavHeader, MavMessage};
+use crate::proto::{COMP_AUTOPILOT, MavHeader, MavMessage};
+use crate::swarm_id::SwarmId;
 use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavState, MavType};
 
 /// Why an input was dropped at the boundary.
@@ -350,7 +351,9 @@ impl Agent {
         header: &MavHeader,
         msg: &MavMessage,
     ) -> Result<(), Reject> {
-        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != COMP_AUTOPILOT {
+        if header.system_id != u32::from(self.cfg.id.sysid())
+            || header.component_id != COMP_AUTOPILOT
+        {
             return Err(Reject::ForeignFc);
         }
         if let MavMessage::GLOBAL_POSITION_INT(d) = msg {
@@ -382,10 +385,10 @@ impl Agent {
         // What the radio delivers of a member's companion stream, whatever the frame says;
         // but not a frame refused as a flood, which the field log leaves out (a replay
         // must see what we saw).
-        if header.component_id == COMP_ONBOARD
-            && r != Err(Reject::Flood)
-            && header.system_id != u32::from(self.cfg.sysid)
-            && let Some(slot) = self.member_slot(header.system_id)
+        if r != Err(Reject::Flood)
+            && let Some(id) = SwarmId::of_companion(header.system_id, header.component_id)
+            && id != self.cfg.id
+            && let Some(slot) = self.member_slot(id)
         {
             self.delivery[slot].observe(header.sequence, now);
         }
@@ -400,7 +403,7 @@ impl Agent {
         header: &MavHeader,
         msg: &MavMessage,
     ) -> Result<(), Reject> {
-        let r = if header.system_id != u32::from(self.cfg.sysid)
+        let r = if header.system_id != u32::from(self.cfg.id.sysid())
             || header.component_id != crate::linkq::COMP_RADIO
         {
             Err(Reject::UnknownPeer)
@@ -423,13 +426,32 @@ impl Agent {
         self.counted(r)
     }
 
-    /// The slot of formation member `sysid`, if it is one.
-    pub(super) fn member_slot(&self, sysid: u32) -> Option<usize> {
-        u8::try_from(sysid)
-            .ok()
-            .map(|id| self.slot_of_sysid[usize::from(id)])
-            .filter(|&s| s != u8::MAX)
-            .map(usize::from)
+    /// The slot of formation member `id`, if it is one.
+    pub(super) fn member_slot(&self, id: SwarmId) -> Option<usize> {
+        let s = self.slot_of_id[id.index()];
+        (s != u16::MAX).then_some(usize::from(s))
+    }
+
+    /// The slot of the other member that sent a peer frame, by its header.
+    pub fn peer_slot(&self, header: &MavHeader) -> Option<usize> {
+        let id = self.sender(header).ok().filter(|&id| id != self.cfg.id)?;
+        self.member_slot(id)
+    }
+
+    /// Who sent a peer frame: a member's companion (`swarm_id`: its system id and its
+    /// bank's component), or a member's FC forwarded to the radio (component 1). An FC
+    /// carries only its system id, so in a formation of more than one bank its frames
+    /// name nobody.
+    fn sender(&self, header: &MavHeader) -> Result<SwarmId, Reject> {
+        if header.component_id == COMP_AUTOPILOT {
+            let id = u8::try_from(header.system_id)
+                .ok()
+                .and_then(|s| SwarmId::new(0, s))
+                .filter(|_| self.one_bank);
+            id.ok_or(Reject::UnknownPeer)
+        } else {
+            SwarmId::of_companion(header.system_id, header.component_id).ok_or(Reject::UnknownPeer)
+        }
     }
 
     pub(super) fn peer_input(
@@ -438,11 +460,11 @@ impl Agent {
         header: &MavHeader,
         msg: &MavMessage,
     ) -> Result<(), Reject> {
-        let sys = header.system_id;
-        if sys == u32::from(self.cfg.sysid) {
+        let id = self.sender(header)?;
+        if id == self.cfg.id {
             return Err(Reject::SpoofedOwnId);
         }
-        let slot = self.member_slot(sys).ok_or(Reject::UnknownPeer)?;
+        let slot = self.member_slot(id).ok_or(Reject::UnknownPeer)?;
         if header.component_id == COMP_AUTOPILOT {
             // The vehicle's own FC, forwarded to the radio (a router on its companion
             // board): its position only, as evidence of where the vehicle is (`ghosts`),
@@ -548,7 +570,7 @@ impl Agent {
                 // about another member than the sender and us.
                 let r = crate::gossip::SilentReport::from_extension(d)
                     .map_err(|_| Reject::BadStatus)?;
-                let v = usize::from(self.slot_of_sysid[usize::from(r.sysid)]);
+                let v = self.member_slot(r.id).unwrap_or(usize::MAX);
                 if v >= self.peers.len() || v == slot || v == self.own_slot {
                     return Err(Reject::BadStatus);
                 }

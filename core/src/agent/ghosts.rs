@@ -9,6 +9,7 @@ use crate::geo::Ne;
 use crate::gossip::SilentReport;
 use crate::kin::Kin;
 use crate::sapf::Obstacle;
+use crate::swarm_id::SwarmId;
 
 /// How long a silent vehicle may keep flying its last velocity before its FC's failsafe
 /// brakes, s: ArduPilot's `GUID_TIMEOUT` default (3 s; PX4's `COM_OF_LOSS_T` is 1 s) and
@@ -221,8 +222,8 @@ pub fn capsule_discs(a: Ne, b: Ne, w: f64, out: &mut Vec<Obstacle>) {
 pub enum GhostEvent {
     /// Silent in the air: kept clear of within `half_width` of this segment.
     Silent {
-        /// System id.
-        sysid: u8,
+        /// The vehicle.
+        id: SwarmId,
         /// Where it was last heard, and its farthest stop point, local NED, metres.
         segment: (Ne, Ne),
         /// How far from the segment it can be, metres.
@@ -232,8 +233,8 @@ pub enum GhostEvent {
     },
     /// Heard again (or known on the ground): no longer a hazard of its own.
     Heard {
-        /// System id.
-        sysid: u8,
+        /// The vehicle.
+        id: SwarmId,
     },
 }
 
@@ -266,7 +267,7 @@ impl Agent {
                 });
             let report = if let Some(k) = fc {
                 Some(SilentReport {
-                    sysid: self.cfg.slots[v],
+                    id: self.cfg.slots[v],
                     segment: (k.pos, k.pos + k.vel * RETURN_LOOKAHEAD_S),
                     half_width: GHOST_SLACK_M,
                     since_s: 0.0,
@@ -280,7 +281,7 @@ impl Agent {
                 let (a, b, w) = ghost_segment(&s.kin, cmd, &self.law.braking, coast);
                 let returns = self.peer_plan[v].as_ref().and_then(ReturnPlan::of);
                 Some(SilentReport {
-                    sysid: self.cfg.slots[v],
+                    id: self.cfg.slots[v],
                     segment: (a, b),
                     half_width: w,
                     since_s: now - s.t,
@@ -312,13 +313,13 @@ impl Agent {
                 .copied();
             match &report {
                 Some(r) if !self.ghost_of[v] => self.ghost_events.push(GhostEvent::Silent {
-                    sysid: r.sysid,
+                    id: r.id,
                     segment: r.segment,
                     half_width: r.half_width,
                     returns: r.returns.map(return_plan),
                 }),
                 None if self.ghost_of[v] => self.ghost_events.push(GhostEvent::Heard {
-                    sysid: self.cfg.slots[v],
+                    id: self.cfg.slots[v],
                 }),
                 _ => {}
             }

@@ -32,6 +32,7 @@
 
 use super::Stamped;
 use crate::kin::Kin;
+use crate::swarm_id::SwarmId;
 
 /// Slack on the time between two positions of one sender for the radio's latency jitter, s.
 pub const LATENCY_SLACK_S: f64 = 1.0;
@@ -73,8 +74,8 @@ fn since(last_tbm: u32, tbm: u32) -> Option<f64> {
 pub enum IdentityAlarm {
     /// Refusals of this identity's positions go on (raised, or said again).
     Raised {
-        /// The system id.
-        sysid: u8,
+        /// The vehicle.
+        id: SwarmId,
         /// Its inputs refused in this alarm so far (for two clocks: positions accepted on
         /// either while it lasts).
         refused: u64,
@@ -89,8 +90,8 @@ pub enum IdentityAlarm {
     },
     /// No refusal for [`ALARM_CLEAR_S`]: the alarm is over.
     Cleared {
-        /// The system id.
-        sysid: u8,
+        /// The vehicle.
+        id: SwarmId,
     },
 }
 
@@ -98,31 +99,34 @@ impl std::fmt::Display for IdentityAlarm {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
             Self::Raised {
-                sysid,
+                id,
                 clocks_apart_s: Some(dt),
                 ..
             } => write!(
                 f,
-                "ALARM: sysid {sysid} heard on two clocks {:.2} s apart, one forged; \
+                "ALARM: {} heard on two clocks {:.2} s apart, one forged; \
                  both checked against one track",
+                id.address(),
                 dt.abs()
             ),
             Self::Raised {
-                sysid,
+                id,
                 refused,
                 apart_m: Some(d),
                 ..
             } => write!(
                 f,
-                "ALARM: sysid {sysid} heard as two vehicles {d:.0} m apart, one forged; \
-                 {refused} positions refused"
+                "ALARM: {} heard as two vehicles {d:.0} m apart, one forged; \
+                 {refused} positions refused",
+                id.address()
             ),
-            Self::Raised { sysid, refused, .. } => write!(
+            Self::Raised { id, refused, .. } => write!(
                 f,
-                "ALARM: sysid {sysid} sends positions or a leader no formation member could have; \
-                 {refused} refused"
+                "ALARM: {} sends positions or a leader no formation member could have; \
+                 {refused} refused",
+                id.address()
             ),
-            Self::Cleared { sysid } => write!(f, "sysid {sysid}: identity alarm over"),
+            Self::Cleared { id } => write!(f, "{}: identity alarm over", id.address()),
         }
     }
 }
@@ -146,7 +150,7 @@ impl IdentityWatch {
     /// Returns the alarm to announce, if one is due.
     pub(super) fn refused(
         &mut self,
-        sysid: u8,
+        id: SwarmId,
         position: Option<(&Stamped, u32)>,
         accepted: Option<&Stamped>,
         now: f64,
@@ -163,25 +167,25 @@ impl IdentityWatch {
                 .then(|| accepted.map(|a| (a.kin.pos - s.kin.pos).norm()))
                 .flatten();
         }
-        self.note(sysid, now, apart_m, None)
+        self.note(id, now, apart_m, None)
     }
 
     /// A second clock of this identity, interleaved with the first, had a position
     /// accepted at `now` (`clocks`): `apart_s` between them. Returns the alarm due.
     pub(super) fn two_clocks(
         &mut self,
-        sysid: u8,
+        id: SwarmId,
         now: f64,
         apart_s: f64,
     ) -> Option<IdentityAlarm> {
-        self.note(sysid, now, None, Some(apart_s))
+        self.note(id, now, None, Some(apart_s))
     }
 
     /// One more alarming input at `now`: raises the alarm on a burst, counts it in the
     /// alarm in force, and says it again every [`ALARM_CLEAR_S`].
     fn note(
         &mut self,
-        sysid: u8,
+        id: SwarmId,
         now: f64,
         apart_m: Option<f64>,
         clocks_apart_s: Option<f64>,
@@ -197,7 +201,7 @@ impl IdentityWatch {
                 if now - *said >= ALARM_CLEAR_S {
                     *said = now;
                     return Some(IdentityAlarm::Raised {
-                        sysid,
+                        id,
                         refused: *n,
                         apart_m,
                         clocks_apart_s,
@@ -221,7 +225,7 @@ impl IdentityWatch {
                 let n = self.recent.len() as u64;
                 self.alarm = Some((n, now, now));
                 Some(IdentityAlarm::Raised {
-                    sysid,
+                    id,
                     refused: n,
                     apart_m,
                     clocks_apart_s,
@@ -232,14 +236,14 @@ impl IdentityWatch {
     }
 
     /// Ends the alarm after [`ALARM_CLEAR_S`] without a refusal.
-    pub(super) fn poll(&mut self, sysid: u8, now: f64) -> Option<IdentityAlarm> {
+    pub(super) fn poll(&mut self, id: SwarmId, now: f64) -> Option<IdentityAlarm> {
         let (_, _, last) = self.alarm?;
         if now - last < ALARM_CLEAR_S {
             return None;
         }
         self.alarm = None;
         self.recent.clear();
-        Some(IdentityAlarm::Cleared { sysid })
+        Some(IdentityAlarm::Cleared { id })
     }
 
     /// Whether `s` (at `tbm`) continues the refused stream of an alarm in force: then a

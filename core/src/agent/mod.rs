@@ -15,6 +15,7 @@ use crate::kin::{AccelEstimate, Kin};
 use crate::law::{Assembly, LawContext, LawState, StepInput, StepOutput};
 use crate::proto::{COMP_AUTOPILOT, MavMessage};
 use crate::repair::Assignment;
+use crate::swarm_id::SwarmId;
 use mavlink::dialects::ardupilotmega::{
     GLOBAL_POSITION_INT_DATA, MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
@@ -103,10 +104,12 @@ const STATUS_FRESH_S: f64 = 1.0;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AgentConfig {
-    /// This vehicle's MAVLink system id (shared by its FC and its companion).
-    pub sysid: u8,
-    /// System id of the vehicle in each formation slot, in slot order.
-    pub slots: Vec<u8>,
+    /// This vehicle's identity: its bank and the MAVLink system id it shares with its FC
+    /// (`swarm_id`).
+    #[serde(alias = "sysid")]
+    pub id: SwarmId,
+    /// Identity of the vehicle in each formation slot, in slot order.
+    pub slots: Vec<SwarmId>,
     /// A peer state older than this is extrapolated no more and its links are unused, s.
     pub extrapolate_max_s: f64,
     /// Own position older than this is stale: no setpoint is computed from it, s.
@@ -148,10 +151,10 @@ fn default_peer_max_accel() -> f64 {
 pub const PEER_MAX_ACCEL: f64 = 20.0;
 
 impl AgentConfig {
-    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`.
-    pub fn new(sysid: u8, slots: Vec<u8>) -> Self {
+    /// Defaults for vehicle `id` in a formation whose slots hold `slots`.
+    pub fn new(id: SwarmId, slots: Vec<SwarmId>) -> Self {
         Self {
-            sysid,
+            id,
             slots,
             extrapolate_max_s: 0.5,
             own_timeout_s: 0.3,
@@ -306,8 +309,10 @@ pub struct Agent {
     /// The paged swarm status's cursors and the peers' occupant lists gathered page by
     /// page (`paging`).
     paging: paging::Paging,
-    /// Slot of each system id (`u8::MAX`: not in the formation).
-    slot_of_sysid: [u8; 256],
+    /// Slot of each identity, by [`SwarmId::index`] (`u16::MAX`: not in the formation).
+    slot_of_id: Vec<u16>,
+    /// Every member is in bank 0: a forwarded FC frame's system id names one.
+    one_bank: bool,
     repair: RepairState,
     /// (time_boot_ms, agent time) of the latest accepted own position.
     own_seen: Option<(u32, f64)>,
@@ -332,9 +337,9 @@ pub struct Agent {
 /// Errors constructing an agent.
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
-    /// Our system id is not in the slot list.
-    #[error("system id {0} is not one of the formation's vehicles")]
-    NotInFormation(u8),
+    /// Our identity is not in the slot list.
+    #[error("vehicle {0} is not one of the formation's vehicles")]
+    NotInFormation(SwarmId),
     /// The slot list does not match the mission's UAV count.
     #[error("formation has {slots} vehicles but the mission has {uavs} UAVs")]
     SlotCount {
@@ -346,7 +351,7 @@ pub enum AgentError {
 }
 
 impl Agent {
-    /// Builds the agent for `cfg.sysid` over a shared law context.
+    /// Builds the agent for `cfg.id` over a shared law context.
     pub fn new(ctx: Arc<LawContext>, cfg: AgentConfig) -> Result<Self, AgentError> {
         if cfg.slots.len() != ctx.formation.len() {
             return Err(AgentError::SlotCount {
@@ -357,13 +362,13 @@ impl Agent {
         let own_slot = cfg
             .slots
             .iter()
-            .position(|&s| s == cfg.sysid)
-            .ok_or(AgentError::NotInFormation(cfg.sysid))?;
+            .position(|&s| s == cfg.id)
+            .ok_or(AgentError::NotInFormation(cfg.id))?;
         let n = cfg.slots.len();
-        let mut slot_of_sysid = [u8::MAX; 256];
+        let mut slot_of_id = vec![u16::MAX; crate::swarm_id::TABLE];
         for (slot, &id) in cfg.slots.iter().enumerate() {
-            // At most 255 vehicles (one per system id), so a slot fits below u8::MAX.
-            slot_of_sysid[usize::from(id)] = slot as u8;
+            // At most swarm_id::MAX_VEHICLES (1016) slots, so a slot fits below u16::MAX.
+            slot_of_id[id.index()] = slot as u16;
         }
         let identity = Assignment::identity(n);
         let occupant = occupant_list(&identity);
@@ -414,7 +419,8 @@ impl Agent {
             peer_status: vec![None; n],
             follow_cache: None,
             paging: paging::Paging::default(),
-            slot_of_sysid,
+            slot_of_id,
+            one_bank: cfg.slots.iter().all(|id| id.bank() == 0),
             repair: RepairState {
                 alive: vec![true; n],
                 digest: crate::gossip::occupant_digest(&occupant),
@@ -673,7 +679,7 @@ impl Agent {
             yaw: 0.0,
             yaw_rate: 0.0,
             type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_ONLY_MASK),
-            target_system: self.cfg.sysid,
+            target_system: self.cfg.id.sysid(),
             target_component: COMP_AUTOPILOT,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         };
@@ -726,8 +732,8 @@ impl Agent {
         std::mem::take(&mut self.alarms)
     }
 
-    /// System ids under an identity alarm now.
-    pub fn alarmed_peers(&self) -> impl Iterator<Item = u8> + '_ {
+    /// Vehicles under an identity alarm now.
+    pub fn alarmed_peers(&self) -> impl Iterator<Item = SwarmId> + '_ {
         self.identity
             .iter()
             .zip(&self.cfg.slots)
@@ -735,9 +741,14 @@ impl Agent {
             .map(|(_, &id)| id)
     }
 
-    /// Our own system id.
+    /// Our own MAVLink system id (our FC's).
     pub fn sysid(&self) -> u8 {
-        self.cfg.sysid
+        self.cfg.id.sysid()
+    }
+
+    /// Our own identity in the formation.
+    pub fn id(&self) -> SwarmId {
+        self.cfg.id
     }
 
     /// Direct access to the velocity reference, for tests.

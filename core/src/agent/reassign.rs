@@ -7,6 +7,7 @@ use crate::geo::Ne;
 use crate::gossip::{VACANT, occupant_digest};
 use crate::kin::Kin;
 use crate::repair::{Assignment, Reach, assign};
+use crate::swarm_id::SwarmId;
 
 /// How near the target our leader must be for a peer's word that its assignment is frozen
 /// to freeze ours, m (a forged word cannot stop the repair elsewhere on the route).
@@ -19,10 +20,10 @@ pub enum RepairEvent {
     Reassigned {
         /// New epoch.
         epoch: u16,
-        /// System ids of the problem vehicles.
-        problems: Vec<u8>,
-        /// Refills: (system id, from slot, to slot).
-        moves: Vec<(u8, usize, usize)>,
+        /// The problem vehicles.
+        problems: Vec<SwarmId>,
+        /// Refills: (vehicle, from slot, to slot).
+        moves: Vec<(SwarmId, usize, usize)>,
         /// Our slot now.
         own_slot: usize,
         /// Digest of the assignment.
@@ -30,8 +31,8 @@ pub enum RepairEvent {
     },
     /// A peer with the same problem vehicles published a different assignment.
     Disagreement {
-        /// The peer's system id.
-        peer: u8,
+        /// The peer.
+        peer: SwarmId,
         /// Our epoch and digest.
         epoch: u16,
         /// Our digest.

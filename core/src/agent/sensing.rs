@@ -89,7 +89,7 @@ impl Agent {
 
     /// Each peer's RSSI in a link report at `now`, against its distance from us then (the
     /// path-loss fit, `linkq::PathLossFit`). Sensing or not.
-    pub(super) fn observe_rssi(&mut self, now: f64, rssi: &[(u8, f64)]) {
+    pub(super) fn observe_rssi(&mut self, now: f64, rssi: &[(SwarmId, f64)]) {
         let Some(own) = self
             .own
             .filter(|o| now >= o.t && now - o.t <= self.cfg.own_timeout_s)
@@ -97,7 +97,7 @@ impl Agent {
             return;
         };
         for &(id, level) in rssi {
-            let Some(slot) = self.member_slot(u32::from(id)) else {
+            let Some(slot) = self.member_slot(id) else {
                 continue;
             };
             if let Some(k) = self.peer_view(slot, now) {

@@ -3,6 +3,7 @@
 //! records, announcements and status texts.
 
 use super::*;
+use crate::swarm_id::SwarmId;
 
 impl Companion {
     /// The velocity command `v` (local NED, m/s) bounded by the fence, from the own state;
@@ -81,18 +82,18 @@ impl Companion {
     pub(super) fn identity_alarms(&mut self, now: f64) {
         for a in self.agent.take_alarms() {
             match a {
-                IdentityAlarm::Raised { sysid, first, .. } => {
+                IdentityAlarm::Raised { id, first, .. } => {
                     if first {
                         self.stats.identity_alarms += 1;
                         if self.cfg.decisions {
-                            self.decision(Decision::IdAlarm(sysid).to_msg(ms(now)));
+                            self.decision(Decision::IdAlarm(id).to_msg(ms(now)));
                         }
                     }
                     self.event(MavSeverity::MAV_SEVERITY_CRITICAL, a.to_string());
                 }
-                IdentityAlarm::Cleared { sysid } => {
+                IdentityAlarm::Cleared { id } => {
                     if self.cfg.decisions {
-                        self.decision(Decision::IdClear(sysid).to_msg(ms(now)));
+                        self.decision(Decision::IdClear(id).to_msg(ms(now)));
                     }
                     self.event(MavSeverity::MAV_SEVERITY_NOTICE, a.to_string());
                 }
@@ -106,14 +107,14 @@ impl Companion {
         for e in self.agent.take_ghost_events() {
             match e {
                 GhostEvent::Silent {
-                    sysid,
+                    id,
                     segment: (a, b),
                     half_width,
                     returns,
                 } => {
                     self.stats.silent_vehicles += 1;
                     if self.cfg.decisions {
-                        self.decision(Decision::Silent(sysid).to_msg(ms(now)));
+                        self.decision(Decision::Silent(id).to_msg(ms(now)));
                     }
                     let home = returns.map_or(String::new(), |r| {
                         format!(
@@ -124,19 +125,19 @@ impl Companion {
                     self.event(
                         MavSeverity::MAV_SEVERITY_WARNING,
                         format!(
-                            "vehicle {sysid} silent in the air: keeping clear of {half_width:.0} m \
+                            "vehicle {id} silent in the air: keeping clear of {half_width:.0} m \
                              around N {:.0} E {:.0} to N {:.0} E {:.0}{home}",
                             a.x, a.y, b.x, b.y
                         ),
                     );
                 }
-                GhostEvent::Heard { sysid } => {
+                GhostEvent::Heard { id } => {
                     if self.cfg.decisions {
-                        self.decision(Decision::Heard(sysid).to_msg(ms(now)));
+                        self.decision(Decision::Heard(id).to_msg(ms(now)));
                     }
                     self.event(
                         MavSeverity::MAV_SEVERITY_NOTICE,
-                        format!("vehicle {sysid} heard again"),
+                        format!("vehicle {id} heard again"),
                     );
                 }
             }
@@ -215,10 +216,13 @@ impl Companion {
     /// long without one.
     pub(super) fn two_sources_alarm(&mut self, now: f64) {
         use crate::agent::{ALARM_CLEAR_S, ALARM_WINDOW_S};
-        let (n, sysid) = (self.link.two_sources, self.link.two_sources_sysid);
+        let (n, raw) = (self.link.two_sources, self.link.two_sources_id);
+        // The driver names a member's companion, or 0 before any.
+        let who =
+            SwarmId::try_from(raw).map_or(format!("sysid {raw}"), |id| id.address().to_string());
         let text = |n: u64| {
             format!(
-                "ALARM: sysid {sysid} heard from two network addresses at once, one forged; \
+                "ALARM: {who} heard from two network addresses at once, one forged; \
                  {n} frames"
             )
         };
@@ -234,7 +238,7 @@ impl Companion {
                 self.sup.two_src_window = None;
                 self.event(
                     MavSeverity::MAV_SEVERITY_NOTICE,
-                    format!("sysid {sysid}: heard from one address again"),
+                    format!("{who}: heard from one address again"),
                 );
             }
             return;
@@ -247,8 +251,10 @@ impl Companion {
         if n.saturating_sub(base) >= TWO_SOURCES_FRAMES {
             self.sup.two_src_alarm = Some((now, now, n));
             self.stats.identity_alarms += 1;
-            if self.cfg.decisions {
-                self.decision(Decision::IdAlarm(sysid).to_msg(ms(now)));
+            if self.cfg.decisions
+                && let Ok(id) = SwarmId::try_from(raw)
+            {
+                self.decision(Decision::IdAlarm(id).to_msg(ms(now)));
             }
             self.event(MavSeverity::MAV_SEVERITY_CRITICAL, text(n));
         }
@@ -265,7 +271,7 @@ impl Companion {
         };
         c.rejects.spoofed_own_id = 0;
         c.link.auth.verified = 0;
-        (c.link.two_sources, c.link.two_sources_sysid) = (0, 0);
+        (c.link.two_sources, c.link.two_sources_id) = (0, 0);
         if c == self.sup.refusals_texted
             || self
                 .sup

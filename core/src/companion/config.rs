@@ -2,6 +2,7 @@
 //! companion that cannot be built.
 
 use super::*;
+use crate::swarm_id::SwarmId;
 
 /// Everything that decides what one companion does: the agent's and the session's
 /// parameters and the supervisor's. Serialised whole into every field log, so a replay
@@ -56,12 +57,12 @@ pub struct CompanionConfig {
 }
 
 impl CompanionConfig {
-    /// Defaults for vehicle `sysid` in a formation whose slots hold `slots`, flying at
+    /// Defaults for vehicle `id` in a formation whose slots hold `slots`, flying at
     /// `altitude_m` above home.
-    pub fn new(sysid: u8, slots: Vec<u8>, altitude_m: f64) -> Self {
+    pub fn new(id: SwarmId, slots: Vec<SwarmId>, altitude_m: f64) -> Self {
         Self {
-            agent: AgentConfig::new(sysid, slots),
-            session: SessionConfig::new(sysid, altitude_m),
+            agent: AgentConfig::new(id, slots),
+            session: SessionConfig::new(id.sysid(), altitude_m),
             control_hz: 20.0,
             peer_hz: 10.0,
             heartbeat_hz: 1.0,
@@ -77,9 +78,14 @@ impl CompanionConfig {
         }
     }
 
-    /// This vehicle's system id.
+    /// This vehicle's system id (its FC's).
     pub fn sysid(&self) -> u8 {
-        self.agent.sysid
+        self.agent.id.sysid()
+    }
+
+    /// This vehicle's identity in the formation.
+    pub fn id(&self) -> SwarmId {
+        self.agent.id
     }
 }
 

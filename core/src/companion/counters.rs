@@ -48,8 +48,8 @@ pub struct LinkCounters {
     /// Peer frames whose (system id, component) had been heard from another source
     /// address within the last second: one identity, two sources.
     pub two_sources: u64,
-    /// The system id of the latest of those (0: none yet).
-    pub two_sources_sysid: u8,
+    /// The identity (`swarm_id::SwarmId::get`) of the latest of those (0: none yet).
+    pub two_sources_id: u16,
     /// Peer frames the agent refused as a flood that the driver did not log (the daemon
     /// logs none: they would fill the disk). Replay's agent never sees them, so the flood
     /// counter reported is the larger of this and the agent's own.
@@ -88,7 +88,7 @@ impl LinkCounters {
             a.replayed,
             self.crc_errors,
             self.two_sources,
-            u64::from(self.two_sources_sysid),
+            u64::from(self.two_sources_id),
             self.unlogged_floods,
         ]
     }
@@ -102,7 +102,7 @@ impl LinkCounters {
             3 => a.replayed = v,
             4 => self.crc_errors = v,
             5 => self.two_sources = v,
-            6 => self.two_sources_sysid = u8::try_from(v).unwrap_or(0),
+            6 => self.two_sources_id = u16::try_from(v).unwrap_or(0),
             _ => self.unlogged_floods = v,
         }
     }
@@ -213,7 +213,7 @@ mod tests {
             },
             crc_errors: 5_000_000_000,
             two_sources: 19,
-            two_sources_sysid: 3,
+            two_sources_id: 3,
             unlogged_floods: 0,
         };
         let recs = c.records_since(&LinkCounters::default(), 100);

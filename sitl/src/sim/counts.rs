@@ -3,6 +3,7 @@
 
 use crate::metrics::{RepairTally, SilentVehicle};
 use cmufc_core::companion::CompanionStats;
+use cmufc_core::swarm_id::SwarmId;
 
 /// Adds to `tally` vehicle `k`'s repair decisions since `counted`, its companion's
 /// counters then; `now` are its counters now.
@@ -22,10 +23,9 @@ pub(super) fn count_repairs(
 }
 
 /// The vehicles whose companion died, with when, for `summary.json`.
-pub fn silent_list(sysids: &[u8], silent: &[Option<f64>]) -> Vec<SilentVehicle> {
-    sysids
-        .iter()
+pub fn silent_list(ids: &[SwarmId], silent: &[Option<f64>]) -> Vec<SilentVehicle> {
+    ids.iter()
         .zip(silent)
-        .filter_map(|(&sysid, at)| at.map(|at_s| SilentVehicle { sysid, at_s }))
+        .filter_map(|(&id, at)| at.map(|at_s| SilentVehicle { id, at_s }))
         .collect()
 }

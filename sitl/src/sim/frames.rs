@@ -3,8 +3,9 @@
 
 use super::{FrameLog, LogLink};
 use cmufc_core::companion::{Companion, Link};
-use cmufc_core::proto::{self, COMP_AUTOPILOT, COMP_ONBOARD, Frame, MavHeader, MavMessage};
+use cmufc_core::proto::{self, COMP_AUTOPILOT, Frame, MavHeader, MavMessage};
 use cmufc_core::signing::Verifier;
+use cmufc_core::swarm_id::SwarmId;
 use rayon::prelude::*;
 
 /// One forged frame, heard by its target vehicle `j`: through its verifier (`Some` on a
@@ -40,10 +41,16 @@ pub(super) struct Seqs {
 
 /// Logs the `BOOT` decision of a companion (re)started at `t_us`: a replay starts a fresh
 /// companion there.
-pub(super) fn log_boot(log: &mut dyn FrameLog, buf: &mut Vec<u8>, sysid: u8, k: usize, t_us: u64) {
+pub(super) fn log_boot(
+    log: &mut dyn FrameLog,
+    buf: &mut Vec<u8>,
+    id: SwarmId,
+    k: usize,
+    t_us: u64,
+) {
     let mut s = 0u8;
     let boot = cmufc_core::tlog::Decision::Boot.to_msg((t_us / 1000) as u32);
-    encode_into(buf, sysid, COMP_ONBOARD, &mut s, &boot);
+    encode_into(buf, id.sysid(), id.component(), &mut s, &boot);
     log.record(k, t_us, LogLink::Decision, buf);
 }
 
@@ -138,11 +145,12 @@ pub fn radio_report(
 ) -> (MavHeader, MavMessage) {
     let heard = (0..pos.len())
         .filter(|&j| j != k && !dead[j] && (pos[j] - pos[k]).norm() <= rc[k].min(rc[j]))
-        .map(|j| (r.sysids[j], pos[j]));
+        .map(|j| (r.ids[j], pos[j]));
     let msg = r.world.report(pos[k], heard, rng).to_msg();
-    encode_into(buf, r.sysids[k], cmufc_core::linkq::COMP_RADIO, seq, &msg);
+    let sysid = r.ids[k].sysid();
+    encode_into(buf, sysid, cmufc_core::linkq::COMP_RADIO, seq, &msg);
     let h = MavHeader {
-        system_id: u32::from(r.sysids[k]),
+        system_id: u32::from(sysid),
         component_id: cmufc_core::linkq::COMP_RADIO,
         sequence: seq.wrapping_sub(1),
     };

@@ -3,8 +3,9 @@
 //! and the counters its companion reads.
 
 use cmufc_core::companion::LinkCounters;
-use cmufc_core::proto::{COMP_ONBOARD, MavHeader, MavMessage};
+use cmufc_core::proto::{MavHeader, MavMessage};
 use cmufc_core::signing::{AuthStats, Signer, SigningKey, Verifier};
+use cmufc_core::swarm_id::SwarmId;
 
 /// The formation key of a signed run (`[sim] signing`): a constant, so runs are
 /// deterministic.
@@ -33,19 +34,19 @@ pub(super) struct RadioSigning {
 }
 
 impl RadioSigning {
-    pub(super) fn new(sysids: &[u8]) -> Self {
+    pub(super) fn new(ids: &[SwarmId]) -> Self {
         let key = SigningKey::from_bytes(SIM_KEY);
         Self {
-            signers: sysids
+            signers: ids
                 .iter()
-                .map(|&id| Signer::new(key.clone(), id, SIGNING_BASE_TS))
+                .map(|id| Signer::new(key.clone(), id.sysid(), SIGNING_BASE_TS))
                 .collect(),
-            verifiers: sysids
+            verifiers: ids
                 .iter()
                 .map(|_| Verifier::new(key.clone(), SIGNING_BASE_TS))
                 .collect(),
             before: AuthStats::default(),
-            fed: vec![LinkCounters::default(); sysids.len()],
+            fed: vec![LinkCounters::default(); ids.len()],
             key,
         }
     }
@@ -95,20 +96,21 @@ pub(super) fn link_counters(verifier: &Verifier) -> LinkCounters {
     .logged()
 }
 
-/// Replaces `buf` with one MAVLink 2 frame of `msg` from (`sysid`, `COMP_ONBOARD`),
-/// signed by `signer` at signing time `now_ts`, and advances the sequence number.
+/// Replaces `buf` with one MAVLink 2 frame of `msg` from companion `id` (its system id
+/// and its bank's component), signed by `signer` at signing time `now_ts`, and advances
+/// the sequence number.
 pub(super) fn sign_into(
     buf: &mut Vec<u8>,
     signer: &mut Signer,
-    sysid: u8,
+    id: SwarmId,
     now_ts: u64,
     seq: &mut u8,
     msg: &MavMessage,
 ) {
     buf.clear();
     let h = MavHeader {
-        system_id: u32::from(sysid),
-        component_id: COMP_ONBOARD,
+        system_id: u32::from(id.sysid()),
+        component_id: id.component(),
         sequence: *seq,
     };
     *seq = seq.wrapping_add(1);

@@ -6,6 +6,8 @@ use crate::agent::{Agent, Reject};
 use crate::proto::MavMessage;
 use mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA;
 
+const ID3: crate::swarm_id::SwarmId = crate::swarm_id::sysid0(3);
+
 /// A peer position at (n, e) m moving north at `vn` m/s, stamped `tbm` ms.
 fn at(a: &Agent, n: f64, e: f64, vn: f64, tbm: u32) -> MavMessage {
     let (lat, lon, alt) = a.origin().to_mavlink_int([n, e, -100.0]);
@@ -110,7 +112,7 @@ fn a_forger_beside_us_is_refused_cannot_lock_the_genuine_one_out_and_is_alarmed(
     assert_eq!(a.identity_alarms, 1);
     assert_eq!(alarms.len(), 1, "{alarms:?}");
     let IdentityAlarm::Raised {
-        sysid: 3,
+        id: ID3,
         first: true,
         apart_m: Some(d),
         ..
@@ -124,7 +126,7 @@ fn a_forger_beside_us_is_refused_cannot_lock_the_genuine_one_out_and_is_alarmed(
         "{}",
         alarms[0]
     );
-    assert_eq!(a.alarmed_peers().collect::<Vec<_>>(), vec![3]);
+    assert_eq!(a.alarmed_peers().collect::<Vec<_>>(), vec![3u8.into()]);
     // Repeated every ALARM_CLEAR_S while it goes on; over after that long in quiet.
     let (t, m) = genuine(&a, 200);
     a.accept_peer(t, &p, &m).unwrap();
@@ -136,7 +138,7 @@ fn a_forger_beside_us_is_refused_cannot_lock_the_genuine_one_out_and_is_alarmed(
         "{again:?}"
     );
     a.tick(t + ALARM_CLEAR_S + 0.1);
-    assert_eq!(a.take_alarms(), vec![IdentityAlarm::Cleared { sysid: 3 }]);
+    assert_eq!(a.take_alarms(), vec![IdentityAlarm::Cleared { id: ID3 }]);
     assert_eq!(a.identity_alarms, 1);
 }
 

@@ -3,6 +3,8 @@
 
 use super::*;
 
+const ID1: crate::swarm_id::SwarmId = crate::swarm_id::sysid0(1);
+
 /// Vehicle 2 (us) and 3 to 5 fly their slots, `alt_m` above the origin; vehicle 1 is
 /// heard, hovering in its slot, except from `silent_at` to `back_at` (s). Returns the agent
 /// after 6 s and the ghost events.
@@ -74,7 +76,7 @@ fn a_peer_silent_in_the_air_is_kept_clear_of_until_heard_again() {
     let (a, ev) = fly_past_a_silent_peer(2.0, 100.0, 100.0);
     // Silent after the lost timeout (1.5 s of no news from anyone): once.
     assert!(
-        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, half_width, .. }]
+        matches!(ev.as_slice(), [GhostEvent::Silent { id: ID1, half_width, .. }]
             if *half_width >= GHOST_SLACK_M),
         "{ev:?}"
     );
@@ -85,8 +87,8 @@ fn a_peer_silent_in_the_air_is_kept_clear_of_until_heard_again() {
         matches!(
             ev.as_slice(),
             [
-                GhostEvent::Silent { sysid: 1, .. },
-                GhostEvent::Heard { sysid: 1 }
+                GhostEvent::Silent { id: ID1, .. },
+                GhostEvent::Heard { id: ID1 }
             ]
         ),
         "{ev:?}"
@@ -217,7 +219,7 @@ fn a_silent_companions_vehicle_is_kept_clear_of_where_its_forwarded_fc_says() {
     // layer's (neither in the formation nor a bystander).
     let (a, ev) = fly_past_a_silent_peer_with(None, 2.0, 100.0, 100.0, 100.0);
     assert!(
-        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, .. }]),
+        matches!(ev.as_slice(), [GhostEvent::Silent { id: ID1, .. }]),
         "{ev:?}"
     );
     assert!(!a.news_fresh(0, 5.95, true));
@@ -260,7 +262,7 @@ fn an_fc_track_that_starts_after_its_companion_fell_silent_is_no_evidence() {
     assert!((centre(&a) - centre(&b)).norm() < 1e-6);
     assert!(matches!(
         ev.as_slice(),
-        [GhostEvent::Silent { sysid: 1, .. }]
+        [GhostEvent::Silent { id: ID1, .. }]
     ));
 }
 
@@ -301,7 +303,7 @@ fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
     let [r] = reports.as_slice() else {
         panic!("{reports:?}")
     };
-    assert_eq!(r.sysid, 1);
+    assert_eq!(r.id, 1u8.into());
     assert!((r.since_s - (5.95 - 1.9)).abs() < 0.11, "{r:?}");
     // Vehicle 4 never heard vehicle 1 itself: from the report it keeps clear of the same
     // capsule, and reports it on, older as time goes.
@@ -316,7 +318,7 @@ fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
     c.tick(10.0);
     let ev = c.take_ghost_events();
     assert!(
-        matches!(ev.as_slice(), [GhostEvent::Silent { sysid: 1, segment, half_width, .. }]
+        matches!(ev.as_slice(), [GhostEvent::Silent { id: ID1, segment, half_width, .. }]
             if (segment.0 - r.segment.0).norm() < 1e-3 && (*half_width - r.half_width).abs() < 1e-3),
         "{ev:?}"
     );
@@ -331,12 +333,12 @@ fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
     );
     // Reports about ourselves or about the sender itself are refused.
     let mut bad = *r;
-    bad.sysid = 4;
+    bad.id = 4u8.into();
     assert_eq!(
         c.accept_peer(12.0, &peer(2), &bad.to_message()),
         Err(Reject::BadStatus)
     );
-    bad.sysid = 2;
+    bad.id = 2u8.into();
     assert_eq!(
         c.accept_peer(12.0, &peer(2), &bad.to_message()),
         Err(Reject::BadStatus)
@@ -345,7 +347,7 @@ fn a_vehicle_heard_only_through_relays_is_kept_clear_of_from_the_reports() {
     c.handle_peer(12.5, &peer(1), &gpi_at(&c, p.x, p.y, 50_000));
     c.handle_fc(12.6, &own, &at(&c, 12.6));
     c.tick(12.6);
-    assert_eq!(c.take_ghost_events(), vec![GhostEvent::Heard { sysid: 1 }]);
+    assert_eq!(c.take_ghost_events(), vec![GhostEvent::Heard { id: ID1 }]);
     assert!(c.ghosts().is_empty() && c.silent_reports().next().is_none());
 }
 

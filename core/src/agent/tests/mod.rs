@@ -5,6 +5,7 @@ use crate::gossip::NO_NEWS;
 use crate::mission::{Controller, Mission};
 use crate::params::{ChannelParams, LawParams};
 use crate::proto::{COMP_AUTOPILOT, COMP_ONBOARD, MavHeader};
+use crate::swarm_id::bank0;
 use mavlink::dialects::ardupilotmega::{
     HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType,
 };
@@ -34,7 +35,11 @@ fn open_v(uavs: usize, spacing_m: f64, target_m: f64) -> Arc<LawContext> {
 }
 
 pub(super) fn agent() -> Agent {
-    Agent::new(open_v(3, 40.0, 500.0), AgentConfig::new(2, vec![1, 2, 3])).unwrap()
+    Agent::new(
+        open_v(3, 40.0, 500.0),
+        AgentConfig::new(2.into(), bank0(&[1, 2, 3])),
+    )
+    .unwrap()
 }
 
 fn gpi(a: &Agent, n: f64, e: f64, vx: i16) -> MavMessage {
@@ -309,7 +314,7 @@ fn a_flooding_peer_is_rate_limited_and_others_are_not() {
         }
     }
     // Then only the burst (plus the trickle refilled meanwhile) passes.
-    let cfg = AgentConfig::new(2, vec![1, 2, 3]);
+    let cfg = AgentConfig::new(2.into(), bank0(&[1, 2, 3]));
     assert!(passed <= cfg.peer_burst as usize + 2, "{passed}");
     assert_eq!(a.rejects.flood, 1000 - passed as u64);
     // Peer 1 is unaffected, and peer 3 is heard again once it slows down.
@@ -378,7 +383,7 @@ fn leader_starts_without_a_silent_peer_after_the_gate_timeout() {
 
 fn agent5(sysid: u8) -> Agent {
     let ctx = open_v(5, 60.0, 1000.0);
-    Agent::new(ctx, AgentConfig::new(sysid, vec![1, 2, 3, 4, 5])).unwrap()
+    Agent::new(ctx, AgentConfig::new(sysid.into(), bank0(&[1, 2, 3, 4, 5]))).unwrap()
 }
 
 /// Runs agent `sysid` of five for 4 s: everyone in its slot and ready; vehicle 1 goes
@@ -573,7 +578,7 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     crate::assembly::order_homes(&mut m.homes, &probe.start_slots());
     let ctx = Arc::new(LawContext::new(&m).unwrap());
     let plan = ctx.assembly.clone().unwrap();
-    let mut a = Agent::new(ctx, AgentConfig::new(2, vec![1, 2, 3])).unwrap();
+    let mut a = Agent::new(ctx, AgentConfig::new(2.into(), bank0(&[1, 2, 3]))).unwrap();
     let home = plan.homes[1];
     let own = gpi(&a, home.x, home.y, 0);
     // Before the gate: held above its home.
@@ -589,7 +594,7 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     assert!(off < 0.01 && (tol - (20.0 / 2f64.sqrt() - 10.0) / 2.0).abs() < 1e-9);
     // The gate opens (its timeout: the peers are silent here): the assembly starts there,
     // the leader waits through it, then flies.
-    let gate = AgentConfig::new(2, vec![1, 2, 3]).start_gate_timeout_s;
+    let gate = AgentConfig::new(2.into(), bank0(&[1, 2, 3])).start_gate_timeout_s;
     a.handle_fc(gate, &fc(), &own);
     a.tick(gate);
     assert!(a.started() && a.assembling(gate));
@@ -606,7 +611,7 @@ fn from_homes_the_leader_waits_for_the_assembly_which_starts_at_the_gate() {
     a.tick(done);
     assert!(!a.assembling(done));
     // A vehicle set down 5 m from its home is beyond it.
-    let mut b = Agent::new(a.ctx.clone(), AgentConfig::new(2, vec![1, 2, 3])).unwrap();
+    let mut b = Agent::new(a.ctx.clone(), AgentConfig::new(2.into(), bank0(&[1, 2, 3]))).unwrap();
     let off_home = gpi(&b, home.x + 5.0, home.y, 0);
     b.handle_fc(1.0, &fc(), &off_home);
     let (off, tol) = b.home_offset().unwrap();

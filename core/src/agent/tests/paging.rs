@@ -7,8 +7,12 @@ const N: usize = 250;
 
 /// Agent `sysid` of a 250-vehicle V: two news pages, five occupant pages.
 fn agent250(sysid: u8) -> Agent {
-    let slots = (1..=N as u8).collect();
-    Agent::new(open_v(N, 40.0, 1000.0), AgentConfig::new(sysid, slots)).unwrap()
+    let slots = (1..=N as u8).map(Into::into).collect();
+    Agent::new(
+        open_v(N, 40.0, 1000.0),
+        AgentConfig::new(sysid.into(), slots),
+    )
+    .unwrap()
 }
 
 fn decode(m: &MavMessage) -> SwarmStatus {
