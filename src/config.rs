@@ -26,7 +26,7 @@ pub struct DaemonConfig {
     /// formation of more than 254 vehicles is several MAVLink networks on one radio, told
     /// apart by the companion's component id (191, 194, 195, 196). Default 0. The
     /// vehicle's identity in `mission.vehicles` is 256 x bank + sysid.
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default)]
     pub bank: u8,
     /// Link to the flight controller.
     pub fc: FcConfig,
@@ -470,9 +470,8 @@ impl DaemonConfig {
         let m = &self.mission;
         if !m.vehicles.contains(&self.id()) {
             return Err(format!(
-                "mission.vehicles: this vehicle ({}, id {}) is not in {:?}",
+                "mission.vehicles: this vehicle's {} is not in {:?}",
                 self.id().address(),
-                self.id(),
                 m.vehicles
             ));
         }
@@ -646,7 +645,3 @@ impl DaemonConfig {
 
 #[cfg(test)]
 mod tests;
-
-fn is_zero(v: &u8) -> bool {
-    *v == 0
-}

@@ -255,7 +255,10 @@ Survey data from mesh0
         );
         assert!(parse_peer("02:1a:11:f0:3c=2").is_err());
         assert!(parse_peer("02:1a:11:f0:3c:01=0").is_err());
-        assert!(parse_peer("02:1a:11:f0:3c:01=300").is_err());
+        assert!(parse_peer("02:1a:11:f0:3c:01=255").is_err());
+        assert!(parse_peer("02:1a:11:f0:3c:01=512").is_err());
+        // Bank 1's system id 44 (docs/deploy.md §6.2).
+        assert_eq!(parse_peer("02:1a:11:f0:3c:01=300").unwrap().1.get(), 300);
         assert!(parse_peer("02:1a:11:f0:3c:01").is_err());
     }
 }

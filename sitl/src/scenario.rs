@@ -601,6 +601,13 @@ impl Scenario {
             }
         }
         let ids = self.ids().unwrap_or_default();
+        if self.sim.forward_fc && ids.iter().any(|id| id.bank() != 0) {
+            return Err(format!(
+                "sim.forward_fc: an FC carries only its system id, which names no vehicle in a \
+                 formation of {} (more than one bank of system ids; docs/deploy.md §6.2)",
+                sw.uavs
+            ));
+        }
         for (i, f) in self.faults.iter().enumerate() {
             f.validate(&format!("faults[{i}]"), &ids)?;
         }

@@ -142,7 +142,7 @@ fn launch_a_dead_companion_whose_px4_returns_home_is_kept_clear_of_through_the_f
     assert_eq!(s["obstacle_clearance_violations"], 0, "{stdout_summary}");
     let silent = s["silent_vehicles"].as_array().expect("silent_vehicles");
     assert_eq!(silent.len(), 1, "{stdout_summary}");
-    assert_eq!(silent[0]["sysid"], 1, "{stdout_summary}");
+    assert_eq!(silent[0]["id"], 1, "{stdout_summary}");
     let died = silent[0]["at_s"].as_f64().unwrap();
     // Its FC flies it home: in AUTO.RTL (or landed there) at the end, and more than
     // 100 m west of where its companion died.

@@ -388,3 +388,49 @@ fn many_hops_across_nobody_is_taken_for_lost_and_a_real_loss_is_seen_by_all() {
     );
     assert_eq!(s.uav_distance_violations, 0, "{s:#?}");
 }
+
+#[test]
+fn a_formation_across_two_banks_flies_and_repairs_as_one_bank_does() {
+    // vehicle-loss with system ids 252-254 of bank 0 and 1-2 of bank 1 (ids 257, 258):
+    // three vehicles of one bank and two of the next, the apex lost at 60 s.
+    let (one, p) = scenario("vehicle-loss", "");
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("[swarm]", "[swarm]\nfirst_sysid = 252")
+        .replace("vehicle = 1\n", "vehicle = 252\n");
+    let two = Scenario::parse(&text, &p).expect("scenario parses");
+    let (a, b) = (sim(&one, &p), sim(&two, &p));
+    let ids: Vec<u16> = b.resolved.ids.iter().map(|id| id.get()).collect();
+    assert_eq!(ids, [252, 253, 254, 257, 258]);
+    assert_repaired(&b);
+    // The same flight, vehicle for vehicle: only the names differ (and the bytes of the
+    // texts that carry them).
+    assert_eq!(a.trace.len(), b.trace.len());
+    for (x, y) in a.trace.iter().zip(&b.trace) {
+        assert_eq!(
+            (x.t, x.north, x.east, x.slot),
+            (y.t, y.north, y.east, y.slot)
+        );
+    }
+    let (sa, sb) = (&a.summary, &b.summary);
+    assert_eq!(sa.time_to_target_s, sb.time_to_target_s);
+    assert_eq!(
+        (sa.repairs, sa.reassignments),
+        (sb.repairs, sb.reassignments)
+    );
+    assert_eq!(
+        (
+            sa.radio_frames_sent,
+            sa.radio_frames_delivered,
+            sa.min_uav_distance_m
+        ),
+        (
+            sb.radio_frames_sent,
+            sb.radio_frames_delivered,
+            sb.min_uav_distance_m
+        )
+    );
+    // The forwarded FC names nobody across banks: refused with a reason.
+    let e = Scenario::parse(&(text + "\n[sim]\nforward_fc = true\n"), &p).unwrap_err();
+    assert!(e.to_string().contains("sim.forward_fc"), "{e}");
+}

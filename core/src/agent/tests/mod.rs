@@ -138,7 +138,7 @@ fn boundary_rejects_are_counted() {
 }
 
 /// `gpi` with its `time_boot_ms`.
-fn gpi_at(a: &Agent, n: f64, e: f64, time_boot_ms: u32) -> MavMessage {
+pub(super) fn gpi_at(a: &Agent, n: f64, e: f64, time_boot_ms: u32) -> MavMessage {
     let mut m = gpi(a, n, e, 0);
     if let MavMessage::GLOBAL_POSITION_INT(d) = &mut m {
         d.time_boot_ms = time_boot_ms;
@@ -566,6 +566,7 @@ fn news_of_a_silent_vehicle_dies_out_between_relaying_peers() {
     }
 }
 
+mod banks;
 mod ghosts;
 mod paging;
 
