@@ -1,15 +1,18 @@
-//! Scale (issue 7 item 3): simulation speed (simulated seconds per wall second, `sim::run`
+//! Scale (issues 7 and 16): simulation speed (simulated seconds per wall second, `sim::run`
 //! as `wall_time_s`: planning and the lockstep loop with every FC, setpoint and peer frame
-//! encoded and decoded as MAVLink 2, no logs) for N = 5 ... 250 vehicles in line, grid and
-//! nested V formations, with the world of `config/scenarios/scale-*.toml` (R_c about 200 m).
+//! encoded and decoded as MAVLink 2, no logs) for N = 5 ... 1000 vehicles in line, grid and
+//! nested V formations, with the world of `config/scenarios/scale-*.toml` (R_c about 200 m);
+//! then, in the same sitting, the numpy reference (`scripts/numpy_reference.py`,
+//! docs/performance.md) at the same sizes, when a Python with numpy is found
+//! (`CMUFC_PYTHON`, else `python3`).
 //!
 //! Run: `cargo bench --bench scale` (prints a table of medians; not a pass/fail test).
 //! `CMUFC_BENCH_RUNS` sets the runs per cell (default 3), `CMUFC_BENCH_SIM_S` the simulated
-//! time per run (default 60 s), `CMUFC_BENCH_SIZES` the sizes (default 5,10,30,100,250),
+//! time per run (default 60 s), `CMUFC_BENCH_SIZES` the sizes (default 5,30,100,250,1000),
 //! `CMUFC_BENCH_PLOT` a PNG to draw the table into (docs/scale.png is made so). Each row
 //! also gives the peer radio's load per vehicle (`radio_load`: bytes and frames a vehicle
 //! sends per second, mean over the vehicles, and the busiest one's bytes).
-//! Targets (docs/scale.md): 100 vehicles at >= 100x real time; 1000 at >= 5x.
+//! Targets (docs/scale.md): 100 vehicles at >= 100x real time, 250 at >= 40x, 1000 at >= 5x.
 
 use cmufc_core::formation::Shape;
 use cmufc_core::mission::Controller;
@@ -35,7 +38,7 @@ fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let runs: usize = env("CMUFC_BENCH_RUNS", 3);
     let sim_s: f64 = env("CMUFC_BENCH_SIM_S", 60.0);
-    let sizes: Vec<usize> = env("CMUFC_BENCH_SIZES", "5,10,30,100,250".to_string())
+    let sizes: Vec<usize> = env("CMUFC_BENCH_SIZES", "5,30,100,250,1000".to_string())
         .split(',')
         .filter_map(|s| s.trim().parse().ok())
         .collect();
@@ -81,9 +84,40 @@ fn main() {
         }
         table.push((name, series));
     }
+    numpy_reference(root, &sizes, sim_s);
     if let Ok(png) = std::env::var("CMUFC_BENCH_PLOT") {
         plot(root, Path::new(&png), &table).expect("plot");
         println!("plot: {png}");
+    }
+}
+
+/// The numpy reference at `sizes` for each shape, `sim_s` simulated seconds (fewer at large
+/// N, within its wall budget): its lines as it prints them, or why it did not run.
+fn numpy_reference(root: &Path, sizes: &[usize], sim_s: f64) {
+    let python = std::env::var("CMUFC_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = root.join("scripts/numpy_reference.py");
+    let list: Vec<String> = sizes.iter().map(usize::to_string).collect();
+    println!(
+        "numpy reference (scripts/numpy_reference.py, {python}): shape N sim_s x_real_time ms_per_sim_s"
+    );
+    for shape in ["line", "grid", "nestedv"] {
+        let out = std::process::Command::new(&python)
+            .arg(&script)
+            .args(["--sizes", &list.join(","), "--shape", shape])
+            .args(["--sim-s", &sim_s.to_string()])
+            .output();
+        match out {
+            Ok(o) if o.status.success() => print!("{}", String::from_utf8_lossy(&o.stdout)),
+            Ok(o) => {
+                let why = String::from_utf8_lossy(&o.stderr);
+                println!("numpy reference skipped ({}): {}", o.status, why.trim());
+                return;
+            }
+            Err(e) => {
+                println!("numpy reference skipped: {python}: {e}");
+                return;
+            }
+        }
     }
 }
 
