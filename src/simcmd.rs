@@ -29,6 +29,10 @@ pub struct SimArgs {
     /// Skip the PNG plots (faster for sweeps).
     #[arg(long)]
     pub no_plots: bool,
+    /// Skip the per-vehicle field logs (`vehicle-<id>.tlog` and `.json`): a formation of
+    /// hundreds of vehicles writes gigabytes of them, held in memory until the end.
+    #[arg(long)]
+    pub no_logs: bool,
     /// What the daemons are told of the world's interferers (default: the scenario's
     /// `[sim] interference`, `configured`).
     #[arg(long, value_enum)]
@@ -64,8 +68,12 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     let resolved = sc.resolve(seed, controller, &a.scenario)?;
     let told = resolved.mission.interferers.len();
     let world = resolved.world.interferers.len();
-    let mut logs = crate::simlog::MemLogs::new(resolved.mission.uavs);
-    let res = sim::run_logged(&sc, resolved, &mut logs)?;
+    let mut logs = crate::simlog::MemLogs::new(if a.no_logs { 0 } else { resolved.mission.uavs });
+    let res = if a.no_logs {
+        sim::run(&sc, resolved)?
+    } else {
+        sim::run_logged(&sc, resolved, &mut logs)?
+    };
     let out = a.out.unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/{}-{}{}",
@@ -75,13 +83,15 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
         ))
     });
     write_outputs(&sc, &res, &out, !a.no_plots)?;
-    logs.write(
-        &out,
-        &res.resolved.ids,
-        &res.companions,
-        &res.resolved.mission,
-        res.resolved.seed,
-    )?;
+    if !a.no_logs {
+        logs.write(
+            &out,
+            &res.resolved.ids,
+            &res.companions,
+            &res.resolved.mission,
+            res.resolved.seed,
+        )?;
+    }
     let ap = sc.sim.autopilot;
     let ap_name = match ap {
         cmufc_sitl::personality::Autopilot::Px4 => "PX4",
@@ -124,10 +134,12 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     }
     println!();
     println!("outputs in {}/", out.display());
-    println!(
-        "  {}/vehicle-<id>.tlog (MAVLink logs: every frame in and out, and the decisions)",
-        out.display()
-    );
+    if !a.no_logs {
+        println!(
+            "  {}/vehicle-<id>.tlog (MAVLink logs: every frame in and out, and the decisions)",
+            out.display()
+        );
+    }
     for f in ["summary.json", "trace.csv", "map.png", "links.png"] {
         if !(a.no_plots && f.ends_with(".png")) {
             println!("  {}", out.join(f).display());

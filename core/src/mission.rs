@@ -100,8 +100,9 @@ impl Mission {
                 ));
             }
         }
-        if !(1..=255).contains(&self.uavs) {
-            return Err(bad("uavs", format!("{} is not in [1, 255]", self.uavs)));
+        let most = crate::swarm_id::MAX_VEHICLES;
+        if !(1..=most).contains(&self.uavs) {
+            return Err(bad("uavs", format!("{} is not in [1, {most}]", self.uavs)));
         }
         if !(self.spacing_m.is_finite() && self.spacing_m > 0.0) {
             return Err(bad("spacing_m", "must be > 0".into()));

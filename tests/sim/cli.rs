@@ -62,6 +62,36 @@ fn sim_writes_the_four_outputs_with_the_required_keys() {
 }
 
 #[test]
+fn sim_without_logs_writes_the_summary_and_trace_the_same_but_no_tlogs() {
+    // `--no-logs` for large formations: the flight is the same, only the logs are left out.
+    let (with, without) = (tempdir("sim-logs"), tempdir("sim-no-logs"));
+    for (out, extra) in [(&with, None), (&without, Some("--no-logs"))] {
+        let o = cmufc()
+            .args([
+                "sim",
+                "config/scenarios/vehicle-loss.toml",
+                "--no-plots",
+                "--out",
+            ])
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(with.join("vehicle-1.tlog").is_file());
+    assert!(!without.join("vehicle-1.tlog").exists() && !without.join("vehicle-1.json").exists());
+    let read = |d: &std::path::Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
+    assert_eq!(read(&with, "trace.csv"), read(&without, "trace.csv"));
+    let summary = |d: &std::path::Path| -> serde_json::Value {
+        let mut s: serde_json::Value = serde_json::from_str(&read(d, "summary.json")).unwrap();
+        s["wall_time_s"] = serde_json::Value::Null;
+        s
+    };
+    assert_eq!(summary(&with), summary(&without));
+}
+
+#[test]
 fn bad_scenario_gives_a_clear_error_naming_file_and_key() {
     let dir = tempdir("bad-scenario");
     let f = dir.join("bad.toml");
