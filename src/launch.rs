@@ -24,6 +24,7 @@ use crate::fleet::{Fleet, launch_copy};
 use crate::sitlcmd::{AutopilotArg, fc_connection};
 use anyhow::Context;
 use cmufc_core::mission::Controller;
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::scenario::Scenario;
 use std::io::{BufRead, BufReader};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
@@ -217,8 +218,8 @@ struct Plan {
     out: PathBuf,
     /// `cmufc sitl` arguments, after `sitl`.
     sitl: Vec<std::ffi::OsString>,
-    /// (sysid, config file) of each daemon.
-    daemons: Vec<(u8, PathBuf)>,
+    /// (vehicle id, config file) of each daemon.
+    daemons: Vec<(SwarmId, PathBuf)>,
 }
 
 fn apname(a: AutopilotArg) -> &'static str {
@@ -228,13 +229,13 @@ fn apname(a: AutopilotArg) -> &'static str {
     }
 }
 
-/// A `daemon <sysid> down|up at ...` line of the SITL: (sysid, up).
-fn daemon_fault(line: &str) -> Option<(u8, bool)> {
+/// A `daemon <id> down|up at ...` line of the SITL: (vehicle id, up).
+fn daemon_fault(line: &str) -> Option<(SwarmId, bool)> {
     let mut w = line.strip_prefix("daemon ")?.split_whitespace();
-    let sysid = w.next()?.parse().ok()?;
+    let id = SwarmId::try_from(w.next()?.parse::<u16>().ok()?).ok()?;
     match w.next()? {
-        "down" => Some((sysid, false)),
-        "up" => Some((sysid, true)),
+        "down" => Some((id, false)),
+        "up" => Some((id, true)),
         _ => None,
     }
 }
@@ -303,9 +304,9 @@ fn scenario_plan(a: &LaunchArgs, path: &Path) -> anyhow::Result<Plan> {
     ]);
     let mut daemons = Vec::new();
     for c in &cfgs {
-        let cpath = out.join(format!("vehicle-{}.toml", c.sysid));
+        let cpath = out.join(format!("vehicle-{}.toml", c.id()));
         std::fs::write(&cpath, toml::to_string_pretty(c)?)?;
-        daemons.push((c.sysid, cpath));
+        daemons.push((c.id(), cpath));
     }
     Ok(Plan { out, sitl, daemons })
 }
@@ -359,11 +360,11 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
             println!(
                 "warning: {} has fc.auto_arm = false and there is no --pilot: nobody will arm vehicle {} (arm it from a GCS)",
                 m.path.display(),
-                c.sysid
+                c.id()
             );
         }
         let file = m.path.file_name().map_or_else(
-            || format!("vehicle-{}.toml", c.sysid).into(),
+            || format!("vehicle-{}.toml", c.id()).into(),
             |f| f.to_os_string(),
         );
         let cpath = copies.join(file);
@@ -385,7 +386,7 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
             }
         );
         std::fs::write(&cpath, head + &toml::to_string_pretty(&c)?)?;
-        daemons.push((c.sysid, cpath));
+        daemons.push((c.id(), cpath));
     }
     let mut sitl: Vec<std::ffi::OsString> = vec!["--configs".into(), copies.into()];
     sitl.extend(common_sitl_args(a, &out));
@@ -400,11 +401,11 @@ fn configs_plan(a: &LaunchArgs, dir: &Path) -> anyhow::Result<Plan> {
 fn spawn_daemon(
     exe: &Path,
     out: &Path,
-    sysid: u8,
+    id: SwarmId,
     cpath: &Path,
     append: bool,
 ) -> anyhow::Result<Child> {
-    let path = out.join(format!("vehicle-{sysid}.log"));
+    let path = out.join(format!("vehicle-{id}.log"));
     let log = std::fs::OpenOptions::new()
         .create(true)
         .write(true)
@@ -465,33 +466,33 @@ pub fn run_cmd(a: LaunchArgs) -> anyhow::Result<ExitCode> {
     );
     children.0.push(("sitl".into(), sitl));
 
-    for (sysid, cpath) in &daemons {
-        let child = spawn_daemon(&exe, &out, *sysid, cpath, false)?;
-        println!("  daemon {sysid} started: {}", cpath.display());
-        children.0.push((format!("daemon {sysid}"), child));
+    for (id, cpath) in &daemons {
+        let child = spawn_daemon(&exe, &out, *id, cpath, false)?;
+        println!("  daemon {id} started: {}", cpath.display());
+        children.0.push((format!("daemon {id}"), child));
     }
 
     // The SITL ends the mission (all arrived, or its time limit): relay its table. It
     // times the daemon_restart and companion_dead faults on its own clock, which slows
-    // down on a loaded machine: on its `daemon <sysid> down` line the daemon is killed
-    // (SIGKILL, a crash), and on `daemon <sysid> up` started afresh, as systemd would.
+    // down on a loaded machine: on its `daemon <id> down` line the daemon is killed
+    // (SIGKILL, a crash), and on `daemon <id> up` started afresh, as systemd would.
     for l in lines {
         let l = l?;
         println!("{l}");
-        let Some((sysid, up)) = daemon_fault(&l) else {
+        let Some((id, up)) = daemon_fault(&l) else {
             continue;
         };
-        let Some(k) = daemons.iter().position(|d| d.0 == sysid) else {
+        let Some(k) = daemons.iter().position(|d| d.0 == id) else {
             continue;
         };
         let c = &mut children.0[k + 1].1;
         if up {
-            *c = spawn_daemon(&exe, &out, sysid, &daemons[k].1, true)?;
-            println!("  daemon {sysid} restarted");
+            *c = spawn_daemon(&exe, &out, id, &daemons[k].1, true)?;
+            println!("  daemon {id} restarted");
         } else {
             let _ = c.kill();
             let _ = c.wait();
-            println!("  daemon {sysid} killed");
+            println!("  daemon {id} killed");
         }
     }
     let status = children.0[0].1.wait()?;

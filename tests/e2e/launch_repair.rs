@@ -128,6 +128,25 @@ fn launch_vehicle_loss_the_four_agree_and_arrive() {
 }
 
 #[test]
+fn launch_a_formation_across_two_banks_repairs_with_real_daemons() {
+    // banks-vehicle-loss over UDP: ids 252-254 (bank 0) and 257-258 (bank 1, component 194)
+    // as five daemon processes and the SITL's radio hub. The four survivors repair around
+    // the lost apex (252) and arrive; each daemon logs under its own id.
+    let (s, out) = launch("banks-vehicle-loss", "px4", 1600);
+    assert_repaired(&s, &out);
+    assert_eq!(s["lost_vehicles"], 1, "{s:#}");
+    for id in [252, 253, 254, 257, 258] {
+        assert!(
+            out.join(format!("vehicle-{id}.log")).is_file(),
+            "vehicle-{id}.log"
+        );
+    }
+    // Bank 1's system id 1 (id 257) refills the left arm: the slot 253 left for the apex.
+    let log = std::fs::read_to_string(out.join("vehicle-257.log")).unwrap();
+    assert!(log.contains("repair epoch"), "{log}");
+}
+
+#[test]
 fn launch_a_dead_companion_whose_px4_returns_home_is_kept_clear_of_through_the_formation() {
     // The apex's daemon is killed 60 s into the flight and never restarted (issue 18); its
     // PX4 is set to return on offboard loss (COM_OBL_RC_ACT = 3, `[vehicle] failsafe`):

@@ -391,15 +391,11 @@ fn many_hops_across_nobody_is_taken_for_lost_and_a_real_loss_is_seen_by_all() {
 
 #[test]
 fn a_formation_across_two_banks_flies_and_repairs_as_one_bank_does() {
-    // vehicle-loss with system ids 252-254 of bank 0 and 1-2 of bank 1 (ids 257, 258):
-    // three vehicles of one bank and two of the next, the apex lost at 60 s.
+    // banks-vehicle-loss: vehicle-loss with system ids 252-254 of bank 0 and 1-2 of bank 1
+    // (ids 257, 258), three vehicles of one bank and two of the next, the apex lost at 60 s.
     let (one, p) = scenario("vehicle-loss", "");
-    let text = std::fs::read_to_string(&p)
-        .unwrap()
-        .replace("[swarm]", "[swarm]\nfirst_sysid = 252")
-        .replace("vehicle = 1\n", "vehicle = 252\n");
-    let two = Scenario::parse(&text, &p).expect("scenario parses");
-    let (a, b) = (sim(&one, &p), sim(&two, &p));
+    let (two, q) = scenario("banks-vehicle-loss", "");
+    let (a, b) = (sim(&one, &p), sim(&two, &q));
     let ids: Vec<u16> = b.resolved.ids.iter().map(|id| id.get()).collect();
     assert_eq!(ids, [252, 253, 254, 257, 258]);
     assert_repaired(&b);
@@ -431,6 +427,7 @@ fn a_formation_across_two_banks_flies_and_repairs_as_one_bank_does() {
         )
     );
     // The forwarded FC names nobody across banks: refused with a reason.
-    let e = Scenario::parse(&(text + "\n[sim]\nforward_fc = true\n"), &p).unwrap_err();
+    let text = std::fs::read_to_string(&q).unwrap() + "\n[sim]\nforward_fc = true\n";
+    let e = Scenario::parse(&text, &q).unwrap_err();
     assert!(e.to_string().contains("sim.forward_fc"), "{e}");
 }
