@@ -451,3 +451,37 @@ fn link_quality_reports_each_peers_delivery_from_its_sequence_numbers() {
     );
     assert!(i.detail.contains("RADIO_STATUS not heard"), "{i:?}");
 }
+
+#[test]
+fn the_peer_watch_tells_two_banks_vehicles_with_one_system_id_apart() {
+    // We are bank 0's system id 2; bank 1's system id 2 (id 258, component 194) is a member.
+    let id = |v: u16| cmufc_core::swarm_id::SwarmId::try_from(v).unwrap();
+    let mut pw = PeerWatch {
+        id: id(2),
+        vehicles: vec![id(1), id(2), id(258)],
+        obs: PeerObs::default(),
+        sent: VecDeque::new(),
+        buf: Vec::new(),
+        t0: Instant::now(),
+    };
+    let frame = |sys: u32, comp: u8| proto::Frame {
+        header: proto::MavHeader {
+            system_id: sys,
+            component_id: comp,
+            sequence: 0,
+        },
+        msg: MavMessage::HEARTBEAT(hb(MavAutopilot::MAV_AUTOPILOT_INVALID, 0, false)),
+        signed: false,
+    };
+    pw.on_frame((frame(2, 194), Instant::now()));
+    pw.on_frame((frame(1, COMP_ONBOARD), Instant::now()));
+    // Bank 2's system id 2 is nobody's; a frame of ours we did not send is an impostor.
+    pw.on_frame((frame(2, 195), Instant::now()));
+    pw.on_frame((frame(2, COMP_ONBOARD), Instant::now()));
+    assert_eq!(pw.obs.heard.get(&id(258)), Some(&1));
+    assert_eq!(pw.obs.heard.get(&id(1)), Some(&1));
+    assert!(pw.all_heard());
+    assert_eq!(pw.obs.own_impostor, 1);
+    assert_eq!(pw.obs.strangers.get(&2), Some(&1));
+    assert!(pw.obs.delivery.contains_key(&id(258)));
+}
