@@ -67,9 +67,11 @@ use rayon::prelude::*;
 use signing::{RadioSigning, link_counters, sign_into, signing_ts};
 pub use signing::{SIGNING_BASE_TS, SIM_KEY};
 
+mod companions;
 mod counts;
 mod frames;
 mod signing;
+use companions::companion_config;
 use counts::count_repairs;
 pub use counts::silent_list;
 use frames::log_boot;
@@ -444,6 +446,7 @@ pub fn run_logged(
                 c.set_link_counters(s.fed[k]);
             }
             c.poll(t);
+            while c.poll_notice().is_some() {} // a daemon's console: the texts are in the frames
             std::iter::from_fn(|| c.poll_transmit()).collect()
         };
         if n >= PARALLEL_MIN_VEHICLES {
@@ -783,19 +786,6 @@ pub fn run_logged(
             auth,
         },
     })
-}
-
-/// The companion configuration of slot `k` in a lockstep run: the daemon's defaults, with
-/// the scenario's rates, H and arrival radius. The sim has no pilot: the companion arms.
-fn companion_config(sc: &Scenario, r: &Resolved, k: usize, logging: bool) -> CompanionConfig {
-    let m = &r.mission;
-    let mut c = CompanionConfig::new(r.ids[k], r.ids.clone(), m.altitude_m);
-    c.session.auto_arm = true;
-    c.control_hz = sc.sim.control_hz;
-    c.peer_hz = sc.sim.peer_hz;
-    c.arrival_radius_m = m.arrival_radius_m;
-    c.decisions = logging;
-    c
 }
 
 /// Convenience: load nothing, resolve `sc` with `seed` for `controller`, and run it.
