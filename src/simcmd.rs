@@ -66,6 +66,9 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     let seed = a.seed.unwrap_or(sc.seed);
     let controller: Controller = a.controller.into();
     let resolved = sc.resolve(seed, controller, &a.scenario)?;
+    if let Some(w) = resolved.mission.gossip_depth_warning(sc.sim.peer_hz) {
+        eprintln!("warning: {w}");
+    }
     let told = resolved.mission.interferers.len();
     let world = resolved.world.interferers.len();
     let mut logs = crate::simlog::MemLogs::new(if a.no_logs { 0 } else { resolved.mission.uavs });

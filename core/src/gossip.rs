@@ -7,7 +7,7 @@ pub mod status;
 
 pub use status::{
     MESSAGE_TYPE, NO_NEWS, PAGE_AGES, PAGE_OCCUPANTS, PAGED_MAX, PAGED_VERSION, Page, StatusError,
-    SwarmStatus, VACANT, VERSION, WHOLE_MAX, WHOLE_SENT_MAX, occupant_digest,
+    SwarmStatus, VACANT, VERSION, WHOLE_MAX, WHOLE_SENT_MAX, far_news_age_s, occupant_digest,
 };
 
 use crate::proto::MavMessage;

@@ -77,6 +77,29 @@ pub struct Mission {
 }
 
 impl Mission {
+    /// A warning when the swarm status cannot carry news across this formation: news of
+    /// its far side arrives, at least, older than the largest age a status can say, on the
+    /// best radio (noise-limited R_c, Eq. 10) at `peer_hz` ([`crate::gossip::far_news_age_s`]).
+    /// Vehicles there are then never heard of and are taken for lost, again and again (a
+    /// 1000-vehicle line at R_c 198 m: 1.8 million reassignments and 138 l_min violations,
+    /// docs/scale.md).
+    pub fn gossip_depth_warning(&self, peer_hz: f64) -> Option<String> {
+        let f =
+            crate::formation::Formation::new(self.shape, self.topology, self.uavs, self.spacing_m);
+        let rc = crate::channel::Channel::new(&self.channel).comm_range_for(0.0);
+        let age = crate::gossip::far_news_age_s(self.uavs, 2.0 * f.radius(), rc, peer_hz);
+        let most = crate::agent::NEWS_HORIZON_S;
+        (age > most).then(|| {
+            format!(
+                "news of the far side of this {}-vehicle formation ({:.0} m across, R_c {rc:.0} m) \
+                 arrives at least {age:.0} s old, beyond the {most:.1} s a swarm status can carry: \
+                 vehicles there will be taken for lost (docs/scale.md)",
+                self.uavs,
+                2.0 * f.radius()
+            )
+        })
+    }
+
     /// Checks the mission's values; the error names the key.
     pub fn validate(&self) -> Result<(), ParamError> {
         let bad = |key: &str, reason: String| ParamError {

@@ -75,11 +75,16 @@ pub fn evaluate(o: &Observed) -> Vec<Item> {
         .iter()
         .position(|&v| v == cfg.id())
         .unwrap_or(0);
+    let deep = cfg.mission().gossip_depth_warning(cfg.rates.peer_hz);
     items.push(item(
         "config",
-        if fallback { Status::Warn } else { Status::Ok },
+        if fallback || deep.is_some() {
+            Status::Warn
+        } else {
+            Status::Ok
+        },
         format!(
-            "{}: valid; {} in slot {slot} of {:?}; route {:.0} m{}",
+            "{}: valid; {} in slot {slot} of {:?}; route {:.0} m{}{}",
             o.args.config.display(),
             cfg.id().address(),
             cfg.mission.vehicles,
@@ -88,7 +93,8 @@ pub fn evaluate(o: &Observed) -> Vec<Item> {
                 " (no route around the known obstacles: the straight line)"
             } else {
                 ""
-            }
+            },
+            deep.map_or(String::new(), |w| format!("; {w}"))
         ),
     ));
     items.extend(fc_items(o));

@@ -286,6 +286,21 @@ impl SwarmStatus {
     }
 }
 
+/// How old news of a vehicle on the far side of a formation of `n` vehicles arrives, at
+/// least, s: the relays across its extent (`extent_m`, each at most `rc_m`), each waiting
+/// for the next status that carries that vehicle, one every ceil(n / [`PAGE_AGES`]) peer
+/// periods (`peer_hz`) above [`WHOLE_SENT_MAX`] vehicles, every period below. Measured
+/// ages run higher (13-16.7 s against this 10.0 s in the 250-vehicle line, docs/scale.md).
+/// Above the largest age a status can carry (25.4 s), the far side is never heard.
+pub fn far_news_age_s(n: usize, extent_m: f64, rc_m: f64, peer_hz: f64) -> f64 {
+    let pages = if n > WHOLE_SENT_MAX {
+        n.div_ceil(PAGE_AGES)
+    } else {
+        1
+    };
+    (extent_m / rc_m).max(0.0) * pages as f64 / peer_hz
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -426,5 +441,16 @@ mod tests {
             SwarmStatus::from_extension(&d, 5),
             Err(StatusError::NotStatus)
         );
+    }
+
+    #[test]
+    fn far_news_of_a_long_line_is_older_than_a_status_can_say() {
+        // The 250-vehicle line (9960 m, R_c 198.3 m, two pages): about 10 s.
+        let line250 = far_news_age_s(250, 9960.0, 198.3, 10.0);
+        assert!((9.9..10.2).contains(&line250), "{line250}");
+        // The 1000-vehicle line: five pages, 40 km: about 100 s, beyond 25.4 s.
+        assert!(far_news_age_s(1000, 39_960.0, 198.3, 10.0) > 100.0);
+        // The 1000-vehicle grid (about 1.8 km across): under 5 s.
+        assert!(far_news_age_s(1000, 1760.0, 198.3, 10.0) < 5.0);
     }
 }

@@ -145,3 +145,20 @@ fn only_a_gathered_list_that_matches_its_digest_is_adopted() {
     // digest: complete, smaller than ours, but not the list the digest names.
     assert!(!hears_pages([&identity, &other], digest));
 }
+
+#[test]
+fn a_formation_too_deep_for_the_status_is_warned_of() {
+    // The scale scenarios' radio (-4 dBm: R_c 198 m) and 40 m spacing.
+    let mut m = open_v(3, 40.0, 1000.0).mission.clone();
+    m.channel.uav_power_dbm = -4.0;
+    m.shape = Shape::Line;
+    m.uavs = 250;
+    assert_eq!(m.gossip_depth_warning(10.0), None);
+    m.uavs = 1000;
+    let w = m
+        .gossip_depth_warning(10.0)
+        .expect("a 40 km line is too deep");
+    assert!(w.contains("1000-vehicle") && w.contains("25.4 s"), "{w}");
+    m.shape = Shape::Grid;
+    assert_eq!(m.gossip_depth_warning(10.0), None);
+}
