@@ -73,9 +73,9 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     let world = resolved.world.interferers.len();
     let mut logs = crate::simlog::MemLogs::new(if a.no_logs { 0 } else { resolved.mission.uavs });
     let res = if a.no_logs {
-        sim::run(&sc, resolved)?
+        sim::run_logged(&sc, resolved, &mut Progress::new(&mut sim::NoLog))?
     } else {
-        sim::run_logged(&sc, resolved, &mut logs)?
+        sim::run_logged(&sc, resolved, &mut Progress::new(&mut logs))?
     };
     let out = a.out.unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -362,5 +362,45 @@ pub fn print_table(s: &Summary) {
     let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
     for (k, v) in rows {
         println!("  {k:<w$}  {v}");
+    }
+}
+
+/// A long run's progress on stderr: one line every [`Progress::EVERY`] of wall time, so a
+/// run shorter than that prints nothing. Frames go on to the wrapped log.
+struct Progress<'a> {
+    log: &'a mut dyn sim::FrameLog,
+    start: std::time::Instant,
+    shown: std::time::Duration,
+}
+
+impl<'a> Progress<'a> {
+    const EVERY: std::time::Duration = std::time::Duration::from_secs(30);
+
+    fn new(log: &'a mut dyn sim::FrameLog) -> Self {
+        Progress {
+            log,
+            start: std::time::Instant::now(),
+            shown: std::time::Duration::ZERO,
+        }
+    }
+}
+
+impl sim::FrameLog for Progress<'_> {
+    fn enabled(&self) -> bool {
+        self.log.enabled()
+    }
+    fn record(&mut self, vehicle: usize, t_us: u64, link: sim::LogLink, frame: &[u8]) {
+        self.log.record(vehicle, t_us, link, frame);
+    }
+    fn progress(&mut self, t: f64, duration: f64) {
+        let wall = self.start.elapsed();
+        if wall >= self.shown + Self::EVERY {
+            self.shown = wall;
+            let w = wall.as_secs_f64();
+            eprintln!(
+                "sim: {t:.0} of {duration:.0} s simulated in {w:.0} s ({:.2}x real time)",
+                t / w
+            );
+        }
     }
 }

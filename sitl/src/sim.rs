@@ -70,6 +70,7 @@ pub use signing::{SIGNING_BASE_TS, SIM_KEY};
 mod companions;
 mod counts;
 mod frames;
+mod radio;
 mod signing;
 use companions::companion_config;
 use counts::count_repairs;
@@ -77,6 +78,7 @@ pub use counts::silent_list;
 use frames::log_boot;
 pub use frames::radio_report;
 use frames::{Inbox, Seqs, encode_into, fc_frame, fc_to_companion, forged_to, handle_inboxes};
+use radio::{Air, Reach};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -167,6 +169,9 @@ pub trait FrameLog {
     fn enabled(&self) -> bool;
     /// One frame.
     fn record(&mut self, vehicle: usize, t_us: u64, link: LogLink, frame: &[u8]);
+    /// Once per simulated second: `t` of `duration` seconds simulated. A long run's
+    /// caller can show its progress here; the run does not depend on it.
+    fn progress(&mut self, _t: f64, _duration: f64) {}
 }
 
 /// Logs nothing.
@@ -268,6 +273,7 @@ pub fn run_logged(
     // The radio's spatial hash, rebuilt every control step.
     let mut radio_grid = Grid::new();
     let mut near: Vec<usize> = Vec::new();
+    let mut reach: Vec<(usize, Reach)> = Vec::new();
     let mut bad_frames = 0u64;
     // Faults: vehicles lost for good, daemons down, and the counters of companions that a
     // restart replaced.
@@ -319,6 +325,9 @@ pub fn run_logged(
             airborne_at = Some(t);
         }
         let ft = airborne_at.map_or(f64::NEG_INFINITY, |t0| t - t0);
+        if t_us % 1_000_000 < dt_us {
+            log.progress(t, spec.duration_s);
+        }
         // Faults that change who flies and who talks.
         for k in 0..n {
             let id = resolved.ids[k];
@@ -510,8 +519,18 @@ pub fn run_logged(
         }
         let loss = faults.packet_loss(ft);
         step_frames.clear();
+        let air = Air {
+            pos: &pos,
+            rc: &rc,
+            grid: &radio_grid,
+            alpha,
+            fade,
+        };
         for i in 0..n {
             let id = resolved.ids[i];
+            // Who can hear vehicle i this step, and the chance each loses a frame to fading
+            // (1: out of range), worked out at its first peer frame.
+            let mut reach_of_i = false;
             for (tx, &(a, b)) in std::mem::take(&mut out[i]).into_iter().zip(&spans[i]) {
                 let bytes = &wire[a..b];
                 match tx.dest {
@@ -560,39 +579,24 @@ pub fn run_logged(
                             step_frames.push(f);
                             step_frames.len() - 1
                         });
-                        // Receivers in slot order. With packet loss every other vehicle
-                        // draws its loss first; without it only those within R_c,i can
-                        // receive.
-                        near.clear();
-                        if loss > 0.0 {
-                            near.extend(0..n);
-                        } else {
-                            radio_grid.for_each_near(pos[i], rc[i], |j| near.push(j));
-                            near.sort_unstable();
+                        // Receivers in slot order (`reach`, below): with packet loss
+                        // each draws its loss first, then one within range and in the
+                        // fade margin draws its fade.
+                        if !reach_of_i {
+                            reach_of_i = true;
+                            let skip = |j: usize| {
+                                dead[j] || down[j] || faults.cut(id, resolved.ids[j], ft)
+                            };
+                            air.reach(i, loss > 0.0, skip, &mut near, &mut reach);
                         }
-                        for &j in &near {
-                            if j == i {
+                        for &(j, r) in &reach {
+                            if loss > 0.0 && fault_rng.random::<f64>() < loss {
                                 continue;
                             }
-                            if dead[j]
-                                || down[j]
-                                || faults.cut(id, resolved.ids[j], ft)
-                                || (loss > 0.0 && fault_rng.random::<f64>() < loss)
-                            {
-                                continue;
-                            }
-                            let d = (pos[i] - pos[j]).norm();
-                            let range = rc[i].min(rc[j]);
-                            if d > range {
-                                continue;
-                            }
-                            // SINR margin over the threshold, dB: 10 alpha log10(range / d).
-                            let margin = 10.0 * alpha * (range / d.max(1e-3)).log10();
-                            if margin < fade {
-                                let p_loss = 0.5 * (1.0 - margin / fade);
-                                if rng.random::<f64>() < p_loss {
-                                    continue;
-                                }
+                            match r {
+                                Reach::Out => continue,
+                                Reach::Fading(p) if rng.random::<f64>() < p => continue,
+                                _ => {}
                             }
                             delivered += 1;
                             if let Some(sg) = signing.as_mut()
