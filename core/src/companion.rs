@@ -201,6 +201,11 @@ struct Supervisor {
     plan_shared: Option<f64>,
     /// When the silent-vehicle reports last went to the peers, s.
     silent_shared: Option<f64>,
+    /// What our last peer HEARTBEAT said (`custom_mode`, `system_status`), since when it
+    /// says so, s, and when the last went out, s (`peer_period::heartbeat_due`).
+    hb_said: Option<(u32, u8)>,
+    hb_changed: f64,
+    hb_shared: Option<f64>,
 }
 
 /// What is assumed of an FC whose limits are not (yet) read: about ArduCopter's stock

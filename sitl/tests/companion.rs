@@ -51,6 +51,8 @@ struct Seen {
     sent: Vec<([f64; 3], [f64; 3])>,
     /// `FENCE` decisions logged (1: a breach began, 0: it ended).
     fence_decisions: Vec<bool>,
+    /// Every HEARTBEAT to the peers: when, s, and its `system_status`.
+    peer_heartbeats: Vec<(f64, MavState)>,
 }
 
 /// A vehicle: FC personality, vehicle model and companion, on one virtual clock.
@@ -206,6 +208,9 @@ impl Bench {
                     && let Some(Decision::Fence(b)) = Decision::from_msg(&tx.msg)
                 {
                     seen.fence_decisions.push(b);
+                }
+                if let (Dest::Peers, MavMessage::HEARTBEAT(h)) = (tx.dest, &tx.msg) {
+                    seen.peer_heartbeats.push((self.t, h.system_status));
                 }
                 if tx.dest != Dest::Fc {
                     continue;
@@ -397,6 +402,44 @@ fn peer_two(b: &mut Bench) {
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
         }),
+    );
+}
+
+#[test]
+fn the_peer_heartbeat_goes_at_1_hz_and_at_once_when_it_changes() {
+    let mut b = Bench::new(FcConfig::px4(1), vec![1, 2]);
+    b.fly_formation(peer_two);
+    // While it says the same: MAVLink's 1 Hz, not the 10 Hz of the peer period.
+    let s = b.run(10.0, Faults::default(), peer_two, never);
+    let hb = &s.peer_heartbeats;
+    assert!((9..=11).contains(&hb.len()), "{hb:?}");
+    assert!(
+        hb.iter().all(|h| h.1 == MavState::MAV_STATE_ACTIVE),
+        "{hb:?}"
+    );
+    for w in hb.windows(2) {
+        assert!((0.95..=1.05).contains(&(w[1].0 - w[0].0)), "{hb:?}");
+    }
+    // When the pilot takes over, the companion says STANDBY at once, in every peer period
+    // for a quarter of a second, then at 1 Hz again.
+    let now = b.t;
+    assert!(b.fc.pilot_set_mode(now, Mode::Px4(Px4Mode::Posctl)));
+    let s = b.run(4.0, Faults::default(), peer_two, never);
+    let hb = &s.peer_heartbeats;
+    let first = hb
+        .iter()
+        .find(|h| h.1 == MavState::MAV_STATE_STANDBY)
+        .unwrap_or_else(|| panic!("no STANDBY: {hb:?}\n{}", b.log))
+        .0;
+    let burst = hb.iter().filter(|h| h.0 >= first && h.0 < first + 0.25);
+    assert!(burst.count() >= 3, "{hb:?}");
+    let later = hb
+        .iter()
+        .filter(|h| h.0 >= first + 0.3 && h.0 < first + 3.3);
+    assert_eq!(later.count(), 3, "{hb:?}");
+    assert!(
+        hb.iter()
+            .all(|h| h.0 < first || h.1 == MavState::MAV_STATE_STANDBY)
     );
 }
 

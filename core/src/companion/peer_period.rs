@@ -1,5 +1,6 @@
-//! What the companion broadcasts every peer period: its position, heartbeat, swarm status
-//! and slot, its last setpoint, the silent vehicles it keeps clear of, and its silent plan.
+//! What the companion broadcasts every peer period: its position, swarm status and slot,
+//! its heartbeat (at 1 Hz, and at once when it changes), its last setpoint, the silent
+//! vehicles it keeps clear of, and its silent plan.
 
 use super::*;
 
@@ -51,7 +52,34 @@ fn commanded(t: f64, v: [f32; 3]) -> MavMessage {
     })
 }
 
+/// After a change in what our HEARTBEAT says, it goes to the peers in every peer period
+/// for this long, s: one lost frame delays the change by a peer period, not by a
+/// heartbeat period.
+const HEARTBEAT_CHANGE_S: f64 = 0.25;
+
 impl Companion {
+    /// Whether the peer period sends `hb`, our HEARTBEAT: at `heartbeat_hz` (MAVLink's
+    /// 1 Hz) while it says the same, and at once, for [`HEARTBEAT_CHANGE_S`], when it says
+    /// something new (ready, STANDBY, the slots known ready).
+    fn heartbeat_due(&mut self, now: f64, hb: &MavMessage) -> bool {
+        let MavMessage::HEARTBEAT(h) = hb else {
+            return true;
+        };
+        let said = (h.custom_mode, h.system_status as u8);
+        if self.sup.hb_said != Some(said) {
+            self.sup.hb_said = Some(said);
+            self.sup.hb_changed = now;
+        }
+        // Half a peer period early: the periods are not exact multiples.
+        let every = 1.0 / self.cfg.heartbeat_hz - 0.5 / self.cfg.peer_hz;
+        let due = now - self.sup.hb_changed < HEARTBEAT_CHANGE_S
+            || self.sup.hb_shared.is_none_or(|t| now - t >= every);
+        if due {
+            self.sup.hb_shared = Some(now);
+        }
+        due
+    }
+
     /// The peer period: our position, readiness, swarm status and slot to the peers; the
     /// network picture and the refusal counters to the log.
     pub(super) fn peer_period(&mut self, now: f64) {
@@ -59,7 +87,9 @@ impl Companion {
             self.send(Dest::Peers, m);
         }
         let hb = self.agent.heartbeat(now);
-        self.send(Dest::Peers, hb);
+        if self.heartbeat_due(now, &hb) {
+            self.send(Dest::Peers, hb);
+        }
         if let Some(m) = self.agent.swarm_status(now) {
             self.send(Dest::Peers, m);
         }
