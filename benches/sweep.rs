@@ -1,14 +1,11 @@
-//! Sweep throughput: runs per second of `cmufc sweep`'s own code (`src/sweep.rs`, included
-//! here), with 1 job and with every core, over the same seeds.
+//! Sweep throughput: runs per second of `cmufc sweep`'s own code (`cmufc::sweep`), with 1
+//! job and with every core, over the same seeds.
 //!
 //! Run: `cargo bench --bench sweep` (prints medians; not a pass/fail test).
 //! `CMUFC_BENCH_RUNS` sets the repetitions (default 5), `CMUFC_BENCH_SEEDS` the seeds per
 //! repetition (default 8). On a shared machine the all-jobs figure depends on what else runs.
 
-#[allow(dead_code)]
-#[path = "../src/sweep.rs"]
-mod sweep;
-
+use cmufc::sweep;
 use cmufc_core::mission::Controller;
 use cmufc_sitl::scenario::Scenario;
 use std::path::Path;
@@ -52,7 +49,8 @@ fn main() {
             let (mut r, mut c) = (Vec::new(), Vec::new());
             for _ in 0..reps {
                 let (t0, c0) = (Instant::now(), cpu_s());
-                let out = sweep::sweep(&sc, &p, &[ctrl], 1..1 + seeds, jobs, &|| {});
+                let all: Vec<u64> = (1..1 + seeds).collect();
+                let out = sweep::sweep(&sc, &p, &[ctrl], &all, jobs, &|| {});
                 let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_s() - c0);
                 assert_eq!(out[0].1.len() as u64, seeds);
                 std::hint::black_box(out);

@@ -39,7 +39,7 @@ enum Cmd {
     Sim(simcmd::SimArgs),
     /// Monte Carlo sweep: run a scenario over seeds S..S+N in parallel, write sweep.json.
     #[command(
-        after_help = "Each seed resolves the scenario's random ranges (obstacles, interferers and their power, start jitter). A run succeeds when it reaches the target with no l_min violation and no disconnection longer than 20 s. sweep.json depends only on the seeds, not on --jobs.\n\nExamples:\n  cmufc sweep config/scenarios/paper-complex.toml --runs 100\n  cmufc sweep config/scenarios/paper-interference.toml --runs 20 --seed 100 --controller apf --jobs 1\n  cmufc sweep config/scenarios/paper-complex.toml --runs 50 --controller cmufc --out runs/pc-sweep"
+        after_help = "Each seed resolves the scenario's random ranges (obstacles, interferers and their power, start jitter). A run succeeds when it reaches the target with no l_min violation and no disconnection longer than 20 s. sweep.json depends only on the seeds, not on --jobs.\n\nExamples:\n  cmufc sweep config/scenarios/paper-complex.toml --runs 100\n  cmufc sweep config/scenarios/paper-interference.toml --runs 20 --seed 100 --controller apf --jobs 1\n  cmufc sweep config/scenarios/paper-complex.toml --runs 50 --controller cmufc --out runs/pc-sweep\n\nOn a cluster (docs/cluster.md): each shard runs every N-th seed, and the merge gives the sweep.json of one unsharded run:\n  cmufc sweep config/scenarios/paper-complex.toml --runs 1000 --shard 2/4 --out runs/pc/shard-2\n  cmufc sweep merge runs/pc/shard-*"
     )]
     Sweep(sweep::SweepArgs),
     /// Run the onboard daemon for one vehicle (PX4 offboard or ArduPilot GUIDED).

@@ -7,6 +7,12 @@
 //! number of jobs or on which thread ran what: `sweep.json` holds no wall times.
 //! `runs.jsonl` beside it holds one line per run, in controller and seed order, so that a
 //! single seed (say, one that lost a link) can be found and flown again with `cmufc sim`.
+//!
+//! `--shard I/N` runs one N-th of the seeds, for a cluster; `cmufc sweep merge` rebuilds
+//! `sweep.json` from the shards ([`shard`], docs/cluster.md).
+
+mod shard;
+pub use shard::{Manifest, MergeArgs, Shard, ShardArg};
 
 use anyhow::Context;
 use cmufc_core::mission::Controller;
@@ -22,12 +28,17 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Arguments of `cmufc sweep`.
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SweepArgs {
+    /// `merge`: rebuild sweep.json from the shards of a sweep.
+    #[command(subcommand)]
+    pub cmd: Option<SweepCmd>,
     /// Scenario file.
-    pub scenario: PathBuf,
+    #[arg(required = true)]
+    pub scenario: Option<PathBuf>,
     /// Number of seeds per controller (S..S+N).
-    #[arg(long)]
-    pub runs: u64,
+    #[arg(long, required = true)]
+    pub runs: Option<u64>,
     /// First seed S (default: the scenario's).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -45,6 +56,20 @@ pub struct SweepArgs {
     /// `[sim] interference`, `configured`).
     #[arg(long, value_enum)]
     pub interference: Option<InterferenceArg>,
+    /// Run only shard I of N (I from 0): the seeds S+k with k mod N = I. `auto` takes I and
+    /// N from a Slurm job array, or I from a Kubernetes Indexed Job with `auto/N`. The
+    /// shard writes runs.jsonl and shard.json (default folder: shard-I-of-N in the sweep's);
+    /// `cmufc sweep merge` joins them (docs/cluster.md).
+    #[arg(long)]
+    pub shard: Option<ShardArg>,
+}
+
+/// The subcommands of `cmufc sweep`.
+#[derive(clap::Subcommand, Debug)]
+pub enum SweepCmd {
+    /// Rebuild sweep.json, runs.jsonl and the table from the folders of a sharded sweep
+    /// (`--shard`), checking that they are shards of one sweep and that no seed is missing.
+    Merge(MergeArgs),
 }
 
 /// What the daemons are told of the world's interference (docs/algorithm.md §3.26).
@@ -384,14 +409,14 @@ pub fn sweep(
     sc: &Scenario,
     path: &Path,
     controllers: &[Controller],
-    seeds: std::ops::Range<u64>,
+    seeds: &[u64],
     jobs: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Vec<(Controller, Vec<RunOutcome>)> {
     let tasks: Vec<(usize, Controller, u64)> = controllers
         .iter()
         .enumerate()
-        .flat_map(|(c, &ctrl)| seeds.clone().map(move |s| (c, ctrl, s)))
+        .flat_map(|(c, &ctrl)| seeds.iter().map(move |&s| (c, ctrl, s)))
         .collect();
     let results: Vec<Mutex<Option<RunOutcome>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
@@ -422,21 +447,35 @@ pub fn sweep(
 
 /// Runs `cmufc sweep`.
 pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
-    anyhow::ensure!(a.runs >= 1, "--runs must be at least 1");
-    let mut sc = Scenario::load(&a.scenario)?;
+    if let Some(SweepCmd::Merge(m)) = a.cmd {
+        return shard::merge_cmd(m);
+    }
+    let (Some(path), Some(runs)) = (a.scenario, a.runs) else {
+        anyhow::bail!("a scenario file and --runs are needed (or `cmufc sweep merge DIR...`)");
+    };
+    anyhow::ensure!(runs >= 1, "--runs must be at least 1");
+    let mut sc = Scenario::load(&path)?;
     if let Some(k) = a.interference {
         sc.sim.interference = k.into();
     }
     let first = a.seed.unwrap_or(sc.seed);
     let end = first
-        .checked_add(a.runs)
+        .checked_add(runs)
         .context("--seed + --runs overflows")?;
     let jobs = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
+    let shard = a
+        .shard
+        .map(|s| s.resolve(|k| std::env::var(k).ok()))
+        .transpose()?;
+    let seeds: Vec<u64> = match shard {
+        Some(s) => s.seeds(first, runs),
+        None => (first..end).collect(),
+    };
     let controllers = a.controller.controllers();
-    let total = a.runs * controllers.len() as u64;
+    let total = seeds.len() as u64 * controllers.len() as u64;
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -447,58 +486,108 @@ pub fn run_cmd(a: SweepArgs) -> anyhow::Result<ExitCode> {
     );
     bar.set_prefix(format!("sweep {}", sc.name));
     let wall = std::time::Instant::now();
-    let per = sweep(&sc, &a.scenario, &controllers, first..end, jobs, &|| {
-        bar.inc(1)
-    });
+    let per = sweep(&sc, &path, &controllers, &seeds, jobs, &|| bar.inc(1));
     bar.finish_and_clear();
     let elapsed = wall.elapsed().as_secs_f64();
 
-    let stats: BTreeMap<&str, ControllerStats> = per
-        .iter()
-        .map(|(c, o)| (c.name(), aggregate(&sc.name, first, o)))
-        .collect();
-    let out = a.out.unwrap_or_else(|| {
+    let out_given = a.out.is_some();
+    let mut out = a.out.unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/{}-sweep{}",
             sc.name,
             knowledge_suffix(sc.sim.interference)
         ))
     });
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let path = out.join("sweep.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&stats)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
-    let mut lines = String::new();
-    for (c, outcomes) in &per {
-        for o in outcomes {
-            lines += &(serde_json::to_string(&o.json_line(*c))? + "\n");
-        }
+    if let (Some(s), false) = (shard, out_given) {
+        out = out.join(format!("shard-{}-of-{}", s.index, s.count));
     }
-    let runs_path = out.join("runs.jsonl");
-    std::fs::write(&runs_path, lines)
-        .with_context(|| format!("writing {}", runs_path.display()))?;
-
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let runs_path = write_runs(&out, &per)?;
+    let what = match shard {
+        Some(s) => format!(
+            "shard {}/{} of seeds {first}..{end}: {} seeds",
+            s.index,
+            s.count,
+            seeds.len()
+        ),
+        None => format!("seeds {first}..{end}"),
+    };
     println!(
-        "{}: seeds {first}..{end} ({} runs per controller, interference {}), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
+        "{}: {what} ({} runs per controller, interference {}), {total} runs on {jobs} jobs in {elapsed:.1} s ({:.1} runs/s)",
         sc.name,
-        a.runs,
+        seeds.len(),
         sc.sim.interference.name(),
         total as f64 / elapsed.max(1e-9)
     );
-    let order: Vec<&ControllerStats> = controllers
+    let stats = aggregate_all(&sc.name, first, &per);
+    let order: Vec<&ControllerStats> = per
         .iter()
-        .filter_map(|c| stats.get(c.name()))
+        .filter_map(|(c, _)| stats.get(c.name()))
         .collect();
     let names: Vec<&str> = controllers.iter().map(|c| c.name()).collect();
     print_table(&names, &order);
     println!();
-    println!(
-        "sweep.json in {}, one line per run in {}",
-        path.display(),
-        runs_path.display()
-    );
+    match shard {
+        Some(s) => {
+            let m = Manifest::new(&sc, &path, first, runs, &controllers, s)?;
+            let mpath = out.join(shard::MANIFEST);
+            std::fs::write(&mpath, serde_json::to_string_pretty(&m)? + "\n")
+                .with_context(|| format!("writing {}", mpath.display()))?;
+            println!(
+                "one line per run in {}; join the shards with `cmufc sweep merge`",
+                runs_path.display()
+            );
+        }
+        None => {
+            let path = write_sweep_json(&out, &stats)?;
+            println!(
+                "sweep.json in {}, one line per run in {}",
+                path.display(),
+                runs_path.display()
+            );
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
+
+/// Each controller's aggregate, by name (`sweep.json`'s object).
+pub fn aggregate_all<'a>(
+    scenario: &str,
+    first_seed: u64,
+    per: &'a [(Controller, Vec<RunOutcome>)],
+) -> BTreeMap<&'a str, ControllerStats> {
+    per.iter()
+        .map(|(c, o)| (c.name(), aggregate(scenario, first_seed, o)))
+        .collect()
+}
+
+/// Writes `sweep.json` into `out`; returns its path.
+fn write_sweep_json(
+    out: &Path,
+    stats: &BTreeMap<&str, ControllerStats>,
+) -> anyhow::Result<PathBuf> {
+    let path = out.join("sweep.json");
+    std::fs::write(&path, serde_json::to_string_pretty(stats)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// Writes `runs.jsonl` into `out`, one line per run in controller and seed order; returns
+/// its path.
+fn write_runs(out: &Path, per: &[(Controller, Vec<RunOutcome>)]) -> anyhow::Result<PathBuf> {
+    let mut lines = String::new();
+    for (c, outcomes) in per {
+        for o in outcomes {
+            lines += &(serde_json::to_string(&o.json_line(*c))? + "\n");
+        }
+    }
+    let path = out.join(RUNS_FILE);
+    std::fs::write(&path, lines).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// The per-run results beside `sweep.json`, and in each shard's folder.
+pub const RUNS_FILE: &str = "runs.jsonl";
 
 /// `v` with `prec` decimals and `unit`, or "-".
 fn opt(v: Option<f64>, prec: usize, unit: &str) -> String {

@@ -27,6 +27,7 @@ fn tempdir(tag: &str) -> PathBuf {
 mod assembly;
 mod cli;
 mod cli_polish;
+mod cluster;
 mod interference;
 mod paper_scenarios;
 mod repair;
