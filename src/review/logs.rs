@@ -8,6 +8,8 @@ use cmufc_core::swarm_id::SwarmId;
 pub(super) struct Fix {
     pub(super) t_us: u64,
     pub(super) pos: Ne,
+    /// Down of the mission origin, m (NED).
+    pub(super) down: f64,
     pub(super) vel: Ne,
 }
 
@@ -398,6 +400,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
                         v.fixes.push(Fix {
                             t_us,
                             pos: ne(p[0], p[1]),
+                            down: p[2],
                             vel,
                         });
                     }

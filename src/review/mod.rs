@@ -60,6 +60,11 @@ pub struct ReviewArgs {
     /// Output folder (default: the run folder, or the folder of the first log).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write the flight as one MCAP file for Foxglove: each vehicle's fixes
+    /// (LocationFix) and ticks, the formation's scene (SceneUpdate: vehicles, links, R_c) and
+    /// metrics, and the events (Log).
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
 }
 
 /// Rate of the common review grid, Hz.
@@ -90,6 +95,7 @@ const FENCE_C: RGBColor = RGBColor(120, 60, 20);
 mod analysis;
 mod charts;
 mod figures;
+mod foxglove;
 mod logs;
 mod report;
 mod table;
@@ -146,6 +152,10 @@ pub fn run_cmd(a: ReviewArgs) -> Result<ExitCode> {
     let html_path = out.join("report.html");
     std::fs::write(&html_path, report(&rv, &rows, &figs, &out))
         .with_context(|| format!("writing {}", html_path.display()))?;
+    let mcap = match &a.mcap {
+        Some(p) => Some((p, foxglove::write_mcap(&rv, p)?)),
+        None => None,
+    };
     print_table(&rows);
     for v in &rv.vehicles {
         for p in v.parts.iter().filter(|p| p.refused() != "-") {
@@ -163,6 +173,17 @@ pub fn run_cmd(a: ReviewArgs) -> Result<ExitCode> {
     println!("outputs in {}/", out.display());
     for f in ["summary.json", "report.html"] {
         println!("  {}", out.join(f).display());
+    }
+    if let Some((p, counts)) = &mcap {
+        let total: u64 = counts.values().sum();
+        println!(
+            "  {} (MCAP for Foxglove: {total} messages on {} topics)",
+            p.display(),
+            counts.len()
+        );
+        for (topic, n) in counts {
+            println!("    {topic}: {n}");
+        }
     }
     for f in &figs {
         println!(

@@ -24,7 +24,7 @@ const ORIGIN: &str = "47.397742,8.545594,488";
 const SYSIDS: [u64; 5] = [1, 2, 3, 4, 5];
 
 /// The Python interpreter that can import pymavlink, if any.
-fn python() -> Option<PathBuf> {
+pub(crate) fn python() -> Option<PathBuf> {
     static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
     PY.get_or_init(|| {
         let imports = |p: &Path| {
@@ -51,7 +51,7 @@ fn python() -> Option<PathBuf> {
     .clone()
 }
 
-fn python_or_skip(test: &str) -> Option<PathBuf> {
+pub(crate) fn python_or_skip(test: &str) -> Option<PathBuf> {
     let p = python();
     if p.is_none() {
         // Straight to the stderr handle: libtest does not capture it, so the skip shows.
@@ -63,7 +63,7 @@ fn python_or_skip(test: &str) -> Option<PathBuf> {
     p
 }
 
-fn script(name: &str) -> PathBuf {
+pub(crate) fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/interop")
         .join(name)

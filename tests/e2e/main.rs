@@ -48,6 +48,7 @@ impl Drop for Cpu {
 mod check;
 mod failsafe;
 mod field_path;
+mod foxglove;
 mod interop;
 mod launch;
 mod launch_repair;
