@@ -399,6 +399,13 @@ impl LawContext {
         for k in 0..n.min(inp.swarm.len()) {
             if let Some(s) = inp.swarm[k] {
                 let slot = leader_now + self.formation.slot_offset_along(k, st.scale, fwd_now);
+                let d = (s.pos - slot).norm();
+                // Only a distance beyond the largest so far can change the lag: the discs
+                // below are looked at for those alone (the same lag, without passing over
+                // every silent vehicle for every slot).
+                if d.is_nan() || d <= lag {
+                    continue;
+                }
                 // A slot in a silent vehicle's disc frees itself only when the leader moves
                 // on: the vehicle waiting at the disc's edge does not hold it back. Nor does
                 // one whose straight way to its slot crosses a disc: it goes round as the
@@ -408,7 +415,7 @@ impl LawContext {
                 {
                     continue;
                 }
-                lag = lag.max((s.pos - slot).norm());
+                lag = d;
             }
         }
         let links_now = if cmufc {
