@@ -1,7 +1,7 @@
 //! `cmufc review --mcap` of the bundled vehicle-loss flight, read back with the `mcap`
 //! package from PyPI (tests/interop/mcap_read.py; not the crate that wrote it): every
 //! channel under its Foxglove schema, and each one's message count as the logs give it.
-//! No sockets: virtual time only.
+//! No sockets: virtual time only, but a core's worth of work (`crate::cpu`).
 
 use crate::interop::{python_or_skip, script};
 use cmufc_core::proto::{COMP_AUTOPILOT, MavMessage};
@@ -58,6 +58,8 @@ fn the_vehicle_loss_flight_reads_back_from_mcap_with_every_channel_and_count() {
     let _ = std::fs::remove_dir_all(&dir);
     let run = dir.join("run");
     let bin = env!("CARGO_BIN_EXE_cmufc");
+    // The simulation, the review and the reader: a core, beside the real-time flights.
+    let _cpu = crate::cpu(3);
     let o = Command::new(bin)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args([
