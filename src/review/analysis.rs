@@ -17,7 +17,20 @@ pub(super) struct Grid {
     pub(super) rc_law: Vec<f64>,
     /// Which of them `rc` is.
     pub(super) rc_source: RcSource,
+    /// The slot each vehicle holds (its `ASSIGNED` decisions; its designed slot before
+    /// the first), [`GONE`] once its log has ended: then its position, speed and R_c are
+    /// NaN.
+    pub(super) slot: Vec<u16>,
 }
+
+/// [`Grid::slot`] of a vehicle whose log has ended (or that no slot of the formation
+/// names).
+pub(super) const GONE: u16 = u16::MAX;
+
+/// A vehicle leaves the grid this long after its last own-FC fix, µs (a fix period of the
+/// slowest stream, 4 Hz): its log ended (it was lost, or its logging stopped), and the
+/// others fly on without it. Held longer, where it was would stand in the others' way.
+const GONE_AFTER_US: i64 = 250_000;
 
 /// Where the review's R_c comes from (`Grid::rc`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,6 +49,39 @@ impl Grid {
     }
     pub(super) fn at(&self, s: usize, k: usize) -> usize {
         s * self.n + k
+    }
+    /// Whether vehicle `k`'s log has ended by step `s`.
+    pub(super) fn gone(&self, s: usize, k: usize) -> bool {
+        self.slot[self.at(s, k)] == GONE
+    }
+    /// The vehicles of step `s` by slot, of `slots` slots: the first vehicle (in order)
+    /// that holds it.
+    pub(super) fn occupants(&self, s: usize, slots: usize) -> Vec<Option<usize>> {
+        let mut occ = vec![None; slots];
+        for k in 0..self.n {
+            if let Some(o) = occ.get_mut(usize::from(self.slot[self.at(s, k)])) {
+                o.get_or_insert(k);
+            }
+        }
+        occ
+    }
+    /// The ends of each of `links` (slot pairs) at step `s`, as vehicle indices: None
+    /// while a slot is vacant.
+    pub(super) fn link_ends(
+        &self,
+        s: usize,
+        slots: usize,
+        links: &[(usize, usize)],
+    ) -> Vec<Option<(usize, usize)>> {
+        let occ = self.occupants(s, slots);
+        (links.iter())
+            .map(|&(a, b)| {
+                Some((
+                    occ.get(a).copied().flatten()?,
+                    occ.get(b).copied().flatten()?,
+                ))
+            })
+            .collect()
     }
 }
 
@@ -84,8 +130,13 @@ pub(super) struct Review {
     pub(super) vehicles: Vec<Vehicle>,
     pub(super) zero_us: u64,
     pub(super) grid: Grid,
-    /// Designed links as vehicle indices.
+    /// Designed links, as slot pairs; their ends at a step are [`Grid::link_ends`].
     pub(super) links: Vec<(usize, usize)>,
+    /// Slots of the formation.
+    pub(super) slots: usize,
+    /// The vehicle pairs each designed link joined, in the order they first did (a repair
+    /// puts other vehicles at its ends).
+    pub(super) link_pairs: Vec<Vec<(usize, usize)>>,
     pub(super) link_len: Vec<Vec<f64>>,
     pub(super) link_range: Vec<Vec<f64>>,
     pub(super) lambda2: Vec<f64>,
@@ -269,12 +320,20 @@ pub(super) fn analyse(
         let id = *slots.get(slot)?;
         vehicles.iter().position(|v| v.id == id)
     };
-    let links: Vec<(usize, usize)> = (ctx.formation.links().iter())
-        .filter_map(|&(a, b)| Some((index_of(a)?, index_of(b)?)))
+    let links: Vec<(usize, usize)> = ctx.formation.links().to_vec();
+    // Each vehicle's slot: its designed one, then what its `ASSIGNED` decisions say.
+    let designed_slot: Vec<u16> = (0..n)
+        .map(|k| {
+            (0..slots.len())
+                .find(|&s| index_of(s) == Some(k))
+                .and_then(|s| u16::try_from(s).ok())
+                .unwrap_or(GONE)
+        })
         .collect();
 
     eprintln!("computing metrics");
-    // The common grid: the span where every vehicle has a fix.
+    // The common grid: from when every vehicle has a fix to the last fix of any; a vehicle
+    // leaves it when its log ends.
     let zero_us = vehicles.iter().map(|v| v.side.base_us).min().unwrap_or(0);
     let rel = |t: u64| t as i64 - zero_us as i64;
     let first = vehicles
@@ -282,10 +341,10 @@ pub(super) fn analyse(
         .map(|v| rel(v.fixes[0].t_us))
         .max()
         .unwrap_or(0);
-    let last = (vehicles.iter())
+    let ends: Vec<i64> = (vehicles.iter())
         .map(|v| rel(v.fixes[v.fixes.len() - 1].t_us))
-        .min()
-        .unwrap_or(0);
+        .collect();
+    let last = ends.iter().copied().max().unwrap_or(0);
     let (k0, k1) = (
         first.div_euclid(GRID_US) + i64::from(first.rem_euclid(GRID_US) != 0),
         last.div_euclid(GRID_US),
@@ -306,13 +365,31 @@ pub(super) fn analyse(
             None if vehicles.iter().any(|v| v.sensing.sensed) => RcSource::Sensed,
             None => RcSource::Model,
         },
+        slot: Vec::with_capacity(steps * n),
     };
     let mut idx = vec![0usize; n];
     let mut law_idx = vec![0usize; n];
+    let mut slot_idx = vec![0usize; n];
     for k in k0..=k1 {
         let g = k * GRID_US;
         grid.t.push(g as f64 / 1e6);
         for (i, v) in vehicles.iter().enumerate() {
+            if g > ends[i] + GONE_AFTER_US {
+                grid.pos.push(ne(f64::NAN, f64::NAN));
+                grid.speed.push(f64::NAN);
+                grid.rc_law.push(f64::NAN);
+                grid.rc.push(f64::NAN);
+                grid.slot.push(GONE);
+                continue;
+            }
+            let a = &v.assigned;
+            while slot_idx[i] < a.len() && rel(a[slot_idx[i]].0) <= g {
+                slot_idx[i] += 1;
+            }
+            grid.slot.push(match slot_idx[i] {
+                0 => designed_slot[i],
+                j => u16::try_from(a[j - 1].1).unwrap_or(GONE),
+            });
             while idx[i] + 1 < v.fixes.len() && rel(v.fixes[idx[i] + 1].t_us) <= g {
                 idx[i] += 1;
             }
@@ -339,32 +416,43 @@ pub(super) fn analyse(
 
     // Per grid step: the usable-link graph, designed links, distances
     // (cmufc_sitl::metrics, as the simulator computes them).
+    // The designed links are those of the slots' current occupants, as in `cmufc sim`.
     let mut metrics = FlightMetrics::new(&mission, ctx.route.length());
-    let flying = vec![false; n];
     let mut lambda2 = Vec::with_capacity(steps);
     let mut max_speed = Vec::with_capacity(steps);
     let mut link_len = vec![Vec::with_capacity(steps); links.len()];
     let mut link_range = vec![Vec::with_capacity(steps); links.len()];
+    let mut link_pairs = vec![Vec::new(); links.len()];
     let mut min_rc = (f64::INFINITY, 0usize);
     for s in 0..steps {
         let at = grid.at(s, 0)..grid.at(s, 0) + n;
         let (pos, rc) = (&grid.pos[at.clone()], &grid.rc[at.clone()]);
-        metrics.safety(pos, &flying);
-        let c = metrics.connectivity(grid.t[s], pos, rc, &flying, links.iter().copied());
-        lambda2.push(
-            c.lambda2.unwrap_or_else(|| {
-                algebraic_connectivity(n, metrics.usable_links().iter().copied())
-            }),
-        );
+        let gone: Vec<bool> = (0..n).map(|k| grid.gone(s, k)).collect();
+        let ends = grid.link_ends(s, slots.len(), &links);
+        metrics.safety(pos, &gone);
+        let c = metrics.connectivity(grid.t[s], pos, rc, &gone, ends.iter().flatten().copied());
+        let live = gone.iter().filter(|g| !**g).count();
+        lambda2.push(c.lambda2.unwrap_or_else(|| {
+            algebraic_connectivity(live, metrics.usable_links().iter().copied())
+        }));
         for &r in rc {
             if r < min_rc.0 {
                 min_rc = (r, s);
             }
         }
-        for (l, &(a, b)) in links.iter().enumerate() {
-            link_len[l].push((pos[a] - pos[b]).norm());
-            link_range[l].push(rc[a].min(rc[b]));
+        for (l, e) in ends.iter().enumerate() {
+            let (len, range) = e.map_or((f64::NAN, f64::NAN), |(a, b)| {
+                ((pos[a] - pos[b]).norm(), rc[a].min(rc[b]))
+            });
+            link_len[l].push(len);
+            link_range[l].push(range);
+            if let Some(p) = *e
+                && !link_pairs[l].contains(&p)
+            {
+                link_pairs[l].push(p);
+            }
         }
+        // NaN (gone) is left out: f64::max takes the other.
         max_speed.push(grid.speed[at].iter().copied().fold(0.0, f64::max));
     }
 
@@ -397,7 +485,9 @@ pub(super) fn analyse(
             .iter()
             .any(|s| !s.from_fc && s.text.starts_with("all peers lost"))
     });
-    let said: Vec<Option<u64>> = (vehicles.iter())
+    // Of the vehicles still logging at the end: a vehicle lost on the way arrives nowhere.
+    let stayed: Vec<usize> = (0..n).filter(|&k| !grid.gone(steps - 1, k)).collect();
+    let said: Vec<Option<u64>> = (stayed.iter().map(|&k| &vehicles[k]))
         .map(|v| {
             let mut r = v.texts.iter().filter(|s| !s.from_fc);
             r.find(|s| s.text.to_lowercase().contains("target reached"))
@@ -409,14 +499,17 @@ pub(super) fn analyse(
     } else if failsafe_end {
         None
     } else {
-        let finals: Option<Vec<Ne>> = (vehicles.iter())
-            .map(|v| v.ticks.iter().rev().find_map(Tick::slot))
+        let finals: Option<Vec<Ne>> = (stayed.iter())
+            .map(|&k| vehicles[k].ticks.iter().rev().find_map(Tick::slot))
             .collect();
         finals.and_then(|finals| {
             let r = mission.arrival_radius_m;
-            let first_within =
-                |k: usize| (0..steps).find(|&s| (grid.pos[grid.at(s, k)] - finals[k]).norm() <= r);
-            let last = (0..n).map(first_within).collect::<Option<Vec<_>>>()?;
+            let first_within = |(k, fin): (&usize, &Ne)| {
+                (0..steps).find(|&s| (grid.pos[grid.at(s, *k)] - fin).norm() <= r)
+            };
+            let last = (stayed.iter().zip(&finals))
+                .map(first_within)
+                .collect::<Option<Vec<_>>>()?;
             last.into_iter().max().map(|s| grid.t[s])
         })
     };
@@ -480,6 +573,8 @@ pub(super) fn analyse(
         zero_us,
         grid,
         links,
+        slots: slots.len(),
+        link_pairs,
         link_len,
         link_range,
         lambda2,

@@ -13,8 +13,10 @@ pub(super) fn draw_map<DB: DrawingBackend>(
     let (plot_area, legend_area) = body.split_horizontally(WIDTH - LEGEND_W);
     let tracks: Vec<Vec<(f64, f64)>> = (0..g.n)
         .map(|k| {
+            // Up to the end of its log.
             thin(g.steps())
                 .map(|s| g.pos[g.at(s, k)])
+                .filter(|p| p.x.is_finite() && p.y.is_finite())
                 .map(|p| (p.y, p.x))
                 .collect()
         })
@@ -64,6 +66,9 @@ pub(super) fn draw_map<DB: DrawingBackend>(
     for (set, &s) in rv.circle_steps.iter().enumerate() {
         for (k, v) in rv.vehicles.iter().enumerate() {
             let i = g.at(s, k);
+            if g.gone(s, k) {
+                continue;
+            }
             // Segments of about 4 px: much shorter ones render as dots in the bitmap.
             let around = std::f64::consts::TAU * g.rc[i] * px_per_m;
             let segments = (around / 4.0).clamp(24.0, 720.0) as u32;
@@ -95,7 +100,7 @@ pub(super) fn draw_map<DB: DrawingBackend>(
     };
     // Positions at the circle times (hollow), then the final positions.
     for &s in &rv.circle_steps[..2] {
-        let marks = (0..g.n).map(|k| {
+        let marks = (0..g.n).filter(|&k| !g.gone(s, k)).map(|k| {
             let p = g.pos[g.at(s, k)];
             EmptyElement::at((p.y, p.x))
                 + Circle::new((0, 0), 5, WHITE.filled())
@@ -156,9 +161,10 @@ pub(super) fn draw_map<DB: DrawingBackend>(
         let label = &labels[set];
         let (tw, th) = root.estimate_text_size(label, &style).map_err(pe)?;
         let (tw, th) = (tw as i32, th as i32);
-        let c = (0..g.n).map(|k| g.pos[g.at(s, k)]).sum::<Ne>() / g.n as f64;
-        let south = (0..g.n)
-            .map(|k| g.pos[g.at(s, k)].x)
+        let live: Vec<usize> = (0..g.n).filter(|&k| !g.gone(s, k)).collect();
+        let c = live.iter().map(|&k| g.pos[g.at(s, k)]).sum::<Ne>() / live.len().max(1) as f64;
+        let south = (live.iter())
+            .map(|&k| g.pos[g.at(s, k)].x)
             .fold(f64::INFINITY, f64::min);
         // Below the formation's southernmost UAV, centred on the formation.
         let mut px = (c.y - xr.0) * ppx - tw as f64 / 2.0;
@@ -196,8 +202,15 @@ pub(super) fn draw_map<DB: DrawingBackend>(
     .into_iter()
     .flatten()
     .collect();
+    let end = g.steps() - 1;
     for (k, v) in rv.vehicles.iter().enumerate() {
-        legend.push((Key::Line(series_colour(k)), format!("UAV {}", v.id)));
+        let label = if g.gone(end, k) {
+            let last = v.fixes.last().map_or(0.0, |f| rv.secs(f.t_us));
+            format!("UAV {} (log ends {last:.1} s)", v.id)
+        } else {
+            format!("UAV {}", v.id)
+        };
+        legend.push((Key::Line(series_colour(k)), label));
     }
     legend.push((Key::Dot(RGBColor(60, 60, 60)), "final position".into()));
     for (k, v) in rv.vehicles.iter().enumerate() {
@@ -263,8 +276,7 @@ pub(super) fn draw_links<DB: DrawingBackend>(
     let t = &rv.grid.t;
     let n = rv.links.len();
     for (l, panel) in body.split_evenly((n, 1)).iter().enumerate() {
-        let (a, b) = rv.links[l];
-        let (ia, ib) = (rv.vehicles[a].id, rv.vehicles[b].id);
+        let ends = link_label(rv, l);
         let (len, range) = (&rv.link_len[l], &rv.link_range[l]);
         let (plot_area, legend_area) = panel.split_horizontally(WIDTH - LEGEND_W);
         let max_len = span(len.iter().copied()).map_or(0.0, |s| s.1.max(0.0));
@@ -274,13 +286,13 @@ pub(super) fn draw_links<DB: DrawingBackend>(
         let top = (1.1 * max_len.max(max_range)).min(cap).max(1.0);
         let last = l + 1 == n;
         let mut chart = ChartBuilder::on(&plot_area)
-            .caption(format!("link {ia}-{ib}"), (FONT, 18))
+            .caption(format!("link {ends}"), (FONT, 18))
             .margin(8)
             .x_label_area_size(if last { 45 } else { 28 })
             .y_label_area_size(75)
             .build_cartesian_2d(t0..t1, 0.0..top)
             .map_err(pe)?;
-        notes.axes(&format!("link {ia}-{ib}"), (t0, t1), (0.0, top));
+        notes.axes(&format!("link {ends}"), (t0, t1), (0.0, top));
         let mut mesh = chart.configure_mesh();
         mesh.y_desc("m").x_labels(15).y_labels(5);
         if last {
@@ -291,26 +303,43 @@ pub(super) fn draw_links<DB: DrawingBackend>(
             .into_iter()
             .map(|(x0, x1)| Rectangle::new([(x0, 0.0), (x1, top)], SHADE.filled()));
         chart.draw_series(shades).map_err(pe)?;
+        // While a slot is vacant (its vehicle gone, not yet refilled) there is no link.
         let pts = |v: &[f64]| -> Vec<(f64, f64)> {
             thin(t.len())
+                .filter(|&i| v[i].is_finite())
                 .map(|i| (t[i], v[i].clamp(0.0, top)))
                 .collect()
         };
         let lengths = LineSeries::new(pts(len), series_colour(l).stroke_width(2));
         chart.draw_series(lengths).map_err(pe)?;
-        notes.series(format!("link {ia}-{ib} length"));
+        notes.series(format!("link {ends} length"));
         let ranges = DashedLineSeries::new(pts(range), 8, 5, BLACK.stroke_width(2));
         chart.draw_series(ranges).map_err(pe)?;
-        notes.series(format!("link {ia}-{ib} usable range"));
+        notes.series(format!("link {ends} usable range"));
         let clip = if max_range > top { " (clipped)" } else { "" };
         let legend = [
-            (Key::Line(series_colour(l)), format!("length d({ia},{ib})")),
+            (Key::Line(series_colour(l)), "length".into()),
             (Key::Dashed(BLACK), format!("usable range{clip}")),
             (Key::Band(SHADE), "not usable (d > range)".into()),
         ];
         draw_legend(&legend_area, 45, &legend)?;
     }
     Ok(())
+}
+
+/// Designed link `l` by the vehicles at its ends: "1-2", or "1-2, then 3-2" after a
+/// repair refilled a slot.
+fn link_label(rv: &Review, l: usize) -> String {
+    let id = |k: usize| rv.vehicles[k].id;
+    let pairs: Vec<String> = (rv.link_pairs[l].iter())
+        .map(|&(a, b)| format!("{}-{}", id(a), id(b)))
+        .collect();
+    if pairs.is_empty() {
+        let (a, b) = rv.links[l];
+        format!("slots {a}-{b} (never both held)")
+    } else {
+        pairs.join(", then ")
+    }
 }
 
 pub(super) fn draw_range<DB: DrawingBackend>(
@@ -357,7 +386,10 @@ pub(super) fn draw_range<DB: DrawingBackend>(
         RcSource::Model => "R_c",
     };
     for (k, v) in rv.vehicles.iter().enumerate() {
-        let pts = thin(g.steps()).map(|s| (g.t[s], g.rc[g.at(s, k)].min(top)));
+        let pts = thin(g.steps())
+            .map(|s| (g.t[s], g.rc[g.at(s, k)]))
+            .filter(|p| p.1.is_finite())
+            .map(|(t, r)| (t, r.min(top)));
         chart
             .draw_series(LineSeries::new(pts, series_colour(k).stroke_width(2)))
             .map_err(pe)?;

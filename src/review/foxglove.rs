@@ -260,9 +260,11 @@ pub(super) fn write_mcap(rv: &Review, path: &Path) -> Result<Counts> {
             .collect();
         let mut link_lines = Vec::new();
         let (mut worst, mut within) = (None::<f64>, 0u64);
-        for (l, &(a, b)) in rv.links.iter().enumerate() {
+        let ends = g.link_ends(s, rv.slots, &rv.links);
+        for (l, e) in ends.iter().enumerate() {
             let (len, range) = (rv.link_len[l][s], rv.link_range[l][s]);
             let ratio = len / range;
+            let Some((a, b)) = *e else { continue };
             if !ratio.is_finite() {
                 continue;
             }

@@ -103,6 +103,8 @@ pub(super) struct Vehicle {
     pub(super) slot_vects: Vec<Tick>,
     /// Times of the `EPOCH` decisions: each one assignment recomputation.
     pub(super) epochs: Vec<u64>,
+    /// `ASSIGNED` decisions: the vehicle's own slot from then on (time, slot index).
+    pub(super) assigned: Vec<(u64, usize)>,
     /// `DISAGREE` decisions: a peer's assignment disagreed with ours.
     pub(super) disagreements: u64,
     /// `FENCE` decisions: a breach of the mission fence began (true) or ended (false).
@@ -192,6 +194,7 @@ impl Vehicle {
             Decision::Escape(b) => self.tick_at(t_us).escape = b,
             Decision::Safety(b) => self.tick_at(t_us).safety = b,
             Decision::Epoch(_) => self.epochs.push(t_us),
+            Decision::Assigned(slot) => self.assigned.push((t_us, slot)),
             Decision::Disagree(_) => self.disagreements += 1,
             Decision::Fence(b) => self.fence.push((t_us, b)),
             Decision::IdAlarm(id) => self.id_alarms.push(id),
@@ -257,6 +260,7 @@ impl Vehicle {
         self.ticks.extend(ticks);
         self.slot_vects.extend(next.slot_vects);
         self.epochs.extend(next.epochs);
+        self.assigned.extend(next.assigned);
         self.disagreements += next.disagreements;
         self.fence.extend(next.fence);
         self.fence_cuts_outside_ticks += next.fence_cuts_outside_ticks;
@@ -361,6 +365,7 @@ pub(super) fn parse(path: PathBuf, side: Sidecar, bytes: &[u8]) -> Vehicle {
         ticks: Vec::new(),
         slot_vects: Vec::new(),
         epochs: Vec::new(),
+        assigned: Vec::new(),
         disagreements: 0,
         fence: Vec::new(),
         fence_cuts_outside_ticks: 0,

@@ -155,6 +155,13 @@ fn the_vehicle_loss_flight_reads_back_from_mcap_with_every_channel_and_count() {
     assert_eq!(scene["ids"], serde_json::json!(["links", "rc", "vehicles"]));
     assert_eq!(scene["spheres"], 5);
     assert_eq!(scene["links"], 4, "the V's designed links");
+    // At the end, past the loss: the four others, on the three links of the repaired V.
+    let last = &r["last_scene"];
+    assert_eq!(
+        (&last["spheres"], &last["links"]),
+        (&serde_json::json!(4), &serde_json::json!(3)),
+        "{last}"
+    );
     // Positions near the mission origin (47.397742, 8.545594).
     for id in 1..=5 {
         let f = &r["fix"][format!("/vehicle_{id}/fix")];

@@ -4,7 +4,8 @@
 - "channels": per topic, the schema name and encoding, the message encoding, the number of
   messages read, and whether every message parsed as JSON;
 - "fix": per vehicle topic, the first latitude and longitude;
-- "scene": the entity ids of the first SceneUpdate and its number of spheres and link lines;
+- "scene", "last_scene": the entity ids of the first and of the last SceneUpdate and their numbers
+  of spheres and link lines;
 - "events": the messages of the /events topic.
 
 Usage: mcap_read.py FILE.mcap
@@ -18,7 +19,7 @@ from mcap.reader import make_reader
 
 
 def read_mcap(path):
-    channels, fix, scene, events = {}, {}, None, []
+    channels, fix, scene, last_scene, events = {}, {}, None, None, []
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -42,21 +43,23 @@ def read_mcap(path):
                 continue
             if schema.name == "foxglove.LocationFix" and channel.topic not in fix:
                 fix[channel.topic] = [d["latitude"], d["longitude"]]
-            if schema.name == "foxglove.SceneUpdate" and scene is None:
+            if schema.name == "foxglove.SceneUpdate":
                 ents = {e["id"]: e for e in d["entities"]}
-                scene = {
+                last_scene = {
                     "ids": sorted(ents),
                     "spheres": len(ents["vehicles"]["spheres"]),
                     "links": len(ents["links"]["lines"]),
                 }
+                if scene is None:
+                    scene = last_scene
             if schema.name == "foxglove.Log":
                 events.append(d["message"])
-    return channels, fix, scene, events
+    return channels, fix, scene, last_scene, events
 
 
 def main():
-    channels, fix, scene, events = read_mcap(sys.argv[1])
-    emit({"channels": channels, "fix": fix, "scene": scene, "events": events})
+    channels, fix, scene, last_scene, events = read_mcap(sys.argv[1])
+    emit({"channels": channels, "fix": fix, "scene": scene, "last_scene": last_scene, "events": events})
 
 
 if __name__ == "__main__":

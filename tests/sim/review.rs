@@ -472,6 +472,30 @@ fn review_counts_the_repairs_of_a_vehicle_loss_as_the_simulator_does() {
     for k in ["repairs", "reassignments", "repair_disagreements"] {
         assert_eq!(r[k], s[k], "{k}: sim {s}, review {r}");
     }
+    // The whole flight, past the end of the lost vehicle's log: the others fly on to the
+    // target, the lost one out of every metric from its last fix, and the designed links
+    // those of the slots' new occupants.
+    assert_eq!(r["reached_target"], true, "{r}");
+    let close = |k: &str, tol: f64| {
+        let (a, b) = (f(&s, k), f(&r, k));
+        assert!((a - b).abs() <= tol, "{k}: sim {a}, review {b}");
+    };
+    close("sim_time_s", 1e-9);
+    close("min_uav_distance_m", 0.5);
+    close("connected_fraction", 1e-9);
+    close("designed_links_usable_fraction", 1e-9);
+    close("max_designed_link_ratio", 0.01);
+    close("min_lambda2", 1e-3);
+    let links = std::fs::read_to_string(run.join("review").join("links.svg")).unwrap();
+    assert!(
+        links.contains("link 1-2, then 2-4"),
+        "the refilled link is labelled by both pairs"
+    );
+    let map = std::fs::read_to_string(run.join("review").join("map.svg")).unwrap();
+    assert!(
+        map.contains("UAV 1 (log ends "),
+        "the lost vehicle's track is marked as ended"
+    );
 }
 
 #[test]
