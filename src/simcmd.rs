@@ -5,6 +5,7 @@ use crate::plot::{
 };
 use anyhow::Context;
 use cmufc_core::mission::Controller;
+use cmufc_core::swarm_id::SwarmId;
 use cmufc_sitl::scenario::Scenario;
 use cmufc_sitl::sim::{self, SimResult, Summary};
 use std::io::Write;
@@ -33,6 +34,15 @@ pub struct SimArgs {
     /// hundreds of vehicles writes gigabytes of them, held in memory until the end.
     #[arg(long)]
     pub no_logs: bool,
+    /// Keep the field logs of these vehicles only (ids, comma-separated): the logs of a
+    /// formation of hundreds, held in memory until the end, outgrow the machine.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "ID,...",
+        conflicts_with = "no_logs"
+    )]
+    pub logs_of: Vec<u16>,
     /// What the daemons are told of the world's interferers (default: the scenario's
     /// `[sim] interference`, `configured`).
     #[arg(long, value_enum)]
@@ -71,7 +81,8 @@ pub fn run_cmd(a: SimArgs) -> anyhow::Result<ExitCode> {
     }
     let told = resolved.mission.interferers.len();
     let world = resolved.world.interferers.len();
-    let mut logs = crate::simlog::MemLogs::new(if a.no_logs { 0 } else { resolved.mission.uavs });
+    let keep = logs_kept(&a, &resolved.ids)?;
+    let mut logs = crate::simlog::MemLogs::new(keep);
     let res = if a.no_logs {
         sim::run_logged(&sc, resolved, &mut Progress::new(&mut sim::NoLog))?
     } else {
@@ -363,6 +374,26 @@ pub fn print_table(s: &Summary) {
     for (k, v) in rows {
         println!("  {k:<w$}  {v}");
     }
+}
+
+/// Which slots' field logs `a` keeps: all, none (`--no-logs`) or those of `--logs-of`,
+/// every one of which must be a vehicle of the formation `ids`.
+fn logs_kept(a: &SimArgs, ids: &[SwarmId]) -> anyhow::Result<Vec<bool>> {
+    if a.logs_of.is_empty() {
+        return Ok(vec![!a.no_logs; ids.len()]);
+    }
+    let mut keep = vec![false; ids.len()];
+    for &id in &a.logs_of {
+        let k = ids.iter().position(|v| v.get() == id).with_context(|| {
+            format!(
+                "--logs-of {id}: no such vehicle in this formation (ids {} to {})",
+                ids[0],
+                ids[ids.len() - 1]
+            )
+        })?;
+        keep[k] = true;
+    }
+    Ok(keep)
 }
 
 /// A long run's progress on stderr: one line every [`Progress::EVERY`] of wall time, so a

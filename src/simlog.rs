@@ -70,32 +70,32 @@ impl Sidecar {
     }
 }
 
-/// Collects every vehicle's log in memory (deterministic), written at the end.
+/// Collects the vehicles' logs in memory (deterministic), written at the end.
 pub struct MemLogs {
-    /// One buffer per slot.
-    pub logs: Vec<Vec<u8>>,
+    /// One buffer per slot, `None` for a vehicle whose log is not kept.
+    pub logs: Vec<Option<Vec<u8>>>,
 }
 
 impl FrameLog for MemLogs {
     fn enabled(&self) -> bool {
-        true
+        self.logs.iter().any(Option::is_some)
     }
     fn record(&mut self, vehicle: usize, t_us: u64, _link: LogLink, frame: &[u8]) {
-        if let Some(l) = self.logs.get_mut(vehicle) {
+        if let Some(Some(l)) = self.logs.get_mut(vehicle) {
             cmufc_core::tlog::append(l, SIM_EPOCH_US + t_us, frame);
         }
     }
 }
 
 impl MemLogs {
-    /// Empty logs for `n` vehicles.
-    pub fn new(n: usize) -> Self {
+    /// Empty logs, by slot: kept where `keep` is true.
+    pub fn new(keep: Vec<bool>) -> Self {
         Self {
-            logs: vec![Vec::new(); n],
+            logs: keep.into_iter().map(|k| k.then(Vec::new)).collect(),
         }
     }
 
-    /// Writes `vehicle-<id>.tlog` and `vehicle-<id>.json` for every vehicle into `dir`.
+    /// Writes `vehicle-<id>.tlog` and `vehicle-<id>.json` of every vehicle kept into `dir`.
     pub fn write(
         &self,
         dir: &Path,
@@ -105,6 +105,7 @@ impl MemLogs {
         seed: u64,
     ) -> anyhow::Result<()> {
         for (k, log) in self.logs.iter().enumerate() {
+            let Some(log) = log else { continue };
             let id = ids[k];
             let p = dir.join(format!("vehicle-{id}.tlog"));
             std::fs::write(&p, log).with_context(|| format!("writing {}", p.display()))?;

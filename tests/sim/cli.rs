@@ -62,10 +62,19 @@ fn sim_writes_the_four_outputs_with_the_required_keys() {
 }
 
 #[test]
-fn sim_without_logs_writes_the_summary_and_trace_the_same_but_no_tlogs() {
-    // `--no-logs` for large formations: the flight is the same, only the logs are left out.
-    let (with, without) = (tempdir("sim-logs"), tempdir("sim-no-logs"));
-    for (out, extra) in [(&with, None), (&without, Some("--no-logs"))] {
+fn sim_without_logs_or_with_some_writes_the_summary_and_trace_the_same() {
+    // `--no-logs` and `--logs-of` for large formations: the flight is the same, only the
+    // logs are left out (all of them, or all but those named).
+    let (with, without, some) = (
+        tempdir("sim-logs"),
+        tempdir("sim-no-logs"),
+        tempdir("sim-some-logs"),
+    );
+    for (out, extra) in [
+        (&with, &[][..]),
+        (&without, &["--no-logs"][..]),
+        (&some, &["--logs-of", "2,4"][..]),
+    ] {
         let o = cmufc()
             .args([
                 "sim",
@@ -81,14 +90,54 @@ fn sim_without_logs_writes_the_summary_and_trace_the_same_but_no_tlogs() {
     }
     assert!(with.join("vehicle-1.tlog").is_file());
     assert!(!without.join("vehicle-1.tlog").exists() && !without.join("vehicle-1.json").exists());
+    let tlogs = |d: &std::path::Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|f| f.starts_with("vehicle-"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        tlogs(&some),
+        [
+            "vehicle-2.json",
+            "vehicle-2.tlog",
+            "vehicle-4.json",
+            "vehicle-4.tlog"
+        ]
+    );
     let read = |d: &std::path::Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
-    assert_eq!(read(&with, "trace.csv"), read(&without, "trace.csv"));
+    let bytes = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    // A vehicle's log is the same whether or not the others' are kept.
+    assert_eq!(
+        bytes(&with, "vehicle-4.tlog"),
+        bytes(&some, "vehicle-4.tlog")
+    );
     let summary = |d: &std::path::Path| -> serde_json::Value {
         let mut s: serde_json::Value = serde_json::from_str(&read(d, "summary.json")).unwrap();
         s["wall_time_s"] = serde_json::Value::Null;
         s
     };
-    assert_eq!(summary(&with), summary(&without));
+    for d in [&without, &some] {
+        assert_eq!(read(&with, "trace.csv"), read(d, "trace.csv"));
+        assert_eq!(summary(&with), summary(d));
+    }
+    // An id that is not in the formation is refused before anything flies.
+    let o = cmufc()
+        .args([
+            "sim",
+            "config/scenarios/vehicle-loss.toml",
+            "--logs-of",
+            "2,9",
+            "--out",
+        ])
+        .arg(tempdir("sim-bad-logs-of"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--logs-of 9"), "{err}");
 }
 
 #[test]
