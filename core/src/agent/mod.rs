@@ -93,6 +93,10 @@ const BACK_MARGIN_S: f64 = 0.5;
 /// Weight of one arrival in a vehicle's usual news age.
 const USUAL_AGE_GAIN: f64 = 0.05;
 
+/// Weight of one arrival in the deviation of its news age (`news::News::dev`): faster than
+/// the mean, as RFC 6298's 1/4 against 1/8.
+const DEV_GAIN: f64 = 0.1;
+
 /// Gain with which a copy of the virtual leader follows the one nearer the root, per status
 /// received (10 Hz: a time constant of about 1 s).
 const FOLLOW_GAIN: f64 = 0.1;

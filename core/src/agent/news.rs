@@ -8,7 +8,7 @@ use super::reassign::{RepairEvent, present};
 pub const LEADER_STEP_SLACK_M: f64 = 5.0;
 
 use super::{
-    Agent, BACK_MARGIN_S, FOLLOW_GAIN, NEWS_HORIZON_S, READY_MASK_MAX, RELAY_ALLOWANCE_S,
+    Agent, BACK_MARGIN_S, DEV_GAIN, FOLLOW_GAIN, NEWS_HORIZON_S, READY_MASK_MAX, RELAY_ALLOWANCE_S,
     RELAY_SPREAD, STATUS_FRESH_S, USUAL_AGE_GAIN,
 };
 use crate::gossip::{NO_NEWS, Page, SwarmStatus, WHOLE_SENT_MAX};
@@ -27,15 +27,23 @@ pub(super) struct News {
     pub(super) t: f64,
     /// How old its news usually is when it arrives fresher than what we had (0 for
     /// direct frames), s; NaN before the first. A moving average over arrivals, fed only
-    /// with arrivals within half a lost timeout of it: the last, stale news of a vehicle
-    /// that fell silent does not teach it.
+    /// with arrivals within half a lost timeout (and [`DEV_K`] deviations) of it: the
+    /// last, stale news of a vehicle that fell silent does not teach it.
     pub(super) usual: f64,
+    /// The mean absolute deviation of those arrivals' ages from `usual`, s (half the first
+    /// age before the second): how much the relays' waits vary (TCP's RTTVAR, RFC 6298).
+    pub(super) dev: f64,
 }
+
+/// Deviations of the news age a vehicle's lost timeout allows beyond its usual age (RFC
+/// 6298's K).
+pub const DEV_K: f64 = 4.0;
 
 impl News {
     pub(super) const NONE: Self = Self {
         t: f64::NEG_INFINITY,
         usual: f64::NAN,
+        dev: 0.0,
     };
 
     /// News as of `t`, heard at `now`, under lost timeout `timeout` (s); only fresher
@@ -45,9 +53,13 @@ impl News {
             self.t = t;
             let age = (now - t).max(0.0);
             if self.usual.is_nan() {
+                // RFC 6298's first measurement: a deviation of half of it.
                 self.usual = age;
-            } else if age <= self.usual + 0.5 * timeout {
-                self.usual += USUAL_AGE_GAIN * (age - self.usual);
+                self.dev = 0.5 * age;
+            } else if age <= self.usual + 0.5 * timeout + DEV_K * self.dev {
+                let err = age - self.usual;
+                self.usual += USUAL_AGE_GAIN * err;
+                self.dev += DEV_GAIN * (err.abs() - self.dev);
             }
         }
     }
@@ -91,6 +103,7 @@ impl Agent {
         let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
         let limit = self.cfg.lost_timeout_s
             + (usual - RELAY_ALLOWANCE_S).max(0.0) * (1.0 + RELAY_SPREAD)
+            + DEV_K * n.dev
             - if was { 0.0 } else { BACK_MARGIN_S };
         now - n.t <= limit
     }
