@@ -88,9 +88,9 @@ impl Agent {
     }
 
     /// Whether `vehicle` counts as alive at `now`, given whether it did (`was`): its news
-    /// is younger than the lost timeout plus however much its news usually arrives older
-    /// than [`RELAY_ALLOWANCE_S`] (and [`RELAY_SPREAD`] of that); once lost,
-    /// [`BACK_MARGIN_S`] younger than that. In a formation whose gate opens on news, a
+    /// is younger than the lost timeout plus, if its news usually arrives older than
+    /// [`RELAY_ALLOWANCE_S`], that excess (and [`RELAY_SPREAD`] of it) and [`DEV_K`] mean
+    /// deviations of its age; once lost, [`BACK_MARGIN_S`] younger than that. In a formation whose gate opens on news, a
     /// vehicle never heard of counts as alive within [`NEWS_HORIZON_S`] of the start.
     pub(super) fn news_fresh(&self, vehicle: usize, now: f64, was: bool) -> bool {
         let n = &self.news[vehicle];
@@ -101,10 +101,14 @@ impl Agent {
             return true;
         }
         let usual = if n.usual.is_nan() { 0.0 } else { n.usual };
-        let limit = self.cfg.lost_timeout_s
-            + (usual - RELAY_ALLOWANCE_S).max(0.0) * (1.0 + RELAY_SPREAD)
-            + DEV_K * n.dev
-            - if was { 0.0 } else { BACK_MARGIN_S };
+        // News usually this young (a direct link, a hop or two) has the plain timeout,
+        // which covers its spread; older news has its excess and its deviations added.
+        let relayed = if usual > RELAY_ALLOWANCE_S {
+            (usual - RELAY_ALLOWANCE_S) * (1.0 + RELAY_SPREAD) + DEV_K * n.dev
+        } else {
+            0.0
+        };
+        let limit = self.cfg.lost_timeout_s + relayed - if was { 0.0 } else { BACK_MARGIN_S };
         now - n.t <= limit
     }
 
