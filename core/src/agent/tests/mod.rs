@@ -496,28 +496,31 @@ proptest! {
     }
 }
 
+/// Vehicle 3's swarm status (not started) with news of vehicle 5 `age5` tenths of a second
+/// old, and of nobody else.
+fn status_of_3_with_news_of_5(age5: u8) -> MavMessage {
+    crate::gossip::SwarmStatus {
+        started: false,
+        flying: true,
+        adrift: false,
+        arrived: false,
+        epoch: 0,
+        sigma: 0.0,
+        speed: 0.0,
+        scale: 1.0,
+        ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
+        occupant: vec![0, 1, 2, 3, 4],
+        page: None,
+    }
+    .to_message()
+}
+
 #[test]
 fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
-    use crate::gossip::SwarmStatus;
     // Vehicle 2 hears of vehicle 5 only through 3's status, 2.5 s old on arrival
     // (a dozen radio hops), renewed every 0.1 s.
     let mut a = agent5(2);
-    let status = |age5: u8| {
-        SwarmStatus {
-            started: false,
-            flying: true,
-            adrift: false,
-            arrived: false,
-            epoch: 0,
-            sigma: 0.0,
-            speed: 0.0,
-            scale: 1.0,
-            ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
-            occupant: vec![0, 1, 2, 3, 4],
-            page: None,
-        }
-        .to_message()
-    };
+    let status = status_of_3_with_news_of_5;
     for step in 1..=100 {
         let t = f64::from(step) * 0.1;
         a.handle_peer(t, &peer(3), &status(25));
@@ -547,28 +550,12 @@ fn a_vehicle_many_hops_away_is_alive_while_its_old_news_is_renewed() {
 
 #[test]
 fn news_that_arrives_with_jitter_is_not_taken_for_lost() {
-    use crate::gossip::SwarmStatus;
     // Vehicle 5's news reaches vehicle 2 through many paged relays: one arrival per page
     // cycle (0.5 s), 2 to 4.5 s old, each hop's wait for its page drawn anew. The spread
     // is the relays' (a 1000-vehicle grid took its far side for lost on the tail of it,
     // and its repairs slowed the pages further: 21,460 reassignments in 70 s, no loss).
     let mut a = agent5(2);
-    let status = |age5: u8| {
-        SwarmStatus {
-            started: false,
-            flying: true,
-            adrift: false,
-            arrived: false,
-            epoch: 0,
-            sigma: 0.0,
-            speed: 0.0,
-            scale: 1.0,
-            ages_ds: vec![NO_NEWS, NO_NEWS, 0, NO_NEWS, age5],
-            occupant: vec![0, 1, 2, 3, 4],
-            page: None,
-        }
-        .to_message()
-    };
+    let status = status_of_3_with_news_of_5;
     // A fixed sequence of uniform draws (a 32-bit LCG).
     let mut x: u32 = 12345;
     let mut draw = move || {
