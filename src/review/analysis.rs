@@ -18,14 +18,13 @@ pub(super) struct Grid {
     /// Which of them `rc` is.
     pub(super) rc_source: RcSource,
     /// The slot each vehicle holds (its `ASSIGNED` decisions; its designed slot before
-    /// the first), [`GONE`] once its log has ended: then its position, speed and R_c are
-    /// NaN.
+    /// the first), [`NO_SLOT`] for one that holds none: not in the formation, or gone (its
+    /// log has ended, and its position, speed and R_c are NaN).
     pub(super) slot: Vec<u16>,
 }
 
-/// [`Grid::slot`] of a vehicle whose log has ended (or that no slot of the formation
-/// names).
-pub(super) const GONE: u16 = u16::MAX;
+/// [`Grid::slot`] of a vehicle that holds no slot.
+pub(super) const NO_SLOT: u16 = u16::MAX;
 
 /// A vehicle leaves the grid this long after its last own-FC fix, µs (a fix period of the
 /// slowest stream, 4 Hz): its log ended (it was lost, or its logging stopped), and the
@@ -52,7 +51,7 @@ impl Grid {
     }
     /// Whether vehicle `k`'s log has ended by step `s`.
     pub(super) fn gone(&self, s: usize, k: usize) -> bool {
-        self.slot[self.at(s, k)] == GONE
+        self.pos[self.at(s, k)].x.is_nan()
     }
     /// The vehicles of step `s` by slot, of `slots` slots: the first vehicle (in order)
     /// that holds it.
@@ -327,7 +326,7 @@ pub(super) fn analyse(
             (0..slots.len())
                 .find(|&s| index_of(s) == Some(k))
                 .and_then(|s| u16::try_from(s).ok())
-                .unwrap_or(GONE)
+                .unwrap_or(NO_SLOT)
         })
         .collect();
 
@@ -379,7 +378,7 @@ pub(super) fn analyse(
                 grid.speed.push(f64::NAN);
                 grid.rc_law.push(f64::NAN);
                 grid.rc.push(f64::NAN);
-                grid.slot.push(GONE);
+                grid.slot.push(NO_SLOT);
                 continue;
             }
             let a = &v.assigned;
@@ -388,7 +387,7 @@ pub(super) fn analyse(
             }
             grid.slot.push(match slot_idx[i] {
                 0 => designed_slot[i],
-                j => u16::try_from(a[j - 1].1).unwrap_or(GONE),
+                j => u16::try_from(a[j - 1].1).unwrap_or(NO_SLOT),
             });
             while idx[i] + 1 < v.fixes.len() && rel(v.fixes[idx[i] + 1].t_us) <= g {
                 idx[i] += 1;
