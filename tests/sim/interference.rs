@@ -52,13 +52,30 @@ fn a_misspecified_model_is_the_worlds_not_the_missions() {
     });
     assert!(r.resolved.world.has_shadowing());
     let ctx = cmufc_core::law::LawContext::new(&r.resolved.mission).unwrap();
-    let (mut below, mut n) = (0, 0);
-    for t in r.trace.iter().filter(|t| t.t > 30.0) {
-        n += 1;
-        let modelled = ctx.comm_range(cmufc_core::geo::ne(t.north, t.east));
-        below += usize::from(t.rc < modelled);
+    let world = &r.resolved.world;
+    // The trace's R_c is the world's where each vehicle was.
+    for t in r.trace.iter().step_by(97) {
+        let p = cmufc_core::geo::ne(t.north, t.east);
+        assert!((t.rc - world.comm_range(p)).abs() < 0.01, "{t:?}");
     }
-    assert!(below * 10 > n * 9, "{below} of {n} samples below the model");
+    // Over the mission area along the route (every 20 m, 300 m either side), not only where
+    // this flight went (it changes with every change of the law; at seed 1, 71 % of its
+    // samples were below after the news-age change): shadowing lifts the world's R_c above
+    // the model in places, the 6 dB stronger sources keep it below in 97 % of them.
+    let route = &ctx.route;
+    let (mut below, mut n) = (0, 0);
+    let mut s = 0.0;
+    while s <= route.length() {
+        let (p, dir) = (route.point_at(s), route.tangent_at(s));
+        let side = cmufc_core::geo::ne(-dir.y, dir.x);
+        for k in -15..=15 {
+            let q = p + side * (20.0 * f64::from(k));
+            n += 1;
+            below += usize::from(world.comm_range(q) < ctx.comm_range(q));
+        }
+        s += 20.0;
+    }
+    assert!(below * 10 > n * 9, "{below} of {n} places below the model");
 }
 
 #[test]
