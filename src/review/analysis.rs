@@ -321,14 +321,14 @@ pub(super) fn analyse(
     };
     let links: Vec<(usize, usize)> = ctx.formation.links().to_vec();
     // Each vehicle's slot: its designed one, then what its `ASSIGNED` decisions say.
-    let designed_slot: Vec<u16> = (0..n)
-        .map(|k| {
-            (0..slots.len())
-                .find(|&s| index_of(s) == Some(k))
-                .and_then(|s| u16::try_from(s).ok())
-                .unwrap_or(NO_SLOT)
-        })
-        .collect();
+    let mut designed_slot = vec![NO_SLOT; n];
+    for s in 0..slots.len() {
+        if let (Some(k), Ok(s)) = (index_of(s), u16::try_from(s))
+            && designed_slot[k] == NO_SLOT
+        {
+            designed_slot[k] = s;
+        }
+    }
 
     eprintln!("computing metrics");
     // The common grid: from when every vehicle has a fix to the last fix of any; a vehicle
